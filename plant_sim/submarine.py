@@ -1,0 +1,161 @@
+"""Heave/pitch dynamics of the submarine near the surface (thesis chapter 2).
+
+The linear model (2.4)-(2.5) in the thesis's units (ft, slug, lbf, rad, s):
+
+    x = [w, Q, theta]           heave velocity (ft/s, positive down), pitch
+                                rate (rad/s, bow up positive), pitch (rad)
+    u = [dB, dS, M_e]           bow plane (rad), stern plane (rad),
+                                auxiliary-tank content (slug)
+    d = [Z_wave, M_wave]        wave heave force (lbf), pitch moment (lbf ft)
+
+    x' = A x + B u + R d        (2.5), with the numbers of (2.4)
+
+plus the depth kinematics (5.9)  h' = w cos(theta) - U sin(theta),  h the depth
+of the hull's axis in ft (positive down). The plant state is [w, Q, theta, h].
+
+Free surface: the hull cannot rise above h = 0. When a step would take it
+above, the depth is held at 0 and the vertical velocity is removed
+(w = U tan(theta), an inelastic contact). This is what makes the thesis's
+"the submarine cannot leave the sea surface" (Fig 5.2) a possible outcome.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+#: Indices into the plant state vector.
+W, Q, THETA, H = 0, 1, 2, 3
+#: Indices into the input vector.
+BOW, STERN, TANK = 0, 1, 2
+
+#: System matrix of (2.4) for x = [w, Q, theta].
+A_THESIS = np.array(
+    [
+        [-2.45313e-2, 1.5174, 1.62e-2],
+        [3.3720e-4, -7.71345e-2, -0.003975],
+        [0.0, 1.0, 0.0],
+    ]
+)
+#: Input matrix of (2.4) for u = [dB (rad), dS (rad), M_e (slug)].
+B_THESIS = np.array(
+    [
+        [4.6192185e-2, -7.9592688e-2, 9.8e-5],
+        [4.79688e-4, -2.184535e-3, -7.14e-8],
+        [0.0, 0.0, 0.0],
+    ]
+)
+#: Disturbance matrix of (2.4) for d = [Z_wave (lbf), M_wave (lbf ft)].
+R_THESIS = np.array(
+    [
+        [3.06e-6, -2.2e-9],
+        [-2.20e-9, 5.42e-10],
+        [0.0, 0.0],
+    ]
+)
+for _m in (A_THESIS, B_THESIS, R_THESIS):
+    _m.setflags(write=False)
+
+#: Forward speed of (2.4), ft/s.
+U_THESIS = 8.43
+
+#: A disturbance model: (time s, plant state) -> d = [Z_wave lbf, M_wave lbf ft].
+DisturbanceFn = Callable[[float, Array], Array]
+
+
+@dataclass(frozen=True)
+class SubmarineParams:
+    """Configuration of the plant; defaults are the thesis's vehicle."""
+
+    speed_ft_s: float = U_THESIS
+    free_surface: bool = True
+    #: Depth of the hull axis at which it breaks the surface (ft).
+    surface_depth_ft: float = 0.0
+
+
+class Submarine:
+    """The heave/pitch plant with depth kinematics, integrated by fixed-step RK4.
+
+    Pure and deterministic: the state lives in the caller's array; ``step``
+    returns a new one. The disturbance is a function of time and state so
+    that depth-dependent wave loads are evaluated at RK4's stage points.
+    """
+
+    def __init__(
+        self,
+        params: SubmarineParams | None = None,
+        A: Array = A_THESIS,
+        B: Array = B_THESIS,
+        R: Array = R_THESIS,
+    ) -> None:
+        self.params = params or SubmarineParams()
+        self.A = np.array(A, dtype=float)
+        self.B = np.array(B, dtype=float)
+        self.R = np.array(R, dtype=float)
+
+    @staticmethod
+    def initial_state(depth_ft: float = 0.0, theta_rad: float = 0.0) -> Array:
+        """At rest (w = Q = 0) at the given depth and pitch."""
+        x = np.zeros(4)
+        x[THETA] = theta_rad
+        x[H] = depth_ft
+        return x
+
+    def derivative(self, x: Array, u: Array, d: Array) -> Array:
+        """[w', Q', theta', h'] from (2.5) and (5.9)."""
+        dx = np.empty(4)
+        dx[:3] = self.A @ x[:3] + self.B @ u + self.R @ d
+        dx[H] = depth_rate(x[W], x[THETA], self.params.speed_ft_s)
+        return dx
+
+    def step(
+        self,
+        x: Array,
+        u: Array,
+        disturbance: DisturbanceFn,
+        t: float,
+        dt: float,
+    ) -> Array:
+        """Advance ``x`` from ``t`` to ``t + dt`` with ``u`` held (ZOH), RK4."""
+        u = np.asarray(u, dtype=float)
+        k1 = self.derivative(x, u, disturbance(t, x))
+        x2 = x + 0.5 * dt * k1
+        k2 = self.derivative(x2, u, disturbance(t + 0.5 * dt, x2))
+        x3 = x + 0.5 * dt * k2
+        k3 = self.derivative(x3, u, disturbance(t + 0.5 * dt, x3))
+        x4 = x + dt * k3
+        k4 = self.derivative(x4, u, disturbance(t + dt, x4))
+        x_next = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if self.params.free_surface:
+            x_next = apply_free_surface(
+                x_next, self.params.speed_ft_s, self.params.surface_depth_ft
+            )
+        return x_next
+
+    def at_surface(self, x: Array) -> bool:
+        return bool(self.params.free_surface and x[H] <= self.params.surface_depth_ft + 1e-9)
+
+
+def depth_rate(w: float, theta: float, speed: float) -> float:
+    """Depth kinematics (5.9): h' = w cos(theta) - U sin(theta), ft/s."""
+    return float(w * np.cos(theta) - speed * np.sin(theta))
+
+
+def apply_free_surface(x: Array, speed: float, surface_depth: float = 0.0) -> Array:
+    """Hold the hull at the surface: no depth above it, no upward velocity there."""
+    if x[H] >= surface_depth:
+        return x
+    y = x.copy()
+    y[H] = surface_depth
+    if depth_rate(y[W], y[THETA], speed) < 0.0:
+        y[W] = speed * np.tan(y[THETA])
+    return y
+
+
+def no_disturbance(_t: float, _x: Array) -> Array:
+    return np.zeros(2)
