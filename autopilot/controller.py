@@ -95,3 +95,35 @@ class Controller(ABC):
         The returned command is the one that will be applied until the next
         tick; controllers with observers use it as the input of their model.
         """
+
+
+@dataclass
+class DisturbanceEstimate:
+    """What an observer tells a reconfiguring controller each tick.
+
+    ``Rf`` is the extracted fault/disturbance term  R f  (or R_n d) of (4.25) /
+    (5.4), an n-vector in state-derivative units. ``residual`` is r = y - y_hat
+    (3.7). ``detected`` is the residual evaluation's verdict (3.19) after its
+    persistence rule; ``isolated`` flags which residual components are over
+    their threshold.
+    """
+
+    Rf: Array
+    residual: Array
+    detected: bool
+    isolated: tuple[bool, ...] = ()
+
+
+class DisturbanceObserver(ABC):
+    """An observer that extracts R f for the controller (chapters 4 and 5)."""
+
+    @abstractmethod
+    def reset(self) -> None: ...
+
+    @abstractmethod
+    def update(
+        self, y: Array, u_prev: Array, known_prev: Array | None = None
+    ) -> DisturbanceEstimate:
+        """One tick: the current measurement ``y`` and the input (and known
+        input) applied over the interval that just ended. Returns the estimate
+        valid at the current tick."""
