@@ -1,6 +1,7 @@
 """Heave/pitch dynamics of the submarine near the surface (thesis chapter 2).
 
-The linear model (2.4)-(2.5) in the thesis's units (ft, slug, lbf, rad, s):
+The linear model (2.4)-(2.5) (numbers in autopilot.vehicle), in the thesis's
+units (ft, slug, lbf, rad, s):
 
     x = [w, Q, theta]           heave velocity (ft/s, positive down), pitch
                                 rate (rad/s, bow up positive), pitch (rad)
@@ -27,42 +28,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot import vehicle
+
 Array = NDArray[np.float64]
 
-#: Indices into the plant state vector.
-W, Q, THETA, H = 0, 1, 2, 3
-#: Indices into the input vector.
-BOW, STERN, TANK = 0, 1, 2
-
-#: System matrix of (2.4) for x = [w, Q, theta].
-A_THESIS = np.array(
-    [
-        [-2.45313e-2, 1.5174, 1.62e-2],
-        [3.3720e-4, -7.71345e-2, -0.003975],
-        [0.0, 1.0, 0.0],
-    ]
-)
-#: Input matrix of (2.4) for u = [dB (rad), dS (rad), M_e (slug)].
-B_THESIS = np.array(
-    [
-        [4.6192185e-2, -7.9592688e-2, 9.8e-5],
-        [4.79688e-4, -2.184535e-3, -7.14e-8],
-        [0.0, 0.0, 0.0],
-    ]
-)
-#: Disturbance matrix of (2.4) for d = [Z_wave (lbf), M_wave (lbf ft)].
-R_THESIS = np.array(
-    [
-        [3.06e-6, -2.2e-9],
-        [-2.20e-9, 5.42e-10],
-        [0.0, 0.0],
-    ]
-)
-for _m in (A_THESIS, B_THESIS, R_THESIS):
-    _m.setflags(write=False)
-
-#: Forward speed of (2.4), ft/s.
-U_THESIS = 8.43
+#: Indices into the plant state vector [w, Q, theta, h] and the input vector.
+W, Q, THETA, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
+BOW, STERN, TANK = vehicle.BOW, vehicle.STERN, vehicle.TANK
 
 #: A disturbance model: (time s, plant state) -> d = [Z_wave lbf, M_wave lbf ft].
 DisturbanceFn = Callable[[float, Array], Array]
@@ -72,7 +44,7 @@ DisturbanceFn = Callable[[float, Array], Array]
 class SubmarineParams:
     """Configuration of the plant; defaults are the thesis's vehicle."""
 
-    speed_ft_s: float = U_THESIS
+    speed_ft_s: float = vehicle.U_THESIS
     free_surface: bool = True
     #: Depth of the hull axis at which it breaks the surface (ft).
     surface_depth_ft: float = 0.0
@@ -89,9 +61,9 @@ class Submarine:
     def __init__(
         self,
         params: SubmarineParams | None = None,
-        A: Array = A_THESIS,
-        B: Array = B_THESIS,
-        R: Array = R_THESIS,
+        A: Array = vehicle.A_THESIS,
+        B: Array = vehicle.B_THESIS,
+        R: Array = vehicle.R_THESIS,
     ) -> None:
         self.params = params or SubmarineParams()
         self.A = np.array(A, dtype=float)
