@@ -1,0 +1,128 @@
+"""Run metrics shared by the reproductions, the HIL summary and log analysis.
+
+Pure functions on sampled signals (uniform sample time unless stated). Names
+of the returned metrics carry their units and are the ones every JSON output
+of the project uses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.signal import welch
+
+Array = NDArray[np.float64]
+
+
+def max_abs(x: ArrayLike) -> float:
+    a = np.asarray(x, dtype=float)
+    return float(np.max(np.abs(a))) if a.size else float("nan")
+
+
+def rms(x: ArrayLike) -> float:
+    a = np.asarray(x, dtype=float)
+    return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
+
+
+def tracking_errors(error: ArrayLike, prefix: str, unit: str) -> dict[str, float]:
+    """max |e|, RMS e and mean e as ``max_<prefix>_error_<unit>`` etc."""
+    e = np.asarray(error, dtype=float)
+    return {
+        f"max_{prefix}_error_{unit}": max_abs(e),
+        f"rms_{prefix}_error_{unit}": rms(e),
+        f"mean_{prefix}_error_{unit}": float(np.mean(e)) if e.size else float("nan"),
+    }
+
+
+def saturation_pct(u: ArrayLike, limit: float, tol: float = 1e-3) -> float:
+    """Share of samples (%) with |u| within ``tol`` (relative) of ``limit``."""
+    a = np.abs(np.asarray(u, dtype=float))
+    if not a.size:
+        return float("nan")
+    return float(100.0 * np.mean(a >= limit * (1.0 - tol)))
+
+
+def rate_rms(u: ArrayLike, dt: float) -> float:
+    """RMS of the sample-to-sample rate of ``u`` (units of u per second)."""
+    a = np.asarray(u, dtype=float)
+    if a.size < 2:
+        return float("nan")
+    return rms(np.diff(a) / dt)
+
+
+def total_variation_per_min(u: ArrayLike, dt: float) -> float:
+    """sum |u[k+1] - u[k]| per minute of signal: how much the actuator travels."""
+    a = np.asarray(u, dtype=float)
+    if a.size < 2:
+        return float("nan")
+    return float(np.sum(np.abs(np.diff(a))) / ((a.size - 1) * dt) * 60.0)
+
+
+def reversals_per_min(u: ArrayLike, dt: float, deadband: float = 0.0) -> float:
+    """Direction reversals of ``u`` per minute (moves smaller than ``deadband`` ignored)."""
+    a = np.asarray(u, dtype=float)
+    if a.size < 3:
+        return float("nan")
+    steps = np.diff(a)
+    signs = np.sign(steps[np.abs(steps) > deadband])
+    flips = int(np.count_nonzero(signs[1:] != signs[:-1])) if signs.size > 1 else 0
+    return float(flips / ((a.size - 1) * dt) * 60.0)
+
+
+def hf_power_ratio(u: ArrayLike, dt: float, cutoff_hz: float) -> float:
+    """Share of the (mean-removed) power of ``u`` above ``cutoff_hz``: a chattering measure.
+
+    Welch periodogram with segments of up to 256 samples; 0 for a constant signal.
+    """
+    a = np.asarray(u, dtype=float)
+    if a.size < 16:
+        return float("nan")
+    a = a - np.mean(a)
+    if not np.any(a):
+        return 0.0
+    f, p = welch(a, fs=1.0 / dt, nperseg=min(256, a.size))
+    total = float(np.sum(p))
+    return float(np.sum(p[f > cutoff_hz]) / total) if total > 0 else 0.0
+
+
+def plane_activity(
+    u: ArrayLike,
+    dt: float,
+    limit: float,
+    cutoff_hz: float,
+    unit_scale: float,
+    prefix: str = "plane",
+) -> dict[str, float]:
+    """Activity metrics of one actuator signal (rad), reported in deg (``unit_scale``)."""
+    a = np.asarray(u, dtype=float)
+    return {
+        f"{prefix}_saturation_pct": saturation_pct(a, limit),
+        f"{prefix}_rate_rms_deg_s": rate_rms(a, dt) * unit_scale,
+        f"{prefix}_tv_deg_per_min": total_variation_per_min(a, dt) * unit_scale,
+        f"{prefix}_reversals_per_min": reversals_per_min(a, dt),
+        f"{prefix}_hf_power_ratio": hf_power_ratio(a, dt, cutoff_hz),
+    }
+
+
+def detection_delay(t: ArrayLike, flag: ArrayLike, fault_start: float) -> float:
+    """Time from ``fault_start`` to the first raised flag at or after it (nan if never)."""
+    tt = np.asarray(t, dtype=float)
+    ff = np.asarray(flag, dtype=bool)
+    idx = np.nonzero(ff & (tt >= fault_start))[0]
+    return float(tt[idx[0]] - fault_start) if idx.size else float("nan")
+
+
+def false_alarms(
+    t: ArrayLike, flag: ArrayLike, fault_windows: list[tuple[float, float]], grace_s: float = 0.0
+) -> int:
+    """Rising edges of ``flag`` outside every fault window (plus ``grace_s`` after its end)."""
+    tt = np.asarray(t, dtype=float)
+    ff = np.asarray(flag, dtype=bool)
+    rising = np.nonzero(ff[1:] & ~ff[:-1])[0] + 1
+    if ff.size and ff[0]:
+        rising = np.r_[0, rising]
+    count = 0
+    for i in rising:
+        if not any(a <= tt[i] <= b + grace_s for a, b in fault_windows):
+            count += 1
+    return count

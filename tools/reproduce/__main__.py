@@ -1,0 +1,42 @@
+"""Command line: ``python -m tools.reproduce chapter3 chapter4 chapter5``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+from tools.reproduce.report import print_case_tables, write_json
+
+CHAPTERS = ("chapter3", "chapter4", "chapter5")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m tools.reproduce",
+        description="Reproduce the thesis's case studies and print the results table.",
+    )
+    parser.add_argument("chapters", nargs="+", choices=CHAPTERS, help="which chapters to run")
+    parser.add_argument("--json", type=Path, help="write the result rows as a JSON list here")
+    parser.add_argument("--figures", type=Path, help="write PNG figures into this directory")
+    parser.add_argument(
+        "--quick", action="store_true", help="chapter 5: one seed, sea states 1 and 6 only"
+    )
+    args = parser.parse_args(argv)
+
+    rows = []
+    for name in dict.fromkeys(args.chapters):
+        module = importlib.import_module(f"tools.reproduce.{name}")
+        rows.extend(module.run(figures=args.figures, quick=args.quick))
+    print(print_case_tables(rows))
+    if args.json:
+        write_json(rows, args.json)
+        print(f"\nwrote {len(rows)} rows to {args.json}")
+    if args.figures:
+        print(f"figures in {args.figures}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
