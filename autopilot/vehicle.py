@@ -83,3 +83,26 @@ def reduced_model() -> LinearModel:
 def tank_column() -> np.ndarray:
     """Effect of 1 slug of auxiliary-tank content on [w', Q'] (third column of (2.4))."""
     return np.array(B_THESIS[:2, 2])
+
+
+#: Table 2.3: affine wave-load constants of this hull per sea state 1-6,
+#: Z_wave ~ a v + b (lbf, v in ft), M_wave ~ c v + d (lbf ft) (2.19).
+#: A fit of (2.18) for this vehicle [2], so it is vehicle data.
+SEA_LOAD_TABLE: dict[int, tuple[float, float, float, float]] = {
+    1: (-2000.0, -5.0, 1.65e5, 230.0),
+    2: (-15000.0, -90.0, 1.20e6, 8000.0),
+    3: (-28000.0, -300.0, 2.25e6, 3.20e4),
+    4: (-48000.0, -4000.0, 3.90e6, 1.65e5),
+    5: (-48000.0, -6700.0, 3.80e6, 1.70e5),
+    6: (-47000.0, -11000.0, 3.70e6, 2.80e5),
+}
+
+
+def mean_wave_load(sea_state: int) -> np.ndarray:
+    """Mean [Z_wave lbf, M_wave lbf ft] of Table 2.3 (b, d); zero in calm water."""
+    if sea_state == 0:
+        return np.zeros(2)
+    if sea_state not in SEA_LOAD_TABLE:
+        raise ValueError(f"sea state must be 0..6, got {sea_state}")
+    _, b, _, d = SEA_LOAD_TABLE[sea_state]
+    return np.array([b, d])
