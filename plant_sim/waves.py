@@ -1,0 +1,553 @@
+"""Sea model: wave spectrum, wave field and wave loads on the hull (thesis section 2.3).
+
+Units. The spectrum (2.6)/(2.8) is in SI as the thesis prints it: H_s in m,
+omega in rad/s, S(omega) in m^2 s. Everything the plant sees is in the thesis's
+units: wave amplitudes A_i are converted to ft (through hil.units), g is
+hil.units.G_FT_S2 in the force model, so F_1i (2.14) is an acceleration in
+ft/s^2, Z_wave is in lbf and M_wave in lbf ft. The elevation v(t) (2.9) is in
+ft, and Table 2.3's a and c are per ft of elevation.
+
+Spectrum. Two forms of the Pierson-Moskowitz spectrum S = A w^-5 exp(-B w^-4),
+B = 3.11 / H_s^2:
+
+* "printed" (the default, the thesis's setting): (2.8) exactly as printed,
+  A = 8.1e-3. It lacks the g^2 of (2.6), so its zeroth moment m0 is g^2 (about
+  96) times smaller than the standard one and its amplitudes about 10x smaller.
+* "standard": A = 8.1e-3 g^2 (g in m/s^2), for which H_s = 4 sqrt(m0).
+
+Sea states 0-6 (Table 2.2) are H_s bands; sea state 5's band is misprinted
+("2.5-2.0") and is taken as 2.5-4 m, sea state 6 as 4-6 m. The H_s used for a
+sea state defaults to its band's upper edge (a conservative design value).
+Sea state 0 has no waves at all: no components, zero loads.
+
+Components (2.9)-(2.10). The frequency range holding the bulk of the energy,
+from the closed-form cumulative energy int_0^w S = (A / 4B) exp(-B w^-4)
+(``ENERGY_FRACTIONS`` of m0), is cut into N bands of equal width dw. Each band
+gets one uniformly random frequency inside it and a uniformly random phase
+(numpy.random.default_rng(seed)); A_i = sqrt(2 S(w_i) dw) (2.10). The thesis
+samples band centres; a random frequency per band avoids the exact repetition
+of an even grid after 2 pi / dw, which would be shorter than a long run.
+
+Heading and encounter frequency. phi is the heading relative to the waves,
+180 deg = head seas (the default). With phi = 180 deg and U = 8.43 ft/s the
+coefficients of (2.12), (2.13), (2.16) reproduce (2.18)'s 2.2772e5, 1.4552e4
+and 1.7780e7 (the last printed without the sign sgn(cos phi) = -1 gives).
+Component i is met at w_e,i = |w_i - w_i^2 U cos(phi) / g| (U, g in ft units)
+and varies as sin(w_e,i t + phase_i). Note that w_e reaches several times the
+largest w_i in head seas; the integration step must resolve it.
+
+Load models, both usable as the plant's disturbance function
+(t s, x = [w, Q, theta, h]) -> [Z_wave lbf, M_wave lbf ft], Z positive down:
+
+* affine (2.19): Z = a v + b, M = c v + d with Table 2.3; no depth dependence.
+  v is the elevation met by the vehicle (2.9), positive up; Table 2.3's signs
+  are used as printed.
+* full (2.11)-(2.17) with the Appendix A constants. (2.14) prints H_s in the
+  attenuation where the vehicle's depth belongs: here
+  F_1i(h) = A_i w_i^2 exp(-w_i^2 h / g), h >= 0 the depth in ft (clipped at 0),
+  so first-order loads decay as exp(-k h) and the second-order product
+  F_i F_j as exp(-(k_i + k_j) h), k = w^2 / g. Z2 <= 0 is the suction pulling
+  the hull up.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Literal, NamedTuple, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from autopilot import vehicle
+from hil import units
+from plant_sim.submarine import THETA, H
+
+Array = NDArray[np.float64]
+SpectrumForm = Literal["printed", "standard"]
+LoadModel = Literal["affine", "full"]
+
+
+class SeaConfigError(ValueError):
+    """A sea configuration that does not describe a valid sea."""
+
+
+# --- Spectrum (2.6), (2.8) ---------------------------------------------------
+
+#: Phillips constant of (2.6)/(2.8).
+PHILLIPS = 8.1e-3
+#: B H_s^2 of (2.8), m^2 s^-4.
+B_TIMES_HS2 = 3.11
+#: Fractions of m0 below the lowest and the highest band edge: the band range
+#: leaves out the nearly energy-free low-frequency flank and the long w^-5 tail.
+ENERGY_FRACTIONS = (1e-3, 0.995)
+
+_SPECTRUM_A: Mapping[str, float] = MappingProxyType(
+    {"printed": PHILLIPS, "standard": PHILLIPS * units.G_M_S2**2}
+)
+
+
+def _spectrum_a(form: str) -> float:
+    try:
+        return _SPECTRUM_A[form]
+    except KeyError:
+        raise ValueError(f"spectrum form {form!r} is not one of {list(_SPECTRUM_A)}") from None
+
+
+def _check_hs(hs_m: float) -> float:
+    if not np.isfinite(hs_m) or hs_m < 0.0:
+        raise ValueError(f"significant wave height must be finite and >= 0 m, got {hs_m!r}")
+    return float(hs_m)
+
+
+def pm_spectrum(omega: ArrayLike, hs_m: float, form: SpectrumForm = "printed") -> Array:
+    """S(omega) in m^2 s of (2.8) ("printed") or with (2.6)'s g^2 ("standard").
+
+    ``omega`` in rad/s, >= 0 (S(0) = 0, the limit); vectorised.
+    """
+    a = _spectrum_a(form)
+    hs = _check_hs(hs_m)
+    w = np.asarray(omega, dtype=float)
+    if np.any(~np.isfinite(w)) or np.any(w < 0.0):
+        raise ValueError("omega must be finite and >= 0 rad/s")
+    s = np.zeros_like(w)
+    if hs == 0.0:
+        return s
+    pos = w > 0.0
+    wp = w[pos]
+    s[pos] = a * wp**-5 * np.exp(-B_TIMES_HS2 / hs**2 * wp**-4)
+    return s
+
+
+def spectral_moment0(hs_m: float, form: SpectrumForm = "printed") -> float:
+    """m0 = int_0^inf S = A / (4 B) in m^2 (closed form); H_s = 4 sqrt(m0) for "standard"."""
+    hs = _check_hs(hs_m)
+    return _spectrum_a(form) * hs**2 / (4.0 * B_TIMES_HS2)
+
+
+def pm_cumulative_energy(omega: ArrayLike, hs_m: float, form: SpectrumForm = "printed") -> Array:
+    """int_0^omega S = m0 exp(-B omega^-4) in m^2, the closed form used to choose the bands."""
+    hs = _check_hs(hs_m)
+    w = np.asarray(omega, dtype=float)
+    m0 = spectral_moment0(hs, form)
+    if hs == 0.0:
+        return np.zeros_like(w)
+    with np.errstate(divide="ignore"):
+        return m0 * np.exp(-B_TIMES_HS2 / hs**2 * w**-4.0)
+
+
+def pm_energy_quantile(fraction: ArrayLike, hs_m: float) -> Array:
+    """The omega (rad/s) below which ``fraction`` of m0 lies (inverse of the cumulative energy).
+
+    The same for both forms, which differ only by a constant factor.
+    """
+    hs = _check_hs(hs_m)
+    p = np.asarray(fraction, dtype=float)
+    if hs == 0.0:
+        raise ValueError("a sea with H_s = 0 has no energy to take quantiles of")
+    if np.any(~((p > 0.0) & (p < 1.0))):
+        raise ValueError(f"energy fractions must lie in (0, 1), got {fraction!r}")
+    return (B_TIMES_HS2 / hs**2 / -np.log(p)) ** 0.25
+
+
+def pm_peak_frequency(hs_m: float) -> float:
+    """Modal frequency (4B/5)^(1/4) in rad/s where S peaks (either form)."""
+    hs = _check_hs(hs_m)
+    if hs == 0.0:
+        raise ValueError("a sea with H_s = 0 has no spectral peak")
+    return float((0.8 * B_TIMES_HS2 / hs**2) ** 0.25)
+
+
+def frequency_bands(hs_m: float, n_bands: int) -> Array:
+    """N + 1 edges (rad/s) of N equal bands spanning ``ENERGY_FRACTIONS`` of the energy."""
+    if n_bands < 1:
+        raise ValueError(f"need at least one frequency band, got {n_bands}")
+    lo, hi = pm_energy_quantile(ENERGY_FRACTIONS, hs_m)
+    return np.linspace(lo, hi, n_bands + 1)
+
+
+def encounter_frequency(omega: ArrayLike, heading_rad: float, speed_ft_s: float) -> Array:
+    """w_e = |w - w^2 U cos(phi) / g| in rad/s (deep water, U in ft/s, g in ft/s^2)."""
+    w = np.asarray(omega, dtype=float)
+    return np.abs(w - w**2 * speed_ft_s * _cos_snapped(heading_rad) / units.G_FT_S2)
+
+
+def _cos_snapped(angle_rad: float) -> float:
+    # Beam seas must give cos = 0 exactly, or sgn(cos phi) in (2.16) flips on rounding.
+    c = float(np.cos(angle_rad))
+    return 0.0 if abs(c) < 1e-12 else c
+
+
+# --- Sea states (Table 2.2) and the affine loads (Table 2.3) -----------------
+
+#: H_s band (m) of each sea state code, Table 2.2 (sea state 5 corrected to 2.5-4).
+SEA_STATE_BANDS_M: Mapping[int, tuple[float, float]] = MappingProxyType(
+    {
+        0: (0.0, 0.0),
+        1: (0.0, 0.1),
+        2: (0.1, 0.5),
+        3: (0.5, 1.25),
+        4: (1.25, 2.5),
+        5: (2.5, 4.0),
+        6: (4.0, 6.0),
+    }
+)
+
+
+class AffineConstants(NamedTuple):
+    """(2.19): Z = a v + b (a lbf/ft, b lbf), M = c v + d (c lbf ft/ft, d lbf ft)."""
+
+    a: float
+    b: float
+    c: float
+    d: float
+
+
+#: Table 2.3 by sea state; the row for sea state 0 (no waves) is all zeros.
+AFFINE_TABLE: Mapping[int, AffineConstants] = MappingProxyType(
+    {0: AffineConstants(0.0, 0.0, 0.0, 0.0)}
+    | {code: AffineConstants(*abcd) for code, abcd in vehicle.SEA_LOAD_TABLE.items()}
+)
+
+
+def sea_state_band(code: int) -> tuple[float, float]:
+    """(lowest, highest) H_s in m of sea state ``code`` (Table 2.2)."""
+    if isinstance(code, bool) or code not in SEA_STATE_BANDS_M:
+        raise SeaConfigError(f"sea state must be one of {list(SEA_STATE_BANDS_M)}, got {code!r}")
+    return SEA_STATE_BANDS_M[code]
+
+
+# --- Hull constants (Appendix A) and the load gains of (2.12)-(2.16) ---------
+
+C_M1 = 0.35
+C_Z1 = 1.28
+C_Z2 = 0.77
+#: Hull length, ft.
+HULL_LENGTH_FT = 286.0
+#: Volumetric displacement, ft^3.
+DISPLACEMENT_FT3 = 7.6e4
+#: Sea water density, slug/ft^3.
+RHO_SLUG_FT3 = 2.0
+
+
+class LoadGains(NamedTuple):
+    """Coefficients multiplying the F_1i sums in (2.12), (2.13), (2.16) (cf. (2.18)).
+
+    z1 in slug (x ft/s^2 -> lbf), z2 in slug s^2/ft (x (ft/s^2)^2 -> lbf),
+    m1 in slug ft (x ft/s^2 -> lbf ft), including sgn(cos phi).
+    """
+
+    z1: float
+    z2: float
+    m1: float
+
+
+def load_gains(heading_rad: float, speed_ft_s: float) -> LoadGains:
+    """(2.12), (2.13), (2.16) with the Appendix A constants at heading phi and speed U."""
+    sin_phi = float(np.sin(heading_rad))
+    cos_phi = _cos_snapped(heading_rad)
+    mass = DISPLACEMENT_FT3 * RHO_SLUG_FT3
+    z1 = C_Z1 * mass * (1.5 * sin_phi**2 + 1.0) * (1.0 - 0.02 * speed_ft_s * cos_phi)
+    z2 = (
+        mass
+        * (3.0 + sin_phi**2)
+        / (units.G_FT_S2 * 10.0 ** abs(sin_phi))
+        * C_Z2
+        * (1.0 - 0.04 * speed_ft_s * cos_phi)
+    )
+    m1 = C_M1 * HULL_LENGTH_FT * mass * (1.0 - 0.02 * speed_ft_s * cos_phi) * np.sign(cos_phi)
+    return LoadGains(z1=z1, z2=z2, m1=float(m1))
+
+
+# --- Configuration -----------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SeaConfig:
+    """One sea: its state, spectrum, load model and random draw.
+
+    ``hs_m`` None uses the upper edge of the sea state's band; otherwise it must
+    lie in the band (lo, hi] (0 for sea state 0). ``heading_deg`` is phi, the
+    heading relative to the waves (180 = head seas); ``speed_ft_s`` is U for the
+    encounter frequency and the gains of (2.12)-(2.16); ``c_m2`` is C_M2 of (2.17),
+    which Appendix A does not give (0 matches (2.18), which has no M2 term).
+    """
+
+    sea_state: int = 1
+    hs_m: float | None = None
+    spectrum: SpectrumForm = "printed"
+    load_model: LoadModel = "affine"
+    n_components: int = 100
+    seed: int = 0
+    heading_deg: float = 180.0
+    speed_ft_s: float = 8.43
+    c_m2: float = 0.0
+
+    def __post_init__(self) -> None:
+        lo, hi = sea_state_band(self.sea_state)
+        if self.hs_m is not None:
+            if not (np.isfinite(self.hs_m) and self.hs_m >= 0.0):
+                raise SeaConfigError(f"hs_m must be finite and >= 0 m, got {self.hs_m!r}")
+            in_band = self.hs_m == 0.0 if self.sea_state == 0 else lo < self.hs_m <= hi
+            if not in_band:
+                raise SeaConfigError(
+                    f"hs_m = {self.hs_m} m is outside sea state {self.sea_state}'s band "
+                    f"({lo}, {hi}] m"
+                )
+        if self.spectrum not in _SPECTRUM_A:
+            raise SeaConfigError(f"spectrum {self.spectrum!r} is not one of {list(_SPECTRUM_A)}")
+        if self.load_model not in ("affine", "full"):
+            raise SeaConfigError(f"load_model {self.load_model!r} is not 'affine' or 'full'")
+        if isinstance(self.n_components, bool) or self.n_components < 1:
+            raise SeaConfigError(f"n_components must be >= 1, got {self.n_components!r}")
+        if isinstance(self.seed, bool) or self.seed < 0:
+            raise SeaConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not np.isfinite(self.heading_deg):
+            raise SeaConfigError(f"heading_deg must be finite, got {self.heading_deg!r}")
+        if not (np.isfinite(self.speed_ft_s) and self.speed_ft_s >= 0.0):
+            raise SeaConfigError(f"speed_ft_s must be finite and >= 0, got {self.speed_ft_s!r}")
+        if not np.isfinite(self.c_m2):
+            raise SeaConfigError(f"c_m2 must be finite, got {self.c_m2!r}")
+
+    @property
+    def significant_height_m(self) -> float:
+        """The H_s (m) this sea uses."""
+        return sea_state_band(self.sea_state)[1] if self.hs_m is None else self.hs_m
+
+    @property
+    def heading_rad(self) -> float:
+        return units.deg_to_rad(self.heading_deg)
+
+
+# --- Wave field (2.9)-(2.10) ---------------------------------------------------
+
+
+def _readonly(a: ArrayLike) -> Array:
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class WaveField:
+    """N sinusoidal components met by the vehicle; arrays are read-only.
+
+    omega: wave frequency w_i (rad/s); omega_e: encounter frequency (rad/s);
+    amplitude_ft: A_i (ft); phase: phase_i (rad).
+    """
+
+    omega: Array
+    omega_e: Array
+    amplitude_ft: Array
+    phase: Array
+
+    def __post_init__(self) -> None:
+        arrays = {name: _readonly(getattr(self, name)) for name in self.__dataclass_fields__}
+        shapes = {a.shape for a in arrays.values()}
+        if len(shapes) != 1 or len(next(iter(shapes))) != 1:
+            raise ValueError(f"wave field arrays must be 1-D of one length, got shapes {shapes}")
+        if np.any(arrays["omega"] < 0.0) or np.any(arrays["omega_e"] < 0.0):
+            raise ValueError("wave and encounter frequencies must be >= 0")
+        for name, a in arrays.items():
+            object.__setattr__(self, name, a)
+
+    @classmethod
+    def from_config(cls, cfg: SeaConfig) -> WaveField:
+        """Draw the components of ``cfg``'s sea (empty for H_s = 0)."""
+        hs = cfg.significant_height_m
+        if hs == 0.0:
+            empty = np.empty(0)
+            return cls(empty, empty, empty, empty)
+        edges = frequency_bands(hs, cfg.n_components)
+        rng = np.random.default_rng(cfg.seed)
+        omega = rng.uniform(edges[:-1], edges[1:])
+        phase = rng.uniform(0.0, 2.0 * np.pi, cfg.n_components)
+        amplitude_m = np.sqrt(2.0 * pm_spectrum(omega, hs, cfg.spectrum) * np.diff(edges))
+        return cls(
+            omega=omega,
+            omega_e=encounter_frequency(omega, cfg.heading_rad, cfg.speed_ft_s),
+            amplitude_ft=units.m_to_ft(amplitude_m),
+            phase=phase,
+        )
+
+    @property
+    def wavenumber_per_ft(self) -> Array:
+        """Deep-water wavenumber k_i = w_i^2 / g, 1/ft (the depth attenuation rate)."""
+        return self.omega**2 / units.G_FT_S2
+
+    def arguments(self, t: ArrayLike) -> Array:
+        """w_e,i t + phase_i in rad, shape t.shape + (N,)."""
+        return np.multiply.outer(np.asarray(t, dtype=float), self.omega_e) + self.phase
+
+    def elevation_ft(self, t: ArrayLike) -> Array:
+        """v(t) = sum A_i sin(w_e,i t + phase_i) (2.9), ft; t scalar or array (s)."""
+        return np.sin(self.arguments(t)) @ self.amplitude_ft
+
+
+# --- Load models -------------------------------------------------------------
+
+
+class WaveLoads(Protocol):
+    """A disturbance function of the plant that also knows the elevation at the vehicle."""
+
+    def __call__(self, t: float, x: Array) -> Array: ...
+
+    def elevation_ft(self, t: ArrayLike) -> Array: ...
+
+
+class AffineWaveLoads:
+    """(2.19): Z = a v + b, M = c v + d with Table 2.3; no depth dependence."""
+
+    def __init__(self, field: WaveField, sea_state: int) -> None:
+        sea_state_band(sea_state)
+        self.field = field
+        self.constants = AFFINE_TABLE[sea_state]
+
+    def elevation_ft(self, t: ArrayLike) -> Array:
+        return self.field.elevation_ft(t)
+
+    def __call__(self, t: float, x: Array) -> Array:
+        """[Z_wave lbf, M_wave lbf ft] at time t; ``x`` is unused (no depth dependence)."""
+        a, b, c, d = self.constants
+        v = float(self.field.elevation_ft(t))
+        return np.array([a * v + b, c * v + d])
+
+
+class LoadParts(NamedTuple):
+    """The four terms of (2.11) and (2.15): z in lbf, m in lbf ft."""
+
+    z1: float
+    z2: float
+    m1: float
+    m2: float
+
+
+class FullWaveLoads:
+    """(2.11)-(2.17) with depth attenuation F_1i(h) = A_i w_i^2 exp(-k_i h).
+
+    The double sum of (2.13) is the square of the single sum of F_1i sin(...),
+    so it is evaluated in O(N).
+    """
+
+    def __init__(self, field: WaveField, cfg: SeaConfig) -> None:
+        self.field = field
+        self.gains = load_gains(cfg.heading_rad, cfg.speed_ft_s)
+        self._m2_per_rad = -cfg.c_m2 * HULL_LENGTH_FT
+        self._f_surface = field.amplitude_ft * field.omega**2
+        self._k = field.wavenumber_per_ft
+
+    def elevation_ft(self, t: ArrayLike) -> Array:
+        return self.field.elevation_ft(t)
+
+    def parts(self, t: float, x: Array) -> LoadParts:
+        """Z1 (2.12), Z2 (2.13), M1 (2.16), M2 (2.17) at time t and state x = [w, Q, theta, h]."""
+        arg = self.field.arguments(t)
+        f = self._f_surface * np.exp(-self._k * max(float(x[H]), 0.0))
+        first_sin = float(f @ np.sin(arg))
+        z2 = -self.gains.z2 * first_sin**2
+        return LoadParts(
+            z1=self.gains.z1 * first_sin,
+            z2=z2,
+            m1=self.gains.m1 * float(f @ np.cos(arg)),
+            m2=self._m2_per_rad * float(x[THETA]) * z2,
+        )
+
+    def __call__(self, t: float, x: Array) -> Array:
+        """[Z_wave = Z1 + Z2 lbf, M_wave = M1 + M2 lbf ft]."""
+        p = self.parts(t, x)
+        return np.array([p.z1 + p.z2, p.m1 + p.m2])
+
+
+def make_wave_loads(cfg: SeaConfig) -> WaveLoads:
+    """The load model ``cfg.load_model`` names, on the wave field ``cfg`` draws."""
+    field = WaveField.from_config(cfg)
+    if cfg.load_model == "affine":
+        return AffineWaveLoads(field, cfg.sea_state)
+    return FullWaveLoads(field, cfg)
+
+
+# --- Scheduled sea-state changes ---------------------------------------------
+
+
+@dataclass(frozen=True)
+class SeaEvent:
+    """From ``start_s`` on, the sea is ``sea``."""
+
+    start_s: float = 0.0
+    sea: SeaConfig = SeaConfig()
+
+
+@dataclass(frozen=True)
+class SeaScheduleConfig:
+    """Sea-state changes in time order and the cross-fade (s) into each new sea."""
+
+    events: tuple[SeaEvent, ...] = (SeaEvent(),)
+    crossfade_s: float = 10.0
+
+
+class SeaSchedule:
+    """Sea states switched at scheduled times, cross-faded linearly so the loads do not step.
+
+    Event k's loads apply from its start; over [start_k, start_k + crossfade_s]
+    the output moves linearly from event k-1's loads to event k's. The first
+    event also applies before its start. The elevation is blended the same way.
+    """
+
+    def __init__(
+        self, events: Sequence[tuple[float, SeaConfig]], crossfade_s: float = 10.0
+    ) -> None:
+        if not events:
+            raise SeaConfigError("a sea schedule needs at least one event")
+        starts = [float(s) for s, _ in events]
+        if not all(np.isfinite(starts)):
+            raise SeaConfigError(f"event start times must be finite, got {starts}")
+        gaps = np.diff(starts)
+        if np.any(gaps <= 0.0):
+            raise SeaConfigError(f"event start times must increase strictly, got {starts}")
+        if not (np.isfinite(crossfade_s) and crossfade_s >= 0.0):
+            raise SeaConfigError(f"crossfade_s must be finite and >= 0, got {crossfade_s!r}")
+        if gaps.size and crossfade_s > gaps.min():
+            raise SeaConfigError(
+                f"crossfade_s = {crossfade_s} s exceeds the shortest gap between events, "
+                f"{gaps.min()} s"
+            )
+        self._starts = np.array(starts)
+        self.crossfade_s = float(crossfade_s)
+        self.loads: list[WaveLoads] = [make_wave_loads(cfg) for _, cfg in events]
+
+    @classmethod
+    def from_config(cls, cfg: SeaScheduleConfig) -> SeaSchedule:
+        return cls([(e.start_s, e.sea) for e in cfg.events], cfg.crossfade_s)
+
+    def weights(self, t: ArrayLike) -> tuple[NDArray[np.intp], Array]:
+        """(k, alpha) per t: event k is active, output (1 - alpha) L_{k-1} + alpha L_k."""
+        tt = np.asarray(t, dtype=float)
+        k = np.maximum(np.searchsorted(self._starts, tt, side="right") - 1, 0)
+        if self.crossfade_s == 0.0:
+            return k, np.ones_like(tt)
+        alpha = np.clip((tt - self._starts[k]) / self.crossfade_s, 0.0, 1.0)
+        return k, np.where(k == 0, 1.0, alpha)
+
+    def active(self, t: float) -> int:
+        """Index of the event whose sea holds (or is fading in) at time t."""
+        return int(self.weights(t)[0])
+
+    def __call__(self, t: float, x: Array) -> Array:
+        """[Z_wave lbf, M_wave lbf ft] of the active sea, cross-faded after a switch."""
+        k_arr, alpha_arr = self.weights(t)
+        k, alpha = int(k_arr), float(alpha_arr)
+        out = self.loads[k](t, x)
+        if alpha < 1.0:
+            out = alpha * out + (1.0 - alpha) * self.loads[k - 1](t, x)
+        return out
+
+    def elevation_ft(self, t: ArrayLike) -> Array:
+        """Elevation at the vehicle (ft), blended like the loads; t scalar or array (s)."""
+        k, alpha = self.weights(t)
+        v = np.zeros_like(alpha)
+        for j, loads in enumerate(self.loads):
+            weight = np.where(k == j, alpha, 0.0) + np.where(k == j + 1, 1.0 - alpha, 0.0)
+            if np.any(weight != 0.0):
+                v = v + weight * loads.elevation_ft(t)
+        return v

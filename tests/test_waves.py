@@ -1,0 +1,416 @@
+"""Tests of the sea model (thesis section 2.3): spectrum, wave field, load models, schedule."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.integrate import quad
+from scipy.signal import correlate
+
+from hil.config import ConfigError, from_mapping
+from plant_sim import waves
+from plant_sim.waves import (
+    AffineWaveLoads,
+    FullWaveLoads,
+    SeaConfig,
+    SeaConfigError,
+    SeaSchedule,
+    SeaScheduleConfig,
+    WaveField,
+)
+
+#: g in ft/s^2 and m/s^2, written out here rather than taken from the code under test.
+G_FT = 9.80665 / 0.3048
+G_M = 9.80665
+FT_PER_M = 1.0 / 0.3048
+
+hs_values = st.floats(min_value=0.05, max_value=6.0)
+sea_states = st.integers(min_value=1, max_value=6)
+seeds = st.integers(min_value=0, max_value=2**32 - 1)
+forms = st.sampled_from(["printed", "standard"])
+
+
+def state(h: float = 0.0, theta: float = 0.0) -> np.ndarray:
+    return np.array([0.0, 0.0, theta, h])
+
+
+# --- spectrum ------------------------------------------------------------------
+
+
+@settings(max_examples=25, deadline=None)
+@given(hs=hs_values)
+def test_standard_spectrum_has_hs_four_sqrt_m0_and_printed_lacks_g2(hs: float) -> None:
+    numeric = {
+        form: quad(lambda w, f=form: float(waves.pm_spectrum(w, hs, f)), 0.0, np.inf, limit=200)[0]
+        for form in ("printed", "standard")
+    }
+    for form, m0 in numeric.items():
+        assert m0 == pytest.approx(waves.spectral_moment0(hs, form), rel=1e-6)
+    # 3.11 / Hs^2 is the rounded ITTC constant, so 4 sqrt(m0) is Hs to 0.1 %.
+    assert 4.0 * math.sqrt(numeric["standard"]) == pytest.approx(hs, rel=2e-3)
+    assert numeric["standard"] / numeric["printed"] == pytest.approx(G_M**2, rel=1e-6)
+
+
+@settings(max_examples=20, deadline=None)
+@given(hs=hs_values, fraction=st.floats(min_value=1e-4, max_value=0.999))
+def test_energy_quantile_inverts_the_numerical_cumulative_energy(
+    hs: float, fraction: float
+) -> None:
+    w = float(waves.pm_energy_quantile(fraction, hs))
+    below = quad(lambda x: float(waves.pm_spectrum(x, hs)), 0.0, w, limit=200)[0]
+    assert below == pytest.approx(fraction * waves.spectral_moment0(hs), rel=1e-5)
+    assert float(waves.pm_cumulative_energy(w, hs)) == pytest.approx(below, rel=1e-5)
+
+
+def test_spectrum_peaks_at_the_modal_frequency() -> None:
+    for hs in (0.1, 1.25, 6.0):
+        w = np.linspace(0.05, 20.0, 400_001)
+        w_peak = w[np.argmax(waves.pm_spectrum(w, hs))]
+        assert w_peak == pytest.approx(waves.pm_peak_frequency(hs), abs=1e-4)
+
+
+def test_spectrum_rejects_bad_input() -> None:
+    with pytest.raises(ValueError, match="significant wave height"):
+        waves.pm_spectrum(1.0, -1.0)
+    with pytest.raises(ValueError, match="omega"):
+        waves.pm_spectrum([-0.5, 1.0], 1.0)
+    with pytest.raises(ValueError, match="spectrum form"):
+        waves.pm_spectrum(1.0, 1.0, "jonswap")  # type: ignore[arg-type]
+    assert np.all(waves.pm_spectrum([0.0, 1.0, 5.0], 0.0) == 0.0)
+
+
+# --- wave field ------------------------------------------------------------------
+
+
+@settings(max_examples=30, deadline=None)
+@given(ss=sea_states, form=forms, seed=seeds)
+def test_component_variance_matches_m0(ss: int, form: str, seed: int) -> None:
+    cfg = SeaConfig(sea_state=ss, spectrum=form, seed=seed)  # type: ignore[arg-type]
+    field = WaveField.from_config(cfg)
+    amplitude_m = field.amplitude_ft / FT_PER_M
+    m0 = waves.spectral_moment0(cfg.significant_height_m, cfg.spectrum)
+    assert np.sum(amplitude_m**2) / 2.0 == pytest.approx(m0, rel=0.03)
+
+
+@settings(max_examples=30, deadline=None)
+@given(ss=sea_states, seed=seeds, n=st.integers(min_value=1, max_value=300))
+def test_each_random_frequency_lies_in_its_band(ss: int, seed: int, n: int) -> None:
+    cfg = SeaConfig(sea_state=ss, seed=seed, n_components=n)
+    field = WaveField.from_config(cfg)
+    edges = waves.frequency_bands(cfg.significant_height_m, n)
+    assert field.omega.shape == (n,)
+    assert np.all(field.omega >= edges[:-1])
+    assert np.all(field.omega <= edges[1:])
+    assert np.allclose(np.diff(edges), np.diff(edges)[0])
+    assert np.all((field.phase >= 0.0) & (field.phase < 2.0 * np.pi))
+
+
+def test_band_range_holds_the_bulk_of_the_energy() -> None:
+    hs = 2.5
+    edges = waves.frequency_bands(hs, 100)
+    inside = quad(lambda w: float(waves.pm_spectrum(w, hs)), edges[0], edges[-1], limit=200)[0]
+    assert inside / waves.spectral_moment0(hs) == pytest.approx(0.995 - 0.001, abs=1e-6)
+
+
+def test_same_seed_same_sea_and_different_seed_different_sea() -> None:
+    x = state(h=20.0, theta=0.02)
+    base = SeaConfig(sea_state=4, load_model="full", seed=7)
+    a, b = WaveField.from_config(base), WaveField.from_config(base)
+    c = WaveField.from_config(SeaConfig(sea_state=4, load_model="full", seed=8))
+    for name in ("omega", "omega_e", "amplitude_ft", "phase"):
+        assert np.array_equal(getattr(a, name), getattr(b, name))
+    assert not np.allclose(a.omega, c.omega)
+    assert not np.allclose(a.phase, c.phase)
+    la, lb = waves.make_wave_loads(base), waves.make_wave_loads(base)
+    lc = waves.make_wave_loads(SeaConfig(sea_state=4, load_model="full", seed=8))
+    times = np.linspace(0.0, 60.0, 61)
+    za = np.array([la(t, x) for t in times])
+    assert np.array_equal(za, np.array([lb(t, x) for t in times]))
+    assert np.max(np.abs(za - np.array([lc(t, x) for t in times]))) > 0.1 * np.std(za[:, 0])
+
+
+def test_field_arrays_are_read_only_and_validated() -> None:
+    field = WaveField.from_config(SeaConfig())
+    with pytest.raises(ValueError):
+        field.omega[0] = 1.0
+    with pytest.raises(ValueError, match="1-D of one length"):
+        WaveField(np.ones(3), np.ones(3), np.ones(2), np.ones(3))
+
+
+def test_encounter_frequency_head_and_following_seas() -> None:
+    w = np.linspace(0.2, 3.0, 50)
+    u = 8.43
+    head = waves.encounter_frequency(w, math.pi, u)
+    assert np.all(head > w)
+    assert np.allclose(head, w + w**2 * u / G_FT, rtol=1e-9)
+    following = waves.encounter_frequency(w, 0.0, u)
+    assert np.allclose(following, np.abs(w - w**2 * u / G_FT), rtol=1e-9)
+    # Following seas overtake the hull at low w and are overtaken at high w: w_e dips to 0.
+    assert following.min() < 0.1 * w.max()
+    assert np.allclose(waves.encounter_frequency(w, math.pi / 2, u), w)
+
+
+def test_field_uses_the_configured_heading_and_speed() -> None:
+    cfg = SeaConfig(sea_state=5, heading_deg=0.0, speed_ft_s=5.0)
+    field = WaveField.from_config(cfg)
+    w = field.omega
+    assert np.allclose(field.omega_e, np.abs(w - w**2 * 5.0 / G_FT), rtol=1e-9)
+
+
+def _max_autocorrelation(v: np.ndarray, min_lag: int, max_lag: int) -> float:
+    """Largest normalised autocorrelation of v over lags [min_lag, max_lag] (samples)."""
+    n = v.size
+    products = correlate(v, v, mode="full", method="fft")[n - 1 :]
+    energy = np.cumsum(v**2)
+    lags = np.arange(min_lag, max_lag + 1)
+    head = energy[n - 1 - lags]  # sum of v[: n - lag]^2
+    tail = energy[-1] - np.concatenate(([0.0], energy))[lags]  # sum of v[lag:]^2
+    return float(np.max(products[lags] / np.sqrt(head * tail)))
+
+
+DT_S, HORIZON_S = 0.1, 600.0
+
+
+@pytest.mark.parametrize("speed", [0.0, 8.43])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_frequencies_do_not_repeat_but_an_even_grid_does(speed: float, seed: int) -> None:
+    cfg = SeaConfig(sea_state=6, seed=seed, speed_ft_s=speed)
+    field = WaveField.from_config(cfg)
+    t = np.arange(0.0, HORIZON_S, DT_S)
+    peak_period = 2.0 * np.pi / waves.pm_peak_frequency(cfg.significant_height_m)
+    min_lag, max_lag = round(5 * peak_period / DT_S), round(400.0 / DT_S)
+    assert _max_autocorrelation(field.elevation_ft(t), min_lag, max_lag) < 0.9
+
+    # The thesis's grid: band centres with the same amplitudes and phases. Its
+    # period 2 pi / dw (about 370 s here) lies inside the lags searched.
+    edges = waves.frequency_bands(cfg.significant_height_m, cfg.n_components)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    assert 2.0 * np.pi / np.diff(edges)[0] < max_lag * DT_S
+    even = WaveField(centres, centres, field.amplitude_ft, field.phase)
+    assert _max_autocorrelation(even.elevation_ft(t), min_lag, max_lag) > 0.9
+
+
+def test_elevation_scalar_and_array_agree() -> None:
+    field = WaveField.from_config(SeaConfig(sea_state=3))
+    t = np.array([0.0, 1.3, 47.2])
+    manual = [np.sum(field.amplitude_ft * np.sin(field.omega_e * ti + field.phase)) for ti in t]
+    assert np.allclose(field.elevation_ft(t), manual)
+    assert float(field.elevation_ft(1.3)) == pytest.approx(manual[1])
+
+
+def test_elevation_std_matches_the_spectrum_in_feet() -> None:
+    cfg = SeaConfig(sea_state=6, spectrum="standard")
+    v = WaveField.from_config(cfg).elevation_ft(np.arange(0.0, 3600.0, 0.2))
+    # Standard spectrum: std of elevation = sqrt(m0) = Hs / 4 = 1.5 m = 4.92 ft.
+    assert np.std(v) == pytest.approx(1.5 * FT_PER_M, rel=0.1)
+
+
+# --- load models ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("ss", "a", "b", "c", "d"),
+    [
+        (1, -2000, -5, 1.65e5, 230),
+        (4, -48000, -4000, 3.90e6, 1.65e5),
+        (6, -47000, -11000, 3.70e6, 2.80e5),
+    ],
+)
+def test_affine_loads_follow_table_2_3(ss: int, a: float, b: float, c: float, d: float) -> None:
+    loads = waves.make_wave_loads(SeaConfig(sea_state=ss))
+    assert isinstance(loads, AffineWaveLoads)
+    t = np.arange(0.0, 7200.0, 0.5)
+    v = loads.elevation_ft(t)
+    zm = np.array([loads(ti, state(h=ti % 50.0)) for ti in t])  # depth must not matter
+    assert np.allclose(zm[:, 0], a * v + b)
+    assert np.allclose(zm[:, 1], c * v + d)
+    # Over two hours the oscillating part averages out and leaves Table 2.3's (b, d).
+    assert np.mean(zm[:, 0]) == pytest.approx(b, abs=0.02 * abs(a) * np.std(v))
+    assert np.mean(zm[:, 1]) == pytest.approx(d, abs=0.02 * abs(c) * np.std(v))
+
+
+def test_gains_reproduce_2_18() -> None:
+    gains = waves.load_gains(math.pi, 8.43)
+    assert gains.z1 == pytest.approx(2.2772e5, rel=5e-3)
+    assert gains.z2 == pytest.approx(1.4552e4, rel=5e-3)
+    assert abs(gains.m1) == pytest.approx(1.7780e7, rel=5e-3)
+    assert gains.m1 < 0.0  # sgn(cos 180 deg) = -1
+    assert waves.load_gains(math.pi / 2, 8.43).m1 == 0.0  # beam seas: sgn(cos phi) = 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=seeds,
+    h=st.floats(min_value=0.0, max_value=80.0),
+    t=st.floats(min_value=0.0, max_value=1e4),
+)
+def test_single_component_decays_exp_kh_first_and_exp_2kh_second_order(
+    seed: int, h: float, t: float
+) -> None:
+    cfg = SeaConfig(sea_state=3, load_model="full", n_components=1, seed=seed)
+    loads = FullWaveLoads(WaveField.from_config(cfg), cfg)
+    k = loads.field.omega[0] ** 2 / G_FT
+    surface, deep = loads.parts(t, state(h=0.0)), loads.parts(t, state(h=h))
+    assert deep.z1 == pytest.approx(surface.z1 * math.exp(-k * h), rel=1e-9, abs=1e-12)
+    assert deep.m1 == pytest.approx(surface.m1 * math.exp(-k * h), rel=1e-9, abs=1e-12)
+    assert deep.z2 == pytest.approx(surface.z2 * math.exp(-2 * k * h), rel=1e-9, abs=1e-12)
+
+
+def test_full_loads_at_the_surface_from_the_components() -> None:
+    cfg = SeaConfig(sea_state=4, load_model="full", heading_deg=180.0, speed_ft_s=8.43)
+    loads = waves.make_wave_loads(cfg)
+    field = WaveField.from_config(cfg)
+    t = 12.5
+    arg = field.omega_e * t + field.phase
+    f = field.amplitude_ft * field.omega**2
+    s, c = np.sum(f * np.sin(arg)), np.sum(f * np.cos(arg))
+    z, m = loads(t, state(h=-3.0))  # above the surface counts as the surface
+    assert z == pytest.approx((2.2772e5 - 1.4552e4 * s) * s, rel=5e-3)
+    assert m == pytest.approx(-1.7780e7 * c, rel=5e-3)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    ss=sea_states,
+    seed=seeds,
+    h=st.floats(min_value=-5.0, max_value=100.0),
+    t=st.floats(min_value=0.0, max_value=1e4),
+    theta=st.floats(min_value=-0.5, max_value=0.5),
+)
+def test_suction_never_pushes_down(ss: int, seed: int, h: float, t: float, theta: float) -> None:
+    cfg = SeaConfig(sea_state=ss, load_model="full", seed=seed, n_components=30)
+    loads = waves.make_wave_loads(cfg)
+    assert isinstance(loads, FullWaveLoads)
+    assert loads.parts(t, state(h=h, theta=theta)).z2 <= 0.0
+
+
+def test_mean_suction_grows_with_sea_state_and_fades_with_depth() -> None:
+    t = np.arange(0.0, 600.0, 0.25)
+
+    def mean_z2(ss: int, h: float) -> float:
+        loads = waves.make_wave_loads(SeaConfig(sea_state=ss, load_model="full"))
+        assert isinstance(loads, FullWaveLoads)
+        return float(np.mean([loads.parts(ti, state(h=h)).z2 for ti in t]))
+
+    assert mean_z2(6, 30.0) < mean_z2(3, 30.0) < 0.0
+    assert mean_z2(6, 60.0) > mean_z2(6, 30.0)
+
+
+def test_m2_is_minus_c_m2_l_theta_z2() -> None:
+    cfg = SeaConfig(sea_state=5, load_model="full", c_m2=0.2)
+    loads = waves.make_wave_loads(cfg)
+    assert isinstance(loads, FullWaveLoads)
+    p = loads.parts(3.0, state(h=10.0, theta=0.05))
+    assert p.z2 < 0.0
+    assert p.m2 == pytest.approx(-0.2 * 286.0 * 0.05 * p.z2)
+    no_m2 = waves.make_wave_loads(SeaConfig(sea_state=5, load_model="full"))
+    assert no_m2(3.0, state(h=10.0, theta=0.05))[1] == pytest.approx(p.m1)
+
+
+@pytest.mark.parametrize("model", ["affine", "full"])
+def test_sea_state_zero_is_calm(model: str) -> None:
+    loads = waves.make_wave_loads(SeaConfig(sea_state=0, load_model=model))  # type: ignore[arg-type]
+    for t in (0.0, 5.0, 100.0):
+        assert np.array_equal(loads(t, state(h=0.0)), np.zeros(2))
+        assert float(loads.elevation_ft(t)) == 0.0
+
+
+# --- schedule --------------------------------------------------------------------
+
+
+def _schedule(fade: float = 10.0) -> tuple[SeaSchedule, list[SeaConfig]]:
+    cfgs = [SeaConfig(sea_state=1), SeaConfig(sea_state=6, seed=3), SeaConfig(sea_state=3)]
+    return SeaSchedule([(0.0, cfgs[0]), (100.0, cfgs[1]), (200.0, cfgs[2])], fade), cfgs
+
+
+def test_schedule_switches_between_seas() -> None:
+    schedule, cfgs = _schedule()
+    singles = [waves.make_wave_loads(c) for c in cfgs]
+    x = state(h=15.0)
+    for t, k in ((50.0, 0), (-5.0, 0), (150.0, 1), (110.0, 1), (500.0, 2)):
+        assert schedule.active(t) == (k if t >= 0.0 else 0)
+        assert np.array_equal(schedule(t, x), singles[k](t, x))
+        assert float(schedule.elevation_ft(t)) == pytest.approx(float(singles[k].elevation_ft(t)))
+    mid = schedule(105.0, x)
+    assert np.allclose(mid, 0.5 * (singles[0](105.0, x) + singles[1](105.0, x)))
+
+
+def test_schedule_crossfade_is_continuous_and_a_zero_fade_steps() -> None:
+    schedule, _ = _schedule()
+    x = state(h=15.0)
+    eps = 1e-6
+    for switch in (100.0, 200.0):
+        before, after = schedule(switch - eps, x), schedule(switch + eps, x)
+        scale = np.abs(schedule(switch + 10.0, x)) + np.abs(before)
+        assert np.all(np.abs(after - before) < 1e-3 * scale)
+        v0, v1 = schedule.elevation_ft(np.array([switch - eps, switch + eps]))
+        assert v1 == pytest.approx(v0, abs=1e-4)
+    stepped, _ = _schedule(fade=0.0)
+    jump = stepped(100.0 + eps, x) - stepped(100.0 - eps, x)
+    assert abs(jump[0]) > 1000.0  # sea state 1 -> 6: b alone moves by 10995 lbf
+
+
+def test_schedule_from_toml_table() -> None:
+    table = {
+        "crossfade_s": 5.0,
+        "events": [
+            {"start_s": 0.0, "sea": {"sea_state": 2}},
+            {"start_s": 60.0, "sea": {"sea_state": 5, "load_model": "full", "hs_m": 3.0}},
+        ],
+    }
+    schedule = SeaSchedule.from_config(from_mapping(SeaScheduleConfig, table))
+    assert schedule.crossfade_s == 5.0
+    assert isinstance(schedule.loads[1], FullWaveLoads)
+    assert schedule.active(61.0) == 1
+
+
+@pytest.mark.parametrize(
+    ("events", "fade", "match"),
+    [
+        ([], 10.0, "at least one event"),
+        ([(10.0, SeaConfig()), (5.0, SeaConfig())], 1.0, "increase strictly"),
+        ([(0.0, SeaConfig()), (5.0, SeaConfig())], 10.0, "shortest gap"),
+        ([(0.0, SeaConfig())], -1.0, "crossfade_s"),
+    ],
+)
+def test_schedule_rejects_bad_events(events: list, fade: float, match: str) -> None:
+    with pytest.raises(SeaConfigError, match=match):
+        SeaSchedule(events, fade)
+
+
+# --- configuration ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"sea_state": 7}, "sea state must be one of"),
+        ({"sea_state": -1}, "sea state must be one of"),
+        ({"hs_m": -1.0}, "hs_m must be finite and >= 0"),
+        ({"sea_state": 3, "hs_m": 2.0}, r"outside sea state 3's band \(0.5, 1.25\]"),
+        ({"sea_state": 0, "hs_m": 0.5}, "outside sea state 0"),
+        ({"n_components": 0}, "n_components must be >= 1"),
+        ({"seed": -3}, "seed"),
+        ({"speed_ft_s": -1.0}, "speed_ft_s"),
+        ({"heading_deg": float("nan")}, "heading_deg"),
+        ({"spectrum": "jonswap"}, "spectrum"),
+        ({"load_model": "cfd"}, "load_model"),
+    ],
+)
+def test_bad_config_raises_a_clear_error(kwargs: dict, match: str) -> None:
+    with pytest.raises(SeaConfigError, match=match):
+        SeaConfig(**kwargs)
+
+
+def test_config_defaults_and_toml_loading() -> None:
+    assert SeaConfig(sea_state=5).significant_height_m == 4.0  # corrected band 2.5-4 m
+    assert SeaConfig(sea_state=4, hs_m=2.0).significant_height_m == 2.0
+    assert waves.sea_state_band(6) == (4.0, 6.0)
+    cfg = from_mapping(SeaConfig, {"sea_state": 6, "spectrum": "standard", "seed": 4})
+    assert cfg == SeaConfig(sea_state=6, spectrum="standard", seed=4)
+    with pytest.raises(ConfigError, match="sea state must be one of"):
+        from_mapping(SeaConfig, {"sea_state": 9})
