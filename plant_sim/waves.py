@@ -52,6 +52,7 @@ Load models, both usable as the plant's disturbance function
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -513,6 +514,7 @@ class SeaSchedule:
                 f"{gaps.min()} s"
             )
         self._starts = np.array(starts)
+        self._start_list = starts
         self.crossfade_s = float(crossfade_s)
         self.loads: list[WaveLoads] = [make_wave_loads(cfg) for _, cfg in events]
 
@@ -535,8 +537,11 @@ class SeaSchedule:
 
     def __call__(self, t: float, x: Array) -> Array:
         """[Z_wave lbf, M_wave lbf ft] of the active sea, cross-faded after a switch."""
-        k_arr, alpha_arr = self.weights(t)
-        k, alpha = int(k_arr), float(alpha_arr)
+        # Scalar path: this runs four times per integration step.
+        k = max(bisect.bisect_right(self._start_list, t) - 1, 0)
+        alpha = 1.0
+        if k > 0 and self.crossfade_s > 0.0:
+            alpha = min(max((t - self._start_list[k]) / self.crossfade_s, 0.0), 1.0)
         out = self.loads[k](t, x)
         if alpha < 1.0:
             out = alpha * out + (1.0 - alpha) * self.loads[k - 1](t, x)

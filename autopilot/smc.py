@@ -1,0 +1,553 @@
+"""Sliding-mode controllers of chapter 4 (and the control laws (5.5)-(5.14) of chapter 5).
+
+One control law serves every approach. For the design model  x' = A x + B u + F w + R f
+(3.2), (5.1), a general linear surface with integral action
+
+    s = S x_tilde + Lambda sigma,  sigma' = S x_tilde,  x_tilde = x - x_d    (4.2), (4.26), (4.27)
+
+gives  s' = S A x + S B u + S F w + S R f - S xdot_d + Lambda S x_tilde, and asking for
+s' = -k .* switch(s) gives, with G = S B (square, invertible),
+
+    u = G^-1 [ S xdot_d - S A x - S F w - S Rf_hat - Lambda S x_tilde - k .* switch(s) ].
+
+* ``S = I``, diagonal ``Lambda``: the MIMO surface (4.26); the law is (4.32)-(4.33)
+  (``Rf_hat = 0``), (4.41)-(4.42) / (5.14) (``Rf_hat`` from an observer) and (5.7)-(5.8).
+* ``S = [lambda, 1]``, ``Lambda = 0``, ``x = [position, velocity]``: the SISO surface
+  s = x_tilde' + lambda x_tilde of (4.7) for a second-order plant; the law is (4.20)-(4.21).
+  Note that (4.21) prints ``- k sgn(s)`` *outside* the 1/4.33, unlike (4.11) and (4.33),
+  which put the gain inside b^-1 / B^-1. Here ``k`` is always the gain on s' (inside
+  G^-1), so the printed k of (4.21)-(4.23) equals this module's k divided by G = 4.33.
+
+The four controllers differ only in which gain ``k`` and which estimate ``Rf_hat`` they feed
+the law each tick:
+
+=====================  =========================================  ======================
+controller             k                                          Rf_hat in u_eq
+=====================  =========================================  ======================
+``StandardSMC``        k_nom                                      0
+``SwitchedGainSMC``    k_nom, k_fault while a fault is flagged    0        (4.22)-(4.23)
+``Approach1SMC``       eta, |S Rf_hat| + eta while flagged        0        (4.37)-(4.38), (5.8)
+``Approach2SMC``       k_nom                                      Rf_hat   (4.41)-(4.42), (5.14)
+=====================  =========================================  ======================
+
+Discrete time: every controller runs at a fixed sample time ``dt``; the continuous law is
+evaluated at each sample and held over the interval (zero-order hold), and sigma is
+integrated with the trapezoidal rule over the interval that just ended.
+
+Units are those of the design model (ft, slug, lbf, rad, s for the submarine): ``s`` and
+``k`` are in the units of S x and S x' respectively, ``Rf_hat`` in state-derivative units.
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autopilot.controller import (
+    Array,
+    Controller,
+    ControlOutput,
+    DisturbanceEstimate,
+    DisturbanceObserver,
+    InputLimits,
+    Reference,
+)
+from autopilot.linear_model import LinearModel
+
+SwitchingKind = Literal["sign", "sat", "tanh"]
+Reconfigure = Literal["on_detection", "always"]
+BoolArray = NDArray[np.bool_]
+
+
+# --------------------------------------------------------------------------- switching
+
+
+def sgn(s: Array) -> Array:
+    """Signum (4.12): +1, 0 or -1 element-wise (sgn(0) = 0)."""
+    return np.sign(s)
+
+
+def sat(s: Array, phi: Array | float) -> Array:
+    """Saturation sat(s/Phi) (4.17): s/Phi inside the boundary layer |s| <= Phi, else +-1.
+
+    (4.17) prints the middle branch as ``s``; continuity at |s| = Phi needs s/Phi.
+    """
+    return np.clip(np.asarray(s, dtype=float) / phi, -1.0, 1.0)
+
+
+def tanh_sat(s: Array, phi: Array | float) -> Array:
+    """Smooth boundary layer tanh(s/Phi): a soft alternative to (4.17)."""
+    return np.tanh(np.asarray(s, dtype=float) / phi)
+
+
+@dataclass(frozen=True)
+class Switching:
+    """The corrective term's switching function, callable on s.
+
+    ``phi`` (units of s, scalar or one per surface) is the boundary-layer width of (4.17);
+    it must be positive. ``kind = "sign"`` ignores it.
+    """
+
+    kind: SwitchingKind = "sat"
+    phi: Array | float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("sign", "sat", "tanh"):
+            raise ValueError(f"switching kind must be 'sign', 'sat' or 'tanh', got {self.kind!r}")
+        phi = np.array(self.phi, dtype=float)
+        if phi.ndim > 1 or phi.size == 0 or not np.all(np.isfinite(phi)) or np.any(phi <= 0):
+            raise ValueError(f"boundary layer phi must be positive and finite, got {self.phi}")
+        phi.setflags(write=False)
+        object.__setattr__(self, "phi", phi)
+
+    def __call__(self, s: Array) -> Array:
+        if self.kind == "sign":
+            return sgn(s)
+        return (sat if self.kind == "sat" else tanh_sat)(s, self.phi)
+
+
+# --------------------------------------------------------------------------- surface
+
+
+class SlidingSurface:
+    """s = S x_tilde + Lambda sigma with sigma' = S x_tilde (4.2), (4.26), (4.27).
+
+    ``S`` is m x n (m surfaces, n states), ``Lambda`` a non-negative diagonal m x m matrix
+    (given as its diagonal). ``dt`` (s) is the sample time sigma is integrated with.
+    """
+
+    def __init__(self, S: Array, lambda_diag: Array, dt: float) -> None:
+        S = np.atleast_2d(np.asarray(S, dtype=float))
+        if S.ndim != 2 or S.size == 0 or not np.all(np.isfinite(S)):
+            raise ValueError(f"surface matrix S must be a finite non-empty matrix, got {S}")
+        lam = np.asarray(lambda_diag, dtype=float)
+        if lam.shape != (S.shape[0],):
+            raise ValueError(
+                f"Lambda diagonal must have one entry per surface ({S.shape[0]}), "
+                f"got shape {lam.shape}"
+            )
+        if not np.all(np.isfinite(lam)) or np.any(lam < 0):
+            raise ValueError(f"Lambda diagonal must be non-negative, got {lam}")
+        if not dt > 0:
+            raise ValueError(f"sample time must be positive, got {dt}")
+        self.S = S
+        self.Lambda = np.diag(lam)
+        self.dt = float(dt)
+        self.reset()
+
+    @property
+    def n_surfaces(self) -> int:
+        return self.S.shape[0]
+
+    @property
+    def n_states(self) -> int:
+        return self.S.shape[1]
+
+    @property
+    def sigma(self) -> Array:
+        """Integral of S x_tilde (units of S x times s)."""
+        return self._sigma.copy()
+
+    def reset(self) -> None:
+        self._sigma = np.zeros(self.n_surfaces)
+        self._prev: Array | None = None
+
+    def input_gain(self, B: Array) -> Array:
+        """G = S B, checked square and invertible (the law divides by it)."""
+        G = self.S @ np.asarray(B, dtype=float)
+        if G.shape[0] != G.shape[1]:
+            raise ValueError(
+                f"S B must be square (one surface per input): S is {self.S.shape}, "
+                f"B is {np.shape(B)}, S B is {G.shape}"
+            )
+        if np.linalg.matrix_rank(G) < G.shape[0]:
+            raise ValueError(f"S B is singular, the law cannot be solved for u: S B = {G}")
+        return G
+
+    def advance(
+        self,
+        x_tilde: Array,
+        block_up: BoolArray | None = None,
+        block_down: BoolArray | None = None,
+    ) -> Array:
+        """Integrate sigma over the interval that just ended and return s at this sample.
+
+        The first call after ``reset`` integrates nothing (no interval has elapsed).
+        Increments of sigma_j > 0 are dropped where ``block_up[j]``, < 0 where
+        ``block_down[j]`` (conditional-integration anti-windup, decided by the caller).
+        """
+        e = self.S @ np.asarray(x_tilde, dtype=float)
+        if self._prev is not None:
+            step = 0.5 * self.dt * (self._prev + e)
+            if block_up is not None:
+                step = np.where(block_up & (step > 0), 0.0, step)
+            if block_down is not None:
+                step = np.where(block_down & (step < 0), 0.0, step)
+            self._sigma = self._sigma + step
+        self._prev = e
+        return e + self.Lambda @ self._sigma
+
+
+# --------------------------------------------------------------------------- the law
+
+
+class SlidingModeLaw:
+    """u = G^-1 [S xdot_d - S A x - S F w - S Rf_hat - Lambda S x_tilde - k .* switch(s)].
+
+    The one law behind (4.10)-(4.11), (4.20)-(4.23), (4.32)-(4.33), (4.38), (4.41)-(4.42),
+    (5.7)-(5.8) and (5.14); see the module docstring. ``model`` is the design model.
+    """
+
+    def __init__(self, model: LinearModel, surface: SlidingSurface) -> None:
+        if surface.n_states != model.n_states:
+            raise ValueError(
+                f"surface S has {surface.n_states} columns, the model has {model.n_states} states"
+            )
+        self.model = model
+        self.surface = surface
+        self.G_inv = np.linalg.inv(surface.input_gain(model.B))
+        self._SA = surface.S @ model.A
+        self._SF = surface.S @ model.F
+        self._LS = surface.Lambda @ surface.S
+
+    def command(
+        self,
+        x: Array,
+        ref: Reference,
+        known: Array | None,
+        rf: Array,
+        k: Array,
+        switched: Array,
+    ) -> Array:
+        """The unclipped command for state ``x``, known input ``known`` (w), estimate ``rf``
+        (Rf_hat, state-derivative units), gain ``k`` and switching value ``switched``."""
+        S = self.surface.S
+        bracket = S @ ref.xdot_d - self._SA @ x - S @ rf - self._LS @ (x - ref.x_d) - k * switched
+        if self.model.n_known:
+            bracket = bracket - self._SF @ known
+        return self.G_inv @ bracket
+
+    def windup_directions(self, saturation: Array) -> tuple[BoolArray, BoolArray]:
+        """Which sigma increments would deepen the current saturation (anti-windup rule).
+
+        ``saturation`` is +1 / -1 / 0 per input (above its upper limit / below its lower
+        limit / inside). sigma_j enters u only through the corrective term, with direction
+        du/dsigma_j ~ -G^-1 Lambda e_j (k >= 0 and every switching function is
+        non-decreasing). An increase of sigma_j is blocked if it moves any saturated input
+        further out of its range, a decrease likewise.
+        """
+        direction = -self.G_inv @ self.surface.Lambda
+        push = saturation[:, None] * direction  # > 0: increasing sigma_j deepens input i
+        return np.any(push > 0, axis=0), np.any(push < 0, axis=0)
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@dataclass(frozen=True)
+class SMCConfig:
+    """Tunables of the sliding-mode controllers (loadable with hil.config.from_mapping).
+
+    Vectors may be given as one number for every surface. The thesis prints no tuning for
+    the MIMO example (3.28); the defaults are the project's (k = 1, sat, Phi = 0.05,
+    Lambda = diag(10, 10)). The servo gains of section 4.2.1.2 (k_nom = 6, k_fault = 20)
+    are in (4.21)'s printed units: here they are 6 x 4.33 and 20 x 4.33.
+
+    lambda_diag  diagonal of Lambda (1/s), >= 0 (4.26)
+    surface      rows of S; None for S = I (4.26); [[lambda, 1]] with lambda_diag = 0 for
+                 the SISO surface (4.7)
+    switching    "sign" (4.12), "sat" (4.17) or "tanh"
+    phi          boundary-layer width (units of s), > 0
+    k_nom        corrective gain (units of s'), >= 0: standard SMC, switched-gain nominal
+                 (4.22), approach 2 (4.42)
+    k_fault      switched-gain gain while a fault is flagged (4.23), >= 0
+    eta          approach 1's nominal gain and margin (4.38), (5.8), > 0
+    anti_windup  conditional integration of sigma while an input saturates
+    reconfigure  approach 2: use Rf_hat only while a fault is flagged ("on_detection",
+                 chapter 4) or every tick ("always", chapter 5's continuous use)
+    """
+
+    lambda_diag: float | tuple[float, ...] = 10.0
+    surface: tuple[tuple[float, ...], ...] | None = None
+    switching: SwitchingKind = "sat"
+    phi: float | tuple[float, ...] = 0.05
+    k_nom: float | tuple[float, ...] = 1.0
+    k_fault: float | tuple[float, ...] = 20.0
+    eta: float | tuple[float, ...] = 0.1
+    anti_windup: bool = True
+    reconfigure: Reconfigure = "on_detection"
+
+    def __post_init__(self) -> None:
+        for name, strict in (
+            ("lambda_diag", False),
+            ("k_nom", False),
+            ("k_fault", False),
+            ("eta", True),
+        ):
+            v = np.asarray(getattr(self, name), dtype=float)
+            bad = v <= 0 if strict else v < 0
+            if v.ndim > 1 or v.size == 0 or not np.all(np.isfinite(v)) or np.any(bad):
+                rule = "positive" if strict else "non-negative"
+                raise ValueError(f"{name} must be {rule} and finite, got {getattr(self, name)}")
+        if self.surface is not None and len({len(row) for row in self.surface}) != 1:
+            raise ValueError(f"surface rows must all have the same length, got {self.surface}")
+        if self.reconfigure not in ("on_detection", "always"):
+            raise ValueError(
+                f"reconfigure must be 'on_detection' or 'always', got {self.reconfigure!r}"
+            )
+        Switching(self.switching, self.phi)  # checks the kind and phi > 0
+
+
+def per_surface(value: float | tuple[float, ...] | Array, m: int, name: str) -> Array:
+    """``value`` as an m-vector: a scalar is repeated, a vector must have length m."""
+    v = np.asarray(value, dtype=float)
+    if v.ndim == 0:
+        return np.full(m, float(v))
+    if v.shape != (m,):
+        raise ValueError(f"{name} must be a number or {m} numbers (one per surface), got {value}")
+    return v
+
+
+# --------------------------------------------------------------------------- controllers
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    """What a controller uses this tick: gain k (m), estimate Rf_hat (n), fault flag.
+
+    ``rf_in_ueq``: Rf_hat enters the equivalent control (approach 2); approach 1 uses it
+    only in its gain.
+    """
+
+    k: Array
+    rf: Array
+    fault: bool
+    rf_in_ueq: bool = True
+
+
+class SlidingModeController(Controller):
+    """Base of the sliding-mode controllers: surface, law, limits, anti-windup, telemetry.
+
+    Subclasses only choose the gain and the disturbance estimate per tick (``_schedule``).
+    ``model`` is the design model, ``dt`` the sample time (s), ``limits`` optional box
+    limits on u; the returned command is clipped to them.
+
+    Anti-windup (``config.anti_windup``): if the command of the interval that just ended
+    was clipped, the sigma increments that would push a clipped input further out of its
+    range are dropped (conditional integration, see ``SlidingModeLaw.windup_directions``).
+
+    Telemetry per tick: ``s_i`` (sliding variables), ``k_i`` (gain in use), ``rf_i``
+    (Rf_hat in use in the law or its gain, zero when none), ``fault`` (0/1), ``sat_i`` (1 if
+    input i's unclipped command was outside its limits).
+    """
+
+    def __init__(
+        self,
+        model: LinearModel,
+        dt: float,
+        config: SMCConfig | None = None,
+        limits: InputLimits | None = None,
+    ) -> None:
+        self.config = config or SMCConfig()
+        self.model = model
+        m = model.n_inputs
+        S = np.eye(model.n_states) if self.config.surface is None else self.config.surface
+        lam = per_surface(self.config.lambda_diag, np.atleast_2d(S).shape[0], "lambda_diag")
+        self.surface = SlidingSurface(S, lam, dt)
+        self.law = SlidingModeLaw(model, self.surface)
+        self.dt = self.surface.dt
+        self.switching = Switching(self.config.switching, per_surface(self.config.phi, m, "phi"))
+        self.k_nom = per_surface(self.config.k_nom, m, "k_nom")
+        self.k_fault = per_surface(self.config.k_fault, m, "k_fault")
+        self.eta = per_surface(self.config.eta, m, "eta")
+        if limits is not None and limits.lower.shape != (m,):
+            raise ValueError(f"input limits must have {m} entries, got {limits.lower.shape}")
+        self.limits = limits
+        self.reset()
+
+    @property
+    def sigma(self) -> Array:
+        """The surface integral sigma (see SlidingSurface)."""
+        return self.surface.sigma
+
+    def reset(self) -> None:
+        self.surface.reset()
+        self._u_prev = np.zeros(self.model.n_inputs)
+        self._known_prev: Array | None = None
+        self._saturation = np.zeros(self.model.n_inputs)
+        self._started = False
+
+    def previous_inputs(self, known: Array | None) -> tuple[Array, Array | None]:
+        """The command and known input applied over the interval that just ended.
+
+        Before the first command nothing was applied (u = 0); the known input (measured,
+        exogenous) is taken as constant over that interval.
+        """
+        return self._u_prev, (self._known_prev if self._started else known)
+
+    @abstractmethod
+    def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
+        """Gain, estimate and fault flag for this tick."""
+
+    def step(self, x: Array, ref: Reference, known: Array | None = None) -> ControlOutput:
+        x, ref, known = self._checked(x, ref, known)
+        plan = self._schedule(x, known)
+        block_up, block_down = (
+            self.law.windup_directions(self._saturation)
+            if self.config.anti_windup
+            else (None, None)
+        )
+        s = self.surface.advance(x - ref.x_d, block_up, block_down)
+        rf = plan.rf if plan.rf_in_ueq else self._no_rf()
+        u = self.law.command(x, ref, known, rf, plan.k, self.switching(s))
+        if self.limits is not None:
+            clipped = self.limits.clip(u)
+            self._saturation = np.sign(u - clipped)  # +1 above, -1 below its range
+            u = clipped
+        self._u_prev, self._known_prev, self._started = u, known, True
+        return ControlOutput(u=u, telemetry=self._telemetry(s, plan))
+
+    def _checked(
+        self, x: Array, ref: Reference, known: Array | None
+    ) -> tuple[Array, Reference, Array | None]:
+        n, p = self.model.n_states, self.model.n_known
+        x = np.asarray(x, dtype=float)
+        ref = Reference(np.asarray(ref.x_d, dtype=float), np.asarray(ref.xdot_d, dtype=float))
+        for name, v in (("state x", x), ("reference x_d", ref.x_d), ("xdot_d", ref.xdot_d)):
+            if v.shape != (n,):
+                raise ValueError(f"{name} must have shape ({n},), got {v.shape}")
+        if p == 0:
+            if known is not None and np.size(known) != 0:
+                raise ValueError(f"the design model has no known inputs, got known = {known}")
+            return x, ref, None
+        if known is None or np.shape(known) != (p,):
+            raise ValueError(f"known input must have shape ({p},), got {known}")
+        return x, ref, np.asarray(known, dtype=float)
+
+    def _telemetry(self, s: Array, plan: GainSchedule) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for prefix, values in (
+            ("s", s),
+            ("k", plan.k),
+            ("rf", plan.rf),
+            ("sat", self._saturation != 0),
+        ):
+            out.update({f"{prefix}_{i}": float(v) for i, v in enumerate(values)})
+        out["fault"] = float(plan.fault)
+        return out
+
+    def _no_rf(self) -> Array:
+        return np.zeros(self.model.n_states)
+
+    def _estimate(
+        self, observer: DisturbanceObserver, x: Array, known: Array | None
+    ) -> tuple[DisturbanceEstimate, Array]:
+        """observer.update with the previous interval's inputs; Rf checked to be an n-vector."""
+        est = observer.update(x, *self.previous_inputs(known))
+        rf = np.asarray(est.Rf, dtype=float)
+        if rf.shape != (self.model.n_states,):
+            raise ValueError(
+                f"observer returned Rf of shape {rf.shape}, expected ({self.model.n_states},)"
+            )
+        return est, rf
+
+
+class StandardSMC(SlidingModeController):
+    """Standard SMC (4.10)-(4.11), MIMO (4.32)-(4.33): fixed gain k_nom, no estimate."""
+
+    def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
+        return GainSchedule(self.k_nom, self._no_rf(), False)
+
+
+#: A fault detector: a DisturbanceObserver (its ``detected`` is used) or a callable with the
+#: same arguments as DisturbanceObserver.update returning the verdict.
+FaultDetector = DisturbanceObserver | Callable[[Array, Array, Array | None], bool]
+
+
+class SwitchedGainSMC(SlidingModeController):
+    """Switched-gain SMC (4.22)-(4.23): k_nom, or k_fault while the detector flags a fault.
+
+    ``detector`` is any object with the DisturbanceObserver interface (updated first every
+    tick; its ``detected`` is the verdict) or a plain callable taking the same arguments.
+    """
+
+    def __init__(
+        self,
+        model: LinearModel,
+        dt: float,
+        detector: FaultDetector,
+        config: SMCConfig | None = None,
+        limits: InputLimits | None = None,
+    ) -> None:
+        if not (hasattr(detector, "update") or callable(detector)):
+            raise ValueError(
+                f"detector must be a DisturbanceObserver or a callable, got {detector!r}"
+            )
+        self.detector = detector
+        super().__init__(model, dt, config, limits)
+
+    def reset(self) -> None:
+        super().reset()
+        if hasattr(self.detector, "update"):
+            self.detector.reset()
+
+    def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
+        inputs = self.previous_inputs(known)
+        if hasattr(self.detector, "update"):
+            fault = bool(self.detector.update(x, *inputs).detected)
+        else:
+            fault = bool(self.detector(x, *inputs))
+        return GainSchedule(self.k_fault if fault else self.k_nom, self._no_rf(), fault)
+
+
+class _ObserverSMC(SlidingModeController):
+    """A sliding-mode controller fed by a DisturbanceObserver (updated first every tick)."""
+
+    def __init__(
+        self,
+        model: LinearModel,
+        dt: float,
+        observer: DisturbanceObserver,
+        config: SMCConfig | None = None,
+        limits: InputLimits | None = None,
+    ) -> None:
+        self.observer = observer
+        super().__init__(model, dt, config, limits)
+
+    def reset(self) -> None:
+        super().reset()
+        self.observer.reset()
+
+
+class Approach1SMC(_ObserverSMC):
+    """Approach 1 (4.37)-(4.38), (5.8): k = eta, or |S Rf_hat| + eta (element-wise) while a
+    fault/disturbance is flagged; Rf_hat stays out of the equivalent control.
+
+    (4.38) prints k_fault = Rf + eta; a gain must be non-negative and (4.35)-(4.36) bound it
+    by the size of the uncertainty, hence the absolute value, taken of S Rf_hat (its effect
+    on s'; S = I in the thesis).
+    """
+
+    def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
+        est, rf = self._estimate(self.observer, x, known)
+        if not est.detected:
+            return GainSchedule(self.eta, self._no_rf(), False)
+        return GainSchedule(np.abs(self.surface.S @ rf) + self.eta, rf, True, rf_in_ueq=False)
+
+
+class Approach2SMC(_ObserverSMC):
+    """Approach 2 (4.41)-(4.42), (5.14): Rf_hat in the equivalent control, small gain k_nom.
+
+    ``config.reconfigure = "on_detection"`` uses Rf_hat only while the observer flags a
+    fault (chapter 4); ``"always"`` every tick (chapter 5 uses the estimate continuously).
+    """
+
+    def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
+        est, rf = self._estimate(self.observer, x, known)
+        use = bool(est.detected) or self.config.reconfigure == "always"
+        return GainSchedule(self.k_nom, rf if use else self._no_rf(), bool(est.detected))

@@ -1,0 +1,124 @@
+"""The simulated vehicle: hull, sea, actuators, sensors and scheduled faults.
+
+One object that the in-process simulation and the plant-simulator process
+both drive the same way:
+
+    plant.advance(command, duration)   # hold [dB, dS, M_e] for `duration` s
+    plant.sense()                      # the sensors' reading at plant.t
+    plant.truth()                      # ground truth for logs (never to the autopilot)
+
+Each integration step (``dt_s``) runs, in this order: due fault events, the
+actuators (lag, limits, faults), the hull (RK4 with the wave loads evaluated
+at the stage points), so faults take effect on the step they are due.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hil.units import deg_to_rad
+from plant_sim.actuators import ActuatorConfig, ActuatorSet
+from plant_sim.events import EventSchedule, EventTransition, ScheduledEvent
+from plant_sim.sensors import SensorConfig, SensorReading, SensorSuite
+from plant_sim.submarine import Submarine, SubmarineParams
+from plant_sim.waves import SeaSchedule, SeaScheduleConfig
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Everything the plant simulator needs; the defaults are a calm-water hold."""
+
+    #: Integration step, s. Head-sea encounter frequencies reach tens of rad/s
+    #: at low sea states, so keep it well below the control period.
+    dt_s: float = 0.02
+    initial_depth_ft: float = 30.0
+    initial_pitch_deg: float = 0.0
+    #: Initial auxiliary-tank content, slug (a trimmed boat starts at its trim).
+    initial_tank_slug: float = 0.0
+    hull: SubmarineParams = field(default_factory=SubmarineParams)
+    actuators: ActuatorConfig = field(default_factory=ActuatorConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    sea: SeaScheduleConfig = field(default_factory=SeaScheduleConfig)
+    faults: tuple[ScheduledEvent, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.dt_s) and self.dt_s > 0):
+            raise ValueError(f"dt_s must be positive, got {self.dt_s!r}")
+
+
+@dataclass(frozen=True)
+class TruthSample:
+    """Ground truth at one instant (for the truth log and the metrics)."""
+
+    time_s: float
+    state: Array  # [w ft/s, Q rad/s, theta rad, h ft]
+    elevation_ft: float
+    wave_load: Array  # [Z_wave lbf, M_wave lbf ft]
+    actuators: Array  # measured [bow rad, stern rad, tank slug]
+    effective_input: Array  # what the hull felt over the last step [dB, dS, M_e]
+    at_surface: bool
+
+
+class Plant:
+    """The simulated vehicle with explicit state; deterministic for a given config."""
+
+    def __init__(self, config: PlantConfig | None = None) -> None:
+        self.config = config or PlantConfig()
+        self.hull = Submarine(self.config.hull)
+        self.sea = SeaSchedule.from_config(self.config.sea)
+        self.actuators = ActuatorSet(self.config.actuators)
+        self.sensors = SensorSuite(self.config.sensors)
+        self.events = EventSchedule(self.config.faults)
+        self.reset()
+
+    def reset(self) -> None:
+        cfg = self.config
+        self.t = 0.0
+        self._steps = 0
+        self.x = self.hull.initial_state(cfg.initial_depth_ft, deg_to_rad(cfg.initial_pitch_deg))
+        self.actuators.reset()
+        self.actuators.pump.reset(cfg.initial_tank_slug)
+        self.sensors.reset()
+        self.events.reset()
+        self._u_eff = self.actuators.measured()
+        self.transitions: list[EventTransition] = []
+
+    def advance(self, command: ArrayLike, duration: float) -> list[EventTransition]:
+        """Hold ``command`` = [dB rad, dS rad, M_e slug] for ``duration`` s.
+
+        ``duration`` is rounded to whole integration steps. Returns the fault
+        transitions that happened (also appended to ``self.transitions``).
+        """
+        u_cmd = np.asarray(command, dtype=float)
+        n = max(1, round(duration / self.config.dt_s))
+        dt = self.config.dt_s
+        happened: list[EventTransition] = []
+        for _ in range(n):
+            happened.extend(self.events.apply(self.t, self.actuators, self.sensors))
+            self._u_eff = self.actuators.step(u_cmd, dt)
+            self.x = self.hull.step(self.x, self._u_eff, self.sea, self.t, dt)
+            self._steps += 1
+            # Time from the step count, so long runs do not accumulate rounding.
+            self.t = self._steps * dt
+        self.transitions.extend(happened)
+        return happened
+
+    def sense(self) -> SensorReading:
+        """The sensors' reading at the current time."""
+        return self.sensors.sample(self.t, self.x)
+
+    def truth(self) -> TruthSample:
+        return TruthSample(
+            time_s=self.t,
+            state=self.x.copy(),
+            elevation_ft=float(self.sea.elevation_ft(self.t)),
+            wave_load=self.sea(self.t, self.x),
+            actuators=self.actuators.measured(),
+            effective_input=self._u_eff.copy(),
+            at_surface=self.hull.at_surface(self.x),
+        )
