@@ -1,0 +1,95 @@
+"""Auxiliary (trim) tank: the third input of (2.4), M_e in slug.
+
+The thesis sets the tank content beforehand from the sea state (5.1: "computing
+the auxiliary tank content M_e a priori separate from hydroplane inputs"). The
+mean wave suction is far beyond what the planes can hold: at sea state 6,
+Table 2.3's b = -11000 lbf gives R[0, 0] b = -0.034 ft/s^2 of heave, and
+cancelling it with the planes alone would take more than 1 rad of bow plane.
+The tank carries that mean load.
+
+Modes:
+- ``none``: no trim (M_e = 0): what a controller "designed on the nominal plant,
+  disturbances ignored" has.
+- ``a_priori``: M_e from the operator's sea state and Table 2.3's mean load,
+  cancelling the mean heave acceleration: M_e = -R[0] d_mean / B[0, 2].
+- ``adaptive``: starts from the a-priori value and is driven slowly by the
+  mean of the controller's disturbance estimate (a low-pass filter with a time
+  constant of minutes, far below the wave band), so a wrong sea-state guess or a
+  change of sea is trimmed out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from autopilot import vehicle
+
+TrimMode = Literal["none", "a_priori", "adaptive"]
+
+
+@dataclass(frozen=True)
+class TrimConfig:
+    mode: TrimMode = "a_priori"
+    #: Sea state the operator expects (0-6); selects Table 2.3's mean load.
+    sea_state: int = 0
+    #: Low-pass time constant of the adaptive trim, s.
+    time_constant_s: float = 120.0
+    #: Tank content limit, +-slug.
+    limit_slug: float = 500.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("none", "a_priori", "adaptive"):
+            raise ValueError(f"trim mode must be none, a_priori or adaptive, got {self.mode!r}")
+        if self.sea_state not in range(7):
+            raise ValueError(f"trim sea_state must be 0..6, got {self.sea_state!r}")
+        if not (math.isfinite(self.time_constant_s) and self.time_constant_s > 0):
+            raise ValueError(f"trim time_constant_s must be positive, got {self.time_constant_s}")
+        if not (math.isfinite(self.limit_slug) and self.limit_slug > 0):
+            raise ValueError(f"trim limit_slug must be positive, got {self.limit_slug}")
+
+
+def a_priori_tank(sea_state: int) -> float:
+    """Tank content (slug) cancelling the mean heave load of ``sea_state`` (Table 2.3)."""
+    d_mean = vehicle.mean_wave_load(sea_state)
+    return -float(vehicle.R_THESIS[0] @ d_mean) / float(vehicle.B_THESIS[0, vehicle.TANK])
+
+
+class Trim:
+    """Tank-content command, updated once per control tick."""
+
+    def __init__(self, config: TrimConfig | None = None) -> None:
+        self.config = config or TrimConfig()
+        self._tank_gain = float(vehicle.B_THESIS[0, vehicle.TANK])  # ft/s^2 per slug
+        self.reset()
+
+    def reset(self) -> None:
+        cfg = self.config
+        self._command = 0.0 if cfg.mode == "none" else a_priori_tank(cfg.sea_state)
+        self._command = float(np.clip(self._command, -cfg.limit_slug, cfg.limit_slug))
+
+    @property
+    def command(self) -> float:
+        """Current tank-content command, slug."""
+        return self._command
+
+    def update(self, heave_disturbance_ft_s2: float | None, dt: float) -> float:
+        """One tick. ``heave_disturbance_ft_s2`` is the estimated heave acceleration of the
+        unknown load (the tank's own effect excluded); ignored unless the mode is adaptive
+        and the estimate is finite."""
+        cfg = self.config
+        if (
+            cfg.mode == "adaptive"
+            and heave_disturbance_ft_s2 is not None
+            and math.isfinite(heave_disturbance_ft_s2)
+        ):
+            # The content that would cancel the whole estimated load; low-pass
+            # towards it so only the mean load moves the tank.
+            target = -heave_disturbance_ft_s2 / self._tank_gain
+            alpha = -math.expm1(-dt / cfg.time_constant_s)
+            self._command += alpha * (target - self._command)
+            self._command = float(np.clip(self._command, -cfg.limit_slug, cfg.limit_slug))
+        return self._command
