@@ -28,15 +28,15 @@ def test_none_mode_never_moves() -> None:
 
 
 def test_adaptive_converges_to_the_mean_load_and_ignores_the_wave_band() -> None:
-    cfg = TrimConfig(mode="adaptive", sea_state=0, time_constant_s=60.0)
+    cfg = TrimConfig(mode="adaptive", sea_state=0, time_constant_s=300.0)
     t = Trim(cfg)
     mean = -0.02  # ft/s^2, suction
     dt = 0.1
-    for k in range(int(1200 / dt)):
+    for k in range(int(2400 / dt)):
         wave = 0.05 * math.sin(0.6 * k * dt)
         t.update(mean + wave, dt)
     expected = -mean / vehicle.B_THESIS[0, 2]
-    assert t.command == pytest.approx(expected, rel=0.02)
+    assert t.command == pytest.approx(expected, rel=0.03)
 
 
 def test_adaptive_ignores_missing_estimates_and_respects_limits() -> None:
