@@ -23,6 +23,8 @@ theta it is the column [0.0162, -0.003975]^T, the theta column of (2.4).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from autopilot.linear_model import LinearModel
@@ -63,6 +65,11 @@ for _m in (A_THESIS, B_THESIS, R_THESIS):
 U_THESIS = 8.43
 #: Hydroplane mechanical limit, rad (section 2.4).
 PLANE_LIMIT_RAD = float(np.deg2rad(30.0))
+
+
+def depth_rate(w: float, theta: float, speed: float = U_THESIS) -> float:
+    """Depth kinematics (5.9): h' = w cos(theta) - U sin(theta), ft/s."""
+    return float(w * math.cos(theta) - speed * math.sin(theta))
 
 
 def full_model() -> LinearModel:

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autopilot import vehicle
+from autopilot.vehicle import depth_rate
 
 Array = NDArray[np.float64]
 
@@ -111,11 +112,6 @@ class Submarine:
 
     def at_surface(self, x: Array) -> bool:
         return bool(self.params.free_surface and x[H] <= self.params.surface_depth_ft + 1e-9)
-
-
-def depth_rate(w: float, theta: float, speed: float) -> float:
-    """Depth kinematics (5.9): h' = w cos(theta) - U sin(theta), ft/s."""
-    return float(w * np.cos(theta) - speed * np.sin(theta))
 
 
 def apply_free_surface(x: Array, speed: float, surface_depth: float = 0.0) -> Array:
