@@ -1,0 +1,453 @@
+"""The vehicle CAN database (hil/vehicle.dbc) and an end-to-end protected codec for it.
+
+The DBC is the contract between the autopilot and the hydroplane servos and the
+trim-tank pump (thesis section 2.4: two electro-hydraulic plane servos limited to
++-30 deg, and a pump setting the auxiliary-tank content M_e of (2.4), slug).
+Signals travel in the DBC's physical units: deg for plane angles (the autopilot
+converts to and from rad through hil.units), slug and slug/s for the tank.
+
+End-to-end protection, in the spirit of AUTOSAR E2E profile 1:
+
+- every protected message (one with ``Counter`` and ``Crc`` signals) ends with a
+  CRC-8 SAE J1850 byte over the CAN ID as two bytes (low byte first, like
+  profile 1's data ID) followed by every data byte before the CRC, so a frame
+  copied onto another ID fails its CRC;
+- its 4-bit ``Counter`` rolls +1 mod 16 per frame. ``FrameEncoder`` keeps one
+  counter per message on the sending side; ``FrameValidator`` checks it on the
+  receiving side and rejects repeated and skipped counters, frames whose length
+  differs from the DBC and frames with a bad CRC, counting each reason.
+
+A servo combines the pieces like this: each ``Accepted`` command feeds a
+``CommandWatchdog``; when the watchdog reports ``TIMED_OUT`` the servo goes to
+its failsafe and calls ``FrameValidator.reset`` so the first frame after the
+outage is accepted whatever its counter.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from enum import IntEnum, StrEnum
+from pathlib import Path
+from types import MappingProxyType
+from typing import Final
+
+import can
+import cantools
+from cantools.database.can import Database, Message
+from crccheck.crc import Crc8SaeJ1850
+
+#: The vehicle's CAN database, installed next to this module as package data.
+DBC_PATH: Final = Path(__file__).with_name("vehicle.dbc")
+
+PLANE_CMD: Final = "PLANE_CMD"
+TRIM_CMD: Final = "TRIM_CMD"
+BOW_STATUS: Final = "BOW_STATUS"
+STERN_STATUS: Final = "STERN_STATUS"
+TRIM_STATUS: Final = "TRIM_STATUS"
+
+AUTOPILOT: Final = "AUTOPILOT"
+BOW_SERVO: Final = "BOW_SERVO"
+STERN_SERVO: Final = "STERN_SERVO"
+TRIM_PUMP: Final = "TRIM_PUMP"
+#: CANopen-style node ids; a node's heartbeat has ID HEARTBEAT_BASE_ID + node id.
+NODE_IDS: Final[Mapping[str, int]] = MappingProxyType(
+    {AUTOPILOT: 1, BOW_SERVO: 2, STERN_SERVO: 3, TRIM_PUMP: 4}
+)
+HEARTBEAT_BASE_ID: Final = 0x700
+#: Heartbeat message name of each node.
+HEARTBEATS: Final[Mapping[str, str]] = MappingProxyType(
+    {node: f"{node}_HEARTBEAT" for node in NODE_IDS}
+)
+
+COUNTER_SIGNAL: Final = "Counter"
+CRC_SIGNAL: Final = "Crc"
+MODE_SIGNAL: Final = "Mode"
+STATE_SIGNAL: Final = "State"
+REJECTED_FRAMES_SIGNAL: Final = "RejectedFrames"
+COUNTER_BITS: Final = 4
+COUNTER_MODULO: Final = 1 << COUNTER_BITS
+#: A command times out after this many of its cycle times without a valid frame.
+COMMAND_TIMEOUT_CYCLES: Final = 5
+
+
+class CommandMode(IntEnum):
+    """``Mode`` of PLANE_CMD and TRIM_CMD (VAL_ tables of the DBC)."""
+
+    HOLD = 0
+    POSITION = 1
+    FAILSAFE = 2
+
+
+class NodeState(IntEnum):
+    """``State`` of the heartbeats: CANopen NMT states (VAL_ tables of the DBC)."""
+
+    BOOT = 0
+    STOPPED = 4
+    OPERATIONAL = 5
+    PRE_OPERATIONAL = 127
+
+
+class DatabaseError(ValueError):
+    """The DBC breaks an assumption the codec is built on."""
+
+
+class UnknownMessageError(ValueError):
+    """A message name that is not in the DBC."""
+
+
+class CanEncodeError(ValueError):
+    """Physical values that cannot be encoded (missing, unknown, non-finite, out of range)."""
+
+
+class RejectReason(StrEnum):
+    """Why a received frame was rejected."""
+
+    LENGTH = "length"
+    CRC = "crc"
+    COUNTER_REPEAT = "counter_repeat"
+    COUNTER_SKIP = "counter_skip"
+
+
+class FrameError(ValueError):
+    """A received frame that cannot be decoded."""
+
+
+class UnknownFrameError(FrameError):
+    """A frame whose ID (or kind: extended, remote, error frame) is not in the DBC."""
+
+
+class LengthError(FrameError):
+    """A frame whose length differs from the DBC's."""
+
+    reason = RejectReason.LENGTH
+
+
+class CrcError(FrameError):
+    """A frame whose CRC byte does not match its ID and data."""
+
+    reason = RejectReason.CRC
+
+
+def _load_database(path: Path) -> Database:
+    db = cantools.database.load_file(path, strict=True)
+    if not isinstance(db, Database):
+        raise DatabaseError(f"{path} is not a CAN database")
+    return db
+
+
+DATABASE: Final = _load_database(DBC_PATH)
+
+
+def message(name: str) -> Message:
+    """The DBC message ``name``; raises UnknownMessageError."""
+    try:
+        return DATABASE.get_message_by_name(name)
+    except KeyError:
+        names = sorted(m.name for m in DATABASE.messages)
+        raise UnknownMessageError(
+            f"no message {name!r} in {DBC_PATH.name}; known: {names}"
+        ) from None
+
+
+def frame_id(name: str) -> int:
+    """The 11-bit CAN ID of message ``name``."""
+    return int(message(name).frame_id)
+
+
+def cycle_time_s(name: str) -> float:
+    """Cycle time of message ``name`` (``GenMsgCycleTime``), s."""
+    ms = message(name).cycle_time
+    if ms is None:
+        raise DatabaseError(f"message {name} has no GenMsgCycleTime")
+    return ms / 1000.0
+
+
+def command_timeout_s(name: str) -> float:
+    """Time without a valid frame of ``name`` after which a receiver declares a timeout, s."""
+    return COMMAND_TIMEOUT_CYCLES * cycle_time_s(name)
+
+
+def is_protected(name: str) -> bool:
+    """Message ``name`` carries the rolling counter and the CRC."""
+    return CRC_SIGNAL in {s.name for s in message(name).signals}
+
+
+PLANE_CMD_ID: Final = frame_id(PLANE_CMD)
+TRIM_CMD_ID: Final = frame_id(TRIM_CMD)
+BOW_STATUS_ID: Final = frame_id(BOW_STATUS)
+STERN_STATUS_ID: Final = frame_id(STERN_STATUS)
+TRIM_STATUS_ID: Final = frame_id(TRIM_STATUS)
+
+
+def e2e_crc(can_id: int, payload: bytes) -> int:
+    """CRC-8 SAE J1850 over ``can_id`` (two bytes, low first) and ``payload`` (data before CRC)."""
+    return int(Crc8SaeJ1850.calc(can_id.to_bytes(2, "little") + bytes(payload)))
+
+
+def _check_database(db: Database) -> None:
+    """Fail at import if the DBC breaks what encoder and validator rely on."""
+    for msg in db.messages:
+        where = f"{DBC_PATH.name}: {msg.name}"
+        if msg.is_extended_frame or msg.is_fd or msg.frame_id > 0x7FF:
+            raise DatabaseError(f"{where}: only classic CAN with 11-bit IDs is supported")
+        signals = {s.name: s for s in msg.signals}
+        if any(s.byte_order != "little_endian" for s in msg.signals):
+            raise DatabaseError(f"{where}: signals must be little-endian")
+        if (CRC_SIGNAL in signals) != (COUNTER_SIGNAL in signals):
+            raise DatabaseError(f"{where}: needs both {COUNTER_SIGNAL} and {CRC_SIGNAL}, or none")
+        if CRC_SIGNAL in signals:
+            crc = signals[CRC_SIGNAL]
+            if crc.length != 8 or crc.start != 8 * (msg.length - 1):
+                raise DatabaseError(f"{where}: {CRC_SIGNAL} must be the 8-bit last byte")
+            if signals[COUNTER_SIGNAL].length != COUNTER_BITS:
+                raise DatabaseError(f"{where}: {COUNTER_SIGNAL} must have {COUNTER_BITS} bits")
+        for signal_name, enum in ((MODE_SIGNAL, CommandMode), (STATE_SIGNAL, NodeState)):
+            if signal_name in signals:
+                choices = {int(k): str(v) for k, v in (signals[signal_name].choices or {}).items()}
+                if choices != {m.value: m.name for m in enum}:
+                    raise DatabaseError(
+                        f"{where}: VAL_ of {signal_name} differ from {enum.__name__}"
+                    )
+    by_name = {m.name: m for m in db.messages}
+    for node, node_id in NODE_IDS.items():
+        heartbeat = by_name.get(HEARTBEATS[node])
+        if (
+            heartbeat is None
+            or heartbeat.frame_id != HEARTBEAT_BASE_ID + node_id
+            or heartbeat.senders != [node]
+        ):
+            raise DatabaseError(f"{HEARTBEATS[node]} must be sent by {node} on 0x700 + {node_id}")
+
+
+_check_database(DATABASE)
+
+#: Largest value of the saturating ``RejectedFrames`` status count (its raw maximum).
+REJECTED_FRAMES_MAX: Final = (
+    1 << message(BOW_STATUS).get_signal_by_name(REJECTED_FRAMES_SIGNAL).length
+) - 1
+
+
+def _check_values(msg: Message, values: Mapping[str, float | str]) -> None:
+    """Reject what cantools would misreport (NaN) or report obscurely (bad choice names)."""
+    signals = {s.name: s for s in msg.signals}
+    for key, value in values.items():
+        if isinstance(value, str):
+            choices = (
+                [str(c) for c in (signals[key].choices or {}).values()] if key in signals else []
+            )
+            if value not in choices:
+                raise CanEncodeError(f"{msg.name}.{key}: {value!r} is not one of {choices}")
+        elif not isinstance(value, int | float) or not math.isfinite(value):
+            raise CanEncodeError(f"{msg.name}.{key}: expected a finite number, got {value!r}")
+
+
+class FrameEncoder:
+    """Encodes physical values into frames, with one rolling counter per protected message."""
+
+    def __init__(self) -> None:
+        self._counters: dict[str, int] = {}
+
+    def reset(self) -> None:
+        """Restart every counter at 0 (a node restart)."""
+        self._counters.clear()
+
+    def encode(self, name: str, values: Mapping[str, float | str]) -> can.Message:
+        """Frame of message ``name`` from its physical values (DBC units: deg, slug, slug/s, s).
+
+        ``values`` holds every signal except ``Counter`` and ``Crc``, which the
+        encoder fills. Enumerated signals take a number or a VAL_ name. A value
+        outside the DBC's [min, max] raises CanEncodeError: nothing is clipped.
+        """
+        msg = message(name)
+        protected = is_protected(name)
+        reserved = {COUNTER_SIGNAL, CRC_SIGNAL} & set(values) if protected else set()
+        if reserved:
+            raise CanEncodeError(f"{name}: {sorted(reserved)} are set by the encoder, not given")
+        _check_values(msg, values)
+        counter = self._counters.get(name, 0)
+        full = {**values, COUNTER_SIGNAL: counter, CRC_SIGNAL: 0} if protected else dict(values)
+        try:
+            data = bytearray(msg.encode(full, scaling=True, padding=False, strict=True))
+        except (cantools.database.EncodeError, ValueError) as exc:
+            raise CanEncodeError(f"{name}: {exc}") from exc
+        if protected:
+            data[-1] = e2e_crc(msg.frame_id, data[:-1])
+            # The counter advances only for frames actually produced.
+            self._counters[name] = (counter + 1) % COUNTER_MODULO
+        return can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False)
+
+
+def _message_of(frame: can.Message) -> Message:
+    if frame.is_extended_id or frame.is_remote_frame or frame.is_error_frame:
+        raise UnknownFrameError(f"not a standard data frame: {frame}")
+    try:
+        return DATABASE.get_message_by_frame_id(frame.arbitration_id)
+    except KeyError:
+        raise UnknownFrameError(f"no message with ID 0x{frame.arbitration_id:03X}") from None
+
+
+def decode(frame: can.Message) -> tuple[str, dict[str, float]]:
+    """Name and physical values (Counter and Crc included) of a received frame.
+
+    Checks length and CRC, not the counter (that needs state: FrameValidator).
+    Enumerated signals come back as numbers (see CommandMode, NodeState).
+    Raises UnknownFrameError, LengthError or CrcError.
+    """
+    msg = _message_of(frame)
+    data = bytes(frame.data)
+    if frame.dlc != msg.length or len(data) != msg.length:
+        raise LengthError(
+            f"{msg.name}: {len(data)} data bytes (DLC {frame.dlc}), the DBC says {msg.length}"
+        )
+    if is_protected(msg.name):
+        expected = e2e_crc(msg.frame_id, data[:-1])
+        if data[-1] != expected:
+            raise CrcError(f"{msg.name}: CRC 0x{data[-1]:02X}, expected 0x{expected:02X}")
+    values = msg.decode(data, decode_choices=False, scaling=True)
+    return msg.name, dict(values)
+
+
+@dataclass(frozen=True)
+class Accepted:
+    """A valid frame and its physical values."""
+
+    name: str
+    values: Mapping[str, float]
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A frame of a watched message that failed a check, and why."""
+
+    name: str
+    reason: RejectReason
+    detail: str
+
+
+class FrameValidator:
+    """Receiver-side checks of length, CRC and rolling counter, per message.
+
+    ``names`` are the messages this receiver consumes (default: all of the DBC);
+    frames of other or unknown IDs are ignored. A counter equal to the last
+    accepted one + 1 mod 16 is accepted, as is any counter on the first frame
+    after construction or ``reset``. A repeated counter is rejected; a skipped
+    one is rejected and resynchronises, so the next in-order frame passes. Frames
+    failing length or CRC leave the counter state alone.
+    """
+
+    def __init__(self, names: Iterable[str] | None = None) -> None:
+        chosen = [m.name for m in DATABASE.messages] if names is None else list(names)
+        self._ids = {frame_id(n) for n in chosen}
+        self._last: dict[str, int] = {}
+        self._rejections: Counter[RejectReason] = Counter()
+
+    def reset(self, name: str | None = None) -> None:
+        """Forget the last counter of ``name`` (all messages if None): start or after a timeout."""
+        if name is None:
+            self._last.clear()
+        else:
+            message(name)
+            self._last.pop(name, None)
+
+    @property
+    def rejections(self) -> Mapping[RejectReason, int]:
+        """Rejected frames per reason since construction."""
+        return {reason: self._rejections[reason] for reason in RejectReason}
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self._rejections.values())
+
+    @property
+    def rejected_frames(self) -> int:
+        """The saturating count for a status message's ``RejectedFrames`` signal."""
+        return min(self.rejected_total, REJECTED_FRAMES_MAX)
+
+    def validate(self, frame: can.Message) -> Accepted | Rejected | None:
+        """Check one received frame; None when it is not a watched message."""
+        try:
+            msg = _message_of(frame)
+        except UnknownFrameError:
+            return None
+        if msg.frame_id not in self._ids:
+            return None
+        try:
+            name, values = decode(frame)
+        except (LengthError, CrcError) as exc:
+            return self._reject(msg.name, exc.reason, str(exc))
+        if COUNTER_SIGNAL not in values:
+            return Accepted(name, values)
+        counter = int(values[COUNTER_SIGNAL])
+        last = self._last.get(name)
+        if last is not None:
+            step = (counter - last) % COUNTER_MODULO
+            if step == 0:
+                return self._reject(name, RejectReason.COUNTER_REPEAT, f"counter {counter} again")
+            if step != 1:
+                self._last[name] = counter
+                return self._reject(
+                    name, RejectReason.COUNTER_SKIP, f"counter {counter} after {last}"
+                )
+        self._last[name] = counter
+        return Accepted(name, values)
+
+    def _reject(self, name: str, reason: RejectReason, detail: str) -> Rejected:
+        self._rejections[reason] += 1
+        return Rejected(name, reason, detail)
+
+
+class WatchdogEvent(StrEnum):
+    TIMED_OUT = "timed_out"
+    RECOVERED = "recovered"
+
+
+class CommandWatchdog:
+    """Command timeout for a receiver's failsafe, on the receiver's clock (s).
+
+    Starts timed out (no command yet). ``feed(t)`` with the time of each valid
+    command; ``poll(t)`` as time passes. A command older than ``timeout_s`` (more
+    than, not equal) is a timeout. Each call returns the transition it caused,
+    if any: TIMED_OUT once when the command goes stale, RECOVERED on the first
+    valid command after that.
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        if not (math.isfinite(timeout_s) and timeout_s > 0.0):
+            raise ValueError(f"timeout_s must be a positive finite number of s, got {timeout_s!r}")
+        self.timeout_s = timeout_s
+        self._last_command: float | None = None
+        self._now = -math.inf
+        self._timed_out = True
+
+    @property
+    def timed_out(self) -> bool:
+        return self._timed_out
+
+    def _advance(self, t: float) -> None:
+        if not math.isfinite(t):
+            raise ValueError(f"time must be finite, got {t!r}")
+        if t < self._now:
+            raise ValueError(f"time went backwards: {t} s after {self._now} s")
+        self._now = t
+
+    def feed(self, t: float) -> WatchdogEvent | None:
+        """A valid command arrived at ``t``."""
+        self._advance(t)
+        self._last_command = t
+        if self._timed_out:
+            self._timed_out = False
+            return WatchdogEvent.RECOVERED
+        return None
+
+    def poll(self, t: float) -> WatchdogEvent | None:
+        """Time is now ``t``: TIMED_OUT when the last command just became stale."""
+        self._advance(t)
+        if self._timed_out or self._last_command is None:
+            return None
+        if t - self._last_command > self.timeout_s:
+            self._timed_out = True
+            return WatchdogEvent.TIMED_OUT
+        return None

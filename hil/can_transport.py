@@ -1,0 +1,325 @@
+"""CAN buses for the HIL system: which one is chosen by configuration, and an embedded hub.
+
+Three interfaces (``CanConfig.interface``):
+
+- ``remote`` (the default): a python-can-remote hub on the loopback interface
+  joins the autopilot and plant-simulator processes on machines without kernel
+  CAN. ``CanHub`` runs one as a subprocess bound to 127.0.0.1.
+- ``socketcan``: kernel CAN (vcan0 for HIL on a Linux host, can0 on the vehicle).
+- ``virtual``: python-can's in-process bus, for unit tests only.
+
+``BusRecorder`` writes everything on a bus to a candump ``.log``, which
+``cantools decode hil/vehicle.dbc < file.log`` reads.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import re
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Final, Literal, get_args
+from urllib.parse import urlsplit
+
+import can
+from can_remote import DEFAULT_PORT
+
+#: The hub only ever listens on the loopback interface.
+HUB_HOST: Final = "127.0.0.1"
+#: Linux interface names: at most 15 characters (IFNAMSIZ - 1).
+_IFNAME = re.compile(r"[A-Za-z0-9_.-]{1,15}")
+_VCAN_HINT: Final = (
+    "on a Linux host with kernel CAN create it with: "
+    "sudo ip link add dev {0} type vcan; sudo ip link set up {0}"
+)
+# `python -m can_remote` forces the root logger to DEBUG in its __main__, and its
+# -v option only ever raises the `can` logger's level (default INFO), so no option
+# silences it. Installing the root handler first, itself limited to WARNING, turns
+# that basicConfig into a no-op; the module then runs exactly as `python -m
+# can_remote` with the same arguments.
+_HUB_LAUNCHER: Final = (
+    "import logging, runpy; "
+    "logging.basicConfig(format='can_remote %(levelname)s: %(message)s'); "
+    "logging.root.handlers[0].setLevel(logging.WARNING); "
+    "runpy.run_module('can_remote', run_name='__main__', alter_sys=True)"
+)
+_RETRY_S: Final = 0.05
+
+Interface = Literal["remote", "socketcan", "virtual"]
+
+
+class CanTransportError(RuntimeError):
+    """A bus that cannot be opened or a hub that cannot be started."""
+
+
+class SocketCanUnavailableError(CanTransportError):
+    """The host has no kernel CAN, or not the requested interface."""
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class CanConfig:
+    """Which CAN bus a process joins.
+
+    ``channel``: for ``remote`` the hub's URL ``ws://127.0.0.1:PORT/`` (loopback
+    only); for ``socketcan`` an interface name such as ``vcan0``; for ``virtual``
+    any name shared by the buses of one process.
+    ``connect_timeout_s``: how long ``open_bus`` retries a ``remote`` hub that
+    is not listening yet, s.
+    """
+
+    interface: Interface = "remote"
+    channel: str = f"ws://{HUB_HOST}:{DEFAULT_PORT}/"
+    connect_timeout_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.interface not in get_args(Interface):
+            raise ValueError(
+                f"interface must be one of {list(get_args(Interface))}, got {self.interface!r}"
+            )
+        if not self.connect_timeout_s >= 0.0:
+            raise ValueError(f"connect_timeout_s must be >= 0 s, got {self.connect_timeout_s!r}")
+        if self.interface == "remote":
+            url = urlsplit(self.channel)
+            try:
+                port = url.port
+            except ValueError:
+                port = None
+            if url.scheme != "ws" or url.hostname is None or port is None:
+                raise ValueError(
+                    f"remote channel must be ws://127.0.0.1:PORT/, got {self.channel!r}"
+                )
+            if not _is_loopback(url.hostname):
+                raise ValueError(
+                    f"remote channel must be on the loopback interface (127.0.0.1), "
+                    f"got host {url.hostname!r}"
+                )
+        elif self.interface == "socketcan" and not _IFNAME.fullmatch(self.channel):
+            raise ValueError(
+                f"socketcan channel must be a network interface name such as vcan0, "
+                f"got {self.channel!r}"
+            )
+
+
+def socketcan_unavailable_reason(channel: str = "vcan0") -> str | None:
+    """Why socketcan on ``channel`` cannot work on this host, or None if it can."""
+    if not hasattr(socket, "AF_CAN"):
+        return "this Python has no socket.AF_CAN (no kernel CAN support)"
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError as exc:
+        return f"the kernel refuses CAN sockets ({exc})"
+    flags = Path("/sys/class/net") / channel / "flags"
+    if not flags.is_file():
+        return f"no network interface {channel}"
+    if not int(flags.read_text(), 16) & 0x1:  # IFF_UP
+        return f"interface {channel} is down"
+    return None
+
+
+def _connect_remote(
+    url: str, timeout_s: float, failed: Callable[[], str | None] = lambda: None
+) -> can.BusABC:
+    """Join the hub at ``url``, retrying until ``timeout_s`` while ``failed()`` says nothing."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return can.Bus(interface="remote", channel=url)
+        except (OSError, can.CanError) as exc:
+            last_error = exc
+        failure = failed()
+        if failure is not None:
+            raise CanTransportError(failure)
+        if time.monotonic() >= deadline:
+            raise CanTransportError(
+                f"no CAN hub answers at {url} within {timeout_s} s ({last_error}); "
+                "start one with hil.can_transport.CanHub"
+            )
+        time.sleep(_RETRY_S)
+
+
+def open_bus(cfg: CanConfig) -> can.BusABC:
+    """Open the bus ``cfg`` names; raises CanTransportError with a hint when it cannot."""
+    if cfg.interface == "remote":
+        return _connect_remote(cfg.channel, cfg.connect_timeout_s)
+    if cfg.interface == "socketcan":
+        reason = socketcan_unavailable_reason(cfg.channel)
+        if reason is not None:
+            raise SocketCanUnavailableError(
+                f"socketcan on {cfg.channel}: {reason}; {_VCAN_HINT.format(cfg.channel)}"
+            )
+    return can.Bus(interface=cfg.interface, channel=cfg.channel)
+
+
+def _free_loopback_port() -> int:
+    # can_remote cannot listen on port 0, so ask the kernel for a free port first.
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind((HUB_HOST, 0))
+        return int(probe.getsockname()[1])
+
+
+class CanHub:
+    """A python-can-remote hub (one shared virtual bus) in a subprocess on 127.0.0.1.
+
+    ``start()`` (or entering the context) launches ``python -m can_remote -i
+    virtual -c 0 -H 127.0.0.1 -p PORT`` and returns once a client can join;
+    ``close()`` (or leaving the context) stops it. ``port=None`` picks a free one.
+    """
+
+    def __init__(self, port: int | None = None, start_timeout_s: float = 10.0) -> None:
+        if port is not None and not 1 <= port <= 65535:
+            raise ValueError(f"port must be 1..65535 or None, got {port!r}")
+        if not start_timeout_s > 0.0:
+            raise ValueError(f"start_timeout_s must be > 0 s, got {start_timeout_s!r}")
+        self._requested_port = port
+        self.start_timeout_s = start_timeout_s
+        self._port: int | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._output: IO[bytes] | None = None
+
+    @property
+    def port(self) -> int:
+        if self._port is None:
+            raise CanTransportError("the CAN hub is not started")
+        return self._port
+
+    @property
+    def url(self) -> str:
+        return f"ws://{HUB_HOST}:{self.port}/"
+
+    @property
+    def config(self) -> CanConfig:
+        """How a client joins this hub."""
+        return CanConfig(interface="remote", channel=self.url)
+
+    @property
+    def running(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def start(self) -> CanHub:
+        if self._proc is not None:
+            raise CanTransportError("the CAN hub is already started")
+        self._port = self._requested_port or _free_loopback_port()
+        # The hub writes here for its whole life; close() closes it.
+        self._output = tempfile.TemporaryFile()  # noqa: SIM115
+        command = [sys.executable, "-c", _HUB_LAUNCHER, "-i", "virtual", "-c", "0"]
+        command += ["-H", HUB_HOST, "-p", str(self._port)]
+        try:
+            self._proc = subprocess.Popen(
+                command, stdin=subprocess.DEVNULL, stdout=self._output, stderr=subprocess.STDOUT
+            )
+            probe = _connect_remote(self.url, self.start_timeout_s, self._failure)
+            probe.shutdown()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _hub_output(self) -> str:
+        if self._output is None:
+            return ""
+        self._output.seek(0)
+        return self._output.read().decode(errors="replace").strip()
+
+    def _failure(self) -> str | None:
+        if self._proc is None or self._proc.poll() is None:
+            return None
+        return (
+            f"the CAN hub on {HUB_HOST}:{self._port} exited with code {self._proc.returncode}: "
+            f"{self._hub_output() or '(no output)'}"
+        )
+
+    def close(self) -> None:
+        """Stop the hub (terminate, then kill if it does not exit); safe to call twice."""
+        proc, self._proc = self._proc, None
+        if proc is not None and proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=3.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        if self._output is not None:
+            self._output.close()
+            self._output = None
+        self._port = None
+
+    def __enter__(self) -> CanHub:
+        return self if self._proc is not None else self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class BusRecorder:
+    """Writes every frame on the bus ``cfg`` names to the candump log ``path``.
+
+    It joins the bus as one more client, so it records what others send from
+    the moment the constructor returns. ``stop()`` (or leaving the context)
+    flushes and closes the file.
+    """
+
+    def __init__(self, cfg: CanConfig, path: str | Path) -> None:
+        self.path = Path(path)
+        if self.path.suffix != ".log":
+            raise ValueError(f"a candump log must end in .log, got {self.path.name!r}")
+        self._frames = 0
+        self._bus = open_bus(cfg)
+        try:
+            writer = can.Logger(self.path)
+            # A short receive timeout lets stop() return promptly.
+            self._notifier: can.Notifier | None = can.Notifier(
+                self._bus, [writer, self._count], timeout=0.1
+            )
+        except BaseException:
+            self._bus.shutdown()
+            raise
+
+    def _count(self, _frame: can.Message) -> None:
+        self._frames += 1
+
+    @property
+    def frames(self) -> int:
+        """Frames received so far (all of them are in the file once stopped)."""
+        return self._frames
+
+    def stop(self) -> None:
+        """Stop recording; stopping the notifier stops (flushes and closes) the writer."""
+        notifier, self._notifier = self._notifier, None
+        if notifier is None:
+            return
+        try:
+            notifier.stop()
+        finally:
+            self._bus.shutdown()
+
+    def __enter__(self) -> BusRecorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()

@@ -1,0 +1,391 @@
+"""The vehicle DBC and its end-to-end protected codec (hil.can_db)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import can
+import cantools
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hil import can_db
+from hil.can_db import (
+    BOW_STATUS,
+    DATABASE,
+    PLANE_CMD,
+    STERN_STATUS,
+    TRIM_CMD,
+    TRIM_STATUS,
+    Accepted,
+    CanEncodeError,
+    CommandWatchdog,
+    CrcError,
+    FrameEncoder,
+    FrameValidator,
+    LengthError,
+    Rejected,
+    RejectReason,
+    UnknownFrameError,
+    WatchdogEvent,
+)
+
+MESSAGE_NAMES = sorted(m.name for m in DATABASE.messages)
+PROTECTED_NAMES = [n for n in MESSAGE_NAMES if can_db.is_protected(n)]
+PLANE = {"BowAngleCmd": 5.0, "SternAngleCmd": -7.5, "Mode": "POSITION"}
+
+
+def _crc8_sae_j1850(data: bytes) -> int:
+    """Bitwise reference: poly 0x1D, init 0xFF, final xor 0xFF, no reflection."""
+    crc = 0xFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+def _user_signals(name: str) -> list[cantools.database.can.Signal]:
+    return [s for s in can_db.message(name).signals if s.name not in ("Counter", "Crc")]
+
+
+@st.composite
+def physical_values(draw: st.DrawFn, name: str) -> dict[str, float]:
+    values: dict[str, float] = {}
+    for sig in _user_signals(name):
+        if sig.choices:
+            values[sig.name] = draw(st.sampled_from([int(k) for k in sig.choices]))
+        elif sig.scale == 1:
+            values[sig.name] = draw(st.integers(int(sig.minimum), int(sig.maximum)))
+        else:
+            values[sig.name] = draw(st.floats(sig.minimum, sig.maximum))
+    return values
+
+
+@st.composite
+def frames(draw: st.DrawFn) -> can.Message:
+    name = draw(st.sampled_from(PROTECTED_NAMES))
+    return FrameEncoder().encode(name, draw(physical_values(name)))
+
+
+def _with_data(frame: can.Message, data: bytes, arbitration_id: int | None = None) -> can.Message:
+    return can.Message(
+        arbitration_id=frame.arbitration_id if arbitration_id is None else arbitration_id,
+        data=data,
+        is_extended_id=False,
+    )
+
+
+# --- the DBC ---------------------------------------------------------------
+
+
+def test_dbc_has_the_contracted_messages_nodes_ids_and_cycle_times() -> None:
+    assert [n.name for n in DATABASE.nodes] == [
+        "AUTOPILOT",
+        "BOW_SERVO",
+        "STERN_SERVO",
+        "TRIM_PUMP",
+    ]
+    cycle_ms = {m.name: m.cycle_time for m in DATABASE.messages}
+    assert cycle_ms == {
+        PLANE_CMD: 20,
+        BOW_STATUS: 20,
+        STERN_STATUS: 20,
+        TRIM_CMD: 100,
+        TRIM_STATUS: 100,
+        "AUTOPILOT_HEARTBEAT": 1000,
+        "BOW_SERVO_HEARTBEAT": 1000,
+        "STERN_SERVO_HEARTBEAT": 1000,
+        "TRIM_PUMP_HEARTBEAT": 1000,
+    }
+    heartbeat_ids = sorted(can_db.frame_id(n) for n in can_db.HEARTBEATS.values())
+    assert heartbeat_ids == [0x701, 0x702, 0x703, 0x704]
+    assert all(not m.is_extended_frame and m.frame_id < 0x800 for m in DATABASE.messages)
+    assert can_db.message(PLANE_CMD).senders == ["AUTOPILOT"]
+    assert can_db.message(TRIM_STATUS).senders == ["TRIM_PUMP"]
+
+
+def test_plane_commands_are_limited_to_30_deg_in_hundredths() -> None:
+    for sig_name in ("BowAngleCmd", "SternAngleCmd"):
+        sig = can_db.message(PLANE_CMD).get_signal_by_name(sig_name)
+        assert (sig.minimum, sig.maximum, sig.scale, sig.length, sig.is_signed) == (
+            -30,
+            30,
+            0.01,
+            16,
+            True,
+        )
+        assert sig.unit == "deg"
+
+
+def test_enumerations_match_the_contract() -> None:
+    mode = {0: "HOLD", 1: "POSITION", 2: "FAILSAFE"}
+    state = {0: "BOOT", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE_OPERATIONAL"}
+    for name in (PLANE_CMD, TRIM_CMD):
+        choices = can_db.message(name).get_signal_by_name("Mode").choices
+        assert {int(k): str(v) for k, v in choices.items()} == mode
+    for name in can_db.HEARTBEATS.values():
+        choices = can_db.message(name).get_signal_by_name("State").choices
+        assert {int(k): str(v) for k, v in choices.items()} == state
+    assert {m.value: m.name for m in can_db.CommandMode} == mode
+    assert {m.value: m.name for m in can_db.NodeState} == state
+
+
+def test_every_signal_is_commented_with_its_unit_and_fits_its_bits() -> None:
+    for msg in DATABASE.messages:
+        for sig in msg.signals:
+            where = f"{msg.name}.{sig.name}"
+            assert sig.comment, where
+            assert (sig.unit or "no unit") in sig.comment.lower(), where
+            # [min, max] inside the raw range: cantools' range check is the one that fires.
+            raw_lo = -(1 << (sig.length - 1)) if sig.is_signed else 0
+            raw_hi = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
+            assert raw_lo * sig.scale <= sig.minimum <= sig.maximum <= raw_hi * sig.scale, where
+
+
+def test_database_check_refuses_a_dbc_whose_crc_is_not_the_last_byte() -> None:
+    text = can_db.DBC_PATH.read_text().replace(
+        "BO_ 257 TRIM_CMD: 5 AUTOPILOT", "BO_ 257 TRIM_CMD: 6 AUTOPILOT"
+    )
+    with pytest.raises(can_db.DatabaseError, match=r"TRIM_CMD: Crc must be the 8-bit last byte"):
+        can_db._check_database(cantools.database.load_string(text, database_format="dbc"))
+
+
+def test_cantools_dump_reads_the_dbc() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "cantools", "dump", str(can_db.DBC_PATH)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout
+    for name in MESSAGE_NAMES:
+        assert f"Name:           {name}" in out
+    assert "Id:             0x100" in out
+    assert "Cycle time:     20 ms" in out
+
+
+# --- encode / decode ---------------------------------------------------------
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data(), name=st.sampled_from(MESSAGE_NAMES))
+def test_every_message_round_trips_within_resolution(data: st.DataObject, name: str) -> None:
+    values = data.draw(physical_values(name))
+    frame = FrameEncoder().encode(name, values)
+    assert frame.arbitration_id == can_db.frame_id(name)
+    assert len(frame.data) == can_db.message(name).length
+    decoded_name, decoded = can_db.decode(frame)
+    assert decoded_name == name
+    for sig in _user_signals(name):
+        assert decoded[sig.name] == pytest.approx(values[sig.name], abs=sig.scale / 2 + 1e-9)
+
+
+def test_crc_covers_the_id_low_byte_first_and_every_byte_before_it() -> None:
+    frame = FrameEncoder().encode(PLANE_CMD, PLANE)
+    data = bytes(frame.data)
+    assert data[-1] == _crc8_sae_j1850(bytes([0x00, 0x01]) + data[:-1])
+    # The same payload under another ID gets another CRC.
+    assert data[-1] != _crc8_sae_j1850(bytes([0x01, 0x01]) + data[:-1])
+
+
+@settings(max_examples=300, deadline=None)
+@given(frame=frames(), bit=st.integers(min_value=0))
+def test_crc_catches_every_single_bit_flip(frame: can.Message, bit: int) -> None:
+    data = bytearray(frame.data)
+    bit %= 8 * len(data)
+    data[bit // 8] ^= 1 << (bit % 8)
+    corrupted = _with_data(frame, bytes(data))
+    with pytest.raises(CrcError):
+        can_db.decode(corrupted)
+    verdict = FrameValidator().validate(corrupted)
+    assert isinstance(verdict, Rejected) and verdict.reason is RejectReason.CRC
+
+
+def test_a_frame_copied_onto_another_id_fails_the_crc() -> None:
+    bow = FrameEncoder().encode(
+        BOW_STATUS,
+        {
+            "MeasuredAngle": 3.0,
+            "Ok": 1,
+            "Jammed": 0,
+            "OverLimit": 0,
+            "CmdTimeoutFailsafe": 0,
+            "RejectedFrames": 0,
+        },
+    )
+    # Same length, so only the CRC can tell the bow servo's status from the stern's.
+    assert can_db.message(BOW_STATUS).length == can_db.message(STERN_STATUS).length
+    impostor = _with_data(bow, bytes(bow.data), arbitration_id=can_db.STERN_STATUS_ID)
+    with pytest.raises(CrcError, match="STERN_STATUS"):
+        can_db.decode(impostor)
+
+
+@pytest.mark.parametrize("length_change", [-1, 1])
+def test_wrong_length_is_rejected(length_change: int) -> None:
+    frame = FrameEncoder().encode(PLANE_CMD, PLANE)
+    data = bytes(frame.data)
+    data = data[:-1] if length_change < 0 else data + b"\x00"
+    bad = _with_data(frame, data)
+    with pytest.raises(LengthError, match="the DBC says 7"):
+        can_db.decode(bad)
+    validator = FrameValidator()
+    verdict = validator.validate(bad)
+    assert isinstance(verdict, Rejected) and verdict.reason is RejectReason.LENGTH
+    assert validator.rejections[RejectReason.LENGTH] == 1
+
+
+def test_unknown_and_foreign_frames_are_ignored_by_the_validator() -> None:
+    validator = FrameValidator(names=[PLANE_CMD])
+    frame = FrameEncoder().encode(PLANE_CMD, PLANE)
+    extended = can.Message(arbitration_id=frame.arbitration_id, data=frame.data)
+    assert extended.is_extended_id
+    with pytest.raises(UnknownFrameError):
+        can_db.decode(can.Message(arbitration_id=0x555, data=b"", is_extended_id=False))
+    assert validator.validate(can.Message(arbitration_id=0x555, is_extended_id=False)) is None
+    assert validator.validate(extended) is None
+    status = FrameEncoder().encode(TRIM_CMD, {"TankContentCmd": 1.0, "Mode": 1})
+    assert validator.validate(status) is None
+    assert validator.rejected_total == 0
+    assert isinstance(validator.validate(frame), Accepted)
+
+
+@pytest.mark.parametrize(
+    ("name", "values", "error", "match"),
+    [
+        (PLANE_CMD, {**PLANE, "BowAngleCmd": 30.01}, CanEncodeError, "smaller than or equal to 30"),
+        (PLANE_CMD, {**PLANE, "SternAngleCmd": -30.01}, CanEncodeError, "greater than or equal"),
+        (PLANE_CMD, {**PLANE, "BowAngleCmd": float("nan")}, CanEncodeError, "finite"),
+        (PLANE_CMD, {**PLANE, "BowAngleCmd": float("inf")}, CanEncodeError, "finite"),
+        (PLANE_CMD, {**PLANE, "Mode": 3}, CanEncodeError, "Mode"),
+        (PLANE_CMD, {**PLANE, "Mode": "SURFACE"}, CanEncodeError, "not one of"),
+        (PLANE_CMD, {**PLANE, "Counter": 1}, CanEncodeError, "set by the encoder"),
+        (PLANE_CMD, {"BowAngleCmd": 1.0, "Mode": 1}, CanEncodeError, "SternAngleCmd"),
+        (PLANE_CMD, {**PLANE, "Rudder": 1.0}, CanEncodeError, "Rudder"),
+        (TRIM_CMD, {"TankContentCmd": 3276.8, "Mode": 1}, CanEncodeError, "TankContentCmd"),
+        ("PLANE_COMMAND", PLANE, can_db.UnknownMessageError, "no message"),
+    ],
+)
+def test_bad_physical_values_raise_instead_of_clipping(
+    name: str, values: dict[str, float], error: type[ValueError], match: str
+) -> None:
+    encoder = FrameEncoder()
+    with pytest.raises(error, match=match):
+        encoder.encode(name, values)
+    # A refused frame does not use up a counter value.
+    assert can_db.decode(encoder.encode(PLANE_CMD, PLANE))[1]["Counter"] == 0
+
+
+# --- rolling counter ---------------------------------------------------------
+
+
+def _plane_frames(n: int) -> list[can.Message]:
+    encoder = FrameEncoder()
+    return [encoder.encode(PLANE_CMD, PLANE) for _ in range(n)]
+
+
+def test_in_order_counters_are_accepted_through_the_wrap() -> None:
+    validator = FrameValidator()
+    sent = _plane_frames(40)
+    counters = []
+    for frame in sent:
+        verdict = validator.validate(frame)
+        assert isinstance(verdict, Accepted)
+        counters.append(verdict.values["Counter"])
+    assert counters[:18] == [*range(16), 0, 1]
+    assert validator.rejected_total == 0
+
+
+def test_repeated_counter_is_rejected() -> None:
+    validator = FrameValidator()
+    first, second = _plane_frames(2)
+    assert isinstance(validator.validate(first), Accepted)
+    verdict = validator.validate(first)
+    assert isinstance(verdict, Rejected) and verdict.reason is RejectReason.COUNTER_REPEAT
+    assert isinstance(validator.validate(second), Accepted)
+    assert validator.rejections[RejectReason.COUNTER_REPEAT] == 1
+
+
+def test_skipped_counter_is_rejected_then_resynchronises() -> None:
+    validator = FrameValidator()
+    f0, _lost, f2, f3 = _plane_frames(4)
+    assert isinstance(validator.validate(f0), Accepted)
+    verdict = validator.validate(f2)
+    assert isinstance(verdict, Rejected) and verdict.reason is RejectReason.COUNTER_SKIP
+    assert isinstance(validator.validate(f3), Accepted)
+    assert validator.rejections == {
+        RejectReason.LENGTH: 0,
+        RejectReason.CRC: 0,
+        RejectReason.COUNTER_REPEAT: 0,
+        RejectReason.COUNTER_SKIP: 1,
+    }
+
+
+def test_wrap_from_15_to_0_is_in_order_but_15_to_1_is_a_skip() -> None:
+    sent = _plane_frames(18)  # counters 0..15, 0, 1
+    validator = FrameValidator()
+    assert isinstance(validator.validate(sent[15]), Accepted)
+    assert isinstance(validator.validate(sent[16]), Accepted)
+    validator.reset(PLANE_CMD)
+    assert isinstance(validator.validate(sent[15]), Accepted)
+    verdict = validator.validate(sent[17])
+    assert isinstance(verdict, Rejected) and verdict.reason is RejectReason.COUNTER_SKIP
+
+
+def test_first_frame_after_start_or_reset_is_accepted_whatever_its_counter() -> None:
+    sent = _plane_frames(12)
+    validator = FrameValidator()
+    assert isinstance(validator.validate(sent[7]), Accepted)
+    assert isinstance(validator.validate(sent[3]), Rejected)
+    validator.reset(PLANE_CMD)
+    assert isinstance(validator.validate(sent[3]), Accepted)
+    validator.reset()
+    assert isinstance(validator.validate(sent[11]), Accepted)
+
+
+def test_rejected_frames_count_saturates_at_255() -> None:
+    validator = FrameValidator()
+    frame = _plane_frames(1)[0]
+    validator.validate(frame)
+    for _ in range(300):
+        validator.validate(frame)
+    assert validator.rejected_total == 300
+    assert validator.rejected_frames == 255
+
+
+# --- command watchdog ----------------------------------------------------------
+
+
+def test_command_timeouts_are_five_cycles_as_the_dbc_states() -> None:
+    assert can_db.command_timeout_s(PLANE_CMD) == pytest.approx(0.1)
+    assert can_db.command_timeout_s(TRIM_CMD) == pytest.approx(0.5)
+
+
+def test_watchdog_times_out_and_recovers() -> None:
+    dog = CommandWatchdog(0.25)  # binary-exact times below make the boundary exact
+    assert dog.timed_out  # no command yet
+    assert dog.poll(0.0) is None
+    assert dog.feed(0.0) is WatchdogEvent.RECOVERED
+    assert not dog.timed_out
+    assert dog.feed(0.5) is None
+    assert dog.poll(0.75) is None  # exactly the timeout: still fresh
+    assert dog.poll(0.7500001) is WatchdogEvent.TIMED_OUT
+    assert dog.timed_out
+    assert dog.poll(2.0) is None  # reported once
+    assert dog.feed(2.5) is WatchdogEvent.RECOVERED
+    assert dog.poll(2.625) is None and not dog.timed_out
+
+
+@pytest.mark.parametrize("timeout_s", [0.0, -1.0, float("nan"), float("inf")])
+def test_watchdog_refuses_bad_timeouts(timeout_s: float) -> None:
+    with pytest.raises(ValueError, match="timeout_s"):
+        CommandWatchdog(timeout_s)
+
+
+def test_watchdog_refuses_time_going_backwards() -> None:
+    dog = CommandWatchdog(0.1)
+    dog.feed(1.0)
+    with pytest.raises(ValueError, match="backwards"):
+        dog.poll(0.5)

@@ -1,0 +1,276 @@
+"""CAN buses by configuration, the embedded python-can-remote hub, the candump recorder."""
+
+from __future__ import annotations
+
+import re
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from hil import can_db
+from hil.can_db import BOW_STATUS, PLANE_CMD, Accepted, FrameEncoder, FrameValidator
+from hil.can_transport import (
+    HUB_HOST,
+    BusRecorder,
+    CanConfig,
+    CanHub,
+    CanTransportError,
+    SocketCanUnavailableError,
+    open_bus,
+    socketcan_unavailable_reason,
+)
+from hil.config import ConfigError, from_mapping
+
+WAIT_S = 10.0  # generous deadline for frames to cross the hub; not a timing assertion
+
+
+def _status(angle: float) -> dict[str, float]:
+    return {
+        "MeasuredAngle": angle,
+        "Ok": 1,
+        "Jammed": 0,
+        "OverLimit": 0,
+        "CmdTimeoutFailsafe": 0,
+        "RejectedFrames": 0,
+    }
+
+
+def _receive(bus: can.BusABC, n: int) -> list[can.Message]:
+    received: list[can.Message] = []
+    deadline = time.monotonic() + WAIT_S
+    while len(received) < n and time.monotonic() < deadline:
+        frame = bus.recv(timeout=0.5)
+        if frame is not None:
+            received.append(frame)
+    return received
+
+
+def _listening_addresses(port: int) -> list[str]:
+    """Local addresses of TCP sockets listening on ``port`` (Linux /proc/net/tcp, IPv4)."""
+    addresses = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        path = Path(table)
+        if not path.is_file():
+            continue
+        for line in path.read_text().splitlines()[1:]:
+            fields = line.split()
+            local, state = fields[1], fields[3]
+            address, port_hex = local.rsplit(":", 1)
+            if state == "0A" and int(port_hex, 16) == port:  # 0A = LISTEN
+                addresses.append(address)
+    return addresses
+
+
+@pytest.fixture(scope="module")
+def hub() -> Iterator[CanHub]:
+    started = CanHub()
+    try:
+        started.start()
+        yield started
+    finally:
+        started.close()
+
+
+@pytest.fixture
+def hub_clients(hub: CanHub) -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    buses: list[can.BusABC] = []
+    try:
+        buses.append(open_bus(hub.config))
+        buses.append(open_bus(hub.config))
+        yield buses[0], buses[1]
+    finally:
+        for bus in buses:
+            bus.shutdown()
+
+
+# --- configuration -------------------------------------------------------------
+
+
+def test_default_config_is_the_loopback_hub() -> None:
+    cfg = from_mapping(CanConfig, {})
+    assert (cfg.interface, cfg.channel) == ("remote", "ws://127.0.0.1:54701/")
+    cfg = from_mapping(CanConfig, {"interface": "socketcan", "channel": "vcan0"})
+    assert (cfg.interface, cfg.channel) == ("socketcan", "vcan0")
+
+
+@pytest.mark.parametrize(
+    ("table", "match"),
+    [
+        ({"interface": "udp_multicast"}, "udp_multicast"),
+        ({"channel": "ws://0.0.0.0:54701/"}, "loopback"),
+        ({"channel": "ws://192.168.1.4:54701/"}, "loopback"),
+        ({"channel": "http://127.0.0.1:54701/"}, "ws://"),
+        ({"channel": "ws://127.0.0.1/"}, "ws://"),
+        ({"interface": "socketcan"}, "interface name"),
+        ({"interface": "socketcan", "channel": "vcan0; reboot"}, "interface name"),
+        ({"connect_timeout_s": -1.0}, "connect_timeout_s"),
+    ],
+)
+def test_bad_config_is_refused(table: dict[str, object], match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        from_mapping(CanConfig, table)
+
+
+# --- virtual (in-process) --------------------------------------------------------
+
+
+def test_virtual_buses_of_one_channel_exchange_valid_frames(tmp_path: Path) -> None:
+    cfg = CanConfig(interface="virtual", channel=f"test-{uuid.uuid4()}")
+    sender, receiver = open_bus(cfg), open_bus(cfg)
+    try:
+        with BusRecorder(cfg, tmp_path / "virtual.log") as recorder:
+            frame = FrameEncoder().encode(
+                PLANE_CMD, {"BowAngleCmd": 1.5, "SternAngleCmd": 2.5, "Mode": 1}
+            )
+            sender.send(frame)
+            got = receiver.recv(timeout=WAIT_S)
+            assert got is not None
+            verdict = FrameValidator().validate(got)
+            assert isinstance(verdict, Accepted) and verdict.values["SternAngleCmd"] == 2.5
+            deadline = time.monotonic() + WAIT_S
+            while recorder.frames < 1 and time.monotonic() < deadline:
+                time.sleep(0.01)
+        lines = (tmp_path / "virtual.log").read_text().splitlines()
+        assert len(lines) == 1 and f"100#{bytes(frame.data).hex().upper()}" in lines[0]
+    finally:
+        sender.shutdown()
+        receiver.shutdown()
+
+
+def test_recorder_insists_on_a_candump_log(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"\.log"):
+        BusRecorder(CanConfig(interface="virtual", channel="unused"), tmp_path / "x.asc")
+
+
+# --- the hub ---------------------------------------------------------------------
+
+
+def test_hub_listens_on_loopback_only(hub: CanHub) -> None:
+    addresses = _listening_addresses(hub.port)
+    if not addresses:
+        pytest.skip("no /proc/net/tcp to inspect")
+    assert addresses == ["0100007F"]  # 127.0.0.1 in /proc/net/tcp's byte order
+    assert hub.url == f"ws://{HUB_HOST}:{hub.port}/" and HUB_HOST == "127.0.0.1"
+
+
+def test_two_clients_and_recorder_over_the_hub_then_cantools_decodes_the_log(
+    hub: CanHub, hub_clients: tuple[can.BusABC, can.BusABC], tmp_path: Path
+) -> None:
+    sender, receiver = hub_clients
+    log = tmp_path / "hub.log"
+    encoder = FrameEncoder()
+    sent = []
+    for i in range(10):
+        angle = -20.0 + 4.25 * i
+        sent.append(
+            encoder.encode(PLANE_CMD, {"BowAngleCmd": angle, "SternAngleCmd": -angle, "Mode": 1})
+        )
+        sent.append(encoder.encode(BOW_STATUS, _status(angle / 2)))
+    with BusRecorder(hub.config, log) as recorder:
+        for frame in sent:
+            sender.send(frame)
+        received = _receive(receiver, len(sent))
+        deadline = time.monotonic() + WAIT_S
+        while recorder.frames < len(sent) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert recorder.frames == len(sent)
+
+    # The receiver sees every frame, in order, and every one passes the E2E checks.
+    assert [bytes(f.data) for f in received] == [bytes(f.data) for f in sent]
+    validator = FrameValidator()
+    verdicts = [validator.validate(f) for f in received]
+    assert all(isinstance(v, Accepted) for v in verdicts)
+    assert validator.rejected_total == 0
+
+    # The candump log holds every frame, and cantools decodes it with the DBC.
+    lines = log.read_text().splitlines()
+    assert len(lines) == len(sent)
+    assert all(re.match(r"\(\d+\.\d+\) \S+ [0-9A-F]{3}#[0-9A-F]+", line) for line in lines)
+    with log.open() as stdin:
+        out = subprocess.run(
+            [sys.executable, "-m", "cantools", "decode", "--single-line", str(can_db.DBC_PATH)],
+            stdin=stdin,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=True,
+        ).stdout
+    decoded = [line for line in out.splitlines() if "::" in line]
+    assert len(decoded) == len(sent)
+    assert sum("PLANE_CMD(" in line for line in decoded) == 10
+    assert sum("BOW_STATUS(" in line for line in decoded) == 10
+    assert "BowAngleCmd: -20.0 deg" in out and "SternAngleCmd: -18.25 deg" in out
+    assert "Mode: POSITION" in out and "MeasuredAngle: -10.0 deg" in out
+    assert "Counter: 9" in out
+
+
+def test_a_client_finds_no_hub_with_a_clear_error() -> None:
+    with socket.socket() as probe:
+        probe.bind((HUB_HOST, 0))
+        port = probe.getsockname()[1]
+    cfg = CanConfig(channel=f"ws://127.0.0.1:{port}/", connect_timeout_s=0.2)
+    with pytest.raises(CanTransportError, match="no CAN hub answers"):
+        open_bus(cfg)
+
+
+def test_hub_that_cannot_bind_reports_its_output() -> None:
+    with socket.socket() as squatter:
+        squatter.bind((HUB_HOST, 0))  # bound, not listening: the hub's bind fails
+        port = squatter.getsockname()[1]
+        hub = CanHub(port=port)
+        with pytest.raises(
+            CanTransportError, match=r"(?s)exited with code .*Address already in use"
+        ):
+            hub.start()
+        assert not hub.running
+
+
+def test_hub_stops_on_context_exit_even_after_an_error() -> None:
+    hub = CanHub()
+    port = 0
+    with pytest.raises(RuntimeError, match="boom"), hub:
+        port = hub.port
+        assert hub.running
+        raise RuntimeError("boom")
+    assert not hub.running
+    with pytest.raises(ConnectionRefusedError):
+        socket.create_connection((HUB_HOST, port), timeout=1.0).close()
+    hub.close()  # a second close is harmless
+
+
+# --- socketcan -------------------------------------------------------------------
+
+
+def test_socketcan_is_refused_clearly_where_the_host_has_none() -> None:
+    reason = socketcan_unavailable_reason("vcan0")
+    if reason is None:
+        pytest.skip("this host has kernel CAN on vcan0")
+    with pytest.raises(SocketCanUnavailableError, match="ip link add dev vcan0 type vcan") as info:
+        open_bus(CanConfig(interface="socketcan", channel="vcan0"))
+    assert reason in str(info.value)
+
+
+@pytest.mark.skipif(
+    socketcan_unavailable_reason("vcan0") is not None,
+    reason=f"no kernel CAN: {socketcan_unavailable_reason('vcan0')}",
+)
+def test_socketcan_vcan0_carries_valid_frames() -> None:
+    cfg = CanConfig(interface="socketcan", channel="vcan0")
+    sender, receiver = open_bus(cfg), open_bus(cfg)
+    try:
+        frame = FrameEncoder().encode(
+            PLANE_CMD, {"BowAngleCmd": -3.0, "SternAngleCmd": 3.0, "Mode": 1}
+        )
+        sender.send(frame)
+        got = receiver.recv(timeout=WAIT_S)
+        assert got is not None and isinstance(FrameValidator().validate(got), Accepted)
+    finally:
+        sender.shutdown()
+        receiver.shutdown()
