@@ -1,0 +1,343 @@
+"""State estimation for the depth/pitch autopilot: [w, Q, theta, h] from the sensors.
+
+With realistic sensors the heave velocity w is not measured: the vehicle has a
+pressure sensor (depth) and a gyroscopic system (pitch, pitch rate) (thesis
+section 2.1). ``KalmanEstimator`` recovers w, and the wave loads, from those and
+the applied inputs with a discrete Kalman filter on the linear design model:
+
+    [w, Q, theta]' = A x + B [dB, dS, M_e] + [a_w, a_q, 0]     (2.4)
+    h'             = w - U theta                               (5.9), small angles
+    a_w' = white,  a_q' = white                                random walks
+
+a_w (ft/s^2) and a_q (rad/s^2) are the wave loads as accelerations, i.e. the
+term R d of (2.4) (R_n d of (5.1)); carrying them as states (an extended-state
+observer) gives the disturbance estimate directly, without differentiating a
+sampled error as (5.4) does. The model is discretised exactly (ZOH for the
+inputs, Van Loan for the process noise) at the loop's sample time.
+
+Measurements arrive per channel and may be missing (dropout, a slower sensor):
+each tick updates with the channels present only. A non-finite reading is
+treated as missing and counted, so a bad sample never stops the control loop.
+
+``PassThroughEstimator`` is the thesis's ideal case (chapters 4-5 assume the
+full state measured): the state is taken from the measurement as it is.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, fields
+from typing import Literal
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from autopilot import vehicle
+from autopilot.linear_model import LinearModel, discretise
+
+Array = NDArray[np.float64]
+
+#: Indices of the disturbance states in the Kalman filter's state vector.
+A_W, A_Q = 4, 5
+#: Vehicle states [w, Q, theta, h], filter states (plus a_w, a_q), inputs [dB, dS, M_e].
+N_VEHICLE, N_STATES, N_INPUTS = 4, 6, 3
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One tick of sensor readings; ``None`` (or NaN/inf) means not available.
+
+    depth_ft: from the pressure sensor (ft, positive down); pitch_rad and
+    pitch_rate_rad_s: from the gyroscopic system; heave_velocity_ft_s: only in
+    the ideal full-state case.
+    """
+
+    depth_ft: float | None = None
+    pitch_rad: float | None = None
+    pitch_rate_rad_s: float | None = None
+    heave_velocity_ft_s: float | None = None
+
+    def channels(self) -> tuple[float | None, ...]:
+        """Readings in state order [w, Q, theta, h]."""
+        return (self.heave_velocity_ft_s, self.pitch_rate_rad_s, self.pitch_rad, self.depth_ft)
+
+
+@dataclass
+class EstimatorOutput:
+    """The estimate at the current tick.
+
+    x_hat: [w ft/s, Q rad/s, theta rad, h ft]. disturbance_hat: [a_w ft/s^2,
+    a_q rad/s^2], the wave load as accelerations (R d of (2.4)); zeros when
+    the estimator does not estimate it. covariance_diag: variance of each
+    estimated state (6 for the Kalman filter, [x_hat, disturbance_hat] order;
+    4 zeros for the pass-through, which takes its input as exact).
+    rejected_total: non-finite readings discarded since reset.
+    """
+
+    x_hat: Array
+    disturbance_hat: Array
+    covariance_diag: Array
+    rejected_total: int
+
+
+def _finite_readings(meas: Measurement) -> tuple[list[float | None], int]:
+    """Readings with non-finite values replaced by None, and how many were replaced."""
+    out: list[float | None] = []
+    rejected = 0
+    for value in meas.channels():
+        if value is not None and not math.isfinite(value):
+            value = None
+            rejected += 1
+        out.append(None if value is None else float(value))
+    return out, rejected
+
+
+def _check_state(x0: ArrayLike) -> Array:
+    arr = np.asarray(x0, dtype=float)
+    if arr.shape != (N_VEHICLE,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"x0 must be 4 finite values [w, Q, theta, h], got {x0}")
+    return arr.copy()
+
+
+def _check_input(u: ArrayLike, n: int) -> Array:
+    arr = np.asarray(u, dtype=float)
+    if arr.shape != (n,):
+        raise ValueError(f"applied input must have shape ({n},) [dB, dS, M_e], got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"applied input must be finite, got {arr}")
+    return arr
+
+
+class StateEstimator(ABC):
+    """What the autopilot needs from any estimator: ``reset`` then ``update`` per tick."""
+
+    @abstractmethod
+    def reset(self, x0: ArrayLike) -> None:
+        """Start from vehicle state ``x0`` = [w, Q, theta, h]."""
+
+    @abstractmethod
+    def update(self, meas: Measurement, u_applied: ArrayLike) -> EstimatorOutput:
+        """One tick: this tick's readings and the input [dB rad, dS rad, M_e slug]
+        applied over the interval that just ended. Returns the estimate now."""
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Noise model of the Kalman estimator; standard deviations in the state units.
+
+    Measurement noise (one-sigma per sample): depth 0.02 ft (6 mm: a few times
+    a 30-bar pressure sensor's 2 mm resolution, for wave pressure ripple),
+    pitch 1.7e-3 rad (0.1 deg), pitch rate 1e-3 rad/s, heave velocity
+    0.01 ft/s (used only when measured).
+
+    Process noise as white-noise densities (per sqrt(s)), so the filter's
+    behaviour does not depend on the sample time: ``heave_accel_noise`` and
+    ``pitch_accel_noise`` are model error in w' (ft/s^2/sqrt(Hz)) and Q'
+    (rad/s^2/sqrt(Hz)); ``heave_disturbance_rate`` (ft/s^3/sqrt(Hz)) and
+    ``pitch_disturbance_rate`` (rad/s^3/sqrt(Hz)) drive the random walks of
+    a_w and a_q: larger values follow faster wave loads at the cost of noise.
+    The defaults were tuned on the truth plant at dt = 0.1 s with the noise
+    above (measured, seeded): a_w follows a heave-force step to within 10 % in
+    about 3 s (noise-free), its noise is ~0.006 ft/s^2 one-sigma (a fifth of
+    the stern plane's heave authority); against a 0.5 rad/s wave force of
+    0.031 ft/s^2 the heave-velocity error is ~0.018 ft/s RMS, set by the depth
+    noise: a random walk lags a sinusoid, and a faster one amplifies the noise.
+    ``initial_std``: one-sigma of the initial estimate for
+    [w, Q, theta, h, a_w, a_q]. ``speed_ft_s``: forward speed U of (5.9).
+    ``kind`` selects the estimator ``build_estimator`` makes.
+    """
+
+    kind: Literal["kalman", "pass_through"] = "kalman"
+    depth_noise_ft: float = 0.02
+    pitch_noise_rad: float = 1.7e-3
+    pitch_rate_noise_rad_s: float = 1e-3
+    heave_velocity_noise_ft_s: float = 0.01
+    heave_accel_noise: float = 1e-4
+    pitch_accel_noise: float = 1e-5
+    heave_disturbance_rate: float = 1e-2
+    pitch_disturbance_rate: float = 1e-4
+    initial_std: tuple[float, float, float, float, float, float] = (
+        0.3,
+        0.01,
+        0.02,
+        0.5,
+        0.03,
+        1e-3,
+    )
+    speed_ft_s: float = vehicle.U_THESIS
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("kalman", "pass_through"):
+            raise ValueError(f"kind must be 'kalman' or 'pass_through', got {self.kind!r}")
+        for f in fields(self):
+            if f.name == "kind":
+                continue
+            value = getattr(self, f.name)
+            values = value if isinstance(value, tuple) else (value,)
+            if f.name == "initial_std" and len(values) != N_STATES:
+                raise ValueError(f"initial_std needs {N_STATES} values, got {len(values)}")
+            for v in values:
+                if not (math.isfinite(v) and v > 0.0):
+                    raise ValueError(f"{f.name} must be positive and finite, got {value}")
+
+    def measurement_std(self) -> Array:
+        """Measurement one-sigma per vehicle state [w, Q, theta, h]."""
+        return np.array(
+            [
+                self.heave_velocity_noise_ft_s,
+                self.pitch_rate_noise_rad_s,
+                self.pitch_noise_rad,
+                self.depth_noise_ft,
+            ]
+        )
+
+    def process_density(self) -> Array:
+        """White-noise density per state [w, Q, theta, h, a_w, a_q] (zero for the kinematics)."""
+        return np.array(
+            [
+                self.heave_accel_noise,
+                self.pitch_accel_noise,
+                0.0,
+                0.0,
+                self.heave_disturbance_rate,
+                self.pitch_disturbance_rate,
+            ]
+        )
+
+
+def augmented_model(model: LinearModel, speed_ft_s: float) -> LinearModel:
+    """Continuous model of the filter's state [w, Q, theta, h, a_w, a_q].
+
+    ``model`` is the 3-state (2.4) (x = [w, Q, theta], u = [dB, dS, M_e]); the
+    depth row is the small-angle (5.9), h' = w - U theta; a_w and a_q enter
+    w' and Q' additively and are constant between noise kicks.
+    """
+    if model.n_states != 3:
+        raise ValueError(f"design model must have the 3 states of (2.4), got {model.n_states}")
+    A = np.zeros((N_STATES, N_STATES))
+    A[:3, :3] = model.A
+    A[vehicle.W, A_W] = 1.0
+    A[vehicle.Q, A_Q] = 1.0
+    A[vehicle.H, vehicle.W] = 1.0
+    A[vehicle.H, vehicle.THETA] = -speed_ft_s
+    B = np.zeros((N_STATES, model.n_inputs))
+    B[:3] = model.B
+    return LinearModel(A=A, B=B, C=np.eye(N_STATES)[:N_VEHICLE])
+
+
+def discrete_process_noise(A: Array, density: Array, dt: float) -> Array:
+    """Exact covariance of white noise (diag ``density``^2) integrated over ``dt`` (Van Loan)."""
+    n = A.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -A
+    M[:n, n:] = np.diag(density**2)
+    M[n:, n:] = A.T
+    E = scipy.linalg.expm(M * dt)
+    Phi = E[n:, n:].T
+    Qd = Phi @ E[:n, n:]
+    return 0.5 * (Qd + Qd.T)
+
+
+class KalmanEstimator(StateEstimator):
+    """Discrete Kalman filter / extended-state observer on (2.4) + (5.9).
+
+    Time-varying covariance, so each tick's update uses exactly the channels
+    that arrived (a 6-state filter: a few small matrix products per tick).
+    The first update after ``reset`` only corrects (no interval has elapsed).
+    """
+
+    def __init__(
+        self,
+        dt: float,
+        config: EstimatorConfig | None = None,
+        model: LinearModel | None = None,
+    ) -> None:
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"sample time must be positive and finite, got {dt}")
+        self.dt = dt
+        self.config = config or EstimatorConfig()
+        self.model = augmented_model(model or vehicle.full_model(), self.config.speed_ft_s)
+        disc = discretise(self.model, dt)
+        self._Ad = disc.Ad
+        self._Bd = disc.Bd
+        self._Qd = discrete_process_noise(self.model.A, self.config.process_density(), dt)
+        self._r = self.config.measurement_std() ** 2
+        self._P0 = np.diag(np.asarray(self.config.initial_std) ** 2)
+        self.reset(np.zeros(N_VEHICLE))
+
+    def reset(self, x0: ArrayLike) -> None:
+        self._z = np.concatenate([_check_state(x0), np.zeros(N_STATES - N_VEHICLE)])
+        self._P = self._P0.copy()
+        self._started = False
+        self.rejected_total = 0
+
+    def update(self, meas: Measurement, u_applied: ArrayLike) -> EstimatorOutput:
+        u = _check_input(u_applied, self.model.n_inputs)
+        readings, rejected = _finite_readings(meas)
+        self.rejected_total += rejected
+        if self._started:
+            self._z = self._Ad @ self._z + self._Bd @ u
+            self._P = self._Ad @ self._P @ self._Ad.T + self._Qd
+        self._started = True
+        rows = [i for i, value in enumerate(readings) if value is not None]
+        if rows:
+            self._correct(rows, np.array([readings[i] for i in rows]))
+        return EstimatorOutput(
+            x_hat=self._z[:N_VEHICLE].copy(),
+            disturbance_hat=self._z[N_VEHICLE:].copy(),
+            covariance_diag=np.diag(self._P).copy(),
+            rejected_total=self.rejected_total,
+        )
+
+    def _correct(self, rows: list[int], y: Array) -> None:
+        # Every measured channel is one vehicle state, so H is a row selection.
+        H = np.eye(N_STATES)[rows]
+        R = np.diag(self._r[rows])
+        PHt = self._P @ H.T
+        S = H @ PHt + R
+        K = scipy.linalg.solve(S, PHt.T, assume_a="pos").T
+        self._z = self._z + K @ (y - H @ self._z)
+        # Joseph form: stays symmetric positive definite under rounding.
+        IKH = np.eye(N_STATES) - K @ H
+        P = IKH @ self._P @ IKH.T + K @ R @ K.T
+        self._P = 0.5 * (P + P.T)
+
+
+class PassThroughEstimator(StateEstimator):
+    """The ideal full-state case: x_hat is the measurement.
+
+    A missing or non-finite channel holds its last good value (counted in
+    ``rejected_total`` when non-finite), so the loop keeps running.
+    """
+
+    def __init__(self) -> None:
+        self.reset(np.zeros(N_VEHICLE))
+
+    def reset(self, x0: ArrayLike) -> None:
+        self._x = _check_state(x0)
+        self.rejected_total = 0
+
+    def update(self, meas: Measurement, u_applied: ArrayLike) -> EstimatorOutput:
+        _check_input(u_applied, N_INPUTS)
+        readings, rejected = _finite_readings(meas)
+        self.rejected_total += rejected
+        for i, value in enumerate(readings):
+            if value is not None:
+                self._x[i] = value
+        return EstimatorOutput(
+            x_hat=self._x.copy(),
+            disturbance_hat=np.zeros(N_STATES - N_VEHICLE),
+            covariance_diag=np.zeros(N_VEHICLE),
+            rejected_total=self.rejected_total,
+        )
+
+
+def build_estimator(
+    config: EstimatorConfig, dt: float, model: LinearModel | None = None
+) -> StateEstimator:
+    """The estimator ``config.kind`` names, at sample time ``dt`` (s)."""
+    if config.kind == "pass_through":
+        return PassThroughEstimator()
+    return KalmanEstimator(dt, config, model)

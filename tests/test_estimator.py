@@ -1,0 +1,352 @@
+"""State estimator on the truth plant: heave velocity, dropouts, bad samples, disturbances."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.linalg
+
+from autopilot import vehicle
+from autopilot.estimator import (
+    EstimatorConfig,
+    KalmanEstimator,
+    Measurement,
+    PassThroughEstimator,
+    augmented_model,
+    build_estimator,
+    discrete_process_noise,
+)
+from autopilot.linear_model import is_observable
+from hil.config import ConfigError, from_mapping
+from plant_sim.submarine import Submarine
+
+DT = 0.1
+#: Sensor noise of the simulated sensors (the estimator's default noise model).
+DEPTH_SD, PITCH_SD, RATE_SD = 0.02, 1.7e-3, 1e-3
+
+
+@dataclass
+class Run:
+    x: np.ndarray  # true [w, Q, theta, h] at each tick
+    x_hat: np.ndarray
+    d: np.ndarray  # true wave load as accelerations [a_w, a_q] (R d of (2.4))
+    d_hat: np.ndarray
+    var: np.ndarray
+    depth_meas: np.ndarray
+    pitch_meas: np.ndarray
+    rejected: int
+
+
+def no_planes(_t: float) -> np.ndarray:
+    return np.zeros(3)
+
+
+def swinging_planes(t: float) -> np.ndarray:
+    """Slow plane motion, as a control loop would make: w up to ~0.3 ft/s."""
+    return np.array(
+        [0.15 * math.sin(2 * math.pi * t / 120.0), -0.05 * math.sin(2 * math.pi * t / 90.0), 0.0]
+    )
+
+
+def noisy(x: np.ndarray, rng: np.random.Generator) -> Measurement:
+    return Measurement(
+        depth_ft=x[3] + DEPTH_SD * rng.standard_normal(),
+        pitch_rad=x[2] + PITCH_SD * rng.standard_normal(),
+        pitch_rate_rad_s=x[1] + RATE_SD * rng.standard_normal(),
+    )
+
+
+def simulate(
+    est: KalmanEstimator | PassThroughEstimator,
+    seconds: float,
+    wave: Callable[[float, np.ndarray], np.ndarray],
+    planes: Callable[[float], np.ndarray] = no_planes,
+    sensors: Callable[[int, np.ndarray, np.random.Generator], Measurement] | None = None,
+    depth0: float = 200.0,
+    x0_hat: np.ndarray | None = None,
+    seed: int = 7,
+) -> Run:
+    rng = np.random.default_rng(seed)
+    plant = Submarine()
+    x = plant.initial_state(depth0)
+    est.reset(x if x0_hat is None else x0_hat)
+    u_prev = np.zeros(3)
+    rows: dict[str, list] = {k: [] for k in ("x", "xh", "d", "dh", "var", "hm", "pm")}
+    rejected = 0
+    for k in range(round(seconds / DT)):
+        t = k * DT
+        meas = sensors(k, x, rng) if sensors else noisy(x, rng)
+        out = est.update(meas, u_prev)
+        rejected = out.rejected_total
+        rows["x"].append(x)
+        rows["xh"].append(out.x_hat)
+        rows["d"].append(vehicle.R_THESIS[:2] @ wave(t, x))
+        rows["dh"].append(out.disturbance_hat)
+        rows["var"].append(out.covariance_diag)
+        rows["hm"].append(np.nan if meas.depth_ft is None else meas.depth_ft)
+        rows["pm"].append(np.nan if meas.pitch_rad is None else meas.pitch_rad)
+        u_prev = planes(t)
+        x = plant.step(x, u_prev, wave, t, DT)
+    a = {k: np.array(v) for k, v in rows.items()}
+    return Run(a["x"], a["xh"], a["d"], a["dh"], a["var"], a["hm"], a["pm"], rejected)
+
+
+def sine_heave(amplitude_lbf: float = 10_000.0, omega: float = 0.5):
+    """Heave force at a sea-state-6-like period (12.6 s); 10 klbf is 0.031 ft/s^2."""
+    return lambda t, _x: np.array([amplitude_lbf * math.sin(omega * t), 0.0])
+
+
+def rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+SETTLE = int(60.0 / DT)  # samples left out while the initial error decays
+
+
+def test_augmented_model_is_the_plant_for_small_angles() -> None:
+    m = augmented_model(vehicle.full_model(), vehicle.U_THESIS)
+    plant = Submarine()
+    rng = np.random.default_rng(3)
+    R2 = vehicle.R_THESIS[:2]
+    for _ in range(20):
+        x = rng.normal(size=4) * [0.3, 1e-3, 1e-3, 10.0]
+        u = rng.normal(size=3) * [0.3, 0.3, 50.0]
+        d = rng.normal(size=2) * [1e4, 1e6]
+        z = np.concatenate([x, R2 @ d])
+        dz = m.A @ z + m.B @ u
+        dx = plant.derivative(x, u, d)
+        np.testing.assert_allclose(dz[:3], dx[:3], rtol=1e-12, atol=1e-15)
+        # Small-angle (5.9): cos and sin replaced by their first Taylor terms.
+        w, theta = x[0], x[2]
+        bound = abs(w) * theta**2 / 2 + vehicle.U_THESIS * abs(theta) ** 3 / 6
+        assert abs(dz[3] - dx[3]) <= bound * (1 + 1e-6) + 1e-15
+        np.testing.assert_allclose(dz[4:], 0.0)
+
+
+def test_depth_is_what_makes_the_state_observable() -> None:
+    A = augmented_model(vehicle.full_model(), vehicle.U_THESIS).A
+    rows = np.eye(6)
+    assert is_observable(A, rows[[1, 2, 3]])  # pitch rate, pitch, depth
+    assert not is_observable(A, rows[[1, 2]])  # no depth: h cannot be known
+
+
+def test_process_noise_matches_numerical_integral() -> None:
+    A = augmented_model(vehicle.full_model(), vehicle.U_THESIS).A
+    q = EstimatorConfig().process_density()
+    dt = 0.5
+    Qc = np.diag(q**2)
+
+    def integrand(s: float) -> np.ndarray:
+        E = scipy.linalg.expm(A * s)
+        return E @ Qc @ E.T
+
+    expected, _ = scipy.integrate.quad_vec(integrand, 0.0, dt, epsabs=1e-16, epsrel=1e-10)
+    np.testing.assert_allclose(discrete_process_noise(A, q, dt), expected, rtol=1e-7, atol=1e-18)
+
+
+def test_heave_velocity_from_depth_and_pitch_under_waves() -> None:
+    run = simulate(KalmanEstimator(DT), 400.0, sine_heave(), planes=swinging_planes)
+    w, w_hat = run.x[SETTLE:, 0], run.x_hat[SETTLE:, 0]
+    amplitude = np.max(np.abs(w))
+    assert amplitude > 0.2  # the scenario really moves the boat
+    assert rms(w_hat - w) < 0.1 * amplitude  # measured: 0.018 ft/s against 0.29 ft/s
+
+
+def test_wave_only_heave_velocity_beats_differentiating_depth() -> None:
+    run = simulate(KalmanEstimator(DT), 400.0, sine_heave())
+    w, w_hat = run.x[SETTLE:, 0], run.x_hat[SETTLE:, 0]
+    # w = h' + U theta from (5.9), with h' by finite differences of the sensor.
+    w_fd = np.diff(run.depth_meas) / DT + vehicle.U_THESIS * run.pitch_meas[1:]
+    fd_error = rms(w_fd[SETTLE - 1 :] - w)
+    error = rms(w_hat - w)
+    assert error < 0.1 * fd_error  # measured: 0.018 against 0.28 ft/s
+    assert error < 0.35 * np.max(np.abs(w))  # w is only ~0.065 ft/s here
+
+
+def test_initial_error_decays() -> None:
+    wrong = np.array([0.3, 0.0, 0.0, 201.0])  # true start: at rest at 200 ft
+    run = simulate(KalmanEstimator(DT), 120.0, sine_heave(), x0_hat=wrong)
+    err = np.abs(run.x_hat[:, 0] - run.x[:, 0])
+    assert err[0] == pytest.approx(0.3)
+    assert np.max(err[int(40 / DT) :]) < 0.06
+    assert abs(run.x_hat[-1, 3] - run.x[-1, 3]) < 0.05
+
+
+def test_measured_heave_velocity_is_used_when_given() -> None:
+    def full(_k: int, x: np.ndarray, rng: np.random.Generator) -> Measurement:
+        m = noisy(x, rng)
+        return Measurement(
+            m.depth_ft, m.pitch_rad, m.pitch_rate_rad_s, x[0] + 0.01 * rng.standard_normal()
+        )
+
+    with_w = simulate(KalmanEstimator(DT), 300.0, sine_heave(), sensors=full)
+    without = simulate(KalmanEstimator(DT), 300.0, sine_heave())
+    err_with = rms(with_w.x_hat[SETTLE:, 0] - with_w.x[SETTLE:, 0])
+    err_without = rms(without.x_hat[SETTLE:, 0] - without.x[SETTLE:, 0])
+    assert err_with < 0.01
+    assert err_with < 0.5 * err_without
+
+
+def test_depth_dropouts_and_slow_depth_sensor_are_survived() -> None:
+    outage = (int(150 / DT), int(170 / DT))  # 20 s without any depth reading
+
+    def slow_and_dropping(k: int, x: np.ndarray, rng: np.random.Generator) -> Measurement:
+        m = noisy(x, rng)
+        depth_now = k % 5 == 0 and not outage[0] <= k < outage[1]  # 2 Hz depth sensor
+        return Measurement(m.depth_ft if depth_now else None, m.pitch_rad, m.pitch_rate_rad_s)
+
+    run = simulate(KalmanEstimator(DT), 300.0, sine_heave(), sensors=slow_and_dropping)
+    assert np.all(np.isfinite(run.x_hat)) and np.all(np.isfinite(run.var))
+    var_h = run.var[outage[0] : outage[1], 3]
+    assert np.all(np.diff(var_h) > 0.0)  # uncertainty grows while blind ...
+    after = slice(outage[1] + int(20 / DT), None)
+    assert np.max(run.var[after, 3]) < 0.1 * var_h[-1]  # ... and shrinks when back
+    h_err = run.x_hat[:, 3] - run.x[:, 3]
+    w_err = run.x_hat[:, 0] - run.x[:, 0]
+    # Blind, w drifts with the unknown wave load (measured: 5.7 ft of depth error
+    # by the end of the outage), but the filter knows it: within 3 sigma.
+    sigma_h = np.sqrt(run.var[:, 3])
+    blind = slice(*outage)
+    assert np.all(np.abs(h_err[blind]) < 3.0 * sigma_h[blind])
+    assert np.mean(np.abs(h_err[SETTLE:]) < 3.0 * sigma_h[SETTLE:]) > 0.97
+    # Recovered 5 s after the depth sensor is back.
+    assert np.max(np.abs(h_err[outage[1] + int(5 / DT) :])) < 0.1
+    # A 2 Hz depth sensor is enough (measured 0.031 ft/s RMS, 0.018 at 10 Hz), and
+    # the heave-velocity estimate is as good after the outage as before it.
+    before = rms(w_err[SETTLE : outage[0]])
+    assert before < 0.04
+    assert rms(w_err[after]) < 1.2 * before
+
+
+def test_non_finite_readings_are_treated_as_missing_and_counted() -> None:
+    bad_ticks = set(range(100, 3000, 37))
+
+    def with_garbage(k: int, x: np.ndarray, rng: np.random.Generator, bad: float) -> Measurement:
+        m = noisy(x, rng)
+        if k not in bad_ticks:
+            return m
+        return Measurement(bad, m.pitch_rad, bad, m.heave_velocity_ft_s)
+
+    nan_run = simulate(
+        KalmanEstimator(DT),
+        300.0,
+        sine_heave(),
+        sensors=lambda k, x, rng: with_garbage(k, x, rng, math.nan),
+    )
+    inf_run = simulate(
+        KalmanEstimator(DT),
+        300.0,
+        sine_heave(),
+        sensors=lambda k, x, rng: with_garbage(k, x, rng, math.inf),
+    )
+    none_run = simulate(
+        KalmanEstimator(DT),
+        300.0,
+        sine_heave(),
+        sensors=lambda k, x, rng: with_garbage(k, x, rng, None),  # type: ignore[arg-type]
+    )
+    assert np.all(np.isfinite(nan_run.x_hat))
+    np.testing.assert_array_equal(nan_run.x_hat, none_run.x_hat)
+    np.testing.assert_array_equal(inf_run.x_hat, none_run.x_hat)
+    assert nan_run.rejected == 2 * len(bad_ticks)
+    assert none_run.rejected == 0
+
+
+def test_disturbance_estimate_follows_a_heave_force_step() -> None:
+    # The size of sea state 6's mean suction, ~-0.034 ft/s^2 of heave.
+    step_lbf, t_step = -11_100.0, 50.0
+
+    def step(t: float, _x: np.ndarray) -> np.ndarray:
+        return np.array([step_lbf if t >= t_step else 0.0, 0.0])
+
+    truth = vehicle.R_THESIS[0, 0] * step_lbf
+    k0 = int(t_step / DT)
+    exact = simulate(
+        KalmanEstimator(DT),
+        150.0,
+        step,
+        sensors=lambda _k, x, _r: Measurement(x[3], x[2], x[1]),
+        depth0=300.0,
+    )
+    rel = np.abs(exact.d_hat[:, 0] - truth) / abs(truth)
+    assert rel[k0 - 1] > 0.9  # nothing before the step
+    assert np.all(rel[k0 + int(5.0 / DT) :] < 0.1)  # within 10 % in 5 s (measured 2.8 s)
+
+    noisy_run = simulate(KalmanEstimator(DT), 150.0, step, depth0=300.0)
+    trailing = np.convolve(noisy_run.d_hat[:, 0], np.ones(40) / 40, mode="full")[: len(rel)]
+    rel_mean = np.abs(trailing - truth) / abs(truth)
+    # With sensor noise: the trailing 4 s mean is within 20 % from 10 s after the step.
+    assert np.all(rel_mean[k0 + int(10.0 / DT) :] < 0.2)
+    assert np.all(noisy_run.x[:, 3] > 0.0)  # the boat stayed under water throughout
+
+
+def test_disturbance_estimate_follows_a_pitch_moment_step() -> None:
+    step_lbf_ft, t_step = 2.0e5, 50.0  # ~1e-4 rad/s^2, a tenth of the stern plane's authority
+
+    def step(t: float, _x: np.ndarray) -> np.ndarray:
+        return np.array([0.0, step_lbf_ft if t >= t_step else 0.0])
+
+    truth = vehicle.R_THESIS[1, 1] * step_lbf_ft
+    run = simulate(
+        KalmanEstimator(DT),
+        120.0,
+        step,
+        sensors=lambda _k, x, _r: Measurement(x[3], x[2], x[1]),
+    )
+    k0 = int(t_step / DT)
+    rel = np.abs(run.d_hat[:, 1] - truth) / abs(truth)
+    assert np.all(rel[k0 + int(10.0 / DT) :] < 0.1)
+
+
+def test_pass_through_takes_the_measurement_and_holds_gaps() -> None:
+    est = PassThroughEstimator()
+    est.reset(np.array([0.0, 0.0, 0.0, 10.0]))
+    out = est.update(Measurement(12.0, 0.01, 0.002, 0.3), np.zeros(3))
+    np.testing.assert_array_equal(out.x_hat, [0.3, 0.002, 0.01, 12.0])
+    out = est.update(Measurement(math.nan, 0.02, None, 0.31), np.zeros(3))
+    np.testing.assert_array_equal(out.x_hat, [0.31, 0.002, 0.02, 12.0])
+    assert out.rejected_total == 1
+    np.testing.assert_array_equal(out.disturbance_hat, [0.0, 0.0])
+
+
+def test_build_estimator_switches_by_configuration() -> None:
+    assert isinstance(
+        build_estimator(from_mapping(EstimatorConfig, {"kind": "pass_through"}), DT),
+        PassThroughEstimator,
+    )
+    kalman = build_estimator(from_mapping(EstimatorConfig, {"depth_noise_ft": 0.05}), DT)
+    assert isinstance(kalman, KalmanEstimator)
+    assert kalman.config.depth_noise_ft == 0.05
+    with pytest.raises(ConfigError, match="kind"):
+        from_mapping(EstimatorConfig, {"kind": "magic"})
+
+
+def test_bad_configuration_and_inputs_raise() -> None:
+    with pytest.raises(ValueError, match="depth_noise_ft"):
+        EstimatorConfig(depth_noise_ft=0.0)
+    with pytest.raises(ValueError, match="initial_std"):
+        EstimatorConfig(initial_std=(1.0, 1.0))  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="sample time"):
+        KalmanEstimator(0.0)
+    est = KalmanEstimator(DT)
+    with pytest.raises(ValueError, match="shape"):
+        est.update(Measurement(1.0), np.zeros(2))
+    with pytest.raises(ValueError, match="finite"):
+        est.update(Measurement(1.0), np.array([math.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="x0"):
+        est.reset(np.array([0.0, 0.0, math.inf, 0.0]))
+
+
+def test_first_update_after_reset_only_corrects() -> None:
+    est = KalmanEstimator(DT)
+    est.reset(np.array([0.0, 0.0, 0.0, 50.0]))
+    # A large input on the first call would move a predicted state; it must not.
+    out = est.update(Measurement(50.0, 0.0, 0.0), np.array([0.5, -0.5, 100.0]))
+    np.testing.assert_allclose(out.x_hat, [0.0, 0.0, 0.0, 50.0], atol=1e-12)
+    out = est.update(Measurement(), np.array([0.5, -0.5, 100.0]))  # nothing measured
+    assert out.x_hat[0] > 0.0  # bow plane down, stern plane up, tank heavy: w' > 0
