@@ -192,6 +192,18 @@ class SlidingSurface:
         self._prev = e
         return e + self.Lambda @ self._sigma
 
+    def hold_measured(self, x_tilde: Array, sigma: Array) -> Array:
+        """Take sigma from a measurement instead of integrating it; return s.
+
+        For plants where the integral of S x_tilde is itself measured (the
+        submarine's depth and pitch errors are the integrals of its depth-rate and
+        pitch-rate errors, (5.9)): no integration drift, and no windup to guard.
+        """
+        e = self.S @ np.asarray(x_tilde, dtype=float)
+        self._sigma = np.asarray(sigma, dtype=float).copy()
+        self._prev = e
+        return e + self.Lambda @ self._sigma
+
 
 # --------------------------------------------------------------------------- the law
 
@@ -223,11 +235,16 @@ class SlidingModeLaw:
         rf: Array,
         k: Array,
         switched: Array,
+        sigma_rate: Array | None = None,
     ) -> Array:
         """The unclipped command for state ``x``, known input ``known`` (w), estimate ``rf``
-        (Rf_hat, state-derivative units), gain ``k`` and switching value ``switched``."""
+        (Rf_hat, state-derivative units), gain ``k`` and switching value ``switched``.
+        ``sigma_rate``: sigma' when sigma is measured (default S x_tilde, its definition)."""
         S = self.surface.S
-        bracket = S @ ref.xdot_d - self._SA @ x - S @ rf - self._LS @ (x - ref.x_d) - k * switched
+        integral_term = (
+            self._LS @ (x - ref.x_d) if sigma_rate is None else self.surface.Lambda @ sigma_rate
+        )
+        bracket = S @ ref.xdot_d - self._SA @ x - S @ rf - integral_term - k * switched
         if self.model.n_known:
             bracket = bracket - self._SF @ known
         return self.G_inv @ bracket
@@ -394,17 +411,31 @@ class SlidingModeController(Controller):
     def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
         """Gain, estimate and fault flag for this tick."""
 
-    def step(self, x: Array, ref: Reference, known: Array | None = None) -> ControlOutput:
+    def step(
+        self,
+        x: Array,
+        ref: Reference,
+        known: Array | None = None,
+        *,
+        measured_integral: tuple[Array, Array] | None = None,
+    ) -> ControlOutput:
+        """One tick. ``measured_integral`` = (sigma, sigma'): use a measured integral
+        of S x_tilde instead of integrating it (see SlidingSurface.hold_measured)."""
         x, ref, known = self._checked(x, ref, known)
         plan = self._schedule(x, known)
-        block_up, block_down = (
-            self.law.windup_directions(self._saturation)
-            if self.config.anti_windup
-            else (None, None)
-        )
-        s = self.surface.advance(x - ref.x_d, block_up, block_down)
+        if measured_integral is None:
+            block_up, block_down = (
+                self.law.windup_directions(self._saturation)
+                if self.config.anti_windup
+                else (None, None)
+            )
+            s = self.surface.advance(x - ref.x_d, block_up, block_down)
+            sigma_rate = None
+        else:
+            s = self.surface.hold_measured(x - ref.x_d, measured_integral[0])
+            sigma_rate = np.asarray(measured_integral[1], dtype=float)
         rf = plan.rf if plan.rf_in_ueq else self._no_rf()
-        u = self.law.command(x, ref, known, rf, plan.k, self.switching(s))
+        u = self.law.command(x, ref, known, rf, plan.k, self.switching(s), sigma_rate)
         if self.limits is not None:
             clipped = self.limits.clip(u)
             self._saturation = np.sign(u - clipped)  # +1 above, -1 below its range

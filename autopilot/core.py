@@ -1,0 +1,153 @@
+"""The autopilot's control core: one tick from sensor sample to actuator commands.
+
+    sensor sample --(pressure -> depth)--> Measurement
+        -> state estimator (Kalman / pass-through)          autopilot.estimator
+        -> guidance: rate/accel-limited depth reference     autopilot.guidance
+        -> depth/pitch controller (reconfiguring SMC, ...)  autopilot.depth_control
+        -> trim tank                                        autopilot.trim
+    -> plane commands [dB, dS] (rad), tank command M_e (slug), telemetry
+
+Pure and I/O-free: the autopilot process (CAN + MAVLink) and the in-process
+simulation drive exactly this object, so what is measured in one holds for
+the other. Nothing here knows whether the vehicle is simulated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from autopilot import vehicle
+from autopilot.controller import Array, Reference
+from autopilot.depth_control import DepthControlConfig, build_depth_controller
+from autopilot.estimator import EstimatorConfig, Measurement, build_estimator
+from autopilot.guidance import DepthFilterConfig, DepthTargetFilter
+from autopilot.trim import Trim, TrimConfig
+from hil.units import P_ATM_PA, pressure_to_depth_ft
+
+
+class SensorSample(Protocol):
+    """What the sensors deliver each tick (device units; None = nothing this tick)."""
+
+    @property
+    def pressure_pa(self) -> float | None: ...
+    @property
+    def pitch_rad(self) -> float | None: ...
+    @property
+    def pitch_rate_rad_s(self) -> float | None: ...
+    @property
+    def heave_velocity_ft_s(self) -> float | None: ...
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    """The control core's configuration; every field is a tunable of the vehicle."""
+
+    rate_hz: float = 10.0
+    control: DepthControlConfig = field(default_factory=DepthControlConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    trim: TrimConfig = field(default_factory=TrimConfig)
+    guidance: DepthFilterConfig = field(default_factory=DepthFilterConfig)
+    #: Density and surface pressure the depth is computed with (ArduSub's way).
+    water_density_kg_m3: float = 1025.0
+    surface_pressure_pa: float = P_ATM_PA
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and 0.5 <= self.rate_hz <= 1000.0):
+            raise ValueError(f"rate_hz must be within 0.5..1000 Hz, got {self.rate_hz!r}")
+        if not (math.isfinite(self.water_density_kg_m3) and 900 < self.water_density_kg_m3 < 1100):
+            raise ValueError(f"water_density_kg_m3 out of range: {self.water_density_kg_m3!r}")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass
+class AutopilotOutput:
+    """One tick's result."""
+
+    planes_rad: Array  # [dB, dS]
+    tank_slug: float
+    reference: Reference
+    x_hat: Array  # [w ft/s, Q rad/s, theta rad, h ft]
+    disturbance_hat: Array  # [a_w ft/s^2, a_q rad/s^2] from the estimator
+    telemetry: dict[str, float]
+
+
+class DepthAutopilot:
+    """Estimator + guidance + controller + trim, stepped once per control period."""
+
+    def __init__(self, config: AutopilotConfig | None = None) -> None:
+        self.config = config or AutopilotConfig()
+        cfg = self.config
+        self.dt = cfg.dt
+        self.estimator = build_estimator(cfg.estimator, self.dt)
+        self.guidance = DepthTargetFilter(cfg.guidance)
+        self.controller = build_depth_controller(cfg.control, self.dt)
+        self.trim = Trim(cfg.trim)
+        self.reset()
+
+    def reset(self, depth_ft: float = 0.0) -> None:
+        """Start at rest at ``depth_ft``, holding it."""
+        x0 = np.array([0.0, 0.0, 0.0, depth_ft])
+        self.estimator.reset(x0)
+        self.guidance.reset(depth_ft)
+        self.controller.reset()
+        self.trim.reset()
+        self._planes = np.zeros(2)
+        self.ticks = 0
+
+    def set_depth_target(self, depth_ft: float) -> float:
+        """New depth target (ft); the guidance limits rate and acceleration. Returns
+        the accepted target (clipped onto the envelope when outside it)."""
+        return self.guidance.set_target(depth_ft)
+
+    def measurement(self, sample: SensorSample) -> Measurement:
+        """Sensor units -> the estimator's measurement (depth from absolute pressure)."""
+        cfg = self.config
+        p = sample.pressure_pa
+        depth = (
+            None
+            if p is None
+            else pressure_to_depth_ft(p, cfg.water_density_kg_m3, cfg.surface_pressure_pa)
+        )
+        return Measurement(
+            depth_ft=depth,
+            pitch_rad=sample.pitch_rad,
+            pitch_rate_rad_s=sample.pitch_rate_rad_s,
+            heave_velocity_ft_s=sample.heave_velocity_ft_s,
+        )
+
+    def tick(self, sample: SensorSample, applied: Array | None = None) -> AutopilotOutput:
+        """One control period.
+
+        ``applied``: the actuators' measured [bow rad, stern rad, tank slug] (servo
+        status), or None to take the previous commands as applied.
+        """
+        u_applied = (
+            np.append(self._planes, self.trim.command)
+            if applied is None
+            else np.asarray(applied, dtype=float)
+        )
+        est = self.estimator.update(self.measurement(sample), u_applied)
+        ref = self.guidance.step(self.dt)
+        out = self.controller.step(est.x_hat, ref, np.array([u_applied[vehicle.TANK]]))
+        self._planes = np.asarray(out.u, dtype=float)
+        heave_load = out.telemetry.get("rf_0", float(est.disturbance_hat[0]))
+        tank = self.trim.update(heave_load, self.dt)
+        self.ticks += 1
+        telemetry = dict(out.telemetry)
+        telemetry["tank_cmd_slug"] = tank
+        telemetry["depth_ref_ft"] = float(ref.x_d[vehicle.H])
+        return AutopilotOutput(
+            planes_rad=self._planes.copy(),
+            tank_slug=tank,
+            reference=ref,
+            x_hat=np.asarray(est.x_hat, dtype=float),
+            disturbance_hat=np.asarray(est.disturbance_hat, dtype=float),
+            telemetry=telemetry,
+        )

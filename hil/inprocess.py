@@ -1,0 +1,109 @@
+"""The autopilot's control core against the simulated plant, in one process.
+
+No transports: what the reproductions and parameter campaigns use, and the
+reference the HIL runs are compared with. The tick order is the HIL's:
+
+    t_k: sensors sample the plant -> autopilot tick (with the servos' measured
+         positions, as the CAN status frames report them) -> the commands are
+         held by the plant from t_k to t_k+1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from autopilot.core import AutopilotConfig, DepthAutopilot
+from plant_sim.events import EventTransition
+from plant_sim.plant import Plant, PlantConfig
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class DepthCommand:
+    """A depth target given at ``time_s`` (as a ground station would)."""
+
+    time_s: float
+    depth_ft: float
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+    duration_s: float = 60.0
+    commands: tuple[DepthCommand, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.duration_s > 0:
+            raise ValueError(f"duration_s must be positive, got {self.duration_s!r}")
+
+
+@dataclass
+class RunRecord:
+    """Per-tick arrays of a run (internal units), plus the fault transitions."""
+
+    dt: float
+    t: Array
+    state: Array  # truth [w, Q, theta, h]
+    x_hat: Array  # estimate [w, Q, theta, h]
+    depth_ref_ft: Array
+    planes_cmd_rad: Array  # [bow, stern]
+    actuators: Array  # measured [bow rad, stern rad, tank slug]
+    tank_cmd_slug: Array
+    wave_load: Array  # truth [Z lbf, M lbf ft]
+    elevation_ft: Array
+    at_surface: NDArray[np.bool_]
+    telemetry: dict[str, Array]
+    transitions: list[EventTransition]
+
+
+def simulate(spec: SimulationSpec, progress: bool = False) -> RunRecord:
+    """Run ``spec`` and record every tick."""
+    plant = Plant(spec.plant)
+    ap = DepthAutopilot(spec.autopilot)
+    ap.reset(spec.plant.initial_depth_ft)
+    dt = ap.dt
+    n = round(spec.duration_s / dt)
+    commands = sorted(spec.commands, key=lambda c: c.time_s)
+    rec = {
+        "state": np.empty((n, 4)),
+        "x_hat": np.empty((n, 4)),
+        "depth_ref_ft": np.empty(n),
+        "planes_cmd_rad": np.empty((n, 2)),
+        "actuators": np.empty((n, 3)),
+        "tank_cmd_slug": np.empty(n),
+        "wave_load": np.empty((n, 2)),
+        "elevation_ft": np.empty(n),
+        "at_surface": np.empty(n, dtype=bool),
+    }
+    telemetry: dict[str, Array] = {}
+    next_cmd = 0
+    for k in tqdm(range(n), disable=not progress, unit="tick", leave=False):
+        t = k * dt
+        while next_cmd < len(commands) and commands[next_cmd].time_s <= t + 1e-9:
+            ap.set_depth_target(commands[next_cmd].depth_ft)
+            next_cmd += 1
+        truth = plant.truth()
+        out = ap.tick(plant.sense(), truth.actuators)
+        rec["state"][k] = truth.state
+        rec["x_hat"][k] = out.x_hat
+        rec["depth_ref_ft"][k] = out.reference.x_d[3]
+        rec["planes_cmd_rad"][k] = out.planes_rad
+        rec["actuators"][k] = truth.actuators
+        rec["tank_cmd_slug"][k] = out.tank_slug
+        rec["wave_load"][k] = truth.wave_load
+        rec["elevation_ft"][k] = truth.elevation_ft
+        rec["at_surface"][k] = truth.at_surface
+        for key, value in out.telemetry.items():
+            if key not in telemetry:
+                telemetry[key] = np.full(n, np.nan)
+            telemetry[key][k] = value
+        plant.advance(np.append(out.planes_rad, out.tank_slug), dt)
+    return RunRecord(
+        dt=dt, t=np.arange(n) * dt, telemetry=telemetry, transitions=plant.transitions, **rec
+    )
