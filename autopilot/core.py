@@ -87,7 +87,7 @@ class DepthAutopilot:
         self.dt = cfg.dt
         self.estimator = build_estimator(cfg.estimator, self.dt)
         self.guidance = DepthTargetFilter(cfg.guidance)
-        self.controller = build_depth_controller(cfg.control, self.dt)
+        self.controller = build_depth_controller(cfg.control, self.dt, cfg.trim.sea_state)
         self.trim = Trim(cfg.trim)
         self.reset()
 
@@ -105,6 +105,17 @@ class DepthAutopilot:
         """New depth target (ft); the guidance limits rate and acceleration. Returns
         the accepted target (clipped onto the envelope when outside it)."""
         return self.guidance.set_target(depth_ft)
+
+    @staticmethod
+    def _net_heave_load(telemetry: dict[str, float], d_hat: Array, tank_slug: float) -> float:
+        """Heave acceleration of the load the tank leaves to the planes (ft/s^2).
+
+        The SMCs' observer extracts it directly (``rf_0``: their model has no tank);
+        the Kalman estimator's a_w is the load alone, so the tank's weight is added.
+        """
+        if "rf_0" in telemetry:
+            return telemetry["rf_0"]
+        return float(d_hat[0]) + float(vehicle.B_THESIS[0, vehicle.TANK]) * tank_slug
 
     def measurement(self, sample: SensorSample) -> Measurement:
         """Sensor units -> the estimator's measurement (depth from absolute pressure)."""
@@ -135,10 +146,12 @@ class DepthAutopilot:
         )
         est = self.estimator.update(self.measurement(sample), u_applied)
         ref = self.guidance.step(self.dt)
-        out = self.controller.step(est.x_hat, ref, np.array([u_applied[vehicle.TANK]]))
+        tank_now = float(u_applied[vehicle.TANK])
+        out = self.controller.step(est.x_hat, ref, np.array([tank_now]))
         self._planes = np.asarray(out.u, dtype=float)
-        heave_load = out.telemetry.get("rf_0", float(est.disturbance_hat[0]))
-        tank = self.trim.update(heave_load, self.dt)
+        tank = self.trim.update(
+            self._net_heave_load(out.telemetry, est.disturbance_hat, tank_now), self.dt
+        )
         self.ticks += 1
         telemetry = dict(out.telemetry)
         telemetry["tank_cmd_slug"] = tank

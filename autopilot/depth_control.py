@@ -3,14 +3,14 @@
 Every controller here implements autopilot.controller.Controller on the
 vehicle state x = [w, Q, theta, h] (autopilot.vehicle indices) with the
 reference of the guidance (theta_d = 0, w_d = h_d', (5.10)-(5.11)) and
-returns the plane commands [dB, dS] (rad) within +-30 deg. ``known`` carries
-the auxiliary-tank content M_e (slug) that the trim set, so observers do not
-mistake the tank for a disturbance.
+returns the plane commands [dB, dS] (rad) within +-30 deg. ``known`` (the
+tank content) is not used by these controllers.
 
 The sliding-mode controllers are designed on the reduced model (5.1):
-x_n = [w, Q], u = [dB, dS], known inputs [theta, M_e] (theta as in (5.1), M_e
-because the thesis computes it "a priori separate from hydroplane inputs"),
-unknown d = [Z_wave, M_wave]:
+x_n = [w, Q], u = [dB, dS], known input theta, unknown d = [Z_wave, M_wave].
+The tank is set "a priori separate from hydroplane inputs" to carry the mean
+wave load, so it is not in the model either: what the observer extracts is the
+load the tank leaves to the planes (the wave load net of the tank's weight).
 
 - ``standard_smc``: designed on the nominal plant, disturbances ignored
   ((4.32)-(4.33) on (5.1));
@@ -25,6 +25,7 @@ and ``lqi``.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -38,10 +39,10 @@ from autopilot.controller import (
     InputLimits,
     Reference,
 )
-from autopilot.linear_model import LinearModel
 from autopilot.lqi import LqiConfig, LqiController
 from autopilot.observers import ObserverDisturbanceEstimator, ResidualEvaluatorConfig
 from autopilot.pid import CascadedPid, PidConfig
+from autopilot.sea_state import design_encounter_frequency
 from autopilot.self_tuning import SelfTuningConfig, SelfTuningController
 from autopilot.smc import (
     Approach1SMC,
@@ -64,13 +65,6 @@ CONTROLLER_KINDS: tuple[ControllerKind, ...] = (
 _REDUCED = [vehicle.W, vehicle.Q]
 
 
-def reduced_model_with_tank() -> LinearModel:
-    """(5.1) with the known inputs [theta, M_e]: F = [theta column, tank column] of (2.4)."""
-    m = vehicle.reduced_model()
-    F = np.hstack([m.F, vehicle.tank_column()[:, None]])
-    return LinearModel(A=m.A, B=m.B, F=F, R=m.R)
-
-
 @dataclass(frozen=True)
 class SubmarineSMCConfig:
     """Tuning of the sliding-mode depth/pitch controllers on (5.1).
@@ -83,19 +77,29 @@ class SubmarineSMCConfig:
     hydroplane servo's 1/T = 1.22 rad/s (2.20)-(2.21) so the lag does not
     destabilise it: Lambda = (0.05, 0.1), k/phi = (0.3, 0.3) 1/s.
 
-    k_nom/eta are small (nominal plant, chattering avoided): a tenth of each
+    k_nom/eta are small (nominal plant, chattering avoided): a fifth of each
     channel's plane authority (~0.066 ft/s^2 heave, ~1.1e-3 rad/s^2 pitch).
     """
 
     lambda_diag: tuple[float, float] = (0.05, 0.1)
-    phi: tuple[float, float] = (0.02, 3.0e-4)
-    k_nom: tuple[float, float] = (0.006, 9.0e-5)
-    eta: tuple[float, float] = (0.006, 9.0e-5)
+    phi: tuple[float, float] = (0.04, 6.0e-4)
+    k_nom: tuple[float, float] = (0.012, 1.8e-4)
+    eta: tuple[float, float] = (0.012, 1.8e-4)
     switching: Literal["sign", "sat", "tanh"] = "sat"
     #: Observer (5.2) poles, 1/s (A_n - L).
     observer_poles: tuple[float, float] = (-1.0, -1.5)
-    #: Low-pass of the extraction (5.4), s: the derivative filter.
-    tau_f_s: float = 0.5
+    #: Filters scheduled on the operator's sea state, in periods of its peak
+    #: encounter frequency (autopilot.sea_state; 10.8 s at sea state 6, 0.78 s at 1).
+    #: Wave filter: a first-order low-pass on the state fed to the controller and its
+    #: observer, as in ship autopilots: first-order wave motion is several times what
+    #: the planes can cancel at high sea states, so they act on the low-frequency
+    #: motion and leave the wave band to the hull (8 s at sea state 6).
+    wave_filter_periods: float = 0.75
+    #: Low-pass of the extraction (5.4), the derivative filter: beyond the wave band,
+    #: so only the slow part of the load (mean pitch moment, second-order drift) is
+    #: cancelled (30 s at sea state 6). Never below ``min_tau_f_s``.
+    extraction_filter_periods: float = 2.8
+    min_tau_f_s: float = 0.5
     #: Residual thresholds (3.19) per component [w ft/s, Q rad/s] and persistence.
     residual_thresholds: tuple[float, float] = (2.0e-3, 4.0e-5)
     on_samples: int = 3
@@ -108,6 +112,10 @@ class SubmarineSMCConfig:
     #: from the depth error by U times the integral of pitch (5.9): with it, a small
     #: mean pitch makes the depth drift (the thesis's approach 1 at sea state 1).
     integral: Literal["internal", "measured"] = "measured"
+    #: When the planes cannot deliver the command: allocate them by weighted least
+    #: squares on [w', Q'] (weights 1/authority of each channel, pitch first: an
+    #: unheld pitch turns into depth error at U per rad), or None to clip each plane.
+    allocation_weights: tuple[float, float] | None = (1.0 / 0.066, 3.0 / 1.1e-3)
 
     def smc(self) -> SMCConfig:
         return SMCConfig(
@@ -117,20 +125,32 @@ class SubmarineSMCConfig:
             k_nom=self.k_nom,
             eta=self.eta,
             reconfigure=self.reconfigure,
+            allocation_weights=self.allocation_weights,
         )
 
-    def observer(self, dt: float) -> ObserverDisturbanceEstimator:
+    def filter_time_constants(self, sea_state: int) -> tuple[float, float]:
+        """(wave filter s, extraction filter s) for the operator's ``sea_state``."""
+        w_e = design_encounter_frequency(sea_state, vehicle.U_THESIS)
+        if w_e is None:  # calm water: nothing to filter
+            return 0.0, self.min_tau_f_s
+        period = 2.0 * math.pi / w_e
+        return (
+            self.wave_filter_periods * period,
+            max(self.extraction_filter_periods * period, self.min_tau_f_s),
+        )
+
+    def observer(self, dt: float, tau_f_s: float) -> ObserverDisturbanceEstimator:
         evaluator = ResidualEvaluatorConfig(
             thresholds=self.residual_thresholds,
             on_samples=self.on_samples,
             off_samples=self.off_samples,
         )
         return ObserverDisturbanceEstimator(
-            reduced_model_with_tank(),
+            vehicle.reduced_model(),
             dt,
             evaluator,
             poles=self.observer_poles,
-            tau_f=self.tau_f_s,
+            tau_f=tau_f_s,
         )
 
 
@@ -154,23 +174,32 @@ class DepthControlConfig:
 class ReducedModelController(Controller):
     """Runs a controller designed on (5.1) on the vehicle state [w, Q, theta, h].
 
-    Maps x to x_n = [w, Q] and the known inputs [theta, M_e]; the reference's
-    [w_d, Q_d] and their derivatives. Telemetry gains the depth and pitch errors.
+    Maps x to x_n = [w, Q] and the known input theta; the reference's [w_d, Q_d]
+    and their derivatives. Telemetry gains the depth and pitch errors.
     """
 
-    def __init__(self, inner: SlidingModeController, measured_integral: bool) -> None:
+    def __init__(
+        self, inner: SlidingModeController, measured_integral: bool, wave_filter_s: float = 0.0
+    ) -> None:
         self.inner = inner
         self.dt = inner.dt
         self.measured_integral = measured_integral
+        self.wave_filter_s = wave_filter_s
+        self._alpha = -math.expm1(-self.dt / wave_filter_s) if wave_filter_s > 0 else 1.0
+        self.reset()
 
     def reset(self) -> None:
         self.inner.reset()
+        self._x: Array | None = None
 
     def step(self, x: Array, ref: Reference, known: Array | None = None) -> ControlOutput:
-        tank = float(known[0]) if known is not None and len(known) else 0.0
+        x = np.asarray(x, dtype=float)
+        self._x = x.copy() if self._x is None else self._x + self._alpha * (x - self._x)
+        x = self._x
         ref_n = Reference(x_d=ref.x_d[_REDUCED], xdot_d=ref.xdot_d[_REDUCED])
         integral = None
         if self.measured_integral:
+            ref_n = pitch_compensated_reference(x, ref)
             W, Q, TH, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
             sigma = np.array([x[H] - ref.x_d[H], x[TH] - ref.x_d[TH]])
             sigma_rate = np.array(
@@ -180,7 +209,7 @@ class ReducedModelController(Controller):
         out = self.inner.step(
             x[_REDUCED],
             ref_n,
-            np.array([x[vehicle.THETA], tank]),
+            np.array([x[vehicle.THETA]]),
             measured_integral=integral,
         )
         out.telemetry["depth_err_ft"] = float(x[vehicle.H] - ref.x_d[vehicle.H])
@@ -188,20 +217,39 @@ class ReducedModelController(Controller):
         return out
 
 
-def build_depth_controller(config: DepthControlConfig, dt: float) -> Controller:
-    """The controller ``config.kind`` names, running at sample time ``dt`` (s)."""
+def pitch_compensated_reference(x: Array, ref: Reference) -> Reference:
+    """[w_d, Q_d] and derivatives with (5.9) solved for the heave velocity at the
+    *measured* pitch: w_d = (h_d' + U sin theta) / cos theta.
+
+    (5.10)-(5.11) use theta_d = 0, so w_d = h_d': at a steady pitch theta the
+    vehicle then holds w = 0 and drifts in depth at -U sin theta. With the measured
+    pitch, tracking w_d is tracking the depth rate, which the measured depth
+    integral of the surface needs to be consistent (s_w = h_tilde' + Lambda h_tilde).
+    """
+    W, Q, TH, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
+    c, s, q, u = np.cos(x[TH]), np.sin(x[TH]), x[Q], vehicle.U_THESIS
+    num = ref.xdot_d[H] + u * s
+    w_d = num / c
+    w_d_dot = (ref.xdot_d[W] + u * c * q) / c + num * s * q / (c * c)
+    return Reference(x_d=np.array([w_d, ref.x_d[Q]]), xdot_d=np.array([w_d_dot, ref.xdot_d[Q]]))
+
+
+def build_depth_controller(config: DepthControlConfig, dt: float, sea_state: int = 0) -> Controller:
+    """The controller ``config.kind`` names, running at sample time ``dt`` (s);
+    ``sea_state`` is the operator's, which the SMCs' wave filters are scheduled on."""
     limits = InputLimits.symmetric(vehicle.PLANE_LIMIT_RAD, 2)
     kind = config.kind
     if kind in ("standard_smc", "approach1", "approach2"):
-        model = reduced_model_with_tank()
+        model = vehicle.reduced_model()
         smc = config.smc.smc()
+        wave_s, tau_f = config.smc.filter_time_constants(sea_state)
         if kind == "standard_smc":
             inner: SlidingModeController = StandardSMC(model, dt, smc, limits)
         elif kind == "approach1":
-            inner = Approach1SMC(model, dt, config.smc.observer(dt), smc, limits)
+            inner = Approach1SMC(model, dt, config.smc.observer(dt, tau_f), smc, limits)
         else:
-            inner = Approach2SMC(model, dt, config.smc.observer(dt), smc, limits)
-        return ReducedModelController(inner, config.smc.integral == "measured")
+            inner = Approach2SMC(model, dt, config.smc.observer(dt, tau_f), smc, limits)
+        return ReducedModelController(inner, config.smc.integral == "measured", wave_s)
     if kind == "pid":
         return CascadedPid(dataclasses.replace(config.pid, dt=dt))
     if kind == "lqi":

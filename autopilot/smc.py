@@ -47,6 +47,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import lsq_linear
 
 from autopilot.controller import (
     Array,
@@ -222,7 +223,8 @@ class SlidingModeLaw:
             )
         self.model = model
         self.surface = surface
-        self.G_inv = np.linalg.inv(surface.input_gain(model.B))
+        self.G = surface.input_gain(model.B)
+        self.G_inv = np.linalg.inv(self.G)
         self._SA = surface.S @ model.A
         self._SF = surface.S @ model.F
         self._LS = surface.Lambda @ surface.S
@@ -263,6 +265,20 @@ class SlidingModeLaw:
         return np.any(push > 0, axis=0), np.any(push < 0, axis=0)
 
 
+def allocate(G: Array, u_wanted: Array, limits: InputLimits, weights: Array) -> Array:
+    """Control allocation under saturation: u in the limits minimising |W G (u - u_wanted)|.
+
+    G u is what the inputs do to s' (G = S B); when the law's u_wanted cannot be
+    delivered, this keeps as much of the wanted s' as the actuators allow, in the
+    proportions the weights W (one per surface) set, instead of clipping each
+    input on its own (which, with a coupled G, trades one surface's control for
+    another's). A bounded linear least-squares problem (scipy.optimize.lsq_linear).
+    """
+    W = np.diag(weights)
+    sol = lsq_linear(W @ G, W @ G @ u_wanted, bounds=(limits.lower, limits.upper))
+    return limits.clip(sol.x)
+
+
 # --------------------------------------------------------------------------- configuration
 
 
@@ -287,6 +303,9 @@ class SMCConfig:
     anti_windup  conditional integration of sigma while an input saturates
     reconfigure  approach 2: use Rf_hat only while a fault is flagged ("on_detection",
                  chapter 4) or every tick ("always", chapter 5's continuous use)
+    allocation_weights  None: clip each input to its limits (the thesis); a weight per
+                 surface: when the command leaves the limits, allocate the inputs by
+                 weighted bounded least squares on s' (see ``allocate``)
     """
 
     lambda_diag: float | tuple[float, ...] = 10.0
@@ -298,6 +317,7 @@ class SMCConfig:
     eta: float | tuple[float, ...] = 0.1
     anti_windup: bool = True
     reconfigure: Reconfigure = "on_detection"
+    allocation_weights: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         for name, strict in (
@@ -385,6 +405,10 @@ class SlidingModeController(Controller):
         if limits is not None and limits.lower.shape != (m,):
             raise ValueError(f"input limits must have {m} entries, got {limits.lower.shape}")
         self.limits = limits
+        w = self.config.allocation_weights
+        self._allocation_weights = None if w is None else per_surface(w, m, "allocation_weights")
+        if self._allocation_weights is not None and np.any(self._allocation_weights <= 0):
+            raise ValueError(f"allocation_weights must be positive, got {w}")
         self.reset()
 
     @property
@@ -439,6 +463,8 @@ class SlidingModeController(Controller):
         if self.limits is not None:
             clipped = self.limits.clip(u)
             self._saturation = np.sign(u - clipped)  # +1 above, -1 below its range
+            if self._allocation_weights is not None and np.any(self._saturation):
+                clipped = allocate(self.law.G, u, self.limits, self._allocation_weights)
             u = clipped
         self._u_prev, self._known_prev, self._started = u, known, True
         return ControlOutput(u=u, telemetry=self._telemetry(s, plan))

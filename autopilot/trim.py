@@ -76,20 +76,21 @@ class Trim:
         """Current tank-content command, slug."""
         return self._command
 
-    def update(self, heave_disturbance_ft_s2: float | None, dt: float) -> float:
-        """One tick. ``heave_disturbance_ft_s2`` is the estimated heave acceleration of the
-        unknown load (the tank's own effect excluded); ignored unless the mode is adaptive
-        and the estimate is finite."""
+    def update(self, net_heave_load_ft_s2: float | None, dt: float) -> float:
+        """One tick. ``net_heave_load_ft_s2``: the estimated heave acceleration of the
+        load the tank does not cancel (wave load plus the tank's weight), ft/s^2.
+
+        Adaptive mode integrates it slowly into the tank content (an integral
+        controller with time constant ``time_constant_s``, minutes: far below the
+        wave band, so only the mean load moves the tank). Other modes, and missing
+        or non-finite estimates, leave the command where it is.
+        """
         cfg = self.config
         if (
             cfg.mode == "adaptive"
-            and heave_disturbance_ft_s2 is not None
-            and math.isfinite(heave_disturbance_ft_s2)
+            and net_heave_load_ft_s2 is not None
+            and math.isfinite(net_heave_load_ft_s2)
         ):
-            # The content that would cancel the whole estimated load; low-pass
-            # towards it so only the mean load moves the tank.
-            target = -heave_disturbance_ft_s2 / self._tank_gain
-            alpha = -math.expm1(-dt / cfg.time_constant_s)
-            self._command += alpha * (target - self._command)
+            self._command -= dt / cfg.time_constant_s * net_heave_load_ft_s2 / self._tank_gain
             self._command = float(np.clip(self._command, -cfg.limit_slug, cfg.limit_slug))
         return self._command

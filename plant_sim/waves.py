@@ -61,7 +61,7 @@ from typing import Literal, NamedTuple, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from autopilot import vehicle
+from autopilot import sea_state, vehicle
 from hil import units
 from plant_sim.submarine import THETA, H
 
@@ -79,7 +79,7 @@ class SeaConfigError(ValueError):
 #: Phillips constant of (2.6)/(2.8).
 PHILLIPS = 8.1e-3
 #: B H_s^2 of (2.8), m^2 s^-4.
-B_TIMES_HS2 = 3.11
+B_TIMES_HS2 = sea_state.B_TIMES_HS2
 #: Fractions of m0 below the lowest and the highest band edge: the band range
 #: leaves out the nearly energy-free low-frequency flank and the long w^-5 tail.
 ENERGY_FRACTIONS = (1e-3, 0.995)
@@ -154,10 +154,7 @@ def pm_energy_quantile(fraction: ArrayLike, hs_m: float) -> Array:
 
 def pm_peak_frequency(hs_m: float) -> float:
     """Modal frequency (4B/5)^(1/4) in rad/s where S peaks (either form)."""
-    hs = _check_hs(hs_m)
-    if hs == 0.0:
-        raise ValueError("a sea with H_s = 0 has no spectral peak")
-    return float((0.8 * B_TIMES_HS2 / hs**2) ** 0.25)
+    return sea_state.pm_peak_frequency(_check_hs(hs_m))
 
 
 def frequency_bands(hs_m: float, n_bands: int) -> Array:
@@ -168,32 +165,13 @@ def frequency_bands(hs_m: float, n_bands: int) -> Array:
     return np.linspace(lo, hi, n_bands + 1)
 
 
-def encounter_frequency(omega: ArrayLike, heading_rad: float, speed_ft_s: float) -> Array:
-    """w_e = |w - w^2 U cos(phi) / g| in rad/s (deep water, U in ft/s, g in ft/s^2)."""
-    w = np.asarray(omega, dtype=float)
-    return np.abs(w - w**2 * speed_ft_s * _cos_snapped(heading_rad) / units.G_FT_S2)
-
-
-def _cos_snapped(angle_rad: float) -> float:
-    # Beam seas must give cos = 0 exactly, or sgn(cos phi) in (2.16) flips on rounding.
-    c = float(np.cos(angle_rad))
-    return 0.0 if abs(c) < 1e-12 else c
+encounter_frequency = sea_state.encounter_frequency
+_cos_snapped = sea_state.cos_snapped
 
 
 # --- Sea states (Table 2.2) and the affine loads (Table 2.3) -----------------
 
-#: H_s band (m) of each sea state code, Table 2.2 (sea state 5 corrected to 2.5-4).
-SEA_STATE_BANDS_M: Mapping[int, tuple[float, float]] = MappingProxyType(
-    {
-        0: (0.0, 0.0),
-        1: (0.0, 0.1),
-        2: (0.1, 0.5),
-        3: (0.5, 1.25),
-        4: (1.25, 2.5),
-        5: (2.5, 4.0),
-        6: (4.0, 6.0),
-    }
-)
+SEA_STATE_BANDS_M = sea_state.SEA_STATE_BANDS_M
 
 
 class AffineConstants(NamedTuple):

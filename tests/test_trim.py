@@ -27,16 +27,16 @@ def test_none_mode_never_moves() -> None:
     assert t.update(-0.03, 0.1) == 0.0
 
 
-def test_adaptive_converges_to_the_mean_load_and_ignores_the_wave_band() -> None:
-    cfg = TrimConfig(mode="adaptive", sea_state=0, time_constant_s=300.0)
-    t = Trim(cfg)
-    mean = -0.02  # ft/s^2, suction
+def test_adaptive_integrates_the_net_load_away_and_ignores_the_wave_band() -> None:
+    # Closed loop with the tank: the net load is the mean suction plus the tank's weight.
+    t = Trim(TrimConfig(mode="adaptive", sea_state=0, time_constant_s=300.0))
+    gain = vehicle.B_THESIS[0, 2]
+    suction = -0.02  # ft/s^2
     dt = 0.1
-    for k in range(int(2400 / dt)):
+    for k in range(int(3000 / dt)):
         wave = 0.05 * math.sin(0.6 * k * dt)
-        t.update(mean + wave, dt)
-    expected = -mean / vehicle.B_THESIS[0, 2]
-    assert t.command == pytest.approx(expected, rel=0.03)
+        t.update(suction + gain * t.command + wave, dt)
+    assert t.command == pytest.approx(-suction / gain, rel=0.03)
 
 
 def test_adaptive_ignores_missing_estimates_and_respects_limits() -> None:
