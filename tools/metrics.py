@@ -126,3 +126,59 @@ def false_alarms(
         if not any(a <= tt[i] <= b + grace_s for a, b in fault_windows):
             count += 1
     return count
+
+
+def depth_run_metrics(
+    t: ArrayLike,
+    depth_ft: ArrayLike,
+    depth_ref_ft: ArrayLike,
+    pitch_rad: ArrayLike,
+    planes_rad: ArrayLike,
+    *,
+    settle_s: float,
+    plane_limit_rad: float,
+    hf_cutoff_hz: float,
+    at_surface: ArrayLike | None = None,
+) -> dict[str, float | bool]:
+    """The depth-autopilot metrics of a run, after ``settle_s`` (the dive has settled).
+
+    Depth error = depth - reference (ft, positive: too deep); pitch error = pitch
+    (the reference is 0, (5.10)-(5.11)), in deg. Plane metrics per plane
+    (``bow_*``, ``stern_*``, ``planes_rad`` columns [bow, stern]) and for both
+    (``plane_*``: the larger of the two, or for saturation the share of samples
+    with either plane at its limit). ``left_surface``: the hull stayed deeper than
+    1 ft through the window; ``surfaced_after_settle``: it touched the surface in it.
+    """
+    tt = np.asarray(t, dtype=float)
+    dt = float(np.median(np.diff(tt))) if tt.size > 1 else float("nan")
+    window = tt >= settle_s
+    depth = np.asarray(depth_ft, dtype=float)
+    err = (depth - np.asarray(depth_ref_ft, dtype=float))[window]
+    pitch = np.degrees(np.asarray(pitch_rad, dtype=float))[window]
+    planes = np.asarray(planes_rad, dtype=float)[window]
+    out: dict[str, float | bool] = {
+        "max_depth_error_ft": max_abs(err),
+        "rms_depth_error_ft": rms(err),
+        "mean_depth_offset_ft": float(np.mean(err)) if err.size else float("nan"),
+        "max_pitch_error_deg": max_abs(pitch),
+        "rms_pitch_error_deg": rms(pitch),
+        # Left the surface: below 1 ft of depth through the whole settled window.
+        "left_surface": bool(window.any() and np.all(depth[window] > 1.0)),
+    }
+    if at_surface is not None:
+        out["surfaced_after_settle"] = bool(np.any(np.asarray(at_surface, dtype=bool)[window]))
+    per_plane = [
+        plane_activity(planes[:, i], dt, plane_limit_rad, hf_cutoff_hz, 180.0 / np.pi, name)
+        for i, name in enumerate(("bow", "stern"))
+    ]
+    for activity in per_plane:
+        out.update(activity)
+    at_limit = np.abs(planes) >= plane_limit_rad * (1.0 - 1e-3)
+    out["plane_saturation_pct"] = (
+        float(100.0 * np.mean(np.any(at_limit, axis=1))) if planes.size else float("nan")
+    )
+    for metric in ("rate_rms_deg_s", "tv_deg_per_min", "reversals_per_min", "hf_power_ratio"):
+        out[f"plane_{metric}"] = max(
+            a[f"{n}_{metric}"] for a, n in zip(per_plane, ("bow", "stern"), strict=True)
+        )
+    return out

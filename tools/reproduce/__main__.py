@@ -25,11 +25,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
 
-    rows = []
+    rows, printed = [], []
     for name in dict.fromkeys(args.chapters):
         module = importlib.import_module(f"tools.reproduce.{name}")
-        rows.extend(module.run(figures=args.figures, quick=args.quick))
-    print(print_case_tables(rows))
+        chapter_rows = module.run(figures=args.figures, quick=args.quick)
+        rows.extend(chapter_rows)
+        # Chapters with many runs per table cell print a summary; the JSON keeps every run.
+        summary = getattr(module, "summary_rows", None)
+        printed.extend(summary(chapter_rows) if summary else chapter_rows)
+    print(print_case_tables(printed))
     if args.json:
         write_json(rows, args.json)
         print(f"\nwrote {len(rows)} rows to {args.json}")

@@ -1,0 +1,295 @@
+"""Chapter 5: the depth and pitch autopilot on the submarine, sea states 1-6.
+
+Every controller of autopilot.depth_control flies the thesis's dive (from the
+surface to 30 ft, Fig 5.1) in two settings:
+
+* ``thesis``: ideal sensors (the full exact state), the printed spectrum (2.8),
+  the affine loads (2.19) with Table 2.3, the tank trimmed a priori from the sea
+  state (5.1): the thesis's own setting;
+* ``realistic``: the realistic sensor preset (pressure depth, AHRS; heave
+  velocity estimated by the Kalman filter), the full wave model (2.11)-(2.18)
+  with depth attenuation, the tank starting at its a-priori value and trimmed
+  adaptively (the full model's mean suction differs from Table 2.3's b).
+
+The standard SMC is designed on the nominal plant with the disturbances ignored:
+no trim tank (its content is 0 and stays 0). Every other controller starts with
+the tank at its a-priori content (the boat was trimmed before diving).
+
+Choices the thesis leaves open (repeated in docs/results.md):
+* Control rate 10 Hz: the sample time at which (2.20)-(2.21) is a lag of 0.82 s.
+  Plant integration step 0.02 s.
+* The dive: a depth target of 30 ft given at t = 10 s, followed through the
+  guidance's rate/acceleration limits (0.25 ft/s, 0.005 ft/s^2): a smooth,
+  feasible profile (Fig 5.1's exact shape is not given); it settles at ~193 s.
+  Metrics are taken from ``SETTLE_S`` = 250 s on.
+* Sea states at the top of their Table 2.2 band (Hs 0.1 m ... 6 m), head seas,
+  U = 8.43 ft/s, 100 components, seeds 1-3 (``--quick``: seed 1, sea states 1, 6).
+* High-frequency power ratio of the planes above 3x the peak encounter frequency
+  of the sea state (capped below the Nyquist frequency).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from autopilot import vehicle
+from autopilot.core import AutopilotConfig
+from autopilot.depth_control import CONTROLLER_KINDS, DepthControlConfig
+from autopilot.estimator import EstimatorConfig
+from autopilot.sea_state import design_encounter_frequency
+from autopilot.trim import TrimConfig, a_priori_tank
+from hil.inprocess import DepthCommand, RunRecord, SimulationSpec, simulate
+from plant_sim.plant import PlantConfig
+from plant_sim.sensors import sensor_preset
+from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
+from tools.metrics import depth_run_metrics
+from tools.reproduce.report import Row, new_figure, save_figure
+
+Setting = Literal["thesis", "realistic"]
+SETTINGS: tuple[Setting, ...] = ("thesis", "realistic")
+RATE_HZ = 10.0
+PLANT_DT_S = 0.02
+DIVE_START_S = 10.0
+TARGET_DEPTH_FT = 30.0
+SETTLE_S = 250.0
+DURATION_S = 600.0
+QUICK_DURATION_S = 400.0
+SEEDS = (1, 2, 3)
+
+#: What the thesis reports (chapter 5, notes/reproduction.md).
+THESIS_REPORTED: dict[tuple[str, int], str] = {
+    ("standard_smc", 6): "cannot leave the surface (Fig 5.2)",
+    ("self_tuning", 1): "satisfactory",
+    ("self_tuning", 6): "fails",
+    ("approach1", 1): "depth and pitch error < 0.6 ft; depth error drifts",
+    ("approach1", 6): "max depth error 6.5 ft",
+    ("approach2", 1): "depth and pitch error < 0.025 ft",
+    ("approach2", 6): "depth error ~1 ft, pitch error ~0.2 deg",
+}
+#: Numbers of THESIS_REPORTED where there is one (same units as our columns).
+THESIS_MAX_DEPTH_FT: dict[tuple[str, int], float] = {
+    ("approach1", 1): 0.6,
+    ("approach1", 6): 6.5,
+    ("approach2", 1): 0.025,
+    ("approach2", 6): 1.0,
+}
+
+
+@dataclass(frozen=True)
+class Case:
+    controller: str
+    sea_state: int
+    setting: Setting
+    seed: int
+    duration_s: float = DURATION_S
+
+
+def spec_for(case: Case) -> SimulationSpec:
+    """The in-process simulation of one case (see the module docstring)."""
+    realistic = case.setting == "realistic"
+    standard = case.controller == "standard_smc"
+    trim_mode = "none" if standard else ("adaptive" if realistic else "a_priori")
+    trim = TrimConfig(mode=trim_mode, sea_state=case.sea_state)
+    sea = SeaConfig(
+        sea_state=case.sea_state,
+        seed=case.seed,
+        load_model="full" if realistic else "affine",
+        spectrum="printed",
+    )
+    plant = PlantConfig(
+        dt_s=PLANT_DT_S,
+        initial_depth_ft=0.0,
+        initial_tank_slug=0.0 if standard else a_priori_tank(case.sea_state),
+        sensors=dataclasses.replace(
+            sensor_preset("realistic" if realistic else "ideal"), seed=case.seed
+        ),
+        sea=SeaScheduleConfig(events=(SeaEvent(0.0, sea),)),
+    )
+    autopilot = AutopilotConfig(
+        rate_hz=RATE_HZ,
+        control=DepthControlConfig(kind=case.controller),  # type: ignore[arg-type]
+        estimator=EstimatorConfig(kind="kalman" if realistic else "pass_through"),
+        trim=trim,
+    )
+    return SimulationSpec(
+        plant=plant,
+        autopilot=autopilot,
+        duration_s=case.duration_s,
+        commands=(DepthCommand(DIVE_START_S, TARGET_DEPTH_FT),),
+    )
+
+
+def hf_cutoff_hz(sea_state: int, rate_hz: float = RATE_HZ) -> float:
+    """3x the peak encounter frequency of ``sea_state`` in Hz, below 0.8 x Nyquist."""
+    w = design_encounter_frequency(sea_state, vehicle.U_THESIS)
+    nyquist = 0.5 * rate_hz
+    return 0.8 * nyquist if w is None else min(3.0 * w / (2 * np.pi), 0.8 * nyquist)
+
+
+def metrics_row(case: Case, rec: RunRecord) -> Row:
+    m = depth_run_metrics(
+        rec.t,
+        rec.state[:, vehicle.H],
+        rec.depth_ref_ft,
+        rec.state[:, vehicle.THETA],
+        rec.actuators[:, :2],
+        settle_s=SETTLE_S,
+        plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
+        hf_cutoff_hz=hf_cutoff_hz(case.sea_state),
+        at_surface=rec.at_surface,
+    )
+    realistic = case.setting == "realistic"
+    row: Row = {
+        "case": "submarine",
+        "controller": case.controller,
+        "sea_state": case.sea_state,
+        "setting": case.setting,
+        "sensors": "realistic" if realistic else "ideal",
+        "wave_model": "full" if realistic else "affine",
+        "spectrum": "printed",
+        "seed": case.seed,
+        **m,
+        "hf_power_ratio": m["plane_hf_power_ratio"],
+    }
+    key = (case.controller, case.sea_state)
+    row["thesis_reported"] = THESIS_REPORTED.get(key, "")
+    row["thesis_max_depth_error_ft"] = THESIS_MAX_DEPTH_FT.get(key, float("nan"))
+    return row
+
+
+def _traces(rec: RunRecord) -> dict[str, np.ndarray]:
+    heave_load = rec.wave_load @ vehicle.R_THESIS[0]
+    tank = vehicle.B_THESIS[0, vehicle.TANK] * rec.actuators[:, 2]
+    return {
+        "t": rec.t,
+        "depth": rec.state[:, vehicle.H],
+        "ref": rec.depth_ref_ft,
+        "pitch_deg": np.degrees(rec.state[:, vehicle.THETA]),
+        "planes_deg": np.degrees(rec.actuators[:, :2]),
+        "net_heave_load": heave_load + tank,
+        "rf_0": rec.telemetry.get("rf_0", np.full(rec.t.size, np.nan)),
+    }
+
+
+def run_case(case: Case, keep_trace: bool = False) -> tuple[Row, dict[str, np.ndarray] | None]:
+    """Simulate one case; its metrics row and, if asked, the traces for figures."""
+    rec = simulate(spec_for(case))
+    return metrics_row(case, rec), (_traces(rec) if keep_trace else None)
+
+
+def _run_one(args: tuple[Case, bool]) -> tuple[Row, dict[str, np.ndarray] | None]:
+    return run_case(*args)
+
+
+def cases(quick: bool) -> list[Case]:
+    states = (1, 6) if quick else (1, 2, 3, 4, 5, 6)
+    seeds = SEEDS[:1] if quick else SEEDS
+    duration = QUICK_DURATION_S if quick else DURATION_S
+    return [
+        Case(c, ss, setting, seed, duration)
+        for setting in SETTINGS
+        for ss in states
+        for c in CONTROLLER_KINDS
+        for seed in seeds
+    ]
+
+
+def _figure_case(case: Case) -> bool:
+    return case.sea_state in (1, 6) and case.seed == SEEDS[0]
+
+
+def run(figures: Path | None = None, quick: bool = False, workers: int | None = None) -> list[Row]:
+    """Every case, in parallel over the machine's cores; rows in a fixed order."""
+    todo = cases(quick)
+    jobs = [(c, figures is not None and _figure_case(c)) for c in todo]
+    n = workers or min(len(jobs), os.cpu_count() or 1)
+    if n > 1:
+        with ProcessPoolExecutor(max_workers=n) as pool:
+            results = list(pool.map(_run_one, jobs))
+    else:
+        results = [_run_one(j) for j in jobs]
+    rows = [r for r, _ in results]
+    if figures is not None:
+        traces = {
+            (c.setting, c.sea_state, c.controller): tr
+            for c, (_, tr) in zip(todo, results, strict=True)
+            if tr
+        }
+        for setting in SETTINGS:
+            for ss in (1, 6):
+                _figure(figures, setting, ss, traces)
+    return rows
+
+
+def summary_rows(rows: list[Row]) -> list[Row]:
+    """One row per (setting, sea state, controller): worst case over the seeds."""
+    groups: dict[tuple[str, int, str], list[Row]] = {}
+    for r in rows:
+        groups.setdefault((r["setting"], r["sea_state"], r["controller"]), []).append(r)
+    out: list[Row] = []
+    for (setting, ss, ctrl), rs in groups.items():
+        out.append(
+            {
+                "case": f"submarine ({setting})",
+                "controller": ctrl,
+                "sea_state": ss,
+                "seeds": len(rs),
+                "max_depth_error_ft": max(r["max_depth_error_ft"] for r in rs),
+                "rms_depth_error_ft": float(np.mean([r["rms_depth_error_ft"] for r in rs])),
+                "mean_depth_offset_ft": float(np.mean([r["mean_depth_offset_ft"] for r in rs])),
+                "max_pitch_error_deg": max(r["max_pitch_error_deg"] for r in rs),
+                "left_surface": all(r["left_surface"] for r in rs),
+                "plane_saturation_pct": float(np.mean([r["plane_saturation_pct"] for r in rs])),
+                "plane_rate_rms_deg_s": float(np.mean([r["plane_rate_rms_deg_s"] for r in rs])),
+                "plane_tv_deg_per_min": float(np.mean([r["plane_tv_deg_per_min"] for r in rs])),
+                "hf_power_ratio": float(np.mean([r["hf_power_ratio"] for r in rs])),
+                "thesis_reported": rs[0]["thesis_reported"],
+            }
+        )
+    return out
+
+
+def _figure(
+    directory: Path, setting: str, sea_state: int, traces: dict[tuple[str, int, str], dict]
+) -> None:
+    runs = {
+        c: traces[(setting, sea_state, c)]
+        for c in CONTROLLER_KINDS
+        if (setting, sea_state, c) in traces
+    }
+    if not runs:
+        return
+    fig, ax = new_figure(4, 1, figsize=(9, 11), sharex=True)
+    first = next(iter(runs.values()))
+    ax[0][0].plot(first["t"], first["ref"], "k--", lw=1, label="reference")
+    for name, tr in runs.items():
+        ax[0][0].plot(tr["t"], tr["depth"], lw=1, label=name)
+        ax[1][0].plot(tr["t"], tr["pitch_deg"], lw=1, label=name)
+    ax[0][0].set_ylabel("depth (ft)")
+    ax[0][0].invert_yaxis()
+    ax[0][0].set_ylim(40, -2)
+    ax[0][0].legend(fontsize=7, ncol=4)
+    ax[1][0].set_ylabel("pitch (deg)")
+    ax[1][0].set_ylim(-3, 3)
+    a2 = runs.get("approach2")
+    if a2 is not None:
+        ax[2][0].plot(a2["t"], a2["planes_deg"][:, 0], lw=0.8, label="bow (approach 2)")
+        ax[2][0].plot(a2["t"], a2["planes_deg"][:, 1], lw=0.8, label="stern (approach 2)")
+        ax[2][0].axhline(30, color="r", lw=0.5)
+        ax[2][0].axhline(-30, color="r", lw=0.5)
+        ax[3][0].plot(a2["t"], a2["net_heave_load"], lw=0.6, label="true net heave load R d + tank")
+        ax[3][0].plot(a2["t"], a2["rf_0"], lw=1.2, label="extracted R_n d (5.4), approach 2")
+    ax[2][0].set_ylabel("plane (deg)")
+    ax[2][0].legend(fontsize=7)
+    ax[3][0].set_ylabel("heave load (ft/s^2)")
+    ax[3][0].set_xlabel("time (s)")
+    ax[3][0].legend(fontsize=7)
+    fig.suptitle(f"Chapter 5 dive, sea state {sea_state}, {setting} setting (seed {SEEDS[0]})")
+    save_figure(fig, directory, f"fig5_dive_ss{sea_state}_{setting}")
