@@ -47,12 +47,13 @@ MODE_STABILIZE: int = mavlink.SUB_MODE_STABILIZE
 MODE_ALT_HOLD: int = mavlink.SUB_MODE_ALT_HOLD
 MODE_SURFACE: int = mavlink.SUB_MODE_SURFACE
 MODE_MANUAL: int = mavlink.SUB_MODE_MANUAL
-#: The modes this vehicle implements: planes by hand, pitch hold, depth hold, surface.
+MODE_AUTO: int = mavlink.SUB_MODE_AUTO
+#: The modes this vehicle implements: planes neutral, depth hold, surface, mission.
 SUPPORTED_MODES: Mapping[int, str] = {
     MODE_MANUAL: "MANUAL",
-    MODE_STABILIZE: "STABILIZE",
     MODE_ALT_HOLD: "ALT_HOLD",
     MODE_SURFACE: "SURFACE",
+    MODE_AUTO: "AUTO",
 }
 
 #: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming/disarming past the checks.

@@ -37,15 +37,17 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, fields
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
 import numpy as np
 
 from autopilot.vehicle import BOW, STERN, TANK, THETA, U_THESIS, H, Q, W, depth_rate
 from hil.mavlink import mavlink
 from hil.units import KG_M3_PER_SLUG_FT3, M_PER_FT, ft_to_m, m_to_ft, rad_to_deg
-from plant_sim.plant import TruthSample
-from plant_sim.sensors import SensorReading
+
+if TYPE_CHECKING:  # type hints only: the autopilot process must not load the simulator
+    from plant_sim.plant import TruthSample
+    from plant_sim.sensors import SensorReading
 
 Message = mavlink.MAVLink_message
 

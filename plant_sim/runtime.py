@@ -165,13 +165,29 @@ def _table(value: Any, where: str) -> Mapping[str, Any]:
 
 
 def _sensors(value: Any, where: str) -> SensorConfig:
-    """A preset name (``"ideal"``, ``"realistic"``) or a full SensorConfig table."""
+    """A preset name (``"ideal"``, ``"realistic"``), a SensorConfig table, or a table
+    with ``preset`` and overrides of it (e.g. ``{preset = "realistic", seed = 3}``)."""
     if isinstance(value, str):
-        try:
-            return sensor_preset(value)
-        except ValueError as exc:
-            raise ConfigError(f"{where}: {exc}") from exc
-    return from_mapping(SensorConfig, _table(value, where), where)
+        value = {"preset": value}
+    table = dict(_table(value, where))
+    name = table.pop("preset", None)
+    if name is None:
+        return from_mapping(SensorConfig, table, where)
+    try:
+        base = dataclasses.asdict(sensor_preset(name))
+    except ValueError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+    return from_mapping(SensorConfig, _merged(base, table), where)
+
+
+def _merged(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def _sea(value: Any, where: str) -> SeaScheduleConfig:

@@ -20,6 +20,7 @@ from autopilot.gcs_link import (
     ARM_FORCE_MAGIC,
     FS_GCS_DISARM,
     MODE_ALT_HOLD,
+    MODE_MANUAL,
     MODE_STABILIZE,
     SUPPORTED_MODES,
     CommandResult,
@@ -52,7 +53,7 @@ class FakeVehicle:
     params: ParameterRegistry
     depth_ft: float = 10.0 * FT_PER_M
     armed: bool = False
-    mode: int = MODE_STABILIZE
+    mode: int = MODE_MANUAL
     depth_healthy: bool = True
     targets: list[float] = field(default_factory=list)
     events: list[tuple[int, str]] = field(default_factory=list)
@@ -206,11 +207,11 @@ def test_heartbeat_is_a_submarine_in_its_mode(h: Harness) -> None:
     assert hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert hb.custom_mode == MODE_STABILIZE == 0
+    assert hb.custom_mode == MODE_MANUAL == 19
     assert hb.system_status == mavlink.MAV_STATE_STANDBY
     assert hb.get_srcSystem() == VEHICLE_SYS
     # pymavlink names the mode the way MAVProxy shows it.
-    assert mavutil.mode_string_v10(hb) == "STABILIZE"
+    assert mavutil.mode_string_v10(hb) == "MANUAL"
 
 
 def test_parameter_download_is_complete_and_consistent(h: Harness) -> None:
@@ -327,7 +328,7 @@ def test_do_set_mode_alt_hold(h: Harness) -> None:
     # Without the custom-mode flag, or a mode the vehicle lacks: denied, mode unchanged.
     h.command(mavlink.MAV_CMD_DO_SET_MODE, 0.0, MODE_STABILIZE)
     assert h.ack(mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_DENIED
-    h.command(mavlink.MAV_CMD_DO_SET_MODE, custom, mavlink.SUB_MODE_AUTO)
+    h.command(mavlink.MAV_CMD_DO_SET_MODE, custom, mavlink.SUB_MODE_POSHOLD)
     assert h.ack(mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_DENIED
     assert h.vehicle.mode == MODE_ALT_HOLD
 
@@ -343,9 +344,9 @@ def test_command_int_sets_mode(h: Harness) -> None:
 def test_set_mode_message(h: Harness) -> None:
     h.gcs.mav.set_mode_send(VEHICLE_SYS, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_ALT_HOLD)
     h.wait("HEARTBEAT", lambda m: m.custom_mode == MODE_ALT_HOLD, timeout_s=3.0)
-    h.gcs.mav.set_mode_send(VEHICLE_SYS, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3)
+    h.gcs.mav.set_mode_send(VEHICLE_SYS, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 16)
     text = h.wait("STATUSTEXT", lambda m: "refused" in m.text).text
-    assert "AUTO" in text and h.vehicle.mode == MODE_ALT_HOLD
+    assert "POSHOLD" in text and h.vehicle.mode == MODE_ALT_HOLD
 
 
 def test_unsupported_and_foreign_commands(h: Harness) -> None:

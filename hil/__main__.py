@@ -1,0 +1,52 @@
+"""``python -m hil run SCENARIO.toml [--out DIR] [--realtime] [--can CONFIG]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from hil.can_transport import CanConfig
+from hil.config import ConfigError, from_mapping, load_toml
+from hil.runner import RunnerError, print_summary, run_scenario
+from hil.scenario import load_scenario
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m hil",
+        description="Run the autopilot against the plant simulator as separate processes.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run one scenario")
+    run.add_argument("scenario", type=Path, help="scenario TOML file (see scenarios/)")
+    run.add_argument("--out", type=Path, help="output directory (default out/<scenario name>)")
+    run.add_argument(
+        "--realtime", action="store_true", help="run in real time instead of lockstep"
+    )
+    run.add_argument(
+        "--can",
+        type=Path,
+        metavar="CONFIG",
+        help="TOML file with the CAN bus to use (interface, channel), e.g. socketcan on "
+        "vcan0; default: the embedded python-can-remote hub on 127.0.0.1",
+    )
+    args = parser.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+        can = from_mapping(CanConfig, load_toml(args.can), "can") if args.can else None
+        out = args.out or Path("out") / scenario.name
+        outcome = run_scenario(scenario, out, realtime=args.realtime, can=can)
+    except (ConfigError, RunnerError) as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("hil: interrupted; processes stopped, logs closed", file=sys.stderr)
+        return 130
+    print_summary(outcome.summary)
+    print(f"logs and summary.json in {out}/")
+    return 0 if outcome.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

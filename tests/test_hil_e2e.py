@@ -1,0 +1,142 @@
+"""End to end: the runner, the CAN hub, the autopilot and the plant simulator as real
+processes over real sockets on 127.0.0.1 (python -m hil run)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hil.can_transport import socketcan_unavailable_reason
+from hil.inprocess import simulate
+from hil.runner import CAN_LOG, GCS_TLOG, SENSOR_TLOG, TRUTH_TLOG, run_scenario
+from hil.scenario import Scenario, inprocess_spec, load_scenario
+from hil.tlog import read_tlog
+
+SCENARIO = """
+name = "e2e_ss1_step"
+description = "Sea state 1, from 20 ft to 25 ft (a short dive for the tests)."
+
+[run]
+duration_s = 90.0
+rate_hz = 50.0
+seed = 4
+pretrim = true
+settle_s = 70.0
+
+[plant]
+initial_depth_ft = 20.0
+sensors = "ideal"
+[plant.sea]
+sea_state = 1
+
+[autopilot]
+auto_arm = true
+initial_mode = 3
+[[autopilot.mission]]
+time_s = 2.0
+depth_ft = 25.0
+[autopilot.core.control]
+kind = "approach2"
+[autopilot.core.estimator]
+kind = "pass_through"
+[autopilot.core.trim]
+mode = "a_priori"
+sea_state = 1
+"""
+
+
+@pytest.fixture(scope="module")
+def scenario(tmp_path_factory: pytest.TempPathFactory) -> Scenario:
+    path = tmp_path_factory.mktemp("scn") / "e2e.toml"
+    path.write_text(SCENARIO)
+    return load_scenario(path)
+
+
+@pytest.fixture(scope="module")
+def runs(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """The same scenario twice, in lockstep over the embedded hub."""
+    dirs = []
+    for name in ("a", "b"):
+        out = tmp_path_factory.mktemp(f"run_{name}")
+        outcome = run_scenario(scenario, out)
+        assert outcome.ok, f"run {name} failed: {outcome.exit_codes}"
+        dirs.append(out)
+    return dirs
+
+
+def test_lockstep_dive_meets_its_depth_tolerance(runs: list[Path]) -> None:
+    import json
+
+    summary = json.loads((runs[0] / "summary.json").read_text())
+    assert summary["ok"] is True
+    assert summary["ticks"] == 90 * 50
+    assert summary["max_depth_error_ft"] < 0.1
+    assert summary["left_surface"] is True
+    assert summary["plane_saturation_pct"] == 0.0
+
+
+def test_same_seed_gives_identical_samples(runs: list[Path]) -> None:
+    a, b = runs
+    for name in (TRUTH_TLOG, SENSOR_TLOG):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_logs_open_with_standard_tools(runs: list[Path]) -> None:
+    out = runs[0]
+    for name in (TRUTH_TLOG, SENSOR_TLOG, GCS_TLOG):
+        log = read_tlog(out / name)
+        kinds = {m.get_type() for m in log.messages()}
+        assert kinds, name
+        assert not log.truncated, name
+    assert "HEARTBEAT" in {m.get_type() for m in read_tlog(out / GCS_TLOG).messages()}
+    decoded = subprocess.run(
+        [sys.executable, "-m", "cantools", "decode", "hil/vehicle.dbc"],
+        stdin=(out / CAN_LOG).open("rb"),
+        capture_output=True,
+        check=True,
+        cwd=Path(__file__).resolve().parents[1],
+    ).stdout.decode()
+    assert "PLANE_CMD" in decoded and "BOW_STATUS" in decoded and "STERN_STATUS" in decoded
+    assert "BowAngleCmd" in decoded
+
+
+def test_hil_metrics_agree_with_the_in_process_run(scenario: Scenario, runs: list[Path]) -> None:
+    import json
+
+    from autopilot import vehicle
+    from tools.metrics import depth_run_metrics
+
+    hil = json.loads((runs[0] / "summary.json").read_text())
+    rec = simulate(inprocess_spec(scenario))
+    m = depth_run_metrics(
+        rec.t,
+        rec.state[:, vehicle.H],
+        rec.depth_ref_ft,
+        rec.state[:, vehicle.THETA],
+        rec.actuators[:, :2],
+        settle_s=scenario.run.settle_s,
+        plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
+        hf_cutoff_hz=3.9,
+    )
+    # Stated tolerance: the HIL path quantises plane angles to 0.01 deg (CAN) and
+    # sensor values to float32 (MAVLink); depth metrics agree to 0.02 ft.
+    for key in ("max_depth_error_ft", "rms_depth_error_ft", "mean_depth_offset_ft"):
+        assert hil[key] == pytest.approx(m[key], abs=0.02), key
+    assert hil["max_pitch_error_deg"] == pytest.approx(m["max_pitch_error_deg"], abs=0.05)
+
+
+@pytest.mark.skipif(
+    socketcan_unavailable_reason("vcan0") is not None,
+    reason=f"no vcan0 here: {socketcan_unavailable_reason('vcan0')}",
+)
+def test_same_run_over_socketcan(scenario: Scenario, tmp_path: Path) -> None:
+    from hil.can_transport import CanConfig
+
+    outcome = run_scenario(
+        scenario, tmp_path, can=CanConfig(interface="socketcan", channel="vcan0")
+    )
+    assert outcome.ok
+    assert outcome.summary["max_depth_error_ft"] < 0.1

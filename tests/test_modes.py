@@ -1,0 +1,350 @@
+"""The arming/mode/failsafe machine as pure unit tests: checks, reasons, failsafes, missions."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from autopilot.gcs_link import (
+    FS_GCS_DEPTH_HOLD,
+    FS_GCS_DISARM,
+    FS_GCS_SURFACE,
+    FS_GCS_WARN_ONLY,
+    MODE_ALT_HOLD,
+    MODE_MANUAL,
+    MODE_STABILIZE,
+    MODE_SURFACE,
+)
+from autopilot.modes import (
+    CRITICAL,
+    INFO,
+    MODE_AUTO,
+    WARNING,
+    Health,
+    MissionItem,
+    ModeMachine,
+    ServoReport,
+    Snapshot,
+    arming_failures,
+)
+from hil.mavlink import mavlink
+
+SERVO_OK = ServoReport(reporting=True, ever_reported=True)
+HEALTHY = Health(depth_ok=True, attitude_ok=True, bow=SERVO_OK, stern=SERVO_OK)
+NO_DEPTH = Health(depth_ok=False, attitude_ok=True, bow=SERVO_OK, stern=SERVO_OK)
+
+
+def snap(now_s: float = 0.0, depth_ft: float = 30.0, health: Health = HEALTHY) -> Snapshot:
+    return Snapshot(now_s, depth_ft, health)
+
+
+def armed_in(
+    mode: int, depth_ft: float = 30.0, mission: tuple[MissionItem, ...] = ()
+) -> ModeMachine:
+    m = ModeMachine(mission, initial_mode=mode)
+    assert m.arm(True, False, snap(depth_ft=depth_ft)).accepted
+    return m
+
+
+def texts(m: ModeMachine) -> list[str]:
+    return [text for _, text in m.pop_events()]
+
+
+# -- arming ----------------------------------------------------------------------------------
+def test_arming_refused_with_every_failing_check_named() -> None:
+    m = ModeMachine()
+    result = m.arm(True, False, snap(health=Health()))
+    assert not result.accepted
+    assert result.result == mavlink.MAV_RESULT_DENIED
+    for reason in (
+        "depth sensor unhealthy",
+        "attitude unhealthy",
+        "bow servo not reporting",
+        "stern servo not reporting",
+    ):
+        assert reason in result.reason
+    assert not m.armed
+    assert m.system_state == mavlink.MAV_STATE_STANDBY
+    assert m.pop_events() == []  # the link reports the refusal, not the machine
+
+
+@pytest.mark.parametrize(
+    ("health", "reason"),
+    [
+        (Health(False, True, SERVO_OK, SERVO_OK), "depth sensor unhealthy"),
+        (Health(True, False, SERVO_OK, SERVO_OK), "attitude unhealthy"),
+        (Health(True, True, ServoReport(), SERVO_OK), "bow servo not reporting"),
+        (
+            Health(True, True, SERVO_OK, ServoReport(True, jammed=True, ever_reported=True)),
+            "stern plane jammed",
+        ),
+    ],
+)
+def test_each_check_alone_refuses_with_its_reason(health: Health, reason: str) -> None:
+    assert arming_failures(health) == [reason]
+    result = ModeMachine().arm(True, False, snap(health=health))
+    assert not result.accepted
+    assert result.reason == f"Arm: {reason}"
+
+
+def test_healthy_vehicle_arms_and_reports_active() -> None:
+    m = ModeMachine()
+    assert m.arm(True, False, snap()).accepted
+    assert m.armed
+    assert m.system_state == mavlink.MAV_STATE_ACTIVE
+    assert m.pop_events() == [(INFO, "Armed")]
+    assert not m.controlling  # MANUAL: planes neutral, the core does not fly
+
+
+def test_force_arm_bypasses_the_checks_and_says_which() -> None:
+    m = ModeMachine()
+    assert m.arm(True, True, snap(health=NO_DEPTH)).accepted
+    assert m.armed
+    [(severity, text)] = m.pop_events()
+    assert severity == WARNING
+    assert "forced" in text and "depth sensor unhealthy" in text
+
+
+def test_disarm_is_always_accepted() -> None:
+    m = armed_in(MODE_MANUAL)
+    m.pop_events()
+    assert m.arm(False, False, snap(health=Health())).accepted
+    assert not m.armed
+    assert texts(m) == ["Disarmed"]
+
+
+# -- modes and depth targets -------------------------------------------------------------------
+def test_alt_hold_targets_the_depth_at_engagement() -> None:
+    m = ModeMachine(initial_mode=MODE_MANUAL)
+    assert m.arm(True, False, snap(depth_ft=12.5)).accepted
+    assert m.take_target() is None  # MANUAL: no target
+    assert m.set_mode(MODE_ALT_HOLD, snap(depth_ft=17.25)).accepted
+    assert m.controlling
+    assert m.take_target() == 17.25
+    assert m.take_target() is None  # taken once
+
+
+def test_arming_in_alt_hold_holds_the_depth_at_arming() -> None:
+    m = ModeMachine(initial_mode=MODE_ALT_HOLD)
+    assert m.take_target() is None  # disarmed: not flying
+    assert m.arm(True, False, snap(depth_ft=42.0)).accepted
+    assert m.take_target() == 42.0
+
+
+def test_surface_targets_zero() -> None:
+    m = armed_in(MODE_ALT_HOLD, depth_ft=50.0)
+    m.take_target()
+    assert m.set_mode(MODE_SURFACE, snap(depth_ft=50.0)).accepted
+    assert m.take_target() == 0.0
+
+
+def test_depth_targets_only_armed_in_alt_hold() -> None:
+    m = ModeMachine(initial_mode=MODE_ALT_HOLD)
+    assert m.depth_target_check().reason == "disarmed"
+    m.arm(True, False, snap())
+    assert m.depth_target_check().accepted
+    m.set_mode(MODE_SURFACE, snap())
+    refused = m.depth_target_check()
+    assert not refused.accepted and "ALT_HOLD" in refused.reason and "SURFACE" in refused.reason
+
+
+def test_depth_modes_need_the_depth_sensor() -> None:
+    m = ModeMachine()
+    for mode in (MODE_ALT_HOLD, MODE_SURFACE):
+        result = m.set_mode(mode, snap(health=NO_DEPTH))
+        assert not result.accepted and "depth sensor" in result.reason
+    assert m.mode == MODE_MANUAL
+
+
+def test_unsupported_and_impossible_modes_are_refused_by_name() -> None:
+    m = ModeMachine()
+    stabilize = m.set_mode(MODE_STABILIZE, snap())
+    assert not stabilize.accepted and "STABILIZE not supported" in stabilize.reason
+    auto = m.set_mode(MODE_AUTO, snap())
+    assert not auto.accepted and "mission" in auto.reason
+    assert m.mode == MODE_MANUAL
+
+
+def test_mode_changes_are_events_and_allowed_disarmed() -> None:
+    m = ModeMachine()
+    assert m.set_mode(MODE_ALT_HOLD, snap()).accepted
+    assert texts(m) == ["Mode ALT_HOLD"]
+    assert not m.controlling and m.take_target() is None
+    assert m.set_mode(MODE_ALT_HOLD, snap()).accepted  # already there: nothing happens
+    assert m.pop_events() == []
+
+
+def test_bad_initial_mode_is_refused() -> None:
+    with pytest.raises(ValueError, match="initial mode 0"):
+        ModeMachine(initial_mode=MODE_STABILIZE)
+
+
+# -- failsafes -------------------------------------------------------------------------------
+def test_depth_loss_in_a_depth_mode_falls_back_to_manual_and_is_critical() -> None:
+    m = armed_in(MODE_ALT_HOLD)
+    m.pop_events()
+    m.tick(snap(1.0, health=NO_DEPTH))
+    assert m.mode == MODE_MANUAL and m.armed and not m.controlling
+    assert m.pop_events() == [(CRITICAL, "Depth sensor lost: mode MANUAL")]
+    assert m.system_state == mavlink.MAV_STATE_CRITICAL
+    m.tick(snap(1.02, health=NO_DEPTH))
+    assert m.pop_events() == []  # reported once
+    m.tick(snap(2.0))
+    assert texts(m) == ["Depth sensor recovered"]
+    assert m.system_state == mavlink.MAV_STATE_ACTIVE
+    assert m.mode == MODE_MANUAL  # not re-entered by itself
+
+
+def test_depth_loss_disarmed_is_no_failsafe() -> None:
+    m = ModeMachine(initial_mode=MODE_ALT_HOLD)
+    m.tick(snap(health=NO_DEPTH))
+    assert m.mode == MODE_ALT_HOLD
+    assert m.system_state == mavlink.MAV_STATE_STANDBY
+
+
+@pytest.mark.parametrize(
+    ("action", "start", "armed", "mode", "target", "text"),
+    [
+        (FS_GCS_WARN_ONLY, MODE_ALT_HOLD, True, MODE_ALT_HOLD, None, None),
+        (FS_GCS_DISARM, MODE_ALT_HOLD, False, MODE_ALT_HOLD, None, "GCS failsafe: disarmed"),
+        (FS_GCS_DEPTH_HOLD, MODE_MANUAL, True, MODE_ALT_HOLD, 30.0, "GCS failsafe: mode ALT_HOLD"),
+        (FS_GCS_SURFACE, MODE_ALT_HOLD, True, MODE_SURFACE, 0.0, "GCS failsafe: mode SURFACE"),
+    ],
+)
+def test_gcs_failsafe_actions(
+    action: int, start: int, armed: bool, mode: int, target: float | None, text: str | None
+) -> None:
+    m = armed_in(start)
+    m.take_target()
+    m.pop_events()
+    m.gcs_failsafe(True, action, snap(5.0))
+    assert (m.armed, m.mode, m.take_target()) == (armed, mode, target)
+    assert texts(m) == ([] if text is None else [text])
+    assert m.system_state == mavlink.MAV_STATE_CRITICAL
+    m.gcs_failsafe(False, action, snap(6.0))
+    assert m.failsafes == frozenset()
+    assert m.system_state == (mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY)
+
+
+def test_gcs_failsafe_without_depth_sensor_disarms_instead_of_holding() -> None:
+    m = armed_in(MODE_MANUAL)
+    m.pop_events()
+    m.gcs_failsafe(True, FS_GCS_DEPTH_HOLD, snap(health=NO_DEPTH))
+    assert not m.armed and m.mode == MODE_MANUAL
+    [(severity, text)] = m.pop_events()
+    assert severity == CRITICAL and "no depth sensor" in text
+
+
+def test_servo_faults_name_the_plane_and_clear() -> None:
+    m = ModeMachine()
+    jammed = ServoReport(reporting=True, jammed=True, ever_reported=True)
+    m.tick(snap(health=Health(True, True, jammed, SERVO_OK)))
+    assert m.pop_events() == [(CRITICAL, "Fault detected, isolated: bow plane jammed")]
+    assert m.failsafes == {"bow_servo"}
+    assert m.system_state == mavlink.MAV_STATE_CRITICAL
+    timeout = ServoReport(reporting=True, timed_out=True, ever_reported=True)
+    m.tick(snap(health=Health(True, True, SERVO_OK, timeout)))
+    assert texts(m) == [
+        "Bow plane fault cleared",
+        "Fault detected, isolated: stern plane in command-timeout failsafe",
+    ]
+    silent = ServoReport(reporting=False, ever_reported=True)
+    m.tick(snap(health=Health(True, True, SERVO_OK, silent)))
+    assert texts(m) == ["Fault detected, isolated: stern plane not reporting"]
+
+
+def test_a_servo_that_never_reported_is_not_a_fault() -> None:
+    m = ModeMachine()
+    m.tick(snap(health=Health(True, True, ServoReport(), ServoReport())))
+    assert m.pop_events() == []
+    assert m.system_state == mavlink.MAV_STATE_STANDBY
+
+
+# -- auto-arm and missions -------------------------------------------------------------------
+def test_auto_arm_waits_for_the_checks_then_engages() -> None:
+    m = ModeMachine(initial_mode=MODE_ALT_HOLD, auto_arm=True)
+    m.tick(snap(0.0, health=NO_DEPTH))
+    assert not m.armed
+    m.tick(snap(0.02, depth_ft=8.0))
+    assert m.armed and m.controlling
+    assert m.take_target() == 8.0
+    assert texts(m) == ["Armed (auto-arm)"]
+
+
+def test_explicit_disarm_cancels_the_auto_arm() -> None:
+    m = ModeMachine(auto_arm=True)
+    m.arm(False, False, snap())
+    m.tick(snap())
+    assert not m.armed
+
+
+MISSION = (MissionItem(10.0, 30.0), MissionItem(20.0, 50.0), MissionItem(30.0, 5.0))
+
+
+def test_mission_targets_at_their_times() -> None:
+    m = armed_in(MODE_MANUAL, mission=MISSION)
+    assert m.set_mode(MODE_AUTO, snap(5.0, depth_ft=2.0)).accepted
+    assert m.take_target() == 2.0  # before the first item: hold
+    issued = {}
+    for k in range(251, 1600):  # 5.02 s .. 31.98 s at 50 Hz
+        t = k * 0.02
+        m.tick(snap(t))
+        target = m.take_target()
+        if target is not None:
+            issued[round(t, 6)] = target
+    assert issued == {10.0: 30.0, 20.0: 50.0, 30.0: 5.0}
+    assert "Mission item 3/3: 5 ft" in texts(m)
+
+
+def test_entering_auto_late_takes_the_latest_due_item() -> None:
+    m = armed_in(MODE_MANUAL, mission=MISSION)
+    m.set_mode(MODE_AUTO, snap(25.0))
+    assert m.take_target() == 50.0
+    m.tick(snap(25.02))
+    assert m.take_target() is None
+
+
+def test_mission_is_not_flown_outside_auto() -> None:
+    m = armed_in(MODE_ALT_HOLD, mission=MISSION)
+    m.take_target()
+    m.tick(snap(10.0))
+    assert m.take_target() is None
+
+
+@pytest.mark.parametrize(
+    ("items", "match"),
+    [
+        ((MissionItem(5.0, 1.0), MissionItem(5.0, 2.0)), "strictly increasing"),
+        ((MissionItem(5.0, 1.0), MissionItem(4.0, 2.0)), "strictly increasing"),
+    ],
+)
+def test_bad_missions_are_refused(items: tuple[MissionItem, ...], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        ModeMachine(items)
+
+
+def test_bad_mission_items_are_refused() -> None:
+    with pytest.raises(ValueError, match="depth_ft"):
+        MissionItem(1.0, -3.0)
+    with pytest.raises(ValueError, match="time_s"):
+        MissionItem(float("nan"), 3.0)
+
+
+@given(
+    times=st.lists(st.integers(0, 500), min_size=1, max_size=8, unique=True),
+    entry=st.integers(0, 500),
+)
+def test_auto_always_flies_the_latest_due_item(times: list[int], entry: int) -> None:
+    """Whenever AUTO is entered, after each tick the last target handed out is the
+    depth of the latest item due (or the depth at entry before the first)."""
+    mission = tuple(MissionItem(t * 0.02, float(i + 1)) for i, t in enumerate(sorted(times)))
+    m = armed_in(MODE_MANUAL, depth_ft=0.5, mission=mission)
+    m.set_mode(MODE_AUTO, snap(entry * 0.02, depth_ft=0.5))
+    current = m.take_target()
+    for k in range(entry, 502):
+        m.tick(snap(k * 0.02, depth_ft=0.5))
+        target = m.take_target()
+        current = current if target is None else target
+        due = [item.depth_ft for item in mission if item.time_s <= k * 0.02 + 1e-9]
+        assert current == (due[-1] if due else 0.5)
