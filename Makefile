@@ -12,8 +12,9 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# The main job: the sea state 6 dive over CAN and MAVLink, lockstep, embedded defaults.
 demo: $(STAMP)
-	$(PY) -m tools.reproduce chapter3 chapter4 --json out/reproduce.json --figures out/figures
+	$(PY) -m hil run scenarios/ss6_dive.toml --out out/ss6_dive
 
 test: $(STAMP)
 	$(PY) -m ruff check .
