@@ -27,6 +27,7 @@ import signal
 import subprocess
 import sys
 import threading
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -220,15 +221,30 @@ def _without_none(value: Any) -> Any:
     return value
 
 
-def run_scenario(
+@dataclass
+class HilSession:
+    """The running processes of one scenario, and the runner's ground-station endpoint."""
+
+    gcs: MavEndpoint
+    autopilot: ManagedProcess
+    plant: ManagedProcess
+    exit_codes: dict[str, int] = field(default_factory=dict)
+
+    def running(self) -> bool:
+        return self.plant.proc.poll() is None and self.autopilot.proc.poll() is None
+
+
+@contextlib.contextmanager
+def hil_session(
     scenario: Scenario,
     out_dir: Path,
     *,
     realtime: bool = False,
     can: CanConfig | None = None,
     python: str = sys.executable,
-) -> RunOutcome:
-    """Carry out ``scenario``; logs and summary.json go to ``out_dir``."""
+) -> Iterator[HilSession]:
+    """Start the bus (unless ``can`` names one), its recorder, the autopilot and the plant
+    simulator for ``scenario``; on exit stop them (plant first) and record exit codes."""
     out_dir.mkdir(parents=True, exist_ok=True)
     clock = "realtime" if realtime else "lockstep"
     sensor_port = free_udp_port()
@@ -236,13 +252,11 @@ def run_scenario(
     exit_codes: dict[str, int] = {}
     with contextlib.ExitStack() as stack:
         if can is None:
-            hub = stack.enter_context(CanHub())
-            can = hub.config
+            can = stack.enter_context(CanHub()).config
         recorder = BusRecorder(can, out_dir / CAN_LOG)
         stack.callback(recorder.stop)
         gcs = MavEndpoint("udpin", "127.0.0.1", 0, source_system=255, source_component=190)
         stack.callback(gcs.close)
-        station = GroundStation(gcs, scenario.gcs)
 
         autopilot_table = scenario.autopilot_table()
         autopilot_table.update(
@@ -266,8 +280,8 @@ def run_scenario(
         }
         _write_toml(out_dir / "autopilot.toml", autopilot_table)
         _write_toml(out_dir / "plant.toml", plant_table)
-
         try:
+            # The autopilot first: the plant's first sensor tick needs its bound port.
             autopilot = ManagedProcess(
                 "autopilot",
                 [python, "-m", "autopilot", "--config", str(out_dir / "autopilot.toml")],
@@ -282,17 +296,30 @@ def run_scenario(
             )
             started.append(plant)
             plant.wait_ready()
-            while plant.proc.poll() is None:
-                station.service()
-                if autopilot.proc.poll() is not None:
-                    break
-            exit_codes["plant_sim"] = plant.stop()
-            exit_codes["autopilot"] = autopilot.stop()
+            yield HilSession(gcs=gcs, autopilot=autopilot, plant=plant, exit_codes=exit_codes)
         finally:
-            for p in started:  # Ctrl-C or an error: stop what runs, plant first
-                if p.name not in exit_codes:
-                    exit_codes[p.name] = p.stop()
-    summary = summarize(scenario, out_dir, exit_codes, station.sent)
+            # Normal end, Ctrl-C or an error: stop what runs, plant first.
+            for p in sorted(started, key=lambda p: p.name != "plant_sim"):
+                exit_codes[p.name] = p.stop()
+
+
+def run_scenario(
+    scenario: Scenario,
+    out_dir: Path,
+    *,
+    realtime: bool = False,
+    can: CanConfig | None = None,
+    python: str = sys.executable,
+) -> RunOutcome:
+    """Carry out ``scenario``; logs and summary.json go to ``out_dir``."""
+    sent: list[dict[str, Any]] = []
+    with hil_session(scenario, out_dir, realtime=realtime, can=can, python=python) as session:
+        station = GroundStation(session.gcs, scenario.gcs)
+        while session.running():
+            station.service()
+        sent = station.sent
+        exit_codes = session.exit_codes
+    summary = summarize(scenario, out_dir, exit_codes, sent)
     (out_dir / SUMMARY).write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     return RunOutcome(summary=summary, exit_codes=exit_codes)
 
@@ -391,5 +418,3 @@ def print_summary(summary: dict[str, Any], stream: IO[str] = sys.stdout) -> None
             stream.write(f"{k:>24}: {v:.4g}\n" if isinstance(v, float) else f"{k:>24}: {v}\n")
     stream.write(f"{'exit_codes':>24}: {summary.get('exit_codes')}\n")
     stream.flush()
-
-
