@@ -21,9 +21,7 @@ def main(argv: list[str] | None = None) -> int:
     run = sub.add_parser("run", help="run one scenario")
     run.add_argument("scenario", type=Path, help="scenario TOML file (see scenarios/)")
     run.add_argument("--out", type=Path, help="output directory (default out/<scenario name>)")
-    run.add_argument(
-        "--realtime", action="store_true", help="run in real time instead of lockstep"
-    )
+    run.add_argument("--realtime", action="store_true", help="run in real time instead of lockstep")
     run.add_argument(
         "--can",
         type=Path,

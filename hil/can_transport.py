@@ -14,7 +14,6 @@ Three interfaces (``CanConfig.interface``):
 
 from __future__ import annotations
 
-import ipaddress
 import re
 import socket
 import subprocess
@@ -30,6 +29,8 @@ from urllib.parse import urlsplit
 
 import can
 from can_remote import DEFAULT_PORT
+
+from hil.net import free_port, is_loopback
 
 #: The hub only ever listens on the loopback interface.
 HUB_HOST: Final = "127.0.0.1"
@@ -61,15 +62,6 @@ class CanTransportError(RuntimeError):
 
 class SocketCanUnavailableError(CanTransportError):
     """The host has no kernel CAN, or not the requested interface."""
-
-
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 @dataclass(frozen=True)
@@ -104,7 +96,7 @@ class CanConfig:
                 raise ValueError(
                     f"remote channel must be ws://127.0.0.1:PORT/, got {self.channel!r}"
                 )
-            if not _is_loopback(url.hostname):
+            if not is_loopback(url.hostname):
                 raise ValueError(
                     f"remote channel must be on the loopback interface (127.0.0.1), "
                     f"got host {url.hostname!r}"
@@ -166,13 +158,6 @@ def open_bus(cfg: CanConfig) -> can.BusABC:
     return can.Bus(interface=cfg.interface, channel=cfg.channel)
 
 
-def _free_loopback_port() -> int:
-    # can_remote cannot listen on port 0, so ask the kernel for a free port first.
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind((HUB_HOST, 0))
-        return int(probe.getsockname()[1])
-
-
 class CanHub:
     """A python-can-remote hub (one shared virtual bus) in a subprocess on 127.0.0.1.
 
@@ -214,7 +199,8 @@ class CanHub:
     def start(self) -> CanHub:
         if self._proc is not None:
             raise CanTransportError("the CAN hub is already started")
-        self._port = self._requested_port or _free_loopback_port()
+        # can_remote cannot listen on port 0: ask the kernel for a free port first.
+        self._port = self._requested_port or free_port(socket.SOCK_STREAM)
         # The hub writes here for its whole life; close() closes it.
         self._output = tempfile.TemporaryFile()  # noqa: SIM115
         command = [sys.executable, "-c", _HUB_LAUNCHER, "-i", "virtual", "-c", "0"]

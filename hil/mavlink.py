@@ -29,7 +29,6 @@ dialect module) and ``mavutil`` from here, never from pymavlink directly.
 from __future__ import annotations
 
 import collections
-import ipaddress
 import math
 import os
 import select
@@ -43,6 +42,8 @@ os.environ["MAVLINK_DIALECT"] = DIALECT
 
 # Only after the environment above is set.
 from pymavlink import mavutil  # noqa: E402
+
+from hil.net import is_loopback  # noqa: E402
 
 # Explicitly, in case pymavlink was imported before this module set the environment.
 mavutil.set_dialect(DIALECT)
@@ -80,21 +81,12 @@ class NonLoopbackHostError(LinkConfigError):
     """A host off this machine, without ``allow_remote=True``."""
 
 
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def _check_host(host: str, allow_remote: bool) -> None:
     if not host:
         raise LinkConfigError("host must not be empty")
     if ":" in host:
         raise LinkConfigError(f"host {host!r}: pymavlink's UDP links are IPv4 only; use 127.0.0.1")
-    if not allow_remote and not _is_loopback(host):
+    if not allow_remote and not is_loopback(host):
         raise NonLoopbackHostError(
             f"host {host!r} is not a loopback address (127.0.0.1, localhost); "
             "pass allow_remote=True to open a link that leaves this machine"

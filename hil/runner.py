@@ -40,6 +40,7 @@ from autopilot.core import AutopilotConfig
 from autopilot.guidance import DepthTargetFilter
 from hil.can_transport import BusRecorder, CanConfig, CanHub
 from hil.mavlink import MavEndpoint, mavlink
+from hil.net import free_port
 from hil.scenario import GcsAction, Scenario
 from hil.sensor_link import decode_truth
 from hil.tlog import read_tlog
@@ -59,15 +60,6 @@ SUMMARY = "summary.json"
 
 class RunnerError(RuntimeError):
     """A process would not start, or a run could not be carried out."""
-
-
-def free_udp_port() -> int:
-    """An ephemeral UDP port on 127.0.0.1 that is free now."""
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class ManagedProcess:
@@ -247,7 +239,7 @@ def hil_session(
     simulator for ``scenario``; on exit stop them (plant first) and record exit codes."""
     out_dir.mkdir(parents=True, exist_ok=True)
     clock = "realtime" if realtime else "lockstep"
-    sensor_port = free_udp_port()
+    sensor_port = free_port()
     started: list[ManagedProcess] = []
     exit_codes: dict[str, int] = {}
     with contextlib.ExitStack() as stack:
