@@ -140,3 +140,42 @@ def test_same_run_over_socketcan(scenario: Scenario, tmp_path: Path) -> None:
     )
     assert outcome.ok
     assert outcome.summary["max_depth_error_ft"] < 0.1
+
+
+def test_real_time_run_keeps_the_wall_clock(scenario: Scenario, tmp_path: Path) -> None:
+    import dataclasses
+
+    short = dataclasses.replace(
+        scenario, run=dataclasses.replace(scenario.run, duration_s=6.0, settle_s=0.0)
+    )
+    outcome = run_scenario(short, tmp_path, realtime=True)
+    assert outcome.ok, outcome.exit_codes
+    # 6 s at 50 Hz in real time: the plant ticks on the wall clock (tolerant bounds).
+    assert 250 <= outcome.summary["ticks"] <= 300
+    assert outcome.summary["plant_status"]["clock"] == "realtime"
+
+
+def test_ctrl_c_stops_everything_with_complete_logs(scenario: Scenario, tmp_path: Path) -> None:
+    import signal
+    import time
+
+    assert scenario.source is not None
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hil", "run", str(scenario.source), "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    deadline = time.monotonic() + 60.0
+    while not (out / TRUTH_TLOG).exists() or (out / TRUTH_TLOG).stat().st_size < 20000:
+        assert time.monotonic() < deadline, "the run did not start"
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err.decode()
+    for name in (TRUTH_TLOG, SENSOR_TLOG, GCS_TLOG):
+        log = read_tlog(out / name)
+        assert list(log.messages()), name
+        assert not log.truncated, name
+    assert (out / CAN_LOG).stat().st_size > 0
