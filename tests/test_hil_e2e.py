@@ -15,44 +15,20 @@ from hil.runner import CAN_LOG, GCS_TLOG, SENSOR_TLOG, TRUTH_TLOG, run_scenario
 from hil.scenario import Scenario, inprocess_spec, load_scenario
 from hil.tlog import read_tlog
 
-SCENARIO = """
-name = "e2e_ss1_step"
-description = "Sea state 1, from 20 ft to 25 ft (a short dive for the tests)."
-
-[run]
-duration_s = 90.0
-rate_hz = 50.0
-seed = 4
-pretrim = true
-settle_s = 70.0
-
-[plant]
-initial_depth_ft = 20.0
-sensors = "ideal"
-[plant.sea]
-sea_state = 1
-
-[autopilot]
-auto_arm = true
-initial_mode = 3
-[[autopilot.mission]]
-time_s = 2.0
-depth_ft = 25.0
-[autopilot.core.control]
-kind = "approach2"
-[autopilot.core.estimator]
-kind = "pass_through"
-[autopilot.core.trim]
-mode = "a_priori"
-sea_state = 1
-"""
+REPO = Path(__file__).resolve().parents[1]
+#: The thesis's dive at sea state 1 (scenarios/ss1_dive.toml), cut short once it has
+#: settled (it reaches 30 ft at ~193 s) to keep the suite fast.
+DURATION_S = 260.0
+SETTLE_S = 220.0
 
 
 @pytest.fixture(scope="module")
-def scenario(tmp_path_factory: pytest.TempPathFactory) -> Scenario:
-    path = tmp_path_factory.mktemp("scn") / "e2e.toml"
-    path.write_text(SCENARIO)
-    return load_scenario(path)
+def scenario() -> Scenario:
+    import dataclasses
+
+    full = load_scenario(REPO / "scenarios" / "ss1_dive.toml")
+    run = dataclasses.replace(full.run, duration_s=DURATION_S, settle_s=SETTLE_S)
+    return dataclasses.replace(full, run=run)
 
 
 @pytest.fixture(scope="module")
@@ -72,8 +48,9 @@ def test_lockstep_dive_meets_its_depth_tolerance(runs: list[Path]) -> None:
 
     summary = json.loads((runs[0] / "summary.json").read_text())
     assert summary["ok"] is True
-    assert summary["ticks"] == 90 * 50
-    assert summary["max_depth_error_ft"] < 0.1
+    assert summary["ticks"] == DURATION_S * 50
+    # The thesis reports < 0.025 ft for approach 2 at sea state 1.
+    assert summary["max_depth_error_ft"] < 0.025
     assert summary["left_surface"] is True
     assert summary["plane_saturation_pct"] == 0.0
 
@@ -97,7 +74,7 @@ def test_logs_open_with_standard_tools(runs: list[Path]) -> None:
         stdin=(out / CAN_LOG).open("rb"),
         capture_output=True,
         check=True,
-        cwd=Path(__file__).resolve().parents[1],
+        cwd=REPO,
     ).stdout.decode()
     assert "PLANE_CMD" in decoded and "BOW_STATUS" in decoded and "STERN_STATUS" in decoded
     assert "BowAngleCmd" in decoded
@@ -119,7 +96,7 @@ def test_hil_metrics_agree_with_the_in_process_run(scenario: Scenario, runs: lis
         rec.actuators[:, :2],
         settle_s=scenario.run.settle_s,
         plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
-        hf_cutoff_hz=3.9,
+        hf_cutoff_hz=3.9,  # not compared
     )
     # Stated tolerance: the HIL path quantises plane angles to 0.01 deg (CAN) and
     # sensor values to float32 (MAVLink); depth metrics agree to 0.02 ft.
@@ -139,7 +116,7 @@ def test_same_run_over_socketcan(scenario: Scenario, tmp_path: Path) -> None:
         scenario, tmp_path, can=CanConfig(interface="socketcan", channel="vcan0")
     )
     assert outcome.ok
-    assert outcome.summary["max_depth_error_ft"] < 0.1
+    assert outcome.summary["max_depth_error_ft"] < 0.025
 
 
 def test_real_time_run_keeps_the_wall_clock(scenario: Scenario, tmp_path: Path) -> None:
@@ -159,13 +136,12 @@ def test_ctrl_c_stops_everything_with_complete_logs(scenario: Scenario, tmp_path
     import signal
     import time
 
-    assert scenario.source is not None
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hil", "run", str(scenario.source), "--out", str(out)],
+        [sys.executable, "-m", "hil", "run", "scenarios/ss6_dive.toml", "--out", str(out)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
-        cwd=Path(__file__).resolve().parents[1],
+        cwd=REPO,
     )
     deadline = time.monotonic() + 60.0
     while not (out / TRUTH_TLOG).exists() or (out / TRUTH_TLOG).stat().st_size < 20000:
