@@ -36,7 +36,7 @@ from typing import Any, Protocol
 
 from autopilot.params import ParameterRegistry, ParamSpec
 from hil.mavlink import mavlink
-from hil.units import deg_to_rad, ft_to_m, m_to_ft, rad_to_deg
+from hil.units import CM_PER_M, MM_PER_M, PA_PER_HPA, deg_to_rad, ft_to_m, m_to_ft, rad_to_deg
 
 log = logging.getLogger(__name__)
 
@@ -343,8 +343,8 @@ def attitude_msg(mav: Any, s: VehicleStatus) -> Message:
 
 
 def global_position_msg(mav: Any, s: VehicleStatus) -> Message:
-    alt_mm = round(-ft_to_m(s.depth_ft) * 1000.0)
-    vz_cm_s = round(ft_to_m(s.depth_rate_ft_s) * 100.0)
+    alt_mm = round(-ft_to_m(s.depth_ft) * MM_PER_M)
+    vz_cm_s = round(ft_to_m(s.depth_rate_ft_s) * CM_PER_M)
     return mav.global_position_int_encode(
         s.time_boot_ms, 0, 0, alt_mm, alt_mm, 0, 0, vz_cm_s, _heading_cdeg(s.heading_rad)
     )
@@ -361,7 +361,7 @@ def scaled_pressure2_msg(mav: Any, s: VehicleStatus) -> Message | None:
     if s.pressure_pa is None:
         return None
     return mav.scaled_pressure2_encode(
-        s.time_boot_ms, s.pressure_pa / 100.0, 0.0, round(s.water_temperature_c * 100.0)
+        s.time_boot_ms, s.pressure_pa / PA_PER_HPA, 0.0, round(s.water_temperature_c * 100.0)
     )
 
 

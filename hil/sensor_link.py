@@ -43,7 +43,17 @@ import numpy as np
 
 from autopilot.vehicle import BOW, STERN, TANK, THETA, U_THESIS, H, Q, W, depth_rate
 from hil.mavlink import mavlink
-from hil.units import KG_M3_PER_SLUG_FT3, M_PER_FT, ft_to_m, m_to_ft, rad_to_deg
+from hil.units import (
+    CM_PER_M,
+    KG_PER_SLUG,
+    M_PER_FT,
+    MM_PER_M,
+    N_PER_LBF,
+    PA_PER_HPA,
+    ft_to_m,
+    m_to_ft,
+    rad_to_deg,
+)
 
 if TYPE_CHECKING:  # type hints only: the autopilot process must not load the simulator
     from plant_sim.plant import TruthSample
@@ -51,14 +61,6 @@ if TYPE_CHECKING:  # type hints only: the autopilot process must not load the si
 
 Message = mavlink.MAVLink_message
 
-# MAVLink field scalings (SI prefixes of the message definitions).
-_PA_PER_HPA: Final = 100.0
-_MM_PER_M: Final = 1000.0
-_CM_PER_M: Final = 100.0
-# hil.units has no mass or force conversion; both follow from its constants:
-# 1 slug = (slug/ft^3 in kg/m^3) * (1 ft^3 in m^3); 1 lbf = 1 slug * 1 ft/s^2.
-KG_PER_SLUG: Final = KG_M3_PER_SLUG_FT3 * M_PER_FT**3
-N_PER_LBF: Final = KG_PER_SLUG * M_PER_FT
 
 _INT16_MAX: Final = 2**15 - 1
 _INT32_MAX: Final = 2**31 - 1
@@ -125,7 +127,7 @@ def encode_sensors(
     updated = (PRESSURE_BIT if pressure is not None else 0) | (
         PITCH_RATE_BIT if rate is not None else 0
     )
-    abs_pressure_hpa = 0.0 if pressure is None else pressure / _PA_PER_HPA
+    abs_pressure_hpa = 0.0 if pressure is None else pressure / PA_PER_HPA
     messages.append(
         mav.hil_sensor_encode(
             time_usec,
@@ -240,7 +242,7 @@ class SensorDecoder:
 
         pressure = pitch = rate = heave = None
         if sensor.fields_updated & PRESSURE_BIT:
-            p = sensor.abs_pressure * _PA_PER_HPA
+            p = sensor.abs_pressure * PA_PER_HPA
             pressure = self._checked("pressure", p, _valid_pressure(p))
         if sensor.fields_updated & PITCH_RATE_BIT:
             rate = self._checked("pitch_rate", sensor.ygyro, math.isfinite(sensor.ygyro))
@@ -345,9 +347,9 @@ def encode_truth(
     ]
     theta = float(state[THETA])
     quaternion = (math.cos(theta / 2.0), 0.0, math.sin(theta / 2.0), 0.0)
-    alt_mm = _clip(-ft_to_m(float(state[H])) * _MM_PER_M, _INT32_MAX)
+    alt_mm = _clip(-ft_to_m(float(state[H])) * MM_PER_M, _INT32_MAX)
     h_rate = depth_rate(float(state[W]), theta, speed_ft_s)
-    vz_cm_s = _clip(ft_to_m(h_rate) * _CM_PER_M, _INT16_MAX)
+    vz_cm_s = _clip(ft_to_m(h_rate) * CM_PER_M, _INT16_MAX)
     messages.append(
         mav.hil_state_quaternion_encode(
             time_usec,

@@ -46,3 +46,13 @@ def pressure_to_depth_ft(
 ) -> float:
     """Depth from absolute pressure as ArduSub does it: (p - p_surface) / (rho g)."""
     return m_to_ft((p_pa - p_surface_pa) / (density_kg_m3 * G_M_S2))
+
+
+#: 1 slug in kg and 1 lbf in N, from the constants above:
+#: 1 slug = (slug/ft^3 in kg/m^3) * (1 ft^3 in m^3); 1 lbf = 1 slug * 1 ft/s^2.
+KG_PER_SLUG = KG_M3_PER_SLUG_FT3 * M_PER_FT**3
+N_PER_LBF = KG_PER_SLUG * M_PER_FT
+#: SI prefixes of MAVLink's fixed-point fields (hPa pressures, mm positions, cm/s speeds).
+PA_PER_HPA = 100.0
+MM_PER_M = 1000.0
+CM_PER_M = 100.0
