@@ -14,6 +14,7 @@ the other. Nothing here knows whether the vehicle is simulated.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -21,9 +22,9 @@ from typing import Protocol
 import numpy as np
 
 from autopilot import vehicle
-from autopilot.controller import Array, Reference
+from autopilot.controller import Array, Controller, Reference
 from autopilot.depth_control import DepthControlConfig, build_depth_controller
-from autopilot.estimator import EstimatorConfig, Measurement, build_estimator
+from autopilot.estimator import EstimatorConfig, Measurement, StateEstimator, build_estimator
 from autopilot.guidance import DepthFilterConfig, DepthTargetFilter
 from autopilot.trim import Trim, TrimConfig
 from hil.units import P_ATM_PA, pressure_to_depth_ft
@@ -78,6 +79,17 @@ class AutopilotOutput:
     telemetry: dict[str, float]
 
 
+@dataclass
+class CoreParts:
+    """What a new configuration replaces, built (and so validated) before it is installed."""
+
+    config: AutopilotConfig
+    controller: Controller | None = None
+    estimator: StateEstimator | None = None
+    trim: Trim | None = None
+    guidance: bool = False
+
+
 class DepthAutopilot:
     """Estimator + guidance + controller + trim, stepped once per control period."""
 
@@ -99,7 +111,41 @@ class DepthAutopilot:
         self.controller.reset()
         self.trim.reset()
         self._planes = np.zeros(2)
+        self._x_hat = x0
         self.ticks = 0
+
+    def build_parts(self, config: AutopilotConfig) -> CoreParts:
+        """The parts ``config`` changes, built now (a bad configuration raises here and
+        nothing changes); the loop rate stays, it changes only at restart."""
+        old = self.config
+        new = dataclasses.replace(config, rate_hz=old.rate_hz)
+        parts = CoreParts(config=new)
+        # The SMCs' filters are scheduled on the trim's sea state.
+        if new.control != old.control or new.trim.sea_state != old.trim.sea_state:
+            parts.controller = build_depth_controller(new.control, self.dt, new.trim.sea_state)
+        if new.estimator != old.estimator:
+            parts.estimator = build_estimator(new.estimator, self.dt)
+        if new.trim != old.trim:
+            parts.trim = Trim(new.trim)
+        if new.guidance != old.guidance:
+            DepthTargetFilter(new.guidance)  # validates
+            parts.guidance = True
+        return parts
+
+    def install(self, parts: CoreParts) -> None:
+        """Take ``parts`` between two ticks: the estimate and the guidance's motion go on;
+        a new controller starts with its integrators at zero, a new trim from its mode's
+        initial command."""
+        if parts.controller is not None:
+            self.controller = parts.controller
+        if parts.estimator is not None:
+            parts.estimator.reset(self._x_hat)
+            self.estimator = parts.estimator
+        if parts.trim is not None:
+            self.trim = parts.trim
+        if parts.guidance:
+            self.guidance.set_limits(parts.config.guidance)
+        self.config = parts.config
 
     def set_depth_target(self, depth_ft: float) -> float:
         """New depth target (ft); the guidance limits rate and acceleration. Returns
@@ -145,6 +191,7 @@ class DepthAutopilot:
             else np.asarray(applied, dtype=float)
         )
         est = self.estimator.update(self.measurement(sample), u_applied)
+        self._x_hat = np.asarray(est.x_hat, dtype=float)
         ref = self.guidance.step(self.dt)
         tank_now = float(u_applied[vehicle.TANK])
         out = self.controller.step(est.x_hat, ref, np.array([tank_now]))

@@ -258,6 +258,12 @@ class DepthTargetFilter:
         self.config = config or DepthFilterConfig()
         self.reset(initial_depth_ft)
 
+    def set_limits(self, config: DepthFilterConfig) -> None:
+        """New limits and envelope from now on; the motion goes on from where it is and
+        the target is moved into the new envelope."""
+        self.config = config
+        self.set_target(min(max(self.target_ft, config.min_depth_ft), config.max_depth_ft))
+
     def reset(self, depth_ft: float) -> None:
         """Rest at ``depth_ft`` (ft) and hold it (the target is the depth, clipped)."""
         _require_finite(depth_ft=depth_ft)

@@ -57,9 +57,8 @@ import can
 import numpy as np
 
 from autopilot import vehicle
-from autopilot.core import AutopilotConfig, AutopilotOutput, DepthAutopilot
-from autopilot.depth_control import CONTROLLER_KINDS, build_depth_controller
-from autopilot.estimator import build_estimator
+from autopilot.core import AutopilotConfig, AutopilotOutput, CoreParts, DepthAutopilot
+from autopilot.depth_control import CONTROLLER_KINDS
 from autopilot.gcs_link import (
     CommandResult,
     GcsConfig,
@@ -81,7 +80,6 @@ from autopilot.modes import (
     Snapshot,
 )
 from autopilot.params import ParameterError, ParameterRegistry, ParamKind, ParamSpec
-from autopilot.trim import Trim
 from hil.can_db import (
     AUTOPILOT,
     BOW_SERVO,
@@ -876,7 +874,7 @@ class AutopilotRuntime:
         self.modes = ModeMachine(cfg.mission, cfg.initial_mode, cfg.auto_arm)
         self.params = ParameterRegistry()
         self._timeouts = cfg.timeouts
-        self._pending: dict[str, Any] = {}
+        self._pending: CoreParts | None = None
         self._events: list[tuple[int, str]] = []
         self._register_tunables()
 
@@ -953,7 +951,7 @@ class AutopilotRuntime:
         # Nothing has run yet: build the core as the parameters say (LOOP_RATE included).
         self.core = DepthAutopilot(self.settings.core)
         self._timeouts = self.settings.timeouts
-        self._pending.clear()
+        self._pending = None
         self._events.clear()  # "takes effect at restart": this is the start
 
     def _on_param(self, tunable: Tunable, value: float) -> None:
@@ -961,55 +959,28 @@ class AutopilotRuntime:
         changes; the new parts are installed at the next tick. ValueError refuses it."""
         try:
             settings = replace_path(self.settings, tunable.path, tunable.to_config(value))
-            built = {} if tunable.restart else self._build(tunable.component, settings)
+            parts = None if tunable.restart else self.core.build_parts(settings.core)
         except Exception as exc:  # any failure to build is a refusal with its reason
             raise ValueError(str(exc) or type(exc).__name__) from exc
         self.settings = settings
-        self._pending.update(built)
+        if parts is not None:
+            # Built against the installed core, so it holds every change since the last tick.
+            self._pending = parts
         if tunable.restart:
             self._event(
                 WARNING, f"{tunable.name} {value:g} {tunable.unit}: takes effect at restart"
             )
 
-    def _build(self, component: str, settings: AutopilotProcessConfig) -> dict[str, Any]:
-        """The core components a change of ``component`` rebuilds (None: configuration
-        only). The SMCs' filters are scheduled on the trim's sea state, so a new sea
-        state rebuilds the controller too."""
-        dt, core = self.core.dt, settings.core
-        built: dict[str, Any] = {component: None}
-        if component == "control" or core.trim.sea_state != self.settings.core.trim.sea_state:
-            built["control"] = build_depth_controller(core.control, dt, core.trim.sea_state)
-        if component == "estimator":
-            built["estimator"] = build_estimator(core.estimator, dt)
-        if component == "trim":
-            built["trim"] = Trim(core.trim)
-        return built
-
     def _install_pending(self) -> None:
-        """Install the parts rebuilt since the last tick; the estimate and the guidance's
-        state are kept, a new controller starts with its integrators at zero."""
-        if not self._pending:
+        """Install the parts rebuilt since the last tick (DepthAutopilot.install)."""
+        if self._pending is None:
             return
-        pending, self._pending = self._pending, {}
-        core, settings = self.core, self.settings
-        core.config = dataclasses.replace(settings.core, rate_hz=core.config.rate_hz)
-        self._timeouts = settings.timeouts
-        if pending.get("control") is not None:
-            core.controller = pending["control"]
+        parts, self._pending = self._pending, None
+        self._timeouts = self.settings.timeouts
+        if parts.controller is not None:
             self._set_fault_flag(False)
-        if pending.get("estimator") is not None:
-            estimator = pending["estimator"]
-            estimator.reset(self._x_hat())
-            core.estimator = estimator
-        if pending.get("trim") is not None:
-            core.trim = pending["trim"]
-        if "guidance" in pending:
-            guidance, limits = core.guidance, settings.core.guidance
-            guidance.config = limits
-            guidance.set_target(
-                min(max(guidance.target_ft, limits.min_depth_ft), limits.max_depth_ft)
-            )
-        log.info("installed new %s", ", ".join(sorted(pending)))
+        self.core.install(parts)
+        log.info("installed a new configuration")
 
     # -- GcsVehicle -----------------------------------------------------------------------------
     def arm(self, arm: bool, force: bool) -> CommandResult:
