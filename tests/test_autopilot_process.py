@@ -37,13 +37,12 @@ from autopilot.params import ParameterError
 from autopilot.runtime import (
     NAMED_VALUES,
     PROCESS_RATE_HZ,
-    TUNABLES,
     AutopilotProcessConfig,
     AutopilotRuntime,
     config_from_mapping,
-    get_path,
     load_config,
 )
+from autopilot.tunables import TUNABLES, get_path
 from hil.can_db import (
     AUTOPILOT,
     BOW_STATUS,
