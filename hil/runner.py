@@ -44,7 +44,7 @@ from hil.net import free_port
 from hil.scenario import GcsAction, Scenario
 from hil.sensor_link import decode_truth
 from hil.tlog import read_tlog
-from tools.metrics import depth_run_metrics
+from tools.metrics import depth_run_metrics, wave_band_cutoff_hz
 
 READY_TIMEOUT_S = 30.0
 #: Ground-station heartbeat period, s of the vehicle's clock.
@@ -371,7 +371,7 @@ def summarize(
                 np.array([[r.bow_rad, r.stern_rad] for r in rows]),
                 settle_s=scenario.run.settle_s,
                 plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
-                hf_cutoff_hz=_hf_cutoff_hz(scenario),
+                hf_cutoff_hz=wave_band_cutoff_hz(sea_state_of(scenario), scenario.run.rate_hz),
                 at_surface=np.array([bool(r.at_surface) for r in rows]),
             )
             summary.update(metrics)
@@ -388,14 +388,10 @@ def summarize(
     return summary
 
 
-def _hf_cutoff_hz(scenario: Scenario) -> float:
-    from autopilot.sea_state import design_encounter_frequency
-
+def sea_state_of(scenario: Scenario) -> int:
+    """The sea state of the scenario's plant (the operator's, for a schedule of seas)."""
     sea = scenario.plant.get("sea", {})
-    state = int(sea.get("sea_state", 0)) if "events" not in sea else scenario.trim_sea_state()
-    w = design_encounter_frequency(state, vehicle.U_THESIS)
-    nyquist = 0.5 * scenario.run.rate_hz
-    return 0.8 * nyquist if w is None else min(3.0 * w / (2 * np.pi), 0.8 * nyquist)
+    return int(sea.get("sea_state", 0)) if "events" not in sea else scenario.trim_sea_state()
 
 
 def print_summary(summary: dict[str, Any], stream: IO[str] = sys.stdout) -> None:

@@ -128,6 +128,18 @@ def false_alarms(
     return count
 
 
+def wave_band_cutoff_hz(sea_state: int, rate_hz: float) -> float:
+    """Where the high-frequency plane power starts: 3x the peak encounter frequency of
+    ``sea_state`` (autopilot.sea_state, head seas at the thesis's speed), in Hz, kept
+    below 0.8 x the Nyquist frequency of ``rate_hz``."""
+    from autopilot import vehicle
+    from autopilot.sea_state import design_encounter_frequency
+
+    w = design_encounter_frequency(sea_state, vehicle.U_THESIS)
+    limit = 0.4 * rate_hz
+    return limit if w is None else min(3.0 * w / (2 * np.pi), limit)
+
+
 def depth_run_metrics(
     t: ArrayLike,
     depth_ft: ArrayLike,

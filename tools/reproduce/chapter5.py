@@ -43,13 +43,12 @@ from autopilot import vehicle
 from autopilot.core import AutopilotConfig
 from autopilot.depth_control import CONTROLLER_KINDS, DepthControlConfig
 from autopilot.estimator import EstimatorConfig
-from autopilot.sea_state import design_encounter_frequency
 from autopilot.trim import TrimConfig, a_priori_tank
 from hil.inprocess import DepthCommand, RunRecord, SimulationSpec, simulate
 from plant_sim.plant import PlantConfig
 from plant_sim.sensors import sensor_preset
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
-from tools.metrics import depth_run_metrics
+from tools.metrics import depth_run_metrics, wave_band_cutoff_hz
 from tools.reproduce.report import Row, new_figure, save_figure
 
 Setting = Literal["thesis", "realistic"]
@@ -126,13 +125,6 @@ def spec_for(case: Case) -> SimulationSpec:
     )
 
 
-def hf_cutoff_hz(sea_state: int, rate_hz: float = RATE_HZ) -> float:
-    """3x the peak encounter frequency of ``sea_state`` in Hz, below 0.8 x Nyquist."""
-    w = design_encounter_frequency(sea_state, vehicle.U_THESIS)
-    nyquist = 0.5 * rate_hz
-    return 0.8 * nyquist if w is None else min(3.0 * w / (2 * np.pi), 0.8 * nyquist)
-
-
 def metrics_row(case: Case, rec: RunRecord) -> Row:
     m = depth_run_metrics(
         rec.t,
@@ -142,7 +134,7 @@ def metrics_row(case: Case, rec: RunRecord) -> Row:
         rec.actuators[:, :2],
         settle_s=SETTLE_S,
         plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
-        hf_cutoff_hz=hf_cutoff_hz(case.sea_state),
+        hf_cutoff_hz=wave_band_cutoff_hz(case.sea_state, RATE_HZ),
         at_surface=rec.at_surface,
     )
     realistic = case.setting == "realistic"
