@@ -105,13 +105,16 @@ class DisturbanceEstimate:
     (5.4), an n-vector in state-derivative units. ``residual`` is r = y - y_hat
     (3.7). ``detected`` is the residual evaluation's verdict (3.19) after its
     persistence rule; ``isolated`` flags which residual components are over
-    their threshold.
+    their threshold; ``level`` is the statistic the threshold is applied to,
+    divided by the threshold.
     """
 
     Rf: Array
     residual: Array
     detected: bool
     isolated: tuple[bool, ...] = ()
+    #: The residual's fault statistic over its threshold (>= 1: over it), nan if unknown.
+    level: float = float("nan")
 
 
 class DisturbanceObserver(ABC):

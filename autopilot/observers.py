@@ -789,5 +789,9 @@ class ObserverDisturbanceEstimator(DisturbanceObserver):
         self.detection = self.evaluator.update(r, self._k * self.dt)
         self._k += 1
         return DisturbanceEstimate(
-            Rf=Rf, residual=r, detected=self.detection.fault, isolated=self.detection.isolated
+            Rf=Rf,
+            residual=r,
+            detected=self.detection.fault,
+            isolated=self.detection.isolated,
+            level=float(self.detection.level),
         )

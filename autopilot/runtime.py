@@ -108,6 +108,7 @@ NAMED_VALUES: Final[Mapping[str, str]] = MappingProxyType(
         "k_0": "k_0",
         "k_1": "k_1",
         "fault": "fault",
+        "residual": "residual",
         "depth_err_ft": "depth_err",
         "depth_error_ft": "depth_err",
         "pitch_err_rad": "pitch_err",

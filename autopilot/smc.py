@@ -418,6 +418,7 @@ class SlidingModeController(Controller):
 
     def reset(self) -> None:
         self.surface.reset()
+        self._residual_level: float | None = None
         self._u_prev = np.zeros(self.model.n_inputs)
         self._known_prev: Array | None = None
         self._saturation = np.zeros(self.model.n_inputs)
@@ -496,6 +497,8 @@ class SlidingModeController(Controller):
         ):
             out.update({f"{prefix}_{i}": float(v) for i, v in enumerate(values)})
         out["fault"] = float(plan.fault)
+        if self._residual_level is not None:  # fed by an observer: residual / threshold
+            out["residual"] = self._residual_level
         return out
 
     def _no_rf(self) -> Array:
@@ -506,6 +509,7 @@ class SlidingModeController(Controller):
     ) -> tuple[DisturbanceEstimate, Array]:
         """observer.update with the previous interval's inputs; Rf checked to be an n-vector."""
         est = observer.update(x, *self.previous_inputs(known))
+        self._residual_level = float(est.level)
         rf = np.asarray(est.Rf, dtype=float)
         if rf.shape != (self.model.n_states,):
             raise ValueError(
