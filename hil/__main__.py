@@ -1,4 +1,5 @@
-"""``python -m hil run SCENARIO.toml [--out DIR] [--realtime] [--can CONFIG]``."""
+"""``python -m hil run SCENARIO.toml [--out DIR] [--realtime] [--can CONFIG]
+[--rerun | --rerun-connect URL | --rerun-save FILE.rrd]``."""
 
 from __future__ import annotations
 
@@ -8,8 +9,26 @@ from pathlib import Path
 
 from hil.can_transport import CanConfig
 from hil.config import ConfigError, from_mapping, load_toml
-from hil.runner import RunnerError, print_summary, run_scenario
-from hil.scenario import load_scenario
+from hil.runner import RunnerError, Tap, print_summary, run_scenario
+from hil.scenario import Scenario, load_scenario
+
+
+def _tap(args: argparse.Namespace, scenario: Scenario) -> Tap | None:
+    """The live rerun tap the options ask for (rerun is imported only then)."""
+    if not (args.rerun or args.rerun_connect or args.rerun_save):
+        return None
+    from tools.live import LiveSinkError, LiveTap, open_stream
+
+    try:
+        if args.rerun_save:
+            rec = open_stream("save", args.rerun_save)
+        elif args.rerun_connect:
+            rec = open_stream("connect", args.rerun_connect)
+        else:
+            rec = open_stream("spawn")
+    except LiveSinkError as exc:
+        raise ConfigError(f"rerun: {exc}") from exc
+    return LiveTap(rec, scenario.run.rate_hz)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,12 +48,26 @@ def main(argv: list[str] | None = None) -> int:
         help="TOML file with the CAN bus to use (interface, channel), e.g. socketcan on "
         "vcan0; default: the embedded python-can-remote hub on 127.0.0.1",
     )
+    live = run.add_mutually_exclusive_group()
+    live.add_argument(
+        "--rerun", action="store_true", help="stream the run live to a spawned rerun viewer"
+    )
+    live.add_argument(
+        "--rerun-connect",
+        metavar="URL",
+        help="stream the run live to a rerun viewer or server on this machine, "
+        "e.g. rerun+http://127.0.0.1:9876/proxy (loopback only)",
+    )
+    live.add_argument(
+        "--rerun-save", type=Path, metavar="FILE.rrd", help="record the run live to an .rrd"
+    )
     args = parser.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario)
         can = from_mapping(CanConfig, load_toml(args.can), "can") if args.can else None
         out = args.out or Path("out") / scenario.name
-        outcome = run_scenario(scenario, out, realtime=args.realtime, can=can)
+        tap = _tap(args, scenario)
+        outcome = run_scenario(scenario, out, realtime=args.realtime, can=can, tap=tap)
     except (ConfigError, RunnerError) as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return 1

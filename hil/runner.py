@@ -1,6 +1,7 @@
 """The HIL runner: bus, plant simulator and autopilot as separate processes, one scenario.
 
     python -m hil run SCENARIO.toml [--out DIR] [--realtime] [--can CONFIG]
+        [--rerun | --rerun-connect URL | --rerun-save FILE.rrd]
 
 1. starts the embedded CAN hub (python-can-remote on 127.0.0.1) unless ``--can``
    names another bus (socketcan on vcan0, say), and records the bus as a
@@ -12,7 +13,9 @@
    of its own on 127.0.0.1), at the simulation time the vehicle reports;
 4. waits for the plant to finish the scenario's duration, stops the autopilot
    (SIGINT: it closes its logs), the recorder and the hub;
-5. computes the run's metrics from the truth log (the names tools.reproduce
+5. with a live tap (``Tap``, tools.live), streams the ground-station messages, the
+   bus and the truth log to rerun as they come, and closes the tap at the end;
+6. computes the run's metrics from the truth log (the names tools.reproduce
    uses), writes summary.json, prints it, and exits non-zero if a process failed.
 
 Ctrl-C stops everything in order with the logs complete.
@@ -30,7 +33,7 @@ import threading
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 import numpy as np
 import tomli_w
@@ -60,6 +63,18 @@ SUMMARY = "summary.json"
 
 class RunnerError(RuntimeError):
     """A process would not start, or a run could not be carried out."""
+
+
+class Tap(Protocol):
+    """A live view of a run (tools.live.LiveTap): the runner feeds it and closes it."""
+
+    def listen_can(self, cfg: CanConfig) -> None: ...
+
+    def on_mavlink(self, msg: Any) -> None: ...
+
+    def poll_truth(self, path: Path) -> int: ...
+
+    def close(self) -> None: ...
 
 
 class ManagedProcess:
@@ -123,10 +138,14 @@ class ManagedProcess:
 
 class GroundStation:
     """The runner's own ground station: heartbeats, and the scenario's actions played at
-    the simulation time the vehicle reports (SYSTEM_TIME / ATTITUDE time_boot_ms)."""
+    the simulation time the vehicle reports (SYSTEM_TIME / ATTITUDE time_boot_ms).
+    Every message received is also handed to ``tap`` when there is one."""
 
-    def __init__(self, endpoint: MavEndpoint, actions: tuple[GcsAction, ...]) -> None:
+    def __init__(
+        self, endpoint: MavEndpoint, actions: tuple[GcsAction, ...], tap: Tap | None = None
+    ) -> None:
         self.endpoint = endpoint
+        self.tap = tap
         self.pending = sorted(actions, key=lambda a: a.time_s)
         self.vehicle_time_s = 0.0
         self.sent: list[dict[str, Any]] = []
@@ -136,6 +155,8 @@ class GroundStation:
     def service(self) -> None:
         mav = self.endpoint.mav
         for msg in self.endpoint.recv_all(0.02):
+            if self.tap is not None:
+                self.tap.on_mavlink(msg)
             kind = msg.get_type()
             if kind == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_SUBMARINE:
                 self._target = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -234,9 +255,12 @@ def hil_session(
     realtime: bool = False,
     can: CanConfig | None = None,
     python: str = sys.executable,
+    tap: Tap | None = None,
 ) -> Iterator[HilSession]:
     """Start the bus (unless ``can`` names one), its recorder, the autopilot and the plant
-    simulator for ``scenario``; on exit stop them (plant first) and record exit codes."""
+    simulator for ``scenario``; on exit stop them (plant first) and record exit codes.
+    ``tap`` joins the bus before the processes start and is closed after they stopped
+    (before the bus goes away), even when starting fails."""
     out_dir.mkdir(parents=True, exist_ok=True)
     clock = "realtime" if realtime else "lockstep"
     sensor_port = free_port()
@@ -247,6 +271,9 @@ def hil_session(
             can = stack.enter_context(CanHub()).config
         recorder = BusRecorder(can, out_dir / CAN_LOG)
         stack.callback(recorder.stop)
+        if tap is not None:
+            stack.callback(tap.close)
+            tap.listen_can(can)
         gcs = MavEndpoint("udpin", "127.0.0.1", 0, source_system=255, source_component=190)
         stack.callback(gcs.close)
 
@@ -302,13 +329,19 @@ def run_scenario(
     realtime: bool = False,
     can: CanConfig | None = None,
     python: str = sys.executable,
+    tap: Tap | None = None,
 ) -> RunOutcome:
-    """Carry out ``scenario``; logs and summary.json go to ``out_dir``."""
+    """Carry out ``scenario``; logs and summary.json go to ``out_dir``; ``tap`` (if any)
+    sees the run live and is closed at its end."""
     sent: list[dict[str, Any]] = []
-    with hil_session(scenario, out_dir, realtime=realtime, can=can, python=python) as session:
-        station = GroundStation(session.gcs, scenario.gcs)
+    with hil_session(
+        scenario, out_dir, realtime=realtime, can=can, python=python, tap=tap
+    ) as session:
+        station = GroundStation(session.gcs, scenario.gcs, tap)
         while session.running():
             station.service()
+            if tap is not None:
+                tap.poll_truth(out_dir / TRUTH_TLOG)
         sent = station.sent
         exit_codes = session.exit_codes
     summary = summarize(scenario, out_dir, exit_codes, sent)

@@ -1,0 +1,311 @@
+"""A live rerun tap on a HIL run: the same entities and "sim_time" timeline as the offline
+recording (tools.rrd), streamed while the run goes on.
+
+Three sources, each mapped onto the simulation clock as ``tools.telemetry`` says:
+
+- the vehicle's GCS stream (``on_mavlink``, fed by the runner's ground station):
+  ``telemetry.gcs_points`` and STATUSTEXT events, timed by ``telemetry.GcsClock``
+  with the monotonic wall clock as the record stamp (exact for messages with
+  ``time_boot_ms``, within a message period for the others);
+- the CAN bus (``on_can``, a python-can listener on a bus client of the tap's own,
+  ``listen_can``): ``telemetry.can_points``; the k-th BOW_STATUS is plant tick k
+  at k / rate_hz s and the frames between two of them are interpolated with
+  ``telemetry.can_sim_times``, so they are logged one tick late, when the next
+  BOW_STATUS arrives (the ones after the last are extrapolated at ``close``);
+- the plant's truth .tlog (``poll_truth``), tailed as it grows: only complete
+  records are read, decoded with ``hil.sensor_link.decode_truth`` one tick at a
+  time, timed by HIL_STATE_QUATERNION ``time_usec``.
+
+Sinks (``open_stream``): a file (``save``: no viewer), a viewer the user runs
+(``connect``: loopback URLs only), or a spawned viewer (``spawn``: needs a display;
+its server is bound to 127.0.0.1). The default blueprint goes with the sink.
+
+Not streamed live (the offline recording has them): the 3D hull and sea surface,
+and the plane-limit lines.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import IO, Any, Final, Literal
+from urllib.parse import urlsplit
+
+import can
+import numpy as np
+import rerun as rr
+
+from hil.can_db import BOW_STATUS_ID, FrameError, decode
+from hil.can_transport import CanConfig, open_bus
+from hil.mavlink import mavlink
+from hil.net import is_loopback
+from hil.sensor_link import decode_truth
+from tools import telemetry as tm
+from tools.rrd import APPLICATION_ID, TIMELINE, blueprint
+
+SinkKind = Literal["save", "connect", "spawn"]
+#: Port rerun's viewer listens on by default (rr.spawn's).
+VIEWER_PORT: Final = 9876
+_STAMP_BYTES: Final = 8
+_V1_HEADER: Final = 6
+_V2_HEADER: Final = 10
+_CRC_BYTES: Final = 2
+
+
+class LiveSinkError(ValueError):
+    """A rerun sink that cannot be used (a non-loopback URL, no display to spawn on)."""
+
+
+def check_connect_url(url: str) -> str:
+    """``url`` if it is ``rerun+http://<loopback>:PORT/proxy``; else LiveSinkError."""
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme != "rerun+http" or parts.hostname is None or port is None:
+        raise LiveSinkError(f"expected rerun+http://127.0.0.1:PORT/proxy, got {url!r}")
+    if not is_loopback(parts.hostname):
+        raise LiveSinkError(
+            f"refusing to stream to {parts.hostname!r}: only loopback viewers "
+            "(127.0.0.1, localhost) are allowed"
+        )
+    return url
+
+
+def open_stream(kind: SinkKind, target: str | Path | None = None) -> rr.RecordingStream:
+    """A recording stream with the default blueprint, sent to one sink.
+
+    ``save``: ``target`` is the .rrd path; ``connect``: ``target`` is the viewer's
+    URL (``check_connect_url``); ``spawn``: a viewer on 127.0.0.1:VIEWER_PORT (rerun's
+    rr.spawn, with its server bound to loopback rather than rerun's default 0.0.0.0).
+    """
+    rec = rr.RecordingStream(APPLICATION_ID, send_properties=False)
+    if kind == "save":
+        if target is None or Path(target).suffix != ".rrd":
+            raise LiveSinkError(f"a rerun recording must be a .rrd file, got {target!r}")
+        rec.save(target, default_blueprint=blueprint())
+    elif kind == "connect":
+        rec.connect_grpc(check_connect_url(str(target)), default_blueprint=blueprint())
+    elif kind == "spawn":
+        if sys.platform.startswith("linux") and not (
+            os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+        ):
+            raise LiveSinkError(
+                "no display to spawn a rerun viewer on (DISPLAY, WAYLAND_DISPLAY unset): "
+                "use --rerun-save FILE.rrd or --rerun-connect"
+            )
+        import rerun_bindings
+
+        # rr.spawn's own call, plus --bind: the viewer's server otherwise listens on 0.0.0.0.
+        rerun_bindings.spawn(
+            port=VIEWER_PORT,
+            extra_args=["--bind", "127.0.0.1"],
+            extra_env=[("RERUN_APP_ONLY", "true")],
+        )
+        rec.connect_grpc(
+            f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy", default_blueprint=blueprint()
+        )
+    else:
+        raise LiveSinkError(f"sink must be save, connect or spawn, got {kind!r}")
+    return rec
+
+
+def tlog_record_length(buf: bytes | bytearray, start: int) -> int | None:
+    """Length (stamp included) of the .tlog record at ``buf[start:]``, or None if the bytes
+    there do not hold its header yet. Raises ValueError on a bad MAVLink start byte."""
+    head = start + _STAMP_BYTES
+    if len(buf) < head + _V2_HEADER:
+        return None
+    magic, payload = buf[head], buf[head + 1]
+    if magic == mavlink.PROTOCOL_MARKER_V1:
+        return _STAMP_BYTES + _V1_HEADER + payload + _CRC_BYTES
+    if magic == mavlink.PROTOCOL_MARKER_V2:
+        signed = buf[head + 2] & mavlink.MAVLINK_IFLAG_SIGNED
+        signature = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if signed else 0
+        return _STAMP_BYTES + _V2_HEADER + payload + _CRC_BYTES + signature
+    raise ValueError(f"not a MAVLink packet at byte {head}: start byte {magic:#04x}")
+
+
+class TlogTail:
+    """The complete records appended to a growing .tlog since the last ``read``.
+
+    A record cut short (the writer has not written all of it yet) waits for the
+    next ``read``. Damaged packets are skipped and counted; a bad start byte
+    (the stream cannot be resynchronised) ends the tail (``damaged``).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._file: IO[bytes] | None = None
+        self._buf = bytearray()
+        self._mav = mavlink.MAVLink(None)
+        self.bad_records = 0
+        self.damaged = False
+
+    def read(self) -> list[Any]:
+        """The messages of the complete records that arrived since the last call."""
+        if self.damaged:
+            return []
+        if self._file is None:
+            if not self.path.is_file():
+                return []
+            self._file = self.path.open("rb")
+        self._buf += self._file.read()
+        messages = []
+        start = 0
+        while True:
+            try:
+                length = tlog_record_length(self._buf, start)
+            except ValueError:
+                self.damaged = True
+                break
+            if length is None or len(self._buf) < start + length:
+                break
+            packet = self._buf[start + _STAMP_BYTES : start + length]
+            start += length
+            try:
+                messages.append(self._mav.decode(packet))
+            except mavlink.MAVError:
+                self.bad_records += 1
+        del self._buf[:start]
+        return messages
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+
+
+class LiveTap:
+    """Streams a running HIL session to ``rec`` (module docstring); thread-safe.
+
+    ``rate_hz``: the plant's tick rate, which maps BOW_STATUS frames to ticks.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, rate_hz: float) -> None:
+        if not rate_hz > 0.0:
+            raise ValueError(f"rate_hz must be positive, got {rate_hz!r}")
+        self.rec = rec
+        self.rate_hz = float(rate_hz)
+        self._lock = threading.Lock()
+        self._clock = tm.GcsClock()
+        self._tail: TlogTail | None = None
+        self._truth_pending: list[Any] = []
+        # CAN frames not logged yet, after the last two BOW_STATUS frames logged (the
+        # interpolation's anchors), and the tick of the first anchor.
+        self._can_pending: list[can.Message] = []
+        self._can_anchors: list[can.Message] = []
+        self._can_anchor_tick = 0
+        self._bus: can.BusABC | None = None
+        self._notifier: can.Notifier | None = None
+        self.counts = {"mavlink": 0, "can": 0, "can_damaged": 0, "truth": 0}
+
+    # -- logging ----------------------------------------------------------------------------
+    def _send(self, timed: Iterable[tuple[float, list[tm.Point]]]) -> None:
+        series = tm.SeriesSet()
+        for t, points in timed:
+            series.add(t, points)
+        for path in series.paths():
+            t, v = series.get(path)
+            self.rec.send_columns(
+                path,
+                indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                columns=rr.Scalars.columns(scalars=v),
+            )
+
+    def on_mavlink(self, msg: Any) -> None:
+        """One message of the vehicle's GCS stream."""
+        t = self._clock.time_s(time.monotonic(), msg)
+        with self._lock:
+            self.counts["mavlink"] += 1
+            self._send([(t, tm.gcs_points(msg))])
+            if (event := tm.statustext(msg)) is not None:
+                level, text = event
+                self.rec.send_columns(
+                    tm.EVENTS,
+                    indexes=[rr.TimeColumn(TIMELINE, duration=[t])],
+                    columns=rr.TextLog.columns(text=[text], level=[level]),
+                )
+
+    # -- CAN --------------------------------------------------------------------------------
+    def listen_can(self, cfg: CanConfig) -> None:
+        """Join the bus ``cfg`` names as one more client and feed ``on_can`` from it."""
+        if self._bus is not None:
+            raise ValueError("the tap already listens to a CAN bus")
+        self._bus = open_bus(cfg)
+        self._notifier = can.Notifier(self._bus, [self.on_can], timeout=0.1)
+
+    def on_can(self, frame: can.Message) -> None:
+        """One frame of the bus (wall-time stamp); logged once the next BOW_STATUS is seen."""
+        with self._lock:
+            self._can_pending.append(frame)
+            if frame.arbitration_id == BOW_STATUS_ID:
+                self._flush_can(final=False)
+
+    def _flush_can(self, *, final: bool) -> None:
+        window = self._can_anchors + self._can_pending
+        ids = np.array([f.arbitration_id for f in window], dtype=np.int64)
+        status = np.nonzero(ids == BOW_STATUS_ID)[0]
+        if status.size < 2 and not final:
+            return
+        stamps = np.array([f.timestamp for f in window], dtype=float)
+        t, _ = tm.can_sim_times(stamps, ids, self.rate_hz)
+        t = t + self._can_anchor_tick / self.rate_hz
+        timed = []
+        for frame, time_s in zip(self._can_pending, t[len(self._can_anchors) :], strict=True):
+            try:
+                name, values = decode(frame)
+            except FrameError:
+                self.counts["can_damaged"] += 1
+                continue
+            timed.append((float(time_s), tm.can_points(name, values)))
+        self.counts["can"] += len(self._can_pending)
+        self._send(timed)
+        if status.size >= 2:
+            self._can_anchor_tick += int(status.size - 2)
+            self._can_anchors = [window[i] for i in status[-2:]]
+        self._can_pending = []
+
+    # -- truth ------------------------------------------------------------------------------
+    def poll_truth(self, path: str | Path) -> int:
+        """Log the plant ticks appended to the truth .tlog at ``path``; how many."""
+        if self._tail is None or self._tail.path != Path(path):
+            if self._tail is not None:
+                self._tail.close()
+            self._tail = TlogTail(path)
+        rows = []
+        for msg in self._tail.read():
+            self._truth_pending.append(msg)
+            # A tick's named values come before its HIL_STATE_QUATERNION (decode_truth).
+            if msg.get_type() == "HIL_STATE_QUATERNION":
+                rows += decode_truth(self._truth_pending)
+                self._truth_pending = []
+        with self._lock:
+            self.counts["truth"] += len(rows)
+            self._send((row.time_s, tm.truth_points(row)) for row in rows)
+        return len(rows)
+
+    # -- end --------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop listening, log what is left (the last truth records, the CAN frames after the
+        last BOW_STATUS), flush and disconnect the stream. Idempotent."""
+        notifier, self._notifier = self._notifier, None
+        if notifier is not None:
+            try:
+                notifier.stop()
+            finally:
+                assert self._bus is not None
+                self._bus.shutdown()
+        if self._tail is not None:
+            self.poll_truth(self._tail.path)
+            self._tail.close()
+            self._tail = None
+        with self._lock:
+            if self._can_pending:
+                self._flush_can(final=True)
+        self.rec.flush()
+        self.rec.disconnect()
