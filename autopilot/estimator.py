@@ -292,16 +292,17 @@ class KalmanEstimator(StateEstimator):
         )
 
     def _correct(self, rows: list[int], y: Array) -> None:
-        # Every measured channel is one vehicle state, so H is a row selection.
-        H = np.eye(N_STATES)[rows]
-        R = np.diag(self._r[rows])
-        PHt = self._P @ H.T
-        S = H @ PHt + R
-        K = scipy.linalg.solve(S, PHt.T, assume_a="pos").T
-        self._z = self._z + K @ (y - H @ self._z)
+        # Every measured channel is one vehicle state, so H is a row selection: H x is
+        # x[rows], P H^T is P[:, rows], H P H^T is P[rows, rows] (no products with H).
+        r = self._r[rows]
+        PHt = self._P[:, rows]
+        S = PHt[rows, :] + np.diag(r)
+        K = np.linalg.solve(S, PHt.T).T  # S is symmetric: K = P H^T S^-1
+        self._z = self._z + K @ (y - self._z[rows])
         # Joseph form: stays symmetric positive definite under rounding.
-        IKH = np.eye(N_STATES) - K @ H
-        P = IKH @ self._P @ IKH.T + K @ R @ K.T
+        IKH = np.eye(N_STATES)
+        IKH[:, rows] -= K
+        P = IKH @ self._P @ IKH.T + (K * r) @ K.T
         self._P = 0.5 * (P + P.T)
 
 
