@@ -103,6 +103,7 @@ class VehicleCan:
         # Lockstep: status frames expected by t = floor(t / cycle) + 1 + offset.
         self._offset = dict.fromkeys(_PLANE_STATUS.values(), 0)
         self._awaited = dict.fromkeys(_PLANE_STATUS.values(), True)
+        self._lockstep_ticks = 0
         self.frames_received = 0
         self.ignored = 0
         self.malformed = 0
@@ -153,8 +154,13 @@ class VehicleCan:
 
     def await_status(self, time_usec: int, wait_s: float, now_s: float) -> None:
         """Lockstep: handle frames until both plane servos' status frames due by
-        ``time_usec`` have arrived, or ``wait_s`` of wall time has passed."""
-        due = time_usec // _STATUS_CYCLE_US + 1
+        ``time_usec`` have arrived, or ``wait_s`` of wall time has passed.
+
+        Called once per plant tick. A node sends at most one status frame per tick
+        (plant_sim.servo_nodes), so below the status cycle's rate fewer are due than
+        the cycle alone says."""
+        self._lockstep_ticks += 1
+        due = min(time_usec // _STATUS_CYCLE_US + 1, self._lockstep_ticks)
         deadline = time.monotonic() + wait_s
         while True:
             late = [

@@ -272,11 +272,36 @@ def allocate(G: Array, u_wanted: Array, limits: InputLimits, weights: Array) -> 
     delivered, this keeps as much of the wanted s' as the actuators allow, in the
     proportions the weights W (one per surface) set, instead of clipping each
     input on its own (which, with a coupled G, trades one surface's control for
-    another's). A bounded linear least-squares problem (scipy.optimize.lsq_linear).
+    another's). A bounded linear least-squares problem: solved exactly in closed
+    form for two inputs (the submarine's planes, on the control loop's hot path),
+    by scipy.optimize.lsq_linear otherwise.
     """
-    W = np.diag(weights)
-    sol = lsq_linear(W @ G, W @ G @ u_wanted, bounds=(limits.lower, limits.upper))
+    M = np.diag(weights) @ G
+    if u_wanted.shape == (2,):
+        return _box_least_squares_2(M.T @ M, u_wanted, limits.lower, limits.upper)
+    sol = lsq_linear(M, M @ u_wanted, bounds=(limits.lower, limits.upper))
     return limits.clip(sol.x)
+
+
+def _box_least_squares_2(Q: Array, c: Array, lo: Array, hi: Array) -> Array:
+    """argmin (u - c)^T Q (u - c) over the box [lo, hi] in two dimensions (Q > 0).
+
+    Convex: the minimum is c itself when c is in the box, else on an edge; on the edge
+    u_i = b the best u_j is c_j - Q_ij (b - c_i) / Q_jj, clipped to its range.
+    """
+    if np.all((lo <= c) & (c <= hi)):
+        return c.copy()
+    best, best_cost = c, np.inf
+    for i, j in ((0, 1), (1, 0)):
+        for b in (lo[i], hi[i]):
+            u = np.empty(2)
+            u[i] = b
+            u[j] = min(max(c[j] - Q[i, j] * (b - c[i]) / Q[j, j], lo[j]), hi[j])
+            d = u - c
+            cost = d @ Q @ d
+            if cost < best_cost:
+                best, best_cost = u, cost
+    return best
 
 
 # --------------------------------------------------------------------------- configuration

@@ -110,15 +110,15 @@ class ManagedProcess:
     def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> dict[str, Any]:
         self._ready_event.wait(timeout_s)
         if self.ready is None:
-            self.stop()
+            code = self.stop()
             raise RunnerError(
-                f"{self.name} did not become ready (exit code {self.proc.poll()}); "
-                f"its stderr: {self.tail()}"
+                f"{self.name} did not become ready (exit code {code}); its stderr: {self.tail()}"
             )
         return self.ready
 
     def tail(self, lines: int = 8) -> str:
-        self._stderr.flush()
+        if not self._stderr.closed:
+            self._stderr.flush()
         text = self.stderr_path.read_text(errors="replace").strip().splitlines()
         return " | ".join(text[-lines:])
 

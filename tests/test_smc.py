@@ -470,3 +470,31 @@ def test_invalid_runtime_inputs_are_rejected() -> None:
     obs = KnownRf(n=3)
     with pytest.raises(ValueError, match="observer returned Rf of shape"):
         Approach2SMC(MIMO, DT, obs).step(np.zeros(2), Reference.hold(np.zeros(2)))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    g=st.lists(st.floats(-2.0, 2.0), min_size=4, max_size=4),
+    c=st.lists(st.floats(-5.0, 5.0), min_size=2, max_size=2),
+    w=st.lists(st.floats(0.1, 10.0), min_size=2, max_size=2),
+)
+def test_two_input_allocation_matches_bounded_least_squares(
+    g: list[float], c: list[float], w: list[float]
+) -> None:
+    from scipy.optimize import lsq_linear
+
+    from autopilot.smc import allocate
+
+    G = np.array(g).reshape(2, 2)
+    if abs(np.linalg.det(G)) < 1e-2:
+        return  # the law needs an invertible S B
+    limits = InputLimits.symmetric(1.0, 2)
+    u = allocate(G, np.array(c), limits, np.array(w))
+    M = np.diag(w) @ G
+    ref = lsq_linear(M, M @ np.array(c), bounds=(limits.lower, limits.upper), tol=1e-12).x
+
+    def cost(v: np.ndarray) -> float:
+        return float(np.sum((M @ (v - np.array(c))) ** 2))
+
+    assert np.all(np.abs(u) <= 1.0 + 1e-12)
+    assert cost(u) <= cost(ref) + 1e-9 * (1.0 + cost(ref))

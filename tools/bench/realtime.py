@@ -1,0 +1,189 @@
+"""Real-time mode at the control rate: missed deadlines, loop jitter, and the
+sensor-to-servo-command latency, with and without a ground station streaming.
+
+Two measurements:
+
+- ``bench_runner``: ``hil.runner.run_scenario(..., realtime=True)``, the processes'
+  status files read afterwards (their RealTimeScheduler statistics: overruns,
+  skipped ticks, lateness of the tick start against its deadline = the jitter).
+- ``bench_latency``: the status files do not hold the latency, so this harness
+  runs the real autopilot process (``python -m autopilot``, real time) against a
+  plant in this process, ``LatencyPlant``: the project's PlantProcess whose real-time
+  loop, instead of sleeping until the next tick, blocks on the bus and stamps the
+  first PLANE_CMD after each HIL_SENSOR. Latency = that receipt minus the
+  HIL_SENSOR send (perf_counter, one process). The autopilot ticks on its own
+  scheduler, not on the sample's arrival, so the latency includes the phase between
+  the two 50 Hz loops (anything in [0, period)) plus the tick's compute and the
+  CAN transit. A ground station in a third process either only sends heartbeats
+  or requests every stream at the link's maximum rate (REQUEST_DATA_STREAM ALL).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from hil.can_transport import CanHub
+from hil.clock import RealTimeScheduler
+from hil.net import free_port
+from hil.runner import ManagedProcess, run_scenario
+from hil.scenario import Scenario
+from plant_sim.runtime import Outcome, PlantProcess, _within, load_plant_process_config
+
+
+@dataclass(frozen=True)
+class RealtimeStats:
+    """Of the autopilot and the plant together: the worse of the two, ms."""
+
+    missed_deadlines: int
+    jitter_p99_ms: float
+    jitter_max_ms: float
+    tick_p99_ms: float
+
+
+def realtime_stats(autopilot_status: dict[str, Any], plant_status: dict[str, Any]) -> RealtimeStats:
+    """Missed deadlines (overruns + skipped ticks) and start lateness of both loops."""
+    ap = autopilot_status.get("timing", {})
+    pl = plant_status.get("realtime", {})
+
+    def worst(key: str) -> float:
+        values = [float(v) for v in (ap.get(key), pl.get(key)) if v is not None]
+        return max(values) if values else float("nan")
+
+    missed = sum(int(s.get(k) or 0) for s in (ap, pl) for k in ("overruns", "skipped"))
+    return RealtimeStats(
+        missed_deadlines=missed,
+        jitter_p99_ms=worst("late_p99_ms"),
+        jitter_max_ms=worst("late_max_ms"),
+        tick_p99_ms=float(ap.get("tick_p99_ms", float("nan"))),
+    )
+
+
+def bench_runner(scenario: Scenario, out_dir: Path) -> RealtimeStats:
+    """``run_scenario`` in real time; the statistics of its status files."""
+    outcome = run_scenario(scenario, out_dir, realtime=True)
+    if not outcome.ok:
+        raise RuntimeError(f"real-time run failed: exit codes {outcome.exit_codes}")
+    s = outcome.summary
+    return realtime_stats(s.get("autopilot_status", {}), s.get("plant_status", {}))
+
+
+class LatencyPlant(PlantProcess):
+    """PlantProcess whose real-time loop waits on the bus between ticks and stamps the
+    first PLANE_CMD after each tick's HIL_SENSOR (``latencies_s``)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.latencies_s: list[float] = []
+
+    def _run_realtime(self, stop: threading.Event) -> tuple[Outcome, str]:
+        limit = self.config.tick_limit
+        self._scheduler = scheduler = RealTimeScheduler(self.config.rate_hz)
+        while not stop.is_set():
+            k = scheduler.wait_next().k
+            if not _within(limit, k):
+                return Outcome.DURATION, ""
+            missed = k - self.sim_clock.steps
+            if missed > 0:
+                self.counters.skipped_periods += missed
+                self._advance(missed)
+            t = self.sim_clock.now_s
+            self._emit(t)
+            sent = time.perf_counter()
+            answered = False
+            # Listen until the scheduler's final spin before the next tick.
+            until = scheduler.due(k + 1) - scheduler.spin_s
+            while (remaining := until - time.monotonic()) > 0:
+                frame = self._recv(remaining)
+                if frame is not None and self._handle(frame, t) and not answered:
+                    self.latencies_s.append(time.perf_counter() - sent)
+                    answered = True
+            self._advance(1)
+        return Outcome.STOPPED, ""
+
+
+@dataclass(frozen=True)
+class LatencyResult:
+    #: The fastest tick: closest to the cost without the phase between the two loops.
+    latency_min_ms: float
+    latency_p50_ms: float
+    latency_p99_ms: float
+    answered: int
+    ticks: int
+    stats: RealtimeStats
+    gcs_packets_sent: int
+
+
+def bench_latency(scenario: Scenario, out_dir: Path, stream: bool) -> LatencyResult:
+    """The real autopilot process against ``LatencyPlant`` in real time for the
+    scenario's duration, a ground station streaming at full rate or not."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    gcs_port = free_port()
+    gcs_argv = [sys.executable, "-m", "tools.bench.peers", "gcs", str(gcs_port)]
+    gcs = subprocess.Popen(
+        [*gcs_argv, "--stream"] if stream else gcs_argv, stdin=subprocess.DEVNULL
+    )
+    try:
+        with CanHub() as hub:
+            sensor_port = free_port()
+            ap_table = scenario.autopilot_table()
+            ap_table.update(
+                clock="realtime",
+                can=asdict(hub.config),
+                sensor_link={"role": "udpin", "host": "127.0.0.1", "port": sensor_port},
+                gcs_link={"role": "udpout", "host": "127.0.0.1", "port": gcs_port},
+                status_path=str(out_dir / "autopilot_status.json"),
+            )
+            (out_dir / "autopilot.toml").write_text(tomli_w.dumps(ap_table))
+            autopilot = ManagedProcess(
+                "autopilot",
+                [sys.executable, "-m", "autopilot", "--config", str(out_dir / "autopilot.toml")],
+                out_dir / "autopilot.stderr.log",
+            )
+            try:
+                autopilot.wait_ready()
+                plant = LatencyPlant(
+                    load_plant_process_config(
+                        {
+                            "plant": scenario.plant_table(),
+                            "rate_hz": scenario.run.rate_hz,
+                            "duration_s": scenario.run.duration_s,
+                            "clock": "realtime",
+                            "can": asdict(hub.config),
+                            "sensor_link": {
+                                "role": "udpout",
+                                "host": "127.0.0.1",
+                                "port": sensor_port,
+                            },
+                            "status_path": str(out_dir / "plant_status.json"),
+                        }
+                    )
+                )
+                with plant:
+                    plant.run()
+                plant_status = plant.status()
+            finally:
+                autopilot.stop()
+    finally:
+        gcs.terminate()
+        gcs.wait(5.0)
+    ap_status = json.loads((out_dir / "autopilot_status.json").read_text())
+    lat_ms = np.asarray(plant.latencies_s) * 1e3
+    return LatencyResult(
+        latency_min_ms=float(lat_ms.min()) if lat_ms.size else float("nan"),
+        latency_p50_ms=float(np.percentile(lat_ms, 50)) if lat_ms.size else float("nan"),
+        latency_p99_ms=float(np.percentile(lat_ms, 99)) if lat_ms.size else float("nan"),
+        answered=int(lat_ms.size),
+        ticks=plant.counters.ticks,
+        stats=realtime_stats(ap_status, plant_status),
+        gcs_packets_sent=int(ap_status.get("gcs_link", {}).get("packets_sent", 0)),
+    )
