@@ -85,11 +85,14 @@ def test_live_entities_on_the_sim_timeline(chunks: list) -> None:
         tm.DEPTH, tm.DEPTH_REPORTED, tm.PITCH, tm.DEPTH_REF,
         tm.plane_path("bow", "cmd"), tm.plane_path("stern", "cmd"), tm.plane_path("bow", "meas"),
         tm.plane_path("bow", "servo"), tm.plane_path("bow", "true"),
+        tm.HULL, tm.SURFACE,
     }  # fmt: skip
     assert expected <= paths
+    scene = {tm.HULL, tm.SURFACE}
     for c in chunks:
-        if c.entity_path in expected:
-            assert c.timeline_names == ["sim_time"]
+        if c.entity_path in expected and not (c.entity_path in scene and not c.timeline_names):
+            assert c.timeline_names == ["sim_time"]  # the scene's static parts have none
+    assert any(c.entity_path == tm.HULL and c.timeline_names == ["sim_time"] for c in chunks)
 
 
 def test_truth_depth_is_every_tick(chunks: list) -> None:

@@ -20,8 +20,10 @@ Sinks (``open_stream``): a file (``save``: no viewer), a viewer the user runs
 (``connect``: loopback URLs only), or a spawned viewer (``spawn``: needs a display;
 its server is bound to 127.0.0.1). The default blueprint goes with the sink.
 
-Not streamed live (the offline recording has them): the 3D hull and sea surface,
-and the plane-limit lines.
+The 3D scene (hull and sea surface, as tools.rrd draws it) is logged live too, each
+frame once the truth log has reached one surface window (a hull length at U, ~34 s of
+simulated time) past it, and the rest at the end. Not streamed live (the offline
+recording has them): the plane-limit lines.
 """
 
 from __future__ import annotations
@@ -45,7 +47,18 @@ from hil.mavlink import mavlink
 from hil.net import is_loopback
 from hil.sensor_link import decode_truth
 from tools import telemetry as tm
-from tools.rrd import APPLICATION_ID, TIMELINE, blueprint
+from tools.rrd import (
+    APPLICATION_ID,
+    SURFACE_WINDOW_S,
+    TIMELINE,
+    blueprint,
+    frame_ticks,
+    send_hull,
+    send_scene,
+)
+
+#: 3D frames per second of simulated time (as tools.rrd draws them by default).
+SCENE_HZ = 5.0
 
 SinkKind = Literal["save", "connect", "spawn"]
 #: Port rerun's viewer listens on by default (rr.spawn's).
@@ -203,6 +216,10 @@ class LiveTap:
         self._bus: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
         self.counts = {"mavlink": 0, "can": 0, "can_damaged": 0, "truth": 0}
+        # Truth rows so far, for the 3D scene; frames before _next_frame are logged.
+        self._truth_rows: list[Any] = []
+        self._hull_sent = False
+        self._next_frame = 0
 
     # -- logging ----------------------------------------------------------------------------
     def _send(self, timed: Iterable[tuple[float, list[tm.Point]]]) -> None:
@@ -287,7 +304,33 @@ class LiveTap:
         with self._lock:
             self.counts["truth"] += len(rows)
             self._send((row.time_s, tm.truth_points(row)) for row in rows)
+            self._truth_rows.extend(rows)
+            self._send_scene(final=False)
         return len(rows)
+
+    def _send_scene(self, *, final: bool) -> None:
+        """The 3D frames whose surface strip is complete (the truth has reached one
+        window past them), or every one left at the end (as tools.rrd draws them)."""
+        if not self._truth_rows:
+            return
+        if not self._hull_sent:
+            send_hull(self.rec)
+            self._hull_sent = True
+        t = np.array([r.time_s for r in self._truth_rows])
+        frames = frame_ticks(t, SCENE_HZ)
+        ready = frames[frames >= self._next_frame]
+        if not final:
+            ready = ready[t[ready] + SURFACE_WINDOW_S <= t[-1]]
+        if ready.size:
+            send_scene(
+                self.rec,
+                t,
+                np.array([r.depth_ft for r in self._truth_rows]),
+                np.array([r.theta_rad for r in self._truth_rows]),
+                np.array([r.elevation_ft for r in self._truth_rows]),
+                ready,
+            )
+            self._next_frame = int(ready[-1]) + 1
 
     # -- end --------------------------------------------------------------------------------
     def close(self) -> None:
@@ -307,5 +350,6 @@ class LiveTap:
         with self._lock:
             if self._can_pending:
                 self._flush_can(final=True)
+            self._send_scene(final=True)
         self.rec.flush()
         self.rec.disconnect()

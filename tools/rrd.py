@@ -121,7 +121,7 @@ def _send_scalars(rec: rr.RecordingStream, path: str, t: np.ndarray, v: np.ndarr
     )
 
 
-def _frame_ticks(t: np.ndarray, frame_hz: float) -> np.ndarray:
+def frame_ticks(t: np.ndarray, frame_hz: float) -> np.ndarray:
     """Indices of the truth rows that get a 3D frame, about ``frame_hz`` apart."""
     if t.size == 0:
         return np.empty(0, dtype=int)
@@ -129,15 +129,12 @@ def _frame_ticks(t: np.ndarray, frame_hz: float) -> np.ndarray:
     return np.nonzero(np.r_[True, np.diff(slots) > 0])[0]
 
 
-def _send_scene(rec: rr.RecordingStream, run: tm.RunLogs, frame_hz: float) -> int:
-    """Hull box at its depth and pitch, and the wave-elevation strip around it."""
-    if not run.truth:
-        return 0
-    t = np.array([r.time_s for r in run.truth])
-    depth = np.array([r.depth_ft for r in run.truth])
-    theta = np.array([r.theta_rad for r in run.truth])
-    elevation = np.nan_to_num(np.array([r.elevation_ft for r in run.truth]))
-    k = _frame_ticks(t, frame_hz)
+#: Half the sea-surface strip, s of travel at U: one hull length either side.
+SURFACE_WINDOW_S: Final = HULL_LENGTH_FT / vehicle.U_THESIS
+
+
+def send_hull(rec: rr.RecordingStream) -> None:
+    """The static parts of the scene: the hull's box and the surface strip's colour."""
     rec.log(
         tm.HULL,
         rr.Boxes3D(
@@ -147,30 +144,61 @@ def _send_scene(rec: rr.RecordingStream, run: tm.RunLogs, frame_hz: float) -> in
         ),
         static=True,
     )
+    rec.log(tm.SURFACE, rr.LineStrips3D.from_fields(colors=[[40, 120, 220]]), static=True)
+
+
+def send_scene(
+    rec: rr.RecordingStream,
+    t: np.ndarray,
+    depth_ft: np.ndarray,
+    theta_rad: np.ndarray,
+    elevation_ft: np.ndarray,
+    frames: np.ndarray,
+) -> None:
+    """3D frames at the truth rows ``frames``: the hull at its depth and pitch, and the
+    wave elevation it meets within ``SURFACE_WINDOW_S`` of each frame, laid along x."""
+    if frames.size == 0:
+        return
     # z up: z = -depth. Positive pitch is bow up, a rotation of -theta about +y.
-    half = -theta[k] / 2.0
-    quaternions = np.column_stack([np.zeros(k.size), np.sin(half), np.zeros(k.size), np.cos(half)])
+    half = -theta_rad[frames] / 2.0
+    zeros = np.zeros(frames.size)
     rec.send_columns(
         tm.HULL,
-        indexes=[rr.TimeColumn(TIMELINE, duration=t[k])],
+        indexes=[rr.TimeColumn(TIMELINE, duration=t[frames])],
         columns=rr.Transform3D.columns(
-            translation=np.column_stack([np.zeros(k.size), np.zeros(k.size), -depth[k]]),
-            quaternion=quaternions,
+            translation=np.column_stack([zeros, zeros, -depth_ft[frames]]),
+            quaternion=np.column_stack([zeros, np.sin(half), zeros, np.cos(half)]),
         ),
     )
-    window_s = HULL_LENGTH_FT / vehicle.U_THESIS
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    stride = max(1, round(2.0 * window_s / dt / SURFACE_POINTS))
+    stride = max(1, round(2.0 * SURFACE_WINDOW_S / dt / SURFACE_POINTS))
+    elevation = np.nan_to_num(elevation_ft)
     strips = []
-    for i in k:
-        near = np.nonzero(np.abs(t - t[i]) <= window_s)[0][::stride]
+    for i in frames:
+        near = np.nonzero(np.abs(t - t[i]) <= SURFACE_WINDOW_S)[0][::stride]
         x = vehicle.U_THESIS * (t[near] - t[i])
         strips.append(np.column_stack([x, np.zeros(near.size), elevation[near]]))
-    rec.log(tm.SURFACE, rr.LineStrips3D.from_fields(colors=[[40, 120, 220]]), static=True)
     rec.send_columns(
         tm.SURFACE,
-        indexes=[rr.TimeColumn(TIMELINE, duration=t[k])],
+        indexes=[rr.TimeColumn(TIMELINE, duration=t[frames])],
         columns=rr.LineStrips3D.columns(strips=strips),
+    )
+
+
+def _send_scene(rec: rr.RecordingStream, run: tm.RunLogs, frame_hz: float) -> int:
+    """Hull box at its depth and pitch, and the wave-elevation strip around it."""
+    if not run.truth:
+        return 0
+    t = np.array([r.time_s for r in run.truth])
+    k = frame_ticks(t, frame_hz)
+    send_hull(rec)
+    send_scene(
+        rec,
+        t,
+        np.array([r.depth_ft for r in run.truth]),
+        np.array([r.theta_rad for r in run.truth]),
+        np.array([r.elevation_ft for r in run.truth]),
+        k,
     )
     return int(k.size)
 
