@@ -148,12 +148,16 @@ def discretise(model: LinearModel, dt: float) -> DiscreteModel:
     )
 
 
-def is_observable(A: Array, C: Array, tol: float | None = None) -> bool:
-    """Rank test of the observability matrix [C; CA; ...; CA^(n-1)] (3.25)."""
+def observability_matrix(A: Array, C: Array) -> Array:
+    """[C; CA; ...; CA^(n-1)] (3.25)."""
     A = _as_matrix(A)
-    C = _as_matrix(C)
-    n = A.shape[0]
-    blocks = [C]
-    for _ in range(n - 1):
+    blocks = [_as_matrix(C)]
+    for _ in range(A.shape[0] - 1):
         blocks.append(blocks[-1] @ A)
-    return int(np.linalg.matrix_rank(np.vstack(blocks), tol=tol)) == n
+    return np.vstack(blocks)
+
+
+def is_observable(A: Array, C: Array, tol: float | None = None) -> bool:
+    """Rank test of the observability matrix (3.25)."""
+    n = _as_matrix(A).shape[0]
+    return int(np.linalg.matrix_rank(observability_matrix(A, C), tol=tol)) == n

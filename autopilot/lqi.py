@@ -10,7 +10,8 @@ pitch a depth-only integrator would leave.
 
 Discretisation, consistent with what ``step`` runs: the 4-state model by exact ZOH at dt
 (autopilot.linear_model.discretise) and the integrators as z[k+1] = z[k] + dt e[k]; the
-gain is control.dlqr on that discrete model, u = u_ff - K [x - x_d; z].
+gain is the discrete LQR of that model (scipy's discrete Riccati solver),
+u = u_ff - K [x - x_d; z].
 
 Weights by Bryson's rule, Q = diag(1 / x_max^2), R = diag(1 / u_max^2), with the largest
 acceptable values: depth error 0.5 ft, pitch error 0.2 deg (the thesis's approach-2 result
@@ -32,8 +33,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
+from scipy.linalg import solve_discrete_are
 
 from autopilot.controller import Array, Controller, ControlOutput, InputLimits, Reference
 from autopilot.linear_model import LinearModel, discretise
@@ -114,14 +115,15 @@ def bryson_weights(config: LqiConfig) -> tuple[Array, Array]:
 
 
 def lqi_gain(config: LqiConfig, model: LinearModel, speed: float) -> Array:
-    """K (2 x 6) of u = u_ff - K [x - x_d; z] from control.dlqr on the discrete augmented model."""
+    """K (2 x 6) of u = u_ff - K [x - x_d; z]: the discrete LQR of the augmented model,
+    K = (R + B^T P B)^-1 B^T P A with P from the discrete algebraic Riccati equation."""
     dm = discretise(depth_pitch_model(model, speed), config.dt)
     C_int = np.eye(4)[list(_INTEGRATED)]
     Ad = np.block([[dm.Ad, np.zeros((4, 2))], [config.dt * C_int, np.eye(2)]])
     Bd = np.vstack([dm.Bd, np.zeros((2, 2))])
     Qw, Rw = bryson_weights(config)
-    K, _, _ = control.dlqr(Ad, Bd, Qw, Rw)
-    return np.asarray(K, dtype=float)
+    P = solve_discrete_are(Ad, Bd, Qw, Rw)
+    return np.linalg.solve(Rw + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
 
 
 class LqiController(Controller):

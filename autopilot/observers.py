@@ -34,7 +34,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-import control
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm, null_space, orth
@@ -42,7 +41,13 @@ from scipy.optimize import linear_sum_assignment
 from scipy.signal import place_poles
 
 from autopilot.controller import DisturbanceEstimate, DisturbanceObserver
-from autopilot.linear_model import DiscreteModel, LinearModel, discretise, is_observable
+from autopilot.linear_model import (
+    DiscreteModel,
+    LinearModel,
+    discretise,
+    is_observable,
+    observability_matrix,
+)
 
 Array = NDArray[np.float64]
 
@@ -69,7 +74,7 @@ def _poles(poles: ArrayLike, n: int) -> NDArray[np.complex128]:
 
 def _unobservable_split(A: Array, C: Array) -> tuple[Array, Array]:
     """Orthonormal bases (Vo, Vu) of the observable and unobservable subspaces of (C, A)."""
-    obs = control.obsv(A, C)
+    obs = observability_matrix(A, C)
     return orth(obs.T), null_space(obs)
 
 
@@ -104,6 +109,8 @@ def _place_dual(A: Array, C: Array, poles: NDArray[np.complex128]) -> Array:
     Cr = Q.T @ C
     try:
         if Cr.shape[0] == 1:
+            import control  # only here: python-control loads matplotlib, a large import
+
             Lr = np.asarray(control.acker(A.T, Cr.T, poles), dtype=float).reshape(n, 1)
         else:
             Lr = place_poles(A.T, Cr.T, poles).gain_matrix.T
