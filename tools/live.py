@@ -95,7 +95,7 @@ def open_stream(kind: SinkKind, target: str | Path | None = None) -> rr.Recordin
 
     ``save``: ``target`` is the .rrd path; ``connect``: ``target`` is the viewer's
     URL (``check_connect_url``); ``spawn``: a viewer on 127.0.0.1:VIEWER_PORT (rerun's
-    rr.spawn, with its server bound to loopback rather than rerun's default 0.0.0.0).
+    rr.spawn, with its server bound to loopback rather than rerun's default of every interface).
     """
     rec = rr.RecordingStream(APPLICATION_ID, send_properties=False)
     if kind == "save":
@@ -114,7 +114,7 @@ def open_stream(kind: SinkKind, target: str | Path | None = None) -> rr.Recordin
             )
         import rerun_bindings
 
-        # rr.spawn's own call, plus --bind: the viewer's server otherwise listens on 0.0.0.0.
+        # rr.spawn's own call, plus --bind: the viewer's server would listen on every interface.
         rerun_bindings.spawn(
             port=VIEWER_PORT,
             extra_args=["--bind", "127.0.0.1"],
