@@ -17,15 +17,11 @@ of the speed authority and an eighth of the acceleration authority, leaving the
 rest of the planes' range for the wave loads; a faster profile would saturate
 the planes before any disturbance acts.
 
-Two generators:
-
-- ``DiveProfile``: a fixed, rest-to-rest dive (the thesis's Figure 5.1 dive
-  from the surface to 30 ft; its exact shape is not printed, so this is an
-  assumption): raised-cosine acceleration ramps and a constant-speed cruise, so
-  depth, speed and acceleration are continuous and bounded.
-- ``DepthTargetFilter``: depth targets given at run time (a ground station),
-  shaped online by a speed- and acceleration-limited generator that never asks
-  for more than the limits, even when the target changes mid-transit.
+``DepthTargetFilter`` shapes depth targets (a mission's or a ground station's)
+online with a speed- and acceleration-limited generator that never asks for
+more than the limits, even when the target changes mid-transit. The thesis's
+dive (Figure 5.1, surface to 30 ft; its exact shape is not printed) is a 30 ft
+target given to it: a rest-to-rest profile within the same limits.
 """
 
 from __future__ import annotations
@@ -35,7 +31,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from autopilot.controller import Reference
 
@@ -70,111 +66,6 @@ def _require_positive(**values: float) -> None:
     for name, value in values.items():
         if value <= 0.0:
             raise ValueError(f"{name} must be positive, got {value}")
-
-
-@dataclass(frozen=True)
-class DiveProfileConfig:
-    """A rest-to-rest dive; depths in ft (positive down), times in s.
-
-    Defaults: hold at the surface for 10 s, then dive to 30 ft (the thesis's
-    Figure 5.1 manoeuvre) at no more than 0.25 ft/s and 0.005 ft/s^2.
-    """
-
-    start_depth_ft: float = 0.0
-    target_depth_ft: float = 30.0
-    start_time_s: float = 10.0
-    max_speed_ft_s: float = 0.25
-    max_accel_ft_s2: float = 0.005
-
-    def __post_init__(self) -> None:
-        _require_finite(
-            start_depth_ft=self.start_depth_ft,
-            target_depth_ft=self.target_depth_ft,
-            start_time_s=self.start_time_s,
-        )
-        _require_positive(max_speed_ft_s=self.max_speed_ft_s, max_accel_ft_s2=self.max_accel_ft_s2)
-        for name, depth in (
-            ("start_depth_ft", self.start_depth_ft),
-            ("target_depth_ft", self.target_depth_ft),
-        ):
-            if depth < 0.0:
-                raise ValueError(f"{name} must be at or below the surface (>= 0 ft), got {depth}")
-
-
-def _cosine_ramp(tau: Array, duration: float, accel_peak: float) -> tuple[Array, Array, Array]:
-    """Distance, speed and acceleration of a raised-cosine acceleration pulse.
-
-    a(tau) = (a_peak / 2)(1 - cos(2 pi tau / T)) for tau in [0, T]: it starts
-    and ends at zero acceleration (so the profile's acceleration is continuous)
-    and reaches ``accel_peak`` at mid-ramp; the speed gained is a_peak T / 2.
-    """
-    if duration == 0.0:
-        zero = np.zeros_like(tau)
-        return zero, zero, zero
-    omega = 2.0 * math.pi / duration
-    half = 0.5 * accel_peak
-    accel = half * (1.0 - np.cos(omega * tau))
-    speed = half * (tau - np.sin(omega * tau) / omega)
-    dist = half * (0.5 * tau**2 - (1.0 - np.cos(omega * tau)) / omega**2)
-    return dist, speed, accel
-
-
-class DiveProfile:
-    """Fixed dive: hold, raised-cosine speed-up, cruise, raised-cosine slow-down, hold.
-
-    Each ramp takes T = 2 v_peak / a_max and covers v_peak T / 2. A dive too
-    short to reach ``max_speed_ft_s`` peaks at v_peak = sqrt(D a_max / 2)
-    (D the dive distance) and has no cruise.
-    """
-
-    def __init__(self, config: DiveProfileConfig | None = None) -> None:
-        self.config = config or DiveProfileConfig()
-        c = self.config
-        distance = abs(c.target_depth_ft - c.start_depth_ft)
-        self._sign = 1.0 if c.target_depth_ft >= c.start_depth_ft else -1.0
-        #: Highest speed of the dive, ft/s.
-        self.peak_speed_ft_s = min(c.max_speed_ft_s, math.sqrt(0.5 * distance * c.max_accel_ft_s2))
-        #: Duration of each of the two ramps, s.
-        self.ramp_time_s = 2.0 * self.peak_speed_ft_s / c.max_accel_ft_s2
-        ramp_distance = self.peak_speed_ft_s * self.ramp_time_s  # both ramps together
-        #: Duration of the constant-speed part, s (0 up to rounding when too short).
-        self.cruise_time_s = (
-            max(0.0, (distance - ramp_distance) / self.peak_speed_ft_s)
-            if self.peak_speed_ft_s > 0
-            else 0.0
-        )
-
-    @property
-    def end_time_s(self) -> float:
-        """Time (s) from which the profile rests at the target depth."""
-        return self.config.start_time_s + 2.0 * self.ramp_time_s + self.cruise_time_s
-
-    def state(self, t: ArrayLike) -> tuple[Array, Array, Array]:
-        """h_d (ft), h_d' (ft/s), h_d'' (ft/s^2) at time(s) ``t`` (s); vectorised."""
-        tau = np.asarray(t, dtype=float) - self.config.start_time_s
-        T, Tc, v = self.ramp_time_s, self.cruise_time_s, self.peak_speed_ft_s
-        a_max = self.config.max_accel_ft_s2
-        # Time spent so far in each phase; the slow-down mirrors the speed-up.
-        up_d, up_v, up_a = _cosine_ramp(np.clip(tau, 0.0, T), T, a_max)
-        cruise = np.clip(tau - T, 0.0, Tc)
-        dn_tau = np.clip(tau - T - Tc, 0.0, T)
-        dn_d, dn_v, dn_a = _cosine_ramp(dn_tau, T, a_max)
-        dist = up_d + v * cruise + v * dn_tau - dn_d
-        s = self._sign
-        return (
-            self.config.start_depth_ft + s * dist,
-            s * (up_v - dn_v),
-            s * (up_a - dn_a),
-        )
-
-    def h_d(self, t: ArrayLike) -> Array:
-        """Desired depth (ft) at time(s) ``t`` (s)."""
-        return self.state(t)[0]
-
-    def reference(self, t: float) -> Reference:
-        """Controller reference at time ``t`` (s), (5.10)-(5.11)."""
-        h, rate, accel = self.state(t)
-        return depth_reference(float(h), float(rate), float(accel))
 
 
 @dataclass(frozen=True)

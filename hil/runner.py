@@ -47,6 +47,7 @@ from hil.net import free_port
 from hil.scenario import GcsAction, Scenario
 from hil.sensor_link import decode_truth
 from hil.tlog import read_tlog
+from hil.units import ft_to_m
 from tools.metrics import depth_run_metrics, wave_band_cutoff_hz
 
 READY_TIMEOUT_S = 30.0
@@ -203,8 +204,6 @@ class GroundStation:
             | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
             | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
         )
-        from hil.units import ft_to_m
-
         return mav.set_position_target_global_int_encode(
             0, system, component, mavlink.MAV_FRAME_GLOBAL_INT, ignore_all_but_z,
             0, 0, -ft_to_m(float(action.value or 0.0)), 0, 0, 0, 0, 0, 0, 0, 0,

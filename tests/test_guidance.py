@@ -13,119 +13,19 @@ from autopilot.guidance import (
     DepthEnvelopeError,
     DepthFilterConfig,
     DepthTargetFilter,
-    DiveProfile,
-    DiveProfileConfig,
     braking_speed,
+    depth_reference,
 )
 from hil.config import ConfigError, from_mapping
 
 TOL = 1e-9
 
 
-def test_default_dive_reaches_30_ft_and_stays() -> None:
-    p = DiveProfile()
-    # Hand calculation: ramps of 2 v / a = 100 s covering 12.5 ft each, then
-    # 5 ft of cruise at 0.25 ft/s = 20 s, after the 10 s hold: 230 s.
-    assert p.end_time_s == pytest.approx(230.0)
-    t_after = np.linspace(p.end_time_s, p.end_time_s + 1000.0, 101)
-    h, v, a = p.state(t_after)
-    np.testing.assert_allclose(h, 30.0, atol=TOL)
-    np.testing.assert_allclose(v, 0.0, atol=TOL)
-    np.testing.assert_allclose(a, 0.0, atol=TOL)
-    # Still moving shortly before the end, so the end time is not padded.
-    assert p.h_d(p.end_time_s - 10.0) < 30.0 - 1e-3
-    # Hold at the surface before the start.
-    h0, v0, _ = p.state(np.linspace(0.0, 10.0, 11))
-    np.testing.assert_allclose(h0, 0.0, atol=TOL)
-    np.testing.assert_allclose(v0, 0.0, atol=TOL)
-
-
-def test_default_dive_uses_but_respects_its_limits() -> None:
-    p = DiveProfile()
-    t = np.linspace(0.0, 300.0, 300_001)
-    _, v, a = p.state(t)
-    assert np.max(np.abs(v)) <= 0.25 + TOL
-    assert np.max(np.abs(a)) <= 0.005 + TOL
-    assert np.max(v) == pytest.approx(0.25, rel=1e-6)
-    assert np.max(a) == pytest.approx(0.005, rel=1e-6)
-    assert np.min(a) == pytest.approx(-0.005, rel=1e-6)
-
-
-def test_dive_derivatives_are_consistent_and_continuous() -> None:
-    p = DiveProfile()
-    dt = 1e-3
-    t = np.arange(0.0, 260.0, dt)
-    h, v, a = p.state(t)
-    # Trapezoidal integration of the reported derivatives reproduces the profile.
-    np.testing.assert_allclose(np.diff(h), 0.5 * (v[1:] + v[:-1]) * dt, atol=1e-9)
-    np.testing.assert_allclose(np.diff(v), 0.5 * (a[1:] + a[:-1]) * dt, atol=1e-9)
-    # Continuous acceleration: no jump larger than the jerk bound allows.
-    jerk_bound = math.pi * 0.005 / 100.0  # pi a_max / T of a raised-cosine ramp
-    assert np.max(np.abs(np.diff(a))) <= jerk_bound * dt * (1.0 + 1e-6)
-
-
 def test_reference_is_zero_pitch_heave_dive() -> None:
-    p = DiveProfile()
-    t = 60.0
-    ref = p.reference(t)
-    h, v, a = p.state(t)
-    np.testing.assert_allclose(ref.x_d, [v, 0.0, 0.0, h])
-    np.testing.assert_allclose(ref.xdot_d, [a, 0.0, 0.0, v])
+    ref = depth_reference(12.0, 0.2, 0.003)
+    np.testing.assert_allclose(ref.x_d, [0.2, 0.0, 0.0, 12.0])
+    np.testing.assert_allclose(ref.xdot_d, [0.003, 0.0, 0.0, 0.2])
     assert ref.x_d[0] > 0.0  # diving: w_d = h_d' > 0 (5.11)
-
-
-def test_short_dive_is_acceleration_limited() -> None:
-    cfg = DiveProfileConfig(start_depth_ft=20.0, target_depth_ft=22.0, start_time_s=0.0)
-    p = DiveProfile(cfg)
-    assert p.cruise_time_s == pytest.approx(0.0, abs=1e-9)
-    t = np.linspace(0.0, p.end_time_s + 10.0, 50_001)
-    h, v, a = p.state(t)
-    # 2 ft with ramps covering v^2 / a each: v_peak = sqrt(2 * 0.005 / 2).
-    assert np.max(v) == pytest.approx(math.sqrt(0.005), rel=1e-6)
-    assert np.max(np.abs(a)) == pytest.approx(0.005, rel=1e-6)
-    assert h[-1] == pytest.approx(22.0, abs=TOL)
-
-
-@settings(max_examples=60, deadline=None)
-@given(
-    start=st.floats(0.0, 300.0),
-    target=st.floats(0.0, 300.0),
-    v_max=st.floats(0.01, 2.0),
-    a_max=st.floats(1e-4, 0.1),
-)
-def test_any_dive_is_monotone_bounded_and_arrives(
-    start: float, target: float, v_max: float, a_max: float
-) -> None:
-    cfg = DiveProfileConfig(
-        start_depth_ft=start,
-        target_depth_ft=target,
-        start_time_s=5.0,
-        max_speed_ft_s=v_max,
-        max_accel_ft_s2=a_max,
-    )
-    p = DiveProfile(cfg)
-    t = np.linspace(0.0, p.end_time_s + 1.0, 20_001)
-    h, v, a = p.state(t)
-    assert np.max(np.abs(v)) <= v_max * (1 + 1e-9)
-    assert np.max(np.abs(a)) <= a_max * (1 + 1e-9)
-    direction = math.copysign(1.0, target - start)
-    assert np.all(direction * np.diff(h) >= -1e-9)
-    assert h[-1] == pytest.approx(target, abs=1e-7 * max(1.0, abs(target - start)))
-    assert v[-1] == pytest.approx(0.0, abs=1e-9)
-
-
-def test_dive_config_rejects_bad_values_and_loads_from_toml_table() -> None:
-    with pytest.raises(ValueError, match="max_speed_ft_s"):
-        DiveProfileConfig(max_speed_ft_s=0.0)
-    with pytest.raises(ValueError, match="surface"):
-        DiveProfileConfig(target_depth_ft=-1.0)
-    with pytest.raises(ValueError, match="finite"):
-        DiveProfileConfig(start_time_s=math.nan)
-    cfg = from_mapping(DiveProfileConfig, {"target_depth_ft": 50, "max_speed_ft_s": 0.2})
-    assert cfg.target_depth_ft == 50.0
-    assert cfg.max_speed_ft_s == 0.2
-    with pytest.raises(ConfigError, match="max_speed"):
-        from_mapping(DiveProfileConfig, {"max_speed": 0.2})
 
 
 def test_braking_speed_is_continuous_and_stops_within_distance() -> None:
