@@ -16,9 +16,11 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from autopilot import vehicle
 from autopilot.core import AutopilotConfig, DepthAutopilot
 from plant_sim.events import EventTransition
 from plant_sim.plant import Plant, PlantConfig
+from tools.metrics import depth_run_metrics
 
 Array = NDArray[np.float64]
 
@@ -60,6 +62,20 @@ class RunRecord:
     at_surface: NDArray[np.bool_]
     telemetry: dict[str, Array]
     transitions: list[EventTransition]
+
+    def metrics(self, *, settle_s: float, hf_cutoff_hz: float) -> dict[str, float | bool]:
+        """The run's depth-autopilot metrics (tools.metrics.depth_run_metrics)."""
+        return depth_run_metrics(
+            self.t,
+            self.state[:, vehicle.H],
+            self.depth_ref_ft,
+            self.state[:, vehicle.THETA],
+            self.actuators[:, :2],
+            settle_s=settle_s,
+            plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
+            hf_cutoff_hz=hf_cutoff_hz,
+            at_surface=self.at_surface,
+        )
 
 
 def simulate(spec: SimulationSpec, progress: bool = False) -> RunRecord:

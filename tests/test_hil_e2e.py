@@ -83,21 +83,9 @@ def test_logs_open_with_standard_tools(runs: list[Path]) -> None:
 def test_hil_metrics_agree_with_the_in_process_run(scenario: Scenario, runs: list[Path]) -> None:
     import json
 
-    from autopilot import vehicle
-    from tools.metrics import depth_run_metrics
-
     hil = json.loads((runs[0] / "summary.json").read_text())
     rec = simulate(inprocess_spec(scenario))
-    m = depth_run_metrics(
-        rec.t,
-        rec.state[:, vehicle.H],
-        rec.depth_ref_ft,
-        rec.state[:, vehicle.THETA],
-        rec.actuators[:, :2],
-        settle_s=scenario.run.settle_s,
-        plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
-        hf_cutoff_hz=3.9,  # not compared
-    )
+    m = rec.metrics(settle_s=scenario.run.settle_s, hf_cutoff_hz=3.9)  # hf not compared
     # Stated tolerance: the HIL path quantises plane angles to 0.01 deg (CAN) and
     # sensor values to float32 (MAVLink); depth metrics agree to 0.02 ft.
     for key in ("max_depth_error_ft", "rms_depth_error_ft", "mean_depth_offset_ft"):

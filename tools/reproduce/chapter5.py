@@ -48,7 +48,7 @@ from hil.inprocess import DepthCommand, RunRecord, SimulationSpec, simulate
 from plant_sim.plant import PlantConfig
 from plant_sim.sensors import sensor_preset
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
-from tools.metrics import depth_run_metrics, wave_band_cutoff_hz
+from tools.metrics import wave_band_cutoff_hz
 from tools.reproduce.report import Row, new_figure, save_figure
 
 Setting = Literal["thesis", "realistic"]
@@ -126,17 +126,7 @@ def spec_for(case: Case) -> SimulationSpec:
 
 
 def metrics_row(case: Case, rec: RunRecord) -> Row:
-    m = depth_run_metrics(
-        rec.t,
-        rec.state[:, vehicle.H],
-        rec.depth_ref_ft,
-        rec.state[:, vehicle.THETA],
-        rec.actuators[:, :2],
-        settle_s=SETTLE_S,
-        plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
-        hf_cutoff_hz=wave_band_cutoff_hz(case.sea_state, RATE_HZ),
-        at_surface=rec.at_surface,
-    )
+    m = rec.metrics(settle_s=SETTLE_S, hf_cutoff_hz=wave_band_cutoff_hz(case.sea_state, RATE_HZ))
     realistic = case.setting == "realistic"
     row: Row = {
         "case": "submarine",
