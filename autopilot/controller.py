@@ -72,7 +72,8 @@ class InputLimits:
         return InputLimits(lower=-b, upper=b)
 
     def clip(self, u: Array) -> Array:
-        return np.clip(u, self.lower, self.upper)
+        # minimum/maximum: the same values as np.clip at a third of its call overhead.
+        return np.minimum(np.maximum(u, self.lower), self.upper)
 
     def saturated(self, u_unclipped: Array) -> NDArray[np.bool_]:
         """Per input: the unclipped command lies outside its limits."""

@@ -200,7 +200,7 @@ class DepthAutopilot:
             self._net_heave_load(out.telemetry, est.disturbance_hat, tank_now), self.dt
         )
         self.ticks += 1
-        telemetry = dict(out.telemetry)
+        telemetry = out.telemetry  # the controller's fresh dict for this tick
         telemetry["tank_cmd_slug"] = tank
         telemetry["depth_ref_ft"] = float(ref.x_d[vehicle.H])
         return AutopilotOutput(

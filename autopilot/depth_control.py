@@ -62,9 +62,6 @@ CONTROLLER_KINDS: tuple[ControllerKind, ...] = (
     "lqi",
 )
 
-_REDUCED = [vehicle.W, vehicle.Q]
-
-
 @dataclass(frozen=True)
 class SubmarineSMCConfig:
     """Tuning of the sliding-mode depth/pitch controllers on (5.1).
@@ -196,24 +193,24 @@ class ReducedModelController(Controller):
         x = np.asarray(x, dtype=float)
         self._x = x.copy() if self._x is None else self._x + self._alpha * (x - self._x)
         x = self._x
-        ref_n = Reference(x_d=ref.x_d[_REDUCED], xdot_d=ref.xdot_d[_REDUCED])
+        # Plain floats for the scalar algebra: numpy's per-call cost dominates at this size.
+        W, Q, TH, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
+        xs, x_d, xdot_d = x.tolist(), ref.x_d.tolist(), ref.xdot_d.tolist()
         integral = None
         if self.measured_integral:
             ref_n = pitch_compensated_reference(x, ref)
-            W, Q, TH, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
-            sigma = np.array([x[H] - ref.x_d[H], x[TH] - ref.x_d[TH]])
-            sigma_rate = np.array(
-                [vehicle.depth_rate(x[W], x[TH]) - ref.xdot_d[H], x[Q] - ref.x_d[Q]]
-            )
+            sigma = np.array([xs[H] - x_d[H], xs[TH] - x_d[TH]])
+            sigma_rate = np.array([vehicle.depth_rate(xs[W], xs[TH]) - xdot_d[H], xs[Q] - x_d[Q]])
             integral = (sigma, sigma_rate)
+        else:
+            ref_n = Reference(
+                x_d=np.array([x_d[W], x_d[Q]]), xdot_d=np.array([xdot_d[W], xdot_d[Q]])
+            )
         out = self.inner.step(
-            x[_REDUCED],
-            ref_n,
-            np.array([x[vehicle.THETA]]),
-            measured_integral=integral,
+            np.array([xs[W], xs[Q]]), ref_n, np.array([xs[TH]]), measured_integral=integral
         )
-        out.telemetry["depth_err_ft"] = float(x[vehicle.H] - ref.x_d[vehicle.H])
-        out.telemetry["pitch_err_rad"] = float(x[vehicle.THETA] - ref.x_d[vehicle.THETA])
+        out.telemetry["depth_err_ft"] = xs[H] - x_d[H]
+        out.telemetry["pitch_err_rad"] = xs[TH] - x_d[TH]
         return out
 
 
@@ -227,7 +224,8 @@ def pitch_compensated_reference(x: Array, ref: Reference) -> Reference:
     integral of the surface needs to be consistent (s_w = h_tilde' + Lambda h_tilde).
     """
     W, Q, TH, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
-    c, s, q, u = np.cos(x[TH]), np.sin(x[TH]), x[Q], vehicle.U_THESIS
+    theta, q, u = float(x[TH]), float(x[Q]), vehicle.U_THESIS
+    c, s = math.cos(theta), math.sin(theta)
     num = ref.xdot_d[H] + u * s
     w_d = num / c
     w_d_dot = (ref.xdot_d[W] + u * c * q) / c + num * s * q / (c * c)

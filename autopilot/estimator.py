@@ -105,7 +105,7 @@ def _check_input(u: ArrayLike, n: int) -> Array:
     arr = np.asarray(u, dtype=float)
     if arr.shape != (n,):
         raise ValueError(f"applied input must have shape ({n},) [dB, dS, M_e], got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"applied input must be finite, got {arr}")
     return arr
 
@@ -263,7 +263,7 @@ class KalmanEstimator(StateEstimator):
         self._Ad = disc.Ad
         self._Bd = disc.Bd
         self._Qd = discrete_process_noise(self.model.A, self.config.process_density(), dt)
-        self._r = self.config.measurement_std() ** 2
+        self._r = tuple(float(v) for v in self.config.measurement_std() ** 2)
         self._P0 = np.diag(np.asarray(self.config.initial_std) ** 2)
         self.reset(np.zeros(N_VEHICLE))
 
@@ -277,33 +277,38 @@ class KalmanEstimator(StateEstimator):
         u = _check_input(u_applied, self.model.n_inputs)
         readings, rejected = _finite_readings(meas)
         self.rejected_total += rejected
+        z, P = self._z, self._P
         if self._started:
-            self._z = self._Ad @ self._z + self._Bd @ u
-            self._P = self._Ad @ self._P @ self._Ad.T + self._Qd
+            z = self._Ad @ z + self._Bd @ u
+            P = self._Ad @ P @ self._Ad.T + self._Qd
+            P = 0.5 * (P + P.T)  # the products round asymmetrically
         self._started = True
-        rows = [i for i, value in enumerate(readings) if value is not None]
-        if rows:
-            self._correct(rows, np.array([readings[i] for i in rows]))
+        for i, y in enumerate(readings):
+            if y is not None:
+                z, P = self._correct(z, P, i, y)
+        self._z, self._P = z, P
         return EstimatorOutput(
-            x_hat=self._z[:N_VEHICLE].copy(),
-            disturbance_hat=self._z[N_VEHICLE:].copy(),
-            covariance_diag=np.diag(self._P).copy(),
+            x_hat=z[:N_VEHICLE].copy(),
+            disturbance_hat=z[N_VEHICLE:].copy(),
+            covariance_diag=P.diagonal().copy(),
             rejected_total=self.rejected_total,
         )
 
-    def _correct(self, rows: list[int], y: Array) -> None:
-        # Every measured channel is one vehicle state, so H is a row selection: H x is
-        # x[rows], P H^T is P[:, rows], H P H^T is P[rows, rows] (no products with H).
-        r = self._r[rows]
-        PHt = self._P[:, rows]
-        S = PHt[rows, :] + np.diag(r)
-        K = np.linalg.solve(S, PHt.T).T  # S is symmetric: K = P H^T S^-1
-        self._z = self._z + K @ (y - self._z[rows])
-        # Joseph form: stays symmetric positive definite under rounding.
-        IKH = np.eye(N_STATES)
-        IKH[:, rows] -= K
-        P = IKH @ self._P @ IKH.T + (K * r) @ K.T
-        self._P = 0.5 * (P + P.T)
+    def _correct(self, z: Array, P: Array, i: int, y: float) -> tuple[Array, Array]:
+        """Measurement update with reading ``y`` of state ``i`` (H = e_i^T, variance r_i).
+
+        The channels' noises are independent (R diagonal), so correcting with one
+        channel after the other is the batch update with every channel at once, in
+        exact arithmetic, at a fraction of the cost (no matrix inverse). With
+        p = P e_i and s = p_i + r_i the gain is p / s and P becomes P - p p^T / s
+        (the Joseph form's value at this gain), written as P - g g^T with
+        g = p / sqrt(s): exactly symmetric; with r_i > 0 it removes less than p_i from
+        P_ii, so the variances stay positive.
+        """
+        p = P[:, i].copy()
+        s = p.item(i) + self._r[i]
+        g = p * (1.0 / math.sqrt(s))
+        return z + p * ((y - z.item(i)) / s), P - g[:, None] * g
 
 
 class PassThroughEstimator(StateEstimator):

@@ -31,6 +31,7 @@ unknown-input decoupling (3.14) holds to rounding for inputs held over a sample.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -184,7 +185,7 @@ def _vector(v: ArrayLike | None, size: int, name: str) -> Array:
     a = np.asarray(v, dtype=float).ravel()
     if a.size != size:
         raise ValueError(f"{name} must have {size} element(s), got {a.size}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError(f"{name} must be finite, got {a}")
     return a
 
@@ -222,6 +223,8 @@ class LuenbergerObserver:
         self._d: DiscreteModel = discretise(model, self.dt)
         #: Phi_e = Ad - Ld C, the one-sample error transition.
         self.error_transition: Array = self._d.Ad - self.Ld @ model.C
+        # [Ad Bd Fd Ld]: the propagation as one product with [xhat, u, w, r].
+        self._propagator = np.hstack([self._d.Ad, self._d.Bd, self._d.Fd, self.Ld])
         self._x0 = np.zeros(model.n_states)
         self.reset(x0)
 
@@ -238,10 +241,14 @@ class LuenbergerObserver:
         y = _vector(y, m.n_outputs, "y")
         u = _vector(u_prev, m.n_inputs, "u_prev")
         w = _vector(w_prev, m.n_known, "w_prev")
+        return self._step(y, u, w).copy()
+
+    def _step(self, y: Array, u: Array, w: Array) -> Array:
+        """``update`` on checked vectors; returns the residual itself (not to be modified)."""
         if self._r is not None:
-            self._x = self._d.Ad @ self._x + self._d.Bd @ u + self._d.Fd @ w + self.Ld @ self._r
-        self._r = y - m.C @ self._x
-        return self._r.copy()
+            self._x = self._propagator @ np.concatenate((self._x, u, w, self._r))
+        self._r = y - self.model.C @ self._x
+        return self._r
 
     @property
     def x_hat(self) -> Array:
@@ -544,25 +551,29 @@ class ResidualEvaluator:
         if self.config.tau_lp == 0:
             self._level = r
         elif self._t is not None:  # |r| held over the elapsed interval; the filter starts at rest
-            alpha = np.exp(-(t - self._t) / self.config.tau_lp)
+            alpha = math.exp(-(t - self._t) / self.config.tau_lp)
             self._level = alpha * self._level + (1 - alpha) * r
         self._t = t
         return self._level
 
     def update(self, r: ArrayLike, t: float) -> Detection:
         """Evaluate the residual r at time t (s)."""
-        a = self._filtered(np.abs(_vector(r, self.size, "residual")), float(t))
-        ratios = a / self._phi
+        return self._evaluate(np.abs(_vector(r, self.size, "residual")), float(t))
+
+    def _evaluate(self, r_abs: Array, t: float) -> Detection:
+        """``update`` on |r|, checked."""
+        a = self._filtered(r_abs, t)
+        ratios = (a / self._phi).tolist()
         if isinstance(self.config.thresholds, tuple):
-            level = float(np.max(ratios))
+            level = max(ratios)
         else:
-            norm = np.inf if self.config.norm == "inf" else 2
-            level = float(np.linalg.norm(a, ord=norm)) / self.config.thresholds
+            norm = float(a.max()) if self.config.norm == "inf" else math.sqrt(float(a @ a))
+            level = norm / self.config.thresholds
         events: list[FaultEvent] = []
         if self._fault.update(level, t):
             events.append(FaultEvent(t, "detected" if self._fault.active else "cleared"))
         for i, (latch, ratio) in enumerate(zip(self._comp, ratios, strict=True)):
-            if latch.update(float(ratio), t):
+            if latch.update(ratio, t):
                 events.append(FaultEvent(t, "isolated" if latch.active else "cleared", i))
         return Detection(
             fault=self._fault.active,
@@ -722,12 +733,15 @@ class DisturbanceExtractor:
 
     def update(self, e: ArrayLike) -> Array:
         """Feed the error e_k = y_k - xhat_k; returns the estimate of R f (zeros at first)."""
-        e = _vector(e, self._Phi_e.shape[0], "e")
+        return self._step(_vector(e, self._Phi_e.shape[0], "e")).copy()
+
+    def _step(self, e: Array) -> Array:
+        """``update`` on a checked error; returns the estimate itself (not to be modified)."""
         if self._e_prev is not None:
             rho = self._Gd_inv @ (e - self._Phi_e @ self._e_prev)
             self._Rf = self._alpha * self._Rf + (1.0 - self._alpha) * rho
         self._e_prev = e
-        return self._Rf.copy()
+        return self._Rf
 
 
 @dataclass(frozen=True)
@@ -788,12 +802,15 @@ class ObserverDisturbanceEstimator(DisturbanceObserver):
     def update(
         self, y: ArrayLike, u_prev: ArrayLike, known_prev: ArrayLike | None = None
     ) -> DisturbanceEstimate:
-        y = _vector(y, self.observer.model.n_outputs, "y")
+        m = self.observer.model
+        y = _vector(y, m.n_outputs, "y")
+        u = _vector(u_prev, m.n_inputs, "u_prev")
+        w = _vector(known_prev, m.n_known, "known_prev")
         if self._k == 0:  # C = I: start from the measured state, not a false alarm
             self.observer.reset(y)
-        r = self.observer.update(y, u_prev, known_prev)
-        Rf = self.extractor.update(r)  # C = I: e = r
-        self.detection = self.evaluator.update(r, self._k * self.dt)
+        r = self.observer._step(y, u, w).copy()
+        Rf = self.extractor._step(r).copy()  # C = I: e = r
+        self.detection = self.evaluator._evaluate(np.abs(r), self._k * self.dt)
         self._k += 1
         return DisturbanceEstimate(
             Rf=Rf,

@@ -40,6 +40,7 @@ Units are those of the design model (ft, slug, lbf, rad, s for the submarine): `
 
 from __future__ import annotations
 
+import math
 from abc import abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -78,7 +79,7 @@ def sat(s: Array, phi: Array | float) -> Array:
 
     (4.17) prints the middle branch as ``s``; continuity at |s| = Phi needs s/Phi.
     """
-    return np.clip(np.asarray(s, dtype=float) / phi, -1.0, 1.0)
+    return np.minimum(np.maximum(np.asarray(s, dtype=float) / phi, -1.0), 1.0)
 
 
 def tanh_sat(s: Array, phi: Array | float) -> Array:
@@ -138,6 +139,7 @@ class SlidingSurface:
             raise ValueError(f"sample time must be positive, got {dt}")
         self.S = S
         self.Lambda = np.diag(lam)
+        self.lambda_diag = lam
         self.dt = float(dt)
         self.reset()
 
@@ -191,7 +193,7 @@ class SlidingSurface:
                 step = np.where(block_down & (step < 0), 0.0, step)
             self._sigma = self._sigma + step
         self._prev = e
-        return e + self.Lambda @ self._sigma
+        return e + self.lambda_diag * self._sigma
 
     def hold_measured(self, x_tilde: Array, sigma: Array) -> Array:
         """Take sigma from a measurement instead of integrating it; return s.
@@ -201,9 +203,9 @@ class SlidingSurface:
         pitch-rate errors, (5.9)): no integration drift, and no windup to guard.
         """
         e = self.S @ np.asarray(x_tilde, dtype=float)
-        self._sigma = np.asarray(sigma, dtype=float).copy()
+        self._sigma = np.array(sigma, dtype=float)
         self._prev = e
-        return e + self.Lambda @ self._sigma
+        return e + self.lambda_diag * self._sigma
 
 
 # --------------------------------------------------------------------------- the law
@@ -225,9 +227,13 @@ class SlidingModeLaw:
         self.surface = surface
         self.G = surface.input_gain(model.B)
         self.G_inv = np.linalg.inv(self.G)
-        self._SA = surface.S @ model.A
-        self._SF = surface.S @ model.F
         self._LS = surface.Lambda @ surface.S
+        S, m = surface.S, surface.n_surfaces
+        # The law as one product: u = G^-1 [S, -S A, -S, -I, -I, -S F] applied to
+        # [xdot_d, x, Rf_hat, integral term, k .* switch(s), w] (one call, not a dozen).
+        self._stacked = self.G_inv @ np.hstack(
+            [S, -S @ model.A, -S, -np.eye(m), -np.eye(m), -S @ model.F]
+        )
 
     def command(
         self,
@@ -242,14 +248,13 @@ class SlidingModeLaw:
         """The unclipped command for state ``x``, known input ``known`` (w), estimate ``rf``
         (Rf_hat, state-derivative units), gain ``k`` and switching value ``switched``.
         ``sigma_rate``: sigma' when sigma is measured (default S x_tilde, its definition)."""
-        S = self.surface.S
         integral_term = (
-            self._LS @ (x - ref.x_d) if sigma_rate is None else self.surface.Lambda @ sigma_rate
+            self._LS @ (x - ref.x_d)
+            if sigma_rate is None
+            else self.surface.lambda_diag * sigma_rate
         )
-        bracket = S @ ref.xdot_d - self._SA @ x - S @ rf - integral_term - k * switched
-        if self.model.n_known:
-            bracket = bracket - self._SF @ known
-        return self.G_inv @ bracket
+        w = known if self.model.n_known else ()
+        return self._stacked @ np.concatenate((ref.xdot_d, x, rf, integral_term, k * switched, w))
 
     def windup_directions(self, saturation: Array) -> tuple[BoolArray, BoolArray]:
         """Which sigma increments would deepen the current saturation (anti-windup rule).
@@ -265,7 +270,7 @@ class SlidingModeLaw:
         return np.any(push > 0, axis=0), np.any(push < 0, axis=0)
 
 
-def allocate(G: Array, u_wanted: Array, limits: InputLimits, weights: Array) -> Array:
+class Allocator:
     """Control allocation under saturation: u in the limits minimising |W G (u - u_wanted)|.
 
     G u is what the inputs do to s' (G = S B); when the law's u_wanted cannot be
@@ -274,31 +279,53 @@ def allocate(G: Array, u_wanted: Array, limits: InputLimits, weights: Array) -> 
     input on its own (which, with a coupled G, trades one surface's control for
     another's). A bounded linear least-squares problem: solved exactly in closed
     form for two inputs (the submarine's planes, on the control loop's hot path),
-    by scipy.optimize.lsq_linear otherwise.
+    by scipy.optimize.lsq_linear otherwise. G, the limits and W are fixed, so the
+    problem's matrices are formed once.
     """
-    M = np.diag(weights) @ G
-    if u_wanted.shape == (2,):
-        return _box_least_squares_2(M.T @ M, u_wanted, limits.lower, limits.upper)
-    sol = lsq_linear(M, M @ u_wanted, bounds=(limits.lower, limits.upper))
-    return limits.clip(sol.x)
+
+    def __init__(self, G: Array, limits: InputLimits, weights: Array) -> None:
+        self.limits = limits
+        self._M = np.diag(weights) @ G
+        Q = self._M.T @ self._M
+        self._two = (
+            (
+                float(Q[0, 0]),
+                float(Q[0, 1]),
+                float(Q[1, 1]),
+                limits.lower.tolist(),
+                limits.upper.tolist(),
+            )
+            if G.shape == (2, 2)
+            else None
+        )
+
+    def __call__(self, u_wanted: Array) -> Array:
+        if self._two is not None:
+            return np.array(_box_least_squares_2(*self._two, u_wanted.tolist()))
+        M, lim = self._M, self.limits
+        return lim.clip(lsq_linear(M, M @ u_wanted, bounds=(lim.lower, lim.upper)).x)
 
 
-def _box_least_squares_2(Q: Array, c: Array, lo: Array, hi: Array) -> Array:
-    """argmin (u - c)^T Q (u - c) over the box [lo, hi] in two dimensions (Q > 0).
+def _box_least_squares_2(
+    q00: float, q01: float, q11: float, lo: list[float], hi: list[float], c: list[float]
+) -> list[float]:
+    """argmin (u - c)^T Q (u - c) over the box [lo, hi] in two dimensions (Q > 0, given by
+    its entries; plain floats: this runs every saturated tick).
 
     Convex: the minimum is c itself when c is in the box, else on an edge; on the edge
     u_i = b the best u_j is c_j - Q_ij (b - c_i) / Q_jj, clipped to its range.
     """
-    if np.all((lo <= c) & (c <= hi)):
-        return c.copy()
-    best, best_cost = c, np.inf
+    if lo[0] <= c[0] <= hi[0] and lo[1] <= c[1] <= hi[1]:
+        return list(c)
+    qjj = (q11, q00)
+    best, best_cost = c, math.inf
     for i, j in ((0, 1), (1, 0)):
         for b in (lo[i], hi[i]):
-            u = np.empty(2)
+            u = [0.0, 0.0]
             u[i] = b
-            u[j] = min(max(c[j] - Q[i, j] * (b - c[i]) / Q[j, j], lo[j]), hi[j])
-            d = u - c
-            cost = d @ Q @ d
+            u[j] = min(max(c[j] - q01 * (b - c[i]) / qjj[i], lo[j]), hi[j])
+            d0, d1 = u[0] - c[0], u[1] - c[1]
+            cost = q00 * d0 * d0 + 2.0 * q01 * d0 * d1 + q11 * d1 * d1
             if cost < best_cost:
                 best, best_cost = u, cost
     return best
@@ -431,9 +458,18 @@ class SlidingModeController(Controller):
             raise ValueError(f"input limits must have {m} entries, got {limits.lower.shape}")
         self.limits = limits
         w = self.config.allocation_weights
-        self._allocation_weights = None if w is None else per_surface(w, m, "allocation_weights")
-        if self._allocation_weights is not None and np.any(self._allocation_weights <= 0):
-            raise ValueError(f"allocation_weights must be positive, got {w}")
+        self._allocator: Allocator | None = None
+        if w is not None:
+            weights = per_surface(w, m, "allocation_weights")
+            if np.any(weights <= 0):
+                raise ValueError(f"allocation_weights must be positive, got {w}")
+            if limits is not None:
+                self._allocator = Allocator(self.law.G, limits, weights)
+        self._telemetry_keys = tuple(
+            f"{prefix}_{i}"
+            for prefix, size in (("s", m), ("k", m), ("rf", model.n_states), ("sat", m))
+            for i in range(size)
+        )
         self.reset()
 
     @property
@@ -489,8 +525,8 @@ class SlidingModeController(Controller):
         if self.limits is not None:
             clipped = self.limits.clip(u)
             self._saturation = np.sign(u - clipped)  # +1 above, -1 below its range
-            if self._allocation_weights is not None and np.any(self._saturation):
-                clipped = allocate(self.law.G, u, self.limits, self._allocation_weights)
+            if self._allocator is not None and self._saturation.any():
+                clipped = self._allocator(u)
             u = clipped
         self._u_prev, self._known_prev, self._started = u, known, True
         return ControlOutput(u=u, telemetry=self._telemetry(s, plan))
@@ -513,14 +549,8 @@ class SlidingModeController(Controller):
         return x, ref, np.asarray(known, dtype=float)
 
     def _telemetry(self, s: Array, plan: GainSchedule) -> dict[str, float]:
-        out: dict[str, float] = {}
-        for prefix, values in (
-            ("s", s),
-            ("k", plan.k),
-            ("rf", plan.rf),
-            ("sat", self._saturation != 0),
-        ):
-            out.update({f"{prefix}_{i}": float(v) for i, v in enumerate(values)})
+        values = np.concatenate((s, plan.k, plan.rf, np.abs(self._saturation)))
+        out = dict(zip(self._telemetry_keys, values.tolist(), strict=True))
         out["fault"] = float(plan.fault)
         if self._residual_level is not None:  # fed by an observer: residual / threshold
             out["residual"] = self._residual_level

@@ -92,5 +92,5 @@ class Trim:
             and math.isfinite(net_heave_load_ft_s2)
         ):
             self._command -= dt / cfg.time_constant_s * net_heave_load_ft_s2 / self._tank_gain
-            self._command = float(np.clip(self._command, -cfg.limit_slug, cfg.limit_slug))
+            self._command = min(max(self._command, -cfg.limit_slug), cfg.limit_slug)
         return self._command

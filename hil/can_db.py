@@ -25,6 +25,7 @@ outage is accepted whatever its counter.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from collections.abc import Iterable, Mapping
@@ -170,6 +171,7 @@ def command_timeout_s(name: str) -> float:
     return COMMAND_TIMEOUT_CYCLES * cycle_time_s(name)
 
 
+@functools.cache
 def is_protected(name: str) -> bool:
     """Message ``name`` carries the rolling counter and the CRC."""
     return CRC_SIGNAL in {s.name for s in message(name).signals}
@@ -182,9 +184,28 @@ STERN_STATUS_ID: Final = frame_id(STERN_STATUS)
 TRIM_STATUS_ID: Final = frame_id(TRIM_STATUS)
 
 
+#: CRC-8 SAE J1850's initial register and final XOR (its polynomial is 0x1D).
+_CRC8_INIT: Final = 0xFF
+_CRC8_XOR_OUT: Final = 0xFF
+
+
+def _crc8_table() -> tuple[int, ...]:
+    """CRC-8 SAE J1850's register after each byte value from a zero register, computed by
+    crccheck: with it the CRC costs one lookup per byte instead of eight shifts."""
+    return tuple(
+        int(Crc8SaeJ1850.calc(bytes([b]), initvalue=0)) ^ _CRC8_XOR_OUT for b in range(256)
+    )
+
+
+_CRC8_TABLE: Final = _crc8_table()
+
+
 def e2e_crc(can_id: int, payload: bytes) -> int:
     """CRC-8 SAE J1850 over ``can_id`` (two bytes, low first) and ``payload`` (data before CRC)."""
-    return int(Crc8SaeJ1850.calc(can_id.to_bytes(2, "little") + bytes(payload)))
+    reg = _CRC8_INIT
+    for byte in (can_id & 0xFF, (can_id >> 8) & 0xFF, *payload):
+        reg = _CRC8_TABLE[reg ^ byte]
+    return reg ^ _CRC8_XOR_OUT
 
 
 def _check_database(db: Database) -> None:
@@ -232,12 +253,10 @@ REJECTED_FRAMES_MAX: Final = (
 
 def _check_values(msg: Message, values: Mapping[str, float | str]) -> None:
     """Reject what cantools would misreport (NaN) or report obscurely (bad choice names)."""
-    signals = {s.name: s for s in msg.signals}
     for key, value in values.items():
         if isinstance(value, str):
-            choices = (
-                [str(c) for c in (signals[key].choices or {}).values()] if key in signals else []
-            )
+            signal = next((s for s in msg.signals if s.name == key), None)
+            choices = [str(c) for c in (signal.choices or {}).values()] if signal else []
             if value not in choices:
                 raise CanEncodeError(f"{msg.name}.{key}: {value!r} is not one of {choices}")
         elif not isinstance(value, int | float) or not math.isfinite(value):

@@ -192,6 +192,18 @@ def test_crc_covers_the_id_low_byte_first_and_every_byte_before_it() -> None:
 
 
 @settings(max_examples=300, deadline=None)
+@given(can_id=st.integers(0, 0x7FF), payload=st.binary(max_size=8))
+def test_table_driven_crc_is_crccheck_and_the_bitwise_definition(
+    can_id: int, payload: bytes
+) -> None:
+    from crccheck.crc import Crc8SaeJ1850
+
+    covered = can_id.to_bytes(2, "little") + payload
+    assert can_db.e2e_crc(can_id, payload) == Crc8SaeJ1850.calc(covered)
+    assert can_db.e2e_crc(can_id, payload) == _crc8_sae_j1850(covered)
+
+
+@settings(max_examples=300, deadline=None)
 @given(frame=frames(), bit=st.integers(min_value=0))
 def test_crc_catches_every_single_bit_flip(frame: can.Message, bit: int) -> None:
     data = bytearray(frame.data)

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import scipy.integrate
 import scipy.linalg
 
@@ -350,3 +352,44 @@ def test_first_update_after_reset_only_corrects() -> None:
     np.testing.assert_allclose(out.x_hat, [0.0, 0.0, 0.0, 50.0], atol=1e-12)
     out = est.update(Measurement(), np.array([0.5, -0.5, 100.0]))  # nothing measured
     assert out.x_hat[0] > 0.0  # bow plane down, stern plane up, tank heavy: w' > 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    readings=st.lists(st.one_of(st.none(), st.floats(-5.0, 5.0)), min_size=4, max_size=4),
+    ticks=st.integers(1, 30),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_sequential_correction_is_the_batch_joseph_update(
+    readings: list[float | None], ticks: int, seed: int
+) -> None:
+    """The filter corrects one channel after the other; an independent batch Kalman
+    update (all present channels at once, Joseph form) from the same prior agrees."""
+    est = KalmanEstimator(DT)
+    rng = np.random.default_rng(seed)
+    for _ in range(ticks):  # a prior that is not the initial one
+        est.update(noisy(rng.normal(0, 0.3, 4), rng), rng.normal(0, 0.1, 3))
+    z_prior = est._Ad @ est._z + est._Bd @ np.zeros(3)
+    P_prior = est._Ad @ est._P @ est._Ad.T + est._Qd
+    out = est.update(
+        Measurement(
+            heave_velocity_ft_s=readings[0],
+            pitch_rate_rad_s=readings[1],
+            pitch_rad=readings[2],
+            depth_ft=readings[3],
+        ),
+        np.zeros(3),
+    )
+    rows = [i for i, v in enumerate(readings) if v is not None]
+    z, P = z_prior, P_prior
+    if rows:
+        H = np.eye(6)[rows]
+        R = np.diag(est.config.measurement_std()[rows] ** 2)
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        z = z + K @ (np.array([readings[i] for i in rows]) - H @ z)
+        IKH = np.eye(6) - K @ H
+        P = IKH @ P @ IKH.T + K @ R @ K.T
+    np.testing.assert_allclose(out.x_hat, z[:4], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(out.disturbance_hat, z[4:], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(out.covariance_diag, np.diag(P), rtol=1e-7, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(est._P) > 0)

@@ -483,13 +483,13 @@ def test_two_input_allocation_matches_bounded_least_squares(
 ) -> None:
     from scipy.optimize import lsq_linear
 
-    from autopilot.smc import allocate
+    from autopilot.smc import Allocator
 
     G = np.array(g).reshape(2, 2)
     if abs(np.linalg.det(G)) < 1e-2:
         return  # the law needs an invertible S B
     limits = InputLimits.symmetric(1.0, 2)
-    u = allocate(G, np.array(c), limits, np.array(w))
+    u = Allocator(G, limits, np.array(w))(np.array(c))
     M = np.diag(w) @ G
     ref = lsq_linear(M, M @ np.array(c), bounds=(limits.lower, limits.upper), tol=1e-12).x
 
@@ -498,3 +498,24 @@ def test_two_input_allocation_matches_bounded_least_squares(
 
     assert np.all(np.abs(u) <= 1.0 + 1e-12)
     assert cost(u) <= cost(ref) + 1e-9 * (1.0 + cost(ref))
+
+
+def test_allocation_of_three_inputs_beats_clipping_each_input() -> None:
+    """More than two inputs go through lsq_linear: in the box, and never worse on the
+    weighted s' error than clipping each input on its own."""
+    from autopilot.smc import Allocator
+
+    rng = np.random.default_rng(3)
+    limits = InputLimits.symmetric(1.0, 3)
+    for _ in range(20):
+        G = rng.normal(size=(3, 3)) + 2.0 * np.eye(3)
+        w = rng.uniform(0.5, 2.0, 3)
+        c = rng.normal(0.0, 3.0, 3)
+        u = Allocator(G, limits, w)(c)
+        M = np.diag(w) @ G
+
+        def cost(v: np.ndarray, M: np.ndarray = M, c: np.ndarray = c) -> float:
+            return float(np.sum((M @ (v - c)) ** 2))
+
+        assert np.all(np.abs(u) <= 1.0 + 1e-12)
+        assert cost(u) <= cost(limits.clip(c)) + 1e-9
