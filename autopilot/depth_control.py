@@ -62,6 +62,7 @@ CONTROLLER_KINDS: tuple[ControllerKind, ...] = (
     "lqi",
 )
 
+
 @dataclass(frozen=True)
 class SubmarineSMCConfig:
     """Tuning of the sliding-mode depth/pitch controllers on (5.1).

@@ -35,7 +35,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from autopilot import vehicle
-from autopilot.linear_model import LinearModel, discretise
+from autopilot.linear_model import LinearModel, all_finite, discretise
 
 Array = NDArray[np.float64]
 
@@ -105,7 +105,7 @@ def _check_input(u: ArrayLike, n: int) -> Array:
     arr = np.asarray(u, dtype=float)
     if arr.shape != (n,):
         raise ValueError(f"applied input must have shape ({n},) [dB, dS, M_e], got {arr.shape}")
-    if not np.isfinite(arr).all():
+    if not all_finite(arr):
         raise ValueError(f"applied input must be finite, got {arr}")
     return arr
 

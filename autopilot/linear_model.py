@@ -12,6 +12,7 @@ not depend on a hand-written integration rule.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +20,12 @@ from numpy.typing import NDArray
 from scipy.signal import cont2discrete
 
 Array = NDArray[np.float64]
+
+
+def all_finite(values: Array) -> bool:
+    """Every element finite. For the per-tick checks of short vectors: math.isfinite over
+    the values costs a fraction of numpy's isfinite-and-reduce at this size."""
+    return all(map(math.isfinite, values.ravel().tolist()))
 
 
 def _as_matrix(m: object, rows: int | None = None) -> Array:

@@ -45,6 +45,7 @@ from autopilot.controller import DisturbanceEstimate, DisturbanceObserver
 from autopilot.linear_model import (
     DiscreteModel,
     LinearModel,
+    all_finite,
     discretise,
     is_observable,
     observability_matrix,
@@ -185,7 +186,7 @@ def _vector(v: ArrayLike | None, size: int, name: str) -> Array:
     a = np.asarray(v, dtype=float).ravel()
     if a.size != size:
         raise ValueError(f"{name} must have {size} element(s), got {a.size}")
-    if not np.isfinite(a).all():
+    if not all_finite(a):
         raise ValueError(f"{name} must be finite, got {a}")
     return a
 
