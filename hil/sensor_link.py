@@ -297,6 +297,10 @@ TRUTH_VALUES: Final = (
     _TruthValue("at_surface", "at_surface", 1.0),
 )
 _BY_NAME: Final = {v.name: v for v in TRUTH_VALUES}
+#: (row field, name field, SI scale) per TRUTH_VALUES entry: what encode_truth needs per tick.
+_TRUTH_FIELDS: Final = tuple(
+    (v.row_field, v.name.encode("ascii"), v.si_per_internal) for v in TRUTH_VALUES
+)
 
 
 def _internal_truth(truth: TruthSample) -> dict[str, float]:
@@ -316,7 +320,7 @@ def _internal_truth(truth: TruthSample) -> dict[str, float]:
 
 def _clip(value: float, limit: int) -> int:
     # A diverged run must still log: saturate rather than fail to pack.
-    return int(np.clip(round(value), -limit, limit))
+    return min(max(round(value), -limit), limit)
 
 
 def encode_truth(
@@ -335,27 +339,29 @@ def encode_truth(
     angles), tank_kg (measured tank content), at_surface (0/1).
     """
     time_ms = _time_boot_ms(time_usec)
-    state = np.asarray(truth.state, dtype=float)
-    if state.shape != (4,) or not np.all(np.isfinite(state)):
-        raise ValueError(f"truth.state must be 4 finite values [w, Q, theta, h], got {state!r}")
+    state_array = np.asarray(truth.state, dtype=float)
+    # Floats from here on: numpy's per-element overhead would dominate on 4 values.
+    state = state_array.tolist()
+    if state_array.shape != (4,) or not all(map(math.isfinite, state)):
+        raise ValueError(
+            f"truth.state must be 4 finite values [w, Q, theta, h], got {state_array!r}"
+        )
     values = _internal_truth(truth)
     messages: list[Message] = [
-        mav.named_value_float_encode(
-            time_ms, v.name.encode("ascii"), values[v.row_field] * v.si_per_internal
-        )
-        for v in TRUTH_VALUES
+        mav.named_value_float_encode(time_ms, name, values[row_field] * si_per_internal)
+        for row_field, name, si_per_internal in _TRUTH_FIELDS
     ]
-    theta = float(state[THETA])
+    theta = state[THETA]
     quaternion = (math.cos(theta / 2.0), 0.0, math.sin(theta / 2.0), 0.0)
-    alt_mm = _clip(-ft_to_m(float(state[H])) * MM_PER_M, _INT32_MAX)
-    h_rate = depth_rate(float(state[W]), theta, speed_ft_s)
+    alt_mm = _clip(-ft_to_m(state[H]) * MM_PER_M, _INT32_MAX)
+    h_rate = depth_rate(state[W], theta, speed_ft_s)
     vz_cm_s = _clip(ft_to_m(h_rate) * CM_PER_M, _INT16_MAX)
     messages.append(
         mav.hil_state_quaternion_encode(
             time_usec,
             quaternion,
             0.0,
-            float(state[Q]),
+            state[Q],
             0.0,
             0,
             0,

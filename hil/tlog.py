@@ -5,11 +5,17 @@ MAVLink packet. ``TlogWriter`` stamps each record with the time the caller
 gives, else its clock: wall time (microseconds since the epoch) by default, or
 the simulation clock in lockstep runs, so that their logs are deterministic.
 
-Durability: records are flushed to the operating system every
-``flush_every_records`` records (default 1: every record, which cost 1.6 us of
-the 5.9 us a record takes here) or when ``flush_interval_s`` has passed since
-the last flush, checked at each write (so with batching, records written just
-before an idle spell wait for the next write or ``close``).
+Durability: records are flushed to the operating system once
+``flush_every_records`` records (default 1) are waiting, or when
+``flush_interval_s`` has passed since the last flush, checked at the end of each
+call (so with batching, records written just before an idle spell wait for the
+next call or ``close``). ``write`` writes one record; ``write_messages`` writes a
+batch (the simulator's truth records of one tick) with one write call and at
+most one flush at its end, so the truth log costs one flush per tick, not one
+per record. With the default, every record has reached the operating system
+when the call that wrote it returns: a record per ``write``, a whole tick per
+``write_messages``. A crash during a call can lose that call's records, never an
+earlier call's.
 What was flushed survives a crash of the process (not of the machine: there is
 no fsync). A crash can cut the last record short; ``read_tlog`` reads up to the
 damage and says where it stopped.
@@ -88,22 +94,7 @@ class TlogWriter:
         self, packet: mavlink.MAVLink_message | bytes | bytearray, time_usec: int | None = None
     ) -> None:
         """Write one record: a packed message (``get_msgbuf()``) or raw packet bytes."""
-        if self._file.closed:
-            raise ValueError(f"{self.path}: TlogWriter is closed")
-        buf = packet.get_msgbuf() if isinstance(packet, mavlink.MAVLink_message) else packet
-        if not isinstance(buf, bytes | bytearray) or not buf:
-            raise ValueError(
-                "packet must be a packed MAVLink message (sent, received, or packed with "
-                f"msg.pack(mav)) or non-empty bytes, got {packet!r}"
-            )
-        stamp = _check_stamp(self._clock() if time_usec is None else time_usec)
-        # One write call per record, so a crash cuts at most the last record short.
-        self._file.write(_STAMP.pack(stamp) + bytes(buf))
-        self.records += 1
-        self._unflushed += 1
-        now = time.monotonic()
-        if self._unflushed >= self._flush_every or now - self._last_flush >= self._flush_interval_s:
-            self.flush()
+        self._write_records([packet], time_usec)
 
     def write_messages(
         self,
@@ -111,14 +102,42 @@ class TlogWriter:
         messages: Iterable[mavlink.MAVLink_message],
         time_usec: int | None = None,
     ) -> None:
-        """Pack ``messages`` with ``mav`` (its ids and sequence) and write them, one stamp.
+        """Pack ``messages`` with ``mav`` (its ids and sequence) and write them as one batch.
 
         For messages that are logged without being sent (the simulator's truth).
+        All are stamped ``time_usec`` (None: the clock, read per record). A message
+        that fails to pack raises before any record of the call is written.
         """
+        packets = []
         for msg in messages:
-            self.write(msg.pack(mav), time_usec)
+            packets.append(msg.pack(mav))
             # What MAVLink.send does after packing, so the log's sequence numbers run on.
             mav.seq = (mav.seq + 1) % 256
+        self._write_records(packets, time_usec)
+
+    def _write_records(
+        self, packets: list[mavlink.MAVLink_message | bytes | bytearray], time_usec: int | None
+    ) -> None:
+        """Check, then write ``packets`` with one write call; then flush if the policy says so."""
+        if self._file.closed:
+            raise ValueError(f"{self.path}: TlogWriter is closed")
+        records = []
+        for packet in packets:
+            buf = packet.get_msgbuf() if isinstance(packet, mavlink.MAVLink_message) else packet
+            if not isinstance(buf, bytes | bytearray) or not buf:
+                raise ValueError(
+                    "packet must be a packed MAVLink message (sent, received, or packed with "
+                    f"msg.pack(mav)) or non-empty bytes, got {packet!r}"
+                )
+            stamp = _check_stamp(self._clock() if time_usec is None else time_usec)
+            records.append(_STAMP.pack(stamp) + bytes(buf))
+        # One write call per batch: a crash cuts at most the last record short.
+        self._file.write(b"".join(records))
+        self.records += len(records)
+        self._unflushed += len(records)
+        now = time.monotonic()
+        if self._unflushed >= self._flush_every or now - self._last_flush >= self._flush_interval_s:
+            self.flush()
 
     def flush(self) -> None:
         self._file.flush()

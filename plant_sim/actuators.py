@@ -303,8 +303,10 @@ class ActuatorSet:
         u = np.asarray(command, dtype=float)
         if u.shape != (3,):
             raise ActuatorError(f"command must be [dB, dS, M_e], got shape {u.shape}")
+        # Python floats: the devices' scalar arithmetic is slower on numpy scalars.
+        bow, stern, tank = u.tolist()
         return np.array(
-            [self.bow.step(u[0], dt), self.stern.step(u[1], dt), self.pump.step(u[2], dt)]
+            [self.bow.step(bow, dt), self.stern.step(stern, dt), self.pump.step(tank, dt)]
         )
 
     def measured(self) -> Array:

@@ -147,6 +147,17 @@ class EventSchedule:
         self._started = [False] * len(self.events)
         self._ended = [False] * len(self.events)
         self._last_t = -math.inf
+        self._next_due = self._earliest_pending()
+
+    def _earliest_pending(self) -> float:
+        """The earliest start or end time not yet applied, s (inf when none is left)."""
+        starts = (e.start_s for e, s in zip(self.events, self._started, strict=True) if not s)
+        ends = (
+            e.end_s
+            for e, d in zip(self.events, self._ended, strict=True)
+            if not d and e.end_s is not None
+        )
+        return min(itertools.chain(starts, ends), default=math.inf)
 
     def active(self) -> tuple[ScheduledEvent, ...]:
         """Events started and not yet ended."""
@@ -165,6 +176,8 @@ class EventSchedule:
         if t < self._last_t:
             raise EventError(f"tick time went back from {self._last_t!r} s to {t!r} s")
         self._last_t = t
+        if self._next_due > t + TIME_EPS_S:  # the common tick: nothing is due
+            return []
         due: list[tuple[float, int, int]] = []  # (event time, 0 end / 1 start, index)
         for i, event in enumerate(self.events):
             if not self._started[i] and event.start_s <= t + TIME_EPS_S:
@@ -183,6 +196,7 @@ class EventSchedule:
                 clear(device)
                 self._ended[i] = True
             transitions.append(EventTransition(t, "start" if is_start else "end", event))
+        self._next_due = self._earliest_pending()
         return transitions
 
 

@@ -29,7 +29,7 @@ Configuration angles are in deg, converted once here; readings are in rad.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -160,7 +160,7 @@ class SensorChannel:
 
     def __init__(
         self,
-        truth: Callable[[Array], float],
+        truth: Callable[[Sequence[float]], float],
         noise_sigma: float,
         bias: float,
         quantum: float,
@@ -217,17 +217,19 @@ class SensorChannel:
             return True
         return False
 
-    def _measure(self, x: Array) -> float:
+    def _measure(self, x: Sequence[float]) -> float:
         # Noise is drawn at every sample instant, faulty or not, so the stream
-        # (and thus the run) does not depend on when faults happen.
-        noise = self._rng.normal(0.0, self._noise_sigma)
+        # (and thus the run) does not depend on when faults happen. A noiseless
+        # channel draws nothing: N(0, 0) is exactly 0, and its generator serves
+        # this channel alone.
+        noise = self._rng.normal(0.0, self._noise_sigma) if self._noise_sigma > 0.0 else 0.0
         value = self._truth(x) + self._bias + self._bias_step + noise
         if self._quantum > 0.0:
             value = self._quantum * round(value / self._quantum)
         return value
 
-    def sample(self, t: float, x: Array) -> tuple[float | None, bool]:
-        """(value or None, fresh) at tick time ``t`` for plant state ``x``."""
+    def sample(self, t: float, x: Sequence[float]) -> tuple[float | None, bool]:
+        """(value or None, fresh) at tick time ``t`` for plant state ``x`` = [w, Q, theta, h]."""
         if not self._is_sample_tick(t):
             return self._held, False
         value = self._measure(x)
@@ -293,14 +295,16 @@ class SensorSuite:
             raise SensorError(f"sample time must be finite, got {t!r}")
         if t < self._last_t:
             raise SensorError(f"sample time went back from {self._last_t!r} s to {t!r} s")
-        x = np.asarray(x_true, dtype=float)
-        if x.shape != (4,) or not np.all(np.isfinite(x)):
-            raise SensorError(f"x_true must be 4 finite values [w, Q, theta, h], got {x!r}")
+        state = np.asarray(x_true, dtype=float)
+        # Floats from here on: numpy's per-element overhead would dominate on 4 values.
+        x = state.tolist()
+        if state.shape != (4,) or not all(map(math.isfinite, x)):
+            raise SensorError(f"x_true must be 4 finite values [w, Q, theta, h], got {state!r}")
         self._last_t = t
         pressure, pressure_fresh = self.depth.sample(t, x)
         pitch, pitch_fresh = self.pitch.sample(t, x)
         rate, rate_fresh = self.pitch_rate.sample(t, x)
-        heave = float(x[W]) if self.config.heave_velocity_available else None
+        heave = x[W] if self.config.heave_velocity_available else None
         return SensorReading(
             time_s=t,
             pressure_pa=pressure,

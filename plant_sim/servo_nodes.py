@@ -41,6 +41,7 @@ Assumptions (the thesis describes no servo electronics):
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from abc import ABC, abstractmethod
@@ -131,14 +132,26 @@ class BankStats:
     last_error: str | None
 
 
+@functools.cache
+def _signal_ranges(name: str) -> Mapping[str, tuple[float, float]]:
+    """(min, max) of each signal of message ``name`` in the DBC, +-inf where it gives none."""
+    return MappingProxyType(
+        {
+            signal.name: (
+                -math.inf if signal.minimum is None else signal.minimum,
+                math.inf if signal.maximum is None else signal.maximum,
+            )
+            for signal in message(name).signals
+        }
+    )
+
+
 def _saturated(name: str, values: Mapping[str, float]) -> dict[str, float]:
     """``values`` clipped to the [min, max] of their signals in message ``name``."""
-    msg = message(name)
+    ranges = _signal_ranges(name)  # looked up once per message: this runs for every status frame
     out = {}
     for key, value in values.items():
-        signal = msg.get_signal_by_name(key)
-        low = -math.inf if signal.minimum is None else signal.minimum
-        high = math.inf if signal.maximum is None else signal.maximum
+        low, high = ranges[key]
         out[key] = min(max(value, low), high)
     return out
 
@@ -450,6 +463,8 @@ class NodeBank:
             return
         broke = False
         for node in self.nodes:
+            if node.command_id != frame.arbitration_id:
+                continue  # its validator would ignore the frame (the watchdogs were polled above)
             try:
                 node.handle(frame, t)
             except Exception as exc:  # the plant must never die of bus traffic

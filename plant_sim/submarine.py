@@ -57,6 +57,10 @@ class Submarine:
     Pure and deterministic: the state lives in the caller's array; ``step``
     returns a new one. The disturbance is a function of time and state so
     that depth-dependent wave loads are evaluated at RK4's stage points.
+
+    The arithmetic is plain Python floats: on a 3-state model numpy's per-call
+    overhead is most of the cost of a matrix product, and float arithmetic does
+    not depend on the BLAS build (whose kernels may fuse or reorder the sums).
     """
 
     def __init__(
@@ -67,9 +71,15 @@ class Submarine:
         R: Array = vehicle.R_THESIS,
     ) -> None:
         self.params = params or SubmarineParams()
-        self.A = np.array(A, dtype=float)
-        self.B = np.array(B, dtype=float)
-        self.R = np.array(R, dtype=float)
+        self.A = _matrix("A", A, (3, 3))
+        self.B = _matrix("B", B, (3, 3))
+        self.R = _matrix("R", R, (3, 2))
+        # Rows of (2.5) as float tuples, row i giving x'_i for i = w, Q, theta:
+        # (A_i0, A_i1, A_i2, R_i0, R_i1) and (B_i0, B_i1, B_i2).
+        self._ar_rows = tuple(
+            tuple(a + r) for a, r in zip(self.A.tolist(), self.R.tolist(), strict=True)
+        )
+        self._b_rows = tuple(tuple(row) for row in self.B.tolist())
 
     @staticmethod
     def initial_state(depth_ft: float = 0.0, theta_rad: float = 0.0) -> Array:
@@ -81,10 +91,25 @@ class Submarine:
 
     def derivative(self, x: Array, u: Array, d: Array) -> Array:
         """[w', Q', theta', h'] from (2.5) and (5.9)."""
-        dx = np.empty(4)
-        dx[:3] = self.A @ x[:3] + self.B @ u + self.R @ d
-        dx[H] = depth_rate(x[W], x[THETA], self.params.speed_ft_s)
-        return dx
+        return np.array(
+            self._rates(np.asarray(x, dtype=float).tolist(), self._forced(u), np.asarray(d))
+        )
+
+    def _forced(self, u: Array) -> list[float]:
+        """B u of (2.5) for u = [dB rad, dS rad, M_e slug]: constant over a step (ZOH)."""
+        u_bow, u_stern, u_tank = np.asarray(u, dtype=float).tolist()
+        return [b0 * u_bow + b1 * u_stern + b2 * u_tank for b0, b1, b2 in self._b_rows]
+
+    def _rates(self, x: list[float], forced: list[float], d: Array) -> list[float]:
+        """[w', Q', theta', h']: x' = A x + B u + R d (2.5), then h' of (5.9); ``forced`` = B u."""
+        w, q, theta = x[W], x[Q], x[THETA]
+        z_wave, m_wave = d.tolist()
+        rates = [
+            (a0 * w + a1 * q + a2 * theta) + bu + (r0 * z_wave + r1 * m_wave)
+            for (a0, a1, a2, r0, r1), bu in zip(self._ar_rows, forced, strict=True)
+        ]
+        rates.append(depth_rate(w, theta, self.params.speed_ft_s))
+        return rates
 
     def step(
         self,
@@ -94,16 +119,28 @@ class Submarine:
         t: float,
         dt: float,
     ) -> Array:
-        """Advance ``x`` from ``t`` to ``t + dt`` with ``u`` held (ZOH), RK4."""
-        u = np.asarray(u, dtype=float)
-        k1 = self.derivative(x, u, disturbance(t, x))
-        x2 = x + 0.5 * dt * k1
-        k2 = self.derivative(x2, u, disturbance(t + 0.5 * dt, x2))
-        x3 = x + 0.5 * dt * k2
-        k3 = self.derivative(x3, u, disturbance(t + 0.5 * dt, x3))
-        x4 = x + dt * k3
-        k4 = self.derivative(x4, u, disturbance(t + dt, x4))
-        x_next = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        """Advance ``x`` from ``t`` to ``t + dt`` with ``u`` held (ZOH), RK4.
+
+        The disturbance sees each stage state as an array [w, Q, theta, h].
+        """
+        forced = self._forced(u)
+        half = 0.5 * dt
+        x_arr = np.asarray(x, dtype=float)
+        x1 = x_arr.tolist()
+        k1 = self._rates(x1, forced, disturbance(t, x_arr))
+        x2 = [xi + half * ki for xi, ki in zip(x1, k1, strict=True)]
+        k2 = self._rates(x2, forced, disturbance(t + half, np.array(x2)))
+        x3 = [xi + half * ki for xi, ki in zip(x1, k2, strict=True)]
+        k3 = self._rates(x3, forced, disturbance(t + half, np.array(x3)))
+        x4 = [xi + dt * ki for xi, ki in zip(x1, k3, strict=True)]
+        k4 = self._rates(x4, forced, disturbance(t + dt, np.array(x4)))
+        sixth = dt / 6.0
+        x_next = np.array(
+            [
+                xi + sixth * (a + 2.0 * b + 2.0 * c + d)
+                for xi, a, b, c, d in zip(x1, k1, k2, k3, k4, strict=True)
+            ]
+        )
         if self.params.free_surface:
             x_next = apply_free_surface(
                 x_next, self.params.speed_ft_s, self.params.surface_depth_ft
@@ -112,6 +149,15 @@ class Submarine:
 
     def at_surface(self, x: Array) -> bool:
         return bool(self.params.free_surface and x[H] <= self.params.surface_depth_ft + 1e-9)
+
+
+def _matrix(name: str, m: Array, shape: tuple[int, int]) -> Array:
+    out = np.array(m, dtype=float)
+    if out.shape != shape:
+        raise ValueError(f"{name} of (2.4) must have shape {shape}, got {out.shape}")
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"{name} of (2.4) must be finite")
+    return out
 
 
 def apply_free_surface(x: Array, speed: float, surface_depth: float = 0.0) -> Array:

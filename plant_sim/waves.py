@@ -53,10 +53,11 @@ Load models, both usable as the plant's disturbance function
 from __future__ import annotations
 
 import bisect
-from collections.abc import Mapping, Sequence
+import functools
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Literal, NamedTuple, Protocol
+from typing import Literal, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -356,12 +357,36 @@ class WaveField:
         return self.omega**2 / units.G_FT_S2
 
     def arguments(self, t: ArrayLike) -> Array:
-        """w_e,i t + phase_i in rad, shape t.shape + (N,)."""
-        return np.multiply.outer(np.asarray(t, dtype=float), self.omega_e) + self.phase
+        """w_e,i t + phase_i in rad, shape t.shape + (N,); a new array."""
+        if _is_scalar(t):  # the simulator's path: the same products without the outer's overhead
+            arg = t * self.omega_e
+        else:
+            arg = np.multiply.outer(np.asarray(t, dtype=float), self.omega_e)
+        arg += self.phase
+        return arg
 
     def elevation_ft(self, t: ArrayLike) -> Array:
         """v(t) = sum A_i sin(w_e,i t + phase_i) (2.9), ft; t scalar or array (s)."""
-        return np.sin(self.arguments(t)) @ self.amplitude_ft
+        arg = self.arguments(t)
+        return np.sin(arg, out=arg).dot(self.amplitude_ft)
+
+
+def _is_scalar(t: ArrayLike) -> bool:
+    # np.float64 is a float; a 0-d array takes the array path (and gives a 0-d array).
+    return isinstance(t, float | int)
+
+
+#: Values kept per function of time alone. One RK4 step asks for t, t + dt/2
+#: (twice) and t + dt, and the plant's truth for the time the step ended on.
+_TIME_MEMO_SIZE = 4
+_T = TypeVar("_T")
+#: What a sea schedule blends: a load vector (Array) or an elevation.
+_Blended = TypeVar("_Blended", Array, float)
+
+
+def _memo_by_time(fn: Callable[[float], _T]) -> Callable[[float], _T]:
+    """``fn`` of a scalar time memoised by exact time (repeats give the very same value)."""
+    return functools.lru_cache(maxsize=_TIME_MEMO_SIZE)(fn)
 
 
 # --- Load models -------------------------------------------------------------
@@ -375,21 +400,30 @@ class WaveLoads(Protocol):
     def elevation_ft(self, t: ArrayLike) -> Array: ...
 
 
-class AffineWaveLoads:
+class _FieldLoads:
+    """What both load models share: the wave field and its elevation, memoised for scalar t."""
+
+    def __init__(self, field: WaveField) -> None:
+        self.field = field
+        self._elevation_at = _memo_by_time(field.elevation_ft)
+
+    def elevation_ft(self, t: ArrayLike) -> Array:
+        """v(t) of (2.9) at the vehicle, ft; t scalar or array (s)."""
+        return self._elevation_at(t) if _is_scalar(t) else self.field.elevation_ft(t)
+
+
+class AffineWaveLoads(_FieldLoads):
     """(2.19): Z = a v + b, M = c v + d with Table 2.3; no depth dependence."""
 
     def __init__(self, field: WaveField, sea_state: int) -> None:
         sea_state_band(sea_state)
-        self.field = field
+        super().__init__(field)
         self.constants = AFFINE_TABLE[sea_state]
-
-    def elevation_ft(self, t: ArrayLike) -> Array:
-        return self.field.elevation_ft(t)
 
     def __call__(self, t: float, x: Array) -> Array:
         """[Z_wave lbf, M_wave lbf ft] at time t; ``x`` is unused (no depth dependence)."""
         a, b, c, d = self.constants
-        v = float(self.field.elevation_ft(t))
+        v = float(self._elevation_at(t))
         return np.array([a * v + b, c * v + d])
 
 
@@ -402,33 +436,37 @@ class LoadParts(NamedTuple):
     m2: float
 
 
-class FullWaveLoads:
+class FullWaveLoads(_FieldLoads):
     """(2.11)-(2.17) with depth attenuation F_1i(h) = A_i w_i^2 exp(-k_i h).
 
     The double sum of (2.13) is the square of the single sum of F_1i sin(...),
-    so it is evaluated in O(N).
+    so it is evaluated in O(N). The sines and cosines of the components depend
+    on time alone and are memoised by time (RK4's stages repeat times).
     """
 
     def __init__(self, field: WaveField, cfg: SeaConfig) -> None:
-        self.field = field
+        super().__init__(field)
         self.gains = load_gains(cfg.heading_rad, cfg.speed_ft_s)
         self._m2_per_rad = -cfg.c_m2 * HULL_LENGTH_FT
         self._f_surface = field.amplitude_ft * field.omega**2
-        self._k = field.wavenumber_per_ft
+        self._minus_k = -field.wavenumber_per_ft
+        self._sin_cos_at = _memo_by_time(self._sin_cos)
 
-    def elevation_ft(self, t: ArrayLike) -> Array:
-        return self.field.elevation_ft(t)
+    def _sin_cos(self, t: float) -> tuple[Array, Array]:
+        """(sin, cos) of w_e,i t + phase_i at a scalar time t (s)."""
+        arg = self.field.arguments(t)
+        return np.sin(arg), np.cos(arg)
 
     def parts(self, t: float, x: Array) -> LoadParts:
         """Z1 (2.12), Z2 (2.13), M1 (2.16), M2 (2.17) at time t and state x = [w, Q, theta, h]."""
-        arg = self.field.arguments(t)
-        f = self._f_surface * np.exp(-self._k * max(float(x[H]), 0.0))
-        first_sin = float(f @ np.sin(arg))
+        sin_arg, cos_arg = self._sin_cos_at(float(t))
+        f = self._f_surface * np.exp(self._minus_k * max(float(x[H]), 0.0))
+        first_sin = float(f @ sin_arg)
         z2 = -self.gains.z2 * first_sin**2
         return LoadParts(
             z1=self.gains.z1 * first_sin,
             z2=z2,
-            m1=self.gains.m1 * float(f @ np.cos(arg)),
+            m1=self.gains.m1 * float(f @ cos_arg),
             m2=self._m2_per_rad * float(x[THETA]) * z2,
         )
 
@@ -501,7 +539,10 @@ class SeaSchedule:
         return cls([(e.start_s, e.sea) for e in cfg.events], cfg.crossfade_s)
 
     def weights(self, t: ArrayLike) -> tuple[NDArray[np.intp], Array]:
-        """(k, alpha) per t: event k is active, output (1 - alpha) L_{k-1} + alpha L_k."""
+        """(k, alpha) per t: event k is active, output (1 - alpha) L_{k-1} + alpha L_k.
+
+        Vectorised; ``_weight`` is the same for one scalar t.
+        """
         tt = np.asarray(t, dtype=float)
         k = np.maximum(np.searchsorted(self._starts, tt, side="right") - 1, 0)
         if self.crossfade_s == 0.0:
@@ -513,20 +554,30 @@ class SeaSchedule:
         """Index of the event whose sea holds (or is fading in) at time t."""
         return int(self.weights(t)[0])
 
-    def __call__(self, t: float, x: Array) -> Array:
-        """[Z_wave lbf, M_wave lbf ft] of the active sea, cross-faded after a switch."""
-        # Scalar path: this runs four times per integration step.
+    def _weight(self, t: float) -> tuple[int, float]:
+        """``weights`` for one scalar t, without numpy: this runs for every RK4 stage."""
         k = max(bisect.bisect_right(self._start_list, t) - 1, 0)
         alpha = 1.0
         if k > 0 and self.crossfade_s > 0.0:
             alpha = min(max((t - self._start_list[k]) / self.crossfade_s, 0.0), 1.0)
-        out = self.loads[k](t, x)
+        return k, alpha
+
+    def _blend(self, t: float, value: Callable[[WaveLoads], _Blended]) -> _Blended:
+        """alpha value(L_k) + (1 - alpha) value(L_{k-1}) at a scalar t (alpha = 1: value(L_k))."""
+        k, alpha = self._weight(t)
+        out = value(self.loads[k])
         if alpha < 1.0:
-            out = alpha * out + (1.0 - alpha) * self.loads[k - 1](t, x)
+            out = alpha * out + (1.0 - alpha) * value(self.loads[k - 1])
         return out
+
+    def __call__(self, t: float, x: Array) -> Array:
+        """[Z_wave lbf, M_wave lbf ft] of the active sea, cross-faded after a switch."""
+        return self._blend(t, lambda loads: loads(t, x))
 
     def elevation_ft(self, t: ArrayLike) -> Array:
         """Elevation at the vehicle (ft), blended like the loads; t scalar or array (s)."""
+        if _is_scalar(t):
+            return self._blend(t, lambda loads: loads.elevation_ft(t))
         k, alpha = self.weights(t)
         v = np.zeros_like(alpha)
         for j, loads in enumerate(self.loads):

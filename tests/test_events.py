@@ -7,6 +7,8 @@ import tomllib
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hil.config import ConfigError
 from plant_sim.actuators import ActuatorSet
@@ -207,3 +209,43 @@ def test_toml_parsing_converts_angles_once() -> None:
 def test_toml_errors_name_the_table(tables: object, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         faults_from_toml(tables)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    spans=st.lists(
+        st.tuples(st.floats(0.0, 20.0), st.one_of(st.none(), st.floats(0.01, 10.0))),
+        min_size=1,
+        max_size=6,
+    ),
+    dt=st.sampled_from([0.01, 0.02, 0.1, 0.7]),
+)
+def test_each_transition_happens_at_the_first_tick_at_or_after_its_time(
+    spans: list[tuple[float, float | None]], dt: float
+) -> None:
+    """Events on distinct channels, checked against a direct scan of the tick times."""
+    channels = [(target, "stuck") for target in ("depth_sensor", "pitch_sensor")] + [
+        (target, "bias") for target in ("bow", "stern")
+    ]
+    channels += [("pump", "pump_stuck"), ("pitch_rate_sensor", "dropout")]
+    events = [
+        ScheduledEvent(
+            start,
+            None if length is None else start + length,
+            target,
+            kind,
+            0.01 if kind == "bias" else None,
+        )
+        for (start, length), (target, kind) in zip(spans, channels, strict=False)
+    ]
+    ticks = [k * dt for k in range(round(32.0 / dt))]
+    log = run_schedule(EventSchedule(events), ticks[-1], dt)
+
+    def first_tick(when: float) -> float:
+        return next(t for t in ticks if when <= t + 1e-9)
+
+    expected = sorted(
+        [(first_tick(e.start_s), "start", e.target) for e in events]
+        + [(first_tick(e.end_s), "end", e.target) for e in events if e.end_s is not None]
+    )
+    assert sorted((tr.time_s, tr.action, tr.event.target) for tr in log) == expected

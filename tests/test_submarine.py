@@ -117,3 +117,71 @@ def test_step_size_convergence() -> None:
     coarse = _run(sub, sub.initial_state(20.0), u, 0.2, 60.0)
     fine = _run(sub, sub.initial_state(20.0), u, 0.01, 60.0)
     np.testing.assert_allclose(coarse, fine, rtol=1e-6, atol=1e-8)
+
+
+def _numpy_rk4_step(sub: Submarine, x: np.ndarray, u: np.ndarray, d: np.ndarray, dt: float):
+    """An independent RK4 step of (2.5) + (5.9) with numpy products and a constant d."""
+
+    def f(s: np.ndarray) -> np.ndarray:
+        rates = vehicle.A_THESIS @ s[:3] + vehicle.B_THESIS @ u + vehicle.R_THESIS @ d
+        h_rate = s[W] * np.cos(s[THETA]) - sub.params.speed_ft_s * np.sin(s[THETA])
+        return np.append(rates, h_rate)
+
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    x=st.tuples(st.floats(-10, 10), st.floats(-0.1, 0.1), st.floats(-0.5, 0.5), st.floats(0, 300)),
+    u=st.tuples(st.floats(-0.6, 0.6), st.floats(-0.6, 0.6), st.floats(-500, 500)),
+    d=st.tuples(st.floats(-1e5, 1e5), st.floats(-1e7, 1e7)),
+    dt=st.floats(1e-3, 0.2),
+)
+def test_float_arithmetic_matches_numpy_products(
+    x: tuple[float, ...], u: tuple[float, ...], d: tuple[float, ...], dt: float
+) -> None:
+    """The plain-float derivative and RK4 step against numpy's matrix products."""
+    sub = Submarine(SubmarineParams(free_surface=False))
+    xa, ua, da = np.array(x), np.array(u), np.array(d)
+    A, B, R = vehicle.A_THESIS, vehicle.B_THESIS, vehicle.R_THESIS
+    expected = np.append(
+        A @ xa[:3] + B @ ua + R @ da, depth_rate(xa[W], xa[THETA], sub.params.speed_ft_s)
+    )
+    # Rounding of the sums: relative to the sum of the terms' magnitudes.
+    magnitude = np.append(
+        np.abs(A) @ np.abs(xa[:3]) + np.abs(B) @ np.abs(ua) + np.abs(R) @ np.abs(da),
+        abs(xa[W]) + sub.params.speed_ft_s,
+    )
+    error = np.abs(sub.derivative(xa, ua, da) - expected)
+    assert np.all(error <= 1e-14 * magnitude)
+
+    got = sub.step(xa, ua, lambda _t, _x: da, 0.0, dt)
+    want = _numpy_rk4_step(sub, xa, ua, da, dt)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15 * float(np.max(magnitude)))
+
+
+def test_stage_states_reach_the_disturbance_at_the_stage_times() -> None:
+    sub = Submarine(SubmarineParams(free_surface=False))
+    seen: list[tuple[float, np.ndarray]] = []
+
+    def record(t: float, x: np.ndarray) -> np.ndarray:
+        seen.append((t, x.copy()))
+        return np.zeros(2)
+
+    x0 = np.array([0.5, 0.01, 0.02, 20.0])
+    sub.step(x0, np.zeros(3), record, 3.0, 0.1)
+    assert [t for t, _ in seen] == [3.0, 3.05, 3.05, 3.1]
+    np.testing.assert_array_equal(seen[0][1], x0)
+    k1 = sub.derivative(x0, np.zeros(3), np.zeros(2))
+    np.testing.assert_allclose(seen[1][1], x0 + 0.05 * k1, rtol=1e-15)
+
+
+def test_matrices_of_the_wrong_shape_are_refused() -> None:
+    with pytest.raises(ValueError, match=r"R of \(2.4\) must have shape \(3, 2\)"):
+        Submarine(R=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="must be finite"):
+        Submarine(A=np.full((3, 3), np.nan))

@@ -171,6 +171,44 @@ def test_every_record_reaches_the_os_before_a_crash(tmp_path: Path) -> None:
     assert not result.truncated
 
 
+def test_a_batch_reaches_the_os_when_its_call_returns(tmp_path: Path) -> None:
+    """write_messages writes a tick's records and flushes once: all are there after a crash."""
+    path = tmp_path / "ticks.tlog"
+    script = (
+        "import os, sys\n"
+        "from hil.mavlink import mavlink\n"
+        "from hil.tlog import TlogWriter\n"
+        "mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)\n"
+        "log = TlogWriter(sys.argv[1])\n"
+        "for tick in range(20):\n"
+        "    batch = [mavlink.MAVLink_heartbeat_message(12, 3, 0, 10 * tick + i, 4, 3)\n"
+        "             for i in range(10)]\n"
+        "    log.write_messages(mav, batch, 20_000 * tick)\n"
+        "os._exit(3)\n"
+    )
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(path)], cwd=root, timeout=60, check=False
+    )
+    assert done.returncode == 3
+    records = list(read_tlog(path))
+    assert [m.custom_mode for _, m in records] == list(range(200))
+    assert [round(t * 1e6) for t, _ in records] == [20_000 * (i // 10) for i in range(200)]
+    assert [m.get_seq() for _, m in records] == [i % 256 for i in range(200)]
+
+
+def test_a_message_that_cannot_be_packed_writes_nothing_of_its_batch(tmp_path: Path) -> None:
+    path = tmp_path / "bad_batch.tlog"
+    mav = _mav()
+    with TlogWriter(path) as log:
+        log.write_messages(mav, _messages(2), 0)
+        broken = mavlink.MAVLink_heartbeat_message(12, 3, 0, "not a number", 4, 3)  # type: ignore[arg-type]
+        with pytest.raises(struct.error):
+            log.write_messages(mav, [*_messages(1), broken], 1)
+        assert log.records == 2
+    assert [round(t * 1e6) for t, _ in read_tlog(path)] == [0, 0]
+
+
 def test_batched_flushing_policy(tmp_path: Path) -> None:
     path = tmp_path / "batch.tlog"
     mav = _mav()

@@ -414,3 +414,56 @@ def test_config_defaults_and_toml_loading() -> None:
     assert cfg == SeaConfig(sea_state=6, spectrum="standard", seed=4)
     with pytest.raises(ConfigError, match="sea state must be one of"):
         from_mapping(SeaConfig, {"sea_state": 9})
+
+
+# --- scalar paths and memoised values ---------------------------------------------
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=seeds,
+    times=st.lists(st.floats(min_value=0.0, max_value=1e4), min_size=1, max_size=12),
+    model=st.sampled_from(["affine", "full"]),
+)
+def test_scalar_elevation_and_loads_equal_a_fresh_numpy_evaluation(
+    seed: int, times: list[float], model: str
+) -> None:
+    """Repeated and interleaved times (RK4's pattern) give what a fresh evaluation gives."""
+    cfg = SeaConfig(sea_state=5, seed=seed, load_model=model, c_m2=0.1)  # type: ignore[arg-type]
+    loads = waves.make_wave_loads(cfg)
+    field = WaveField.from_config(cfg)
+    f = field.amplitude_ft * field.omega**2
+    k = field.omega**2 / G_FT
+    for i, t in enumerate(times + times[::-1]):  # every time asked at least twice
+        h, theta = 7.0 * (i % 5), 0.01 * (i % 3)
+        arg = field.omega_e * t + field.phase
+        v = float(np.sum(field.amplitude_ft * np.sin(arg)))
+        assert float(loads.elevation_ft(t)) == pytest.approx(v, rel=1e-12, abs=1e-12)
+        assert float(loads.elevation_ft(t)) == float(field.elevation_ft(np.array([t]))[0])
+        z, m = loads(t, state(h=h, theta=theta))
+        if model == "affine":
+            a, b, c, d = waves.AFFINE_TABLE[5]
+            expected = (a * v + b, c * v + d)
+        else:
+            fh = f * np.exp(-k * h)
+            s, co = float(np.sum(fh * np.sin(arg))), float(np.sum(fh * np.cos(arg)))
+            gains = waves.load_gains(cfg.heading_rad, cfg.speed_ft_s)
+            z2 = -gains.z2 * s**2
+            expected = (gains.z1 * s + z2, gains.m1 * co - 0.1 * 286.0 * theta * z2)
+        scale = 1e-9 * (abs(expected[0]) + abs(expected[1]) + 1.0)
+        assert z == pytest.approx(expected[0], abs=scale)
+        assert m == pytest.approx(expected[1], abs=scale)
+
+
+@settings(max_examples=30, deadline=None)
+@given(t=st.floats(min_value=-20.0, max_value=300.0), fade=st.sampled_from([0.0, 10.0]))
+def test_schedule_scalar_elevation_is_the_vectorised_one(t: float, fade: float) -> None:
+    schedule, _ = _schedule(fade)
+    assert float(schedule.elevation_ft(t)) == float(schedule.elevation_ft(np.array([t]))[0])
+    k, alpha = schedule.weights(t)
+    assert schedule.active(t) == int(k)
+    x = state(h=5.0)
+    blended = float(alpha) * schedule.loads[int(k)](t, x)
+    if float(alpha) < 1.0:
+        blended = blended + (1.0 - float(alpha)) * schedule.loads[int(k) - 1](t, x)
+    np.testing.assert_array_equal(schedule(t, x), blended)
