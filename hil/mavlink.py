@@ -33,6 +33,7 @@ import math
 import os
 import select
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Final, Literal, get_args
 
@@ -222,14 +223,22 @@ class MavEndpoint:
         Returns False (nothing sent, nothing logged) for a udpin endpoint that
         has not yet heard from any peer.
         """
+        return self.send_all([msg]) == 1
+
+    def send_all(self, messages: Iterable[mavlink.MAVLink_message]) -> int:
+        """``send`` each of ``messages`` (one tick's worth), logged as one tlog batch (one
+        write, at most one flush). Returns how many were sent (0 if no peer yet)."""
         self._check_open()
         if not self.peers:
-            return False
-        self._conn.mav.send(msg)
-        self.sent += 1
-        if self._tlog is not None:
-            self._tlog.write(msg)
-        return True
+            return 0
+        sent = []
+        for msg in messages:
+            self._conn.mav.send(msg)
+            sent.append(msg)
+        self.sent += len(sent)
+        if self._tlog is not None and sent:
+            self._tlog.write_records(sent, None)
+        return len(sent)
 
     def recv(self, timeout_s: float) -> mavlink.MAVLink_message | None:
         """The next good message, waiting at most ``timeout_s`` s; None if none came."""

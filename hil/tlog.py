@@ -94,7 +94,7 @@ class TlogWriter:
         self, packet: mavlink.MAVLink_message | bytes | bytearray, time_usec: int | None = None
     ) -> None:
         """Write one record: a packed message (``get_msgbuf()``) or raw packet bytes."""
-        self._write_records([packet], time_usec)
+        self.write_records([packet], time_usec)
 
     def write_messages(
         self,
@@ -113,12 +113,13 @@ class TlogWriter:
             packets.append(msg.pack(mav))
             # What MAVLink.send does after packing, so the log's sequence numbers run on.
             mav.seq = (mav.seq + 1) % 256
-        self._write_records(packets, time_usec)
+        self.write_records(packets, time_usec)
 
-    def _write_records(
+    def write_records(
         self, packets: list[mavlink.MAVLink_message | bytes | bytearray], time_usec: int | None
     ) -> None:
-        """Check, then write ``packets`` with one write call; then flush if the policy says so."""
+        """Write ``packets`` (packed messages or raw packet bytes) as one batch: checked
+        first, then one write call, then a flush if the policy says so."""
         if self._file.closed:
             raise ValueError(f"{self.path}: TlogWriter is closed")
         records = []

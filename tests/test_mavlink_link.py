@@ -287,3 +287,21 @@ def test_mavlink2_and_the_dialect_even_if_pymavlink_was_imported_first() -> None
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["2.0", "pymavlink.dialects.v20.ardupilotmega", "ardupilotmega"]
+
+
+def test_send_all_sends_in_order_and_logs_one_batch(tmp_path: Path) -> None:
+    tx_log = TlogWriter(tmp_path / "tx.tlog", clock_usec=lambda: 7)
+    rx = MavEndpoint("udpin", "127.0.0.1", 0, 1, 1)
+    try:
+        assert rx.send_all([_hil_sensor(0)]) == 0  # udpin: no peer heard yet, nothing sent
+        with MavEndpoint("udpout", "127.0.0.1", rx.port, 2, 220, tx_log) as tx:
+            assert tx.send_all(_hil_sensor(i) for i in range(3)) == 3
+            assert tx.send_all([]) == 0
+            got = [rx.recv(WAIT_S) for _ in range(3)]
+            assert tx.sent == 3
+    finally:
+        rx.close()
+        tx_log.close()
+    assert [m.time_usec for m in got if m is not None] == [0, 1_000, 2_000]
+    records = list(read_tlog(tmp_path / "tx.tlog"))
+    assert [bytes(m.get_msgbuf()) for _, m in records] == [bytes(m.get_msgbuf()) for m in got]
