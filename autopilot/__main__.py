@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import can
 
 from autopilot.runtime import AutopilotProcessConfig, AutopilotRuntime, load_config
-from hil.can_transport import CanTransportError
+from hil.can_transport import CanTransportError, add_can_arguments, can_config_from_args
 from hil.mavlink import LinkConfigError
 
 log = logging.getLogger("autopilot")
@@ -38,12 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--lockstep", action="store_true", help="tick on each HIL_SENSOR (simulation runs)"
     )
-    parser.add_argument(
-        "--can-interface", choices=("remote", "socketcan", "virtual"), help="CAN interface"
-    )
-    parser.add_argument(
-        "--can-channel", metavar="CHANNEL", help="hub URL ws://127.0.0.1:PORT/ or vcan0/can0"
-    )
+    add_can_arguments(parser)
     parser.add_argument(
         "--sensor-port", type=int, metavar="N", help="UDP port of the sensor link (0: any free)"
     )
@@ -71,13 +66,9 @@ def apply_overrides(
     config: AutopilotProcessConfig, args: argparse.Namespace
 ) -> AutopilotProcessConfig:
     """The configuration with the command line's overrides (validated as the file is)."""
-    changes: dict[str, object] = {}
+    changes: dict[str, object] = {"can": can_config_from_args(args, config.can)}
     if args.lockstep:
         changes["clock"] = "lockstep"
-    if args.can_interface is not None or args.can_channel is not None:
-        interface = args.can_interface or config.can.interface
-        channel = config.can.channel if args.can_channel is None else args.can_channel
-        changes["can"] = dataclasses.replace(config.can, interface=interface, channel=channel)
     if args.sensor_port is not None:
         changes["sensor_link"] = dataclasses.replace(config.sensor_link, port=args.sensor_port)
     if args.gcs is not None:

@@ -1,5 +1,9 @@
 """``python -m hil run SCENARIO.toml [--out DIR] [--realtime] [--can CONFIG]
-[--rerun | --rerun-connect URL | --rerun-save FILE.rrd]``."""
+[--can-interface IF] [--can-channel CH] [--rerun | --rerun-connect URL | --rerun-save FILE.rrd]``.
+
+Without a CAN option the runner starts its embedded hub; ``--can`` (a TOML file)
+and ``--can-interface``/``--can-channel`` (applied over the file) name a bus
+that is already there instead."""
 
 from __future__ import annotations
 
@@ -7,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil.can_transport import CanConfig
+from hil.can_transport import CanConfig, add_can_arguments, can_config_from_args
 from hil.config import ConfigError, from_mapping, load_toml
 from hil.runner import RunnerError, Tap, print_summary, run_scenario
 from hil.scenario import Scenario, load_scenario
@@ -31,6 +35,15 @@ def _tap(args: argparse.Namespace, scenario: Scenario) -> Tap | None:
     return LiveTap(rec, scenario.run.rate_hz)
 
 
+def _can_config(args: argparse.Namespace) -> CanConfig | None:
+    """The bus ``--can`` and ``--can-interface``/``--can-channel`` name; None: the embedded hub."""
+    from_file = from_mapping(CanConfig, load_toml(args.can), "can") if args.can else None
+    try:
+        return can_config_from_args(args, from_file)
+    except ValueError as exc:
+        raise ConfigError(f"--can-interface/--can-channel: {exc}") from exc
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m hil",
@@ -46,8 +59,9 @@ def main(argv: list[str] | None = None) -> int:
         type=Path,
         metavar="CONFIG",
         help="TOML file with the CAN bus to use (interface, channel), e.g. socketcan on "
-        "vcan0; default: the embedded python-can-remote hub on 127.0.0.1",
+        "vcan0; default: the embedded UDP CAN hub on 127.0.0.1",
     )
+    add_can_arguments(run)
     live = run.add_mutually_exclusive_group()
     live.add_argument(
         "--rerun", action="store_true", help="stream the run live to a spawned rerun viewer"
@@ -64,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario)
-        can = from_mapping(CanConfig, load_toml(args.can), "can") if args.can else None
+        can = _can_config(args)
         out = args.out or Path("out") / scenario.name
         tap = _tap(args, scenario)
         outcome = run_scenario(scenario, out, realtime=args.realtime, can=can, tap=tap)

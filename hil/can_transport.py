@@ -1,39 +1,51 @@
 """CAN buses for the HIL system: which one is chosen by configuration, and an embedded hub.
 
-Three interfaces (``CanConfig.interface``):
+Four interfaces (``CanConfig.interface``):
 
-- ``remote`` (the default): a python-can-remote hub on the loopback interface
-  joins the autopilot and plant-simulator processes on machines without kernel
-  CAN. ``CanHub`` runs one as a subprocess bound to 127.0.0.1.
+- ``udp`` (the default): the loopback UDP hub of ``hil.udp_can`` joins the
+  autopilot and plant-simulator processes on machines without kernel CAN (one
+  datagram per frame and receiver, SocketCAN frame layout, 127.0.0.1 unicast
+  only). ``CanHub`` runs one as a subprocess.
+- ``remote``: a python-can-remote hub (websocket, 127.0.0.1), which any python-can
+  tool joins; ``CanHub(interface="remote")`` runs one. It relays each frame over
+  TCP and a websocket to every client: several times the CPU per frame of the
+  UDP hub, and a slower round trip (docs/performance.md).
 - ``socketcan``: kernel CAN (vcan0 for HIL on a Linux host, can0 on the vehicle).
 - ``virtual``: python-can's in-process bus, for unit tests only.
 
-``BusRecorder`` writes everything on a bus to a candump ``.log``, which
-``cantools decode hil/vehicle.dbc < file.log`` reads.
+``add_can_arguments`` and ``can_config_from_args`` are the processes' shared
+``--can-interface``/``--can-channel`` options. ``BusRecorder`` writes
+everything on a bus to a candump ``.log``, which ``cantools decode
+hil/vehicle.dbc < file.log`` reads.
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
+import json
 import re
+import selectors
 import socket
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Final, Literal, get_args
+from typing import IO, Final, Literal, get_args, overload
 from urllib.parse import urlsplit
 
 import can
 from can_remote import DEFAULT_PORT
 
-from hil.net import free_port, is_loopback
+from hil import udp_can
+from hil.net import LOOPBACK, free_port, is_loopback
 
 #: The hub only ever listens on the loopback interface.
-HUB_HOST: Final = "127.0.0.1"
+HUB_HOST: Final = LOOPBACK
 #: Linux interface names: at most 15 characters (IFNAMSIZ - 1).
 _IFNAME = re.compile(r"[A-Za-z0-9_.-]{1,15}")
 _VCAN_HINT: Final = (
@@ -53,7 +65,18 @@ _HUB_LAUNCHER: Final = (
 )
 _RETRY_S: Final = 0.05
 
-Interface = Literal["remote", "socketcan", "virtual"]
+Interface = Literal["udp", "remote", "socketcan", "virtual"]
+#: The interfaces ``CanHub`` can run a hub for.
+HubInterface = Literal["udp", "remote"]
+#: The hub ``CanHub`` (and so the runner) starts unless told otherwise: the faster one.
+DEFAULT_HUB: Final[HubInterface] = "udp"
+#: The channel each interface joins unless told otherwise.
+DEFAULT_CHANNELS: Final[Mapping[Interface, str]] = {
+    "udp": udp_can.channel_of(udp_can.DEFAULT_PORT, HUB_HOST),
+    "remote": f"ws://{HUB_HOST}:{DEFAULT_PORT}/",
+    "socketcan": "vcan0",
+    "virtual": "virtual",
+}
 
 
 class CanTransportError(RuntimeError):
@@ -68,15 +91,16 @@ class SocketCanUnavailableError(CanTransportError):
 class CanConfig:
     """Which CAN bus a process joins.
 
-    ``channel``: for ``remote`` the hub's URL ``ws://127.0.0.1:PORT/`` (loopback
-    only); for ``socketcan`` an interface name such as ``vcan0``; for ``virtual``
-    any name shared by the buses of one process.
-    ``connect_timeout_s``: how long ``open_bus`` retries a ``remote`` hub that
-    is not listening yet, s.
+    ``channel``: for ``udp`` the hub's ``udp://127.0.0.1:PORT`` and for ``remote``
+    its URL ``ws://127.0.0.1:PORT/`` (both loopback only); for ``socketcan`` an
+    interface name such as ``vcan0``; for ``virtual`` any name shared by the
+    buses of one process.
+    ``connect_timeout_s``: how long ``open_bus`` retries a ``udp`` or ``remote``
+    hub that is not answering yet, s.
     """
 
-    interface: Interface = "remote"
-    channel: str = f"ws://{HUB_HOST}:{DEFAULT_PORT}/"
+    interface: Interface = "udp"
+    channel: str = DEFAULT_CHANNELS["udp"]
     connect_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
@@ -86,7 +110,9 @@ class CanConfig:
             )
         if not self.connect_timeout_s >= 0.0:
             raise ValueError(f"connect_timeout_s must be >= 0 s, got {self.connect_timeout_s!r}")
-        if self.interface == "remote":
+        if self.interface == "udp":
+            udp_can.parse_channel(self.channel)
+        elif self.interface == "remote":
             url = urlsplit(self.channel)
             try:
                 port = url.port
@@ -106,6 +132,39 @@ class CanConfig:
                 f"socketcan channel must be a network interface name such as vcan0, "
                 f"got {self.channel!r}"
             )
+
+
+def add_can_arguments(parser: argparse.ArgumentParser) -> None:
+    """The command line's CAN options: ``--can-interface`` and ``--can-channel``."""
+    parser.add_argument("--can-interface", choices=get_args(Interface), help="CAN interface")
+    parser.add_argument(
+        "--can-channel",
+        metavar="CHANNEL",
+        help="udp://127.0.0.1:PORT (udp), ws://127.0.0.1:PORT/ (remote) or vcan0/can0 "
+        "(socketcan); default: the interface's default, "
+        + ", ".join(f"{i} {c}" for i, c in DEFAULT_CHANNELS.items()),
+    )
+
+
+@overload
+def can_config_from_args(args: argparse.Namespace, base: CanConfig) -> CanConfig: ...
+@overload
+def can_config_from_args(args: argparse.Namespace, base: None) -> CanConfig | None: ...
+def can_config_from_args(args: argparse.Namespace, base: CanConfig | None) -> CanConfig | None:
+    """``base`` (None: ``CanConfig()``) with the options of ``add_can_arguments``; None if
+    ``base`` is None and neither option is given. An interface named without a channel
+    joins that interface's default channel. ValueError for a bad combination."""
+    if base is None and args.can_interface is None and args.can_channel is None:
+        return None
+    cfg = base or CanConfig()
+    interface = args.can_interface or cfg.interface
+    if args.can_channel is not None:
+        channel = args.can_channel
+    elif interface != cfg.interface:
+        channel = DEFAULT_CHANNELS[interface]
+    else:
+        channel = cfg.channel
+    return dataclasses.replace(cfg, interface=interface, channel=channel)
 
 
 def socketcan_unavailable_reason(channel: str = "vcan0") -> str | None:
@@ -147,6 +206,13 @@ def _connect_remote(
 
 def open_bus(cfg: CanConfig) -> can.BusABC:
     """Open the bus ``cfg`` names; raises CanTransportError with a hint when it cannot."""
+    if cfg.interface == "udp":
+        try:
+            return udp_can.UdpCanBus(cfg.channel, connect_timeout_s=cfg.connect_timeout_s)
+        except udp_can.UdpCanError as exc:
+            raise CanTransportError(
+                f"{exc}; start one with hil.can_transport.CanHub or python -m hil.udp_can"
+            ) from exc
     if cfg.interface == "remote":
         return _connect_remote(cfg.channel, cfg.connect_timeout_s)
     if cfg.interface == "socketcan":
@@ -159,20 +225,31 @@ def open_bus(cfg: CanConfig) -> can.BusABC:
 
 
 class CanHub:
-    """A python-can-remote hub (one shared virtual bus) in a subprocess on 127.0.0.1.
+    """A CAN hub (one shared bus) in a subprocess on 127.0.0.1.
 
-    ``start()`` (or entering the context) launches ``python -m can_remote -i
-    virtual -c 0 -H 127.0.0.1 -p PORT`` and returns once a client can join;
+    ``interface="udp"`` (the default) runs ``python -m hil.udp_can --port PORT``;
+    ``"remote"`` runs ``python -m can_remote -i virtual -c 0 -H 127.0.0.1 -p PORT``.
+    ``start()`` (or entering the context) returns once a client can join;
     ``close()`` (or leaving the context) stops it. ``port=None`` picks a free one.
     """
 
-    def __init__(self, port: int | None = None, start_timeout_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        port: int | None = None,
+        start_timeout_s: float = 10.0,
+        interface: HubInterface = DEFAULT_HUB,
+    ) -> None:
         if port is not None and not 1 <= port <= 65535:
             raise ValueError(f"port must be 1..65535 or None, got {port!r}")
         if not start_timeout_s > 0.0:
             raise ValueError(f"start_timeout_s must be > 0 s, got {start_timeout_s!r}")
+        if interface not in get_args(HubInterface):
+            raise ValueError(
+                f"a hub's interface is one of {list(get_args(HubInterface))}, got {interface!r}"
+            )
         self._requested_port = port
         self.start_timeout_s = start_timeout_s
+        self.interface: HubInterface = interface
         self._port: int | None = None
         self._proc: subprocess.Popen[bytes] | None = None
         self._output: IO[bytes] | None = None
@@ -185,12 +262,15 @@ class CanHub:
 
     @property
     def url(self) -> str:
+        """The channel a client joins: udp://127.0.0.1:PORT or ws://127.0.0.1:PORT/."""
+        if self.interface == "udp":
+            return udp_can.channel_of(self.port, HUB_HOST)
         return f"ws://{HUB_HOST}:{self.port}/"
 
     @property
     def config(self) -> CanConfig:
         """How a client joins this hub."""
-        return CanConfig(interface="remote", channel=self.url)
+        return CanConfig(interface=self.interface, channel=self.url)
 
     @property
     def running(self) -> bool:
@@ -199,22 +279,52 @@ class CanHub:
     def start(self) -> CanHub:
         if self._proc is not None:
             raise CanTransportError("the CAN hub is already started")
-        # can_remote cannot listen on port 0: ask the kernel for a free port first.
-        self._port = self._requested_port or free_port(socket.SOCK_STREAM)
         # The hub writes here for its whole life; close() closes it.
         self._output = tempfile.TemporaryFile()  # noqa: SIM115
-        command = [sys.executable, "-c", _HUB_LAUNCHER, "-i", "virtual", "-c", "0"]
-        command += ["-H", HUB_HOST, "-p", str(self._port)]
         try:
-            self._proc = subprocess.Popen(
-                command, stdin=subprocess.DEVNULL, stdout=self._output, stderr=subprocess.STDOUT
-            )
-            probe = _connect_remote(self.url, self.start_timeout_s, self._failure)
-            probe.shutdown()
+            if self.interface == "udp":
+                self._start_udp()
+            else:
+                self._start_remote()
         except BaseException:
             self.close()
             raise
         return self
+
+    def _start_udp(self) -> None:
+        """Launch ``python -m hil.udp_can``; its READY line gives the port it bound."""
+        command = [sys.executable, "-m", "hil.udp_can", "--host", HUB_HOST]
+        command += ["--port", str(self._requested_port or 0)]
+        self._proc = proc = subprocess.Popen(
+            command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._output
+        )
+        assert proc.stdout is not None
+        deadline = time.monotonic() + self.start_timeout_s
+        with selectors.DefaultSelector() as sel:
+            sel.register(proc.stdout, selectors.EVENT_READ)
+            while not sel.select(max(deadline - time.monotonic(), 0.0)):
+                if time.monotonic() >= deadline:
+                    raise CanTransportError(
+                        f"the UDP CAN hub did not start within {self.start_timeout_s} s: "
+                        f"{self._hub_output() or '(no output)'}"
+                    )
+        line = proc.stdout.readline().decode(errors="replace")
+        if not line.startswith("READY "):
+            proc.wait(timeout=self.start_timeout_s)  # it failed: let it finish its message
+            raise CanTransportError(self._failure() or f"the UDP CAN hub said {line!r}")
+        self._port = int(json.loads(line.removeprefix("READY "))["port"])
+
+    def _start_remote(self) -> None:
+        """Launch python-can-remote's hub and wait until a client can join it."""
+        # can_remote cannot listen on port 0: ask the kernel for a free port first.
+        self._port = self._requested_port or free_port(socket.SOCK_STREAM)
+        command = [sys.executable, "-c", _HUB_LAUNCHER, "-i", "virtual", "-c", "0"]
+        command += ["-H", HUB_HOST, "-p", str(self._port)]
+        self._proc = subprocess.Popen(
+            command, stdin=subprocess.DEVNULL, stdout=self._output, stderr=subprocess.STDOUT
+        )
+        probe = _connect_remote(self.url, self.start_timeout_s, self._failure)
+        probe.shutdown()
 
     def _hub_output(self) -> str:
         if self._output is None:
@@ -226,20 +336,23 @@ class CanHub:
         if self._proc is None or self._proc.poll() is None:
             return None
         return (
-            f"the CAN hub on {HUB_HOST}:{self._port} exited with code {self._proc.returncode}: "
-            f"{self._hub_output() or '(no output)'}"
+            f"the CAN hub on {HUB_HOST}:{self._port or self._requested_port or 0} exited with "
+            f"code {self._proc.returncode}: {self._hub_output() or '(no output)'}"
         )
 
     def close(self) -> None:
         """Stop the hub (terminate, then kill if it does not exit); safe to call twice."""
         proc, self._proc = self._proc, None
-        if proc is not None and proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=3.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        if proc is not None:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=3.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+            if proc.stdout is not None:
+                proc.stdout.close()
         if self._output is not None:
             self._output.close()
             self._output = None

@@ -17,9 +17,9 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
-from typing import Any, Final, get_args
+from typing import Any, Final
 
-from hil.can_transport import Interface
+from hil.can_transport import add_can_arguments, can_config_from_args
 from hil.config import load_toml
 from plant_sim.runtime import (
     Outcome,
@@ -50,10 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--realtime", action="store_true", help="run on the wall clock instead of in lockstep"
     )
-    parser.add_argument("--can-interface", choices=get_args(Interface), help="CAN interface")
-    parser.add_argument(
-        "--can-channel", metavar="CH", help="CAN channel: ws://127.0.0.1:PORT/ (remote) or vcan0"
-    )
+    add_can_arguments(parser)
     parser.add_argument(
         "--sensor-port", type=int, metavar="N", help="UDP port of the autopilot's sensor link"
     )
@@ -66,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
 def config_from_args(args: argparse.Namespace) -> PlantProcessConfig:
     """The configuration file (or the defaults) with the command line's overrides."""
     cfg = load_plant_process_config(load_toml(args.config) if args.config else None)
-    top: dict[str, Any] = {}
+    top: dict[str, Any] = {"can": can_config_from_args(args, cfg.can)}
     if args.duration is not None:
         top["duration_s"] = args.duration
     if args.realtime:
@@ -78,13 +75,6 @@ def config_from_args(args: argparse.Namespace) -> PlantProcessConfig:
     ):
         if getattr(args, option) is not None:
             top[name] = getattr(args, option)
-    can: dict[str, Any] = {}
-    if args.can_interface is not None:
-        can["interface"] = args.can_interface
-    if args.can_channel is not None:
-        can["channel"] = args.can_channel
-    if can:
-        top["can"] = dataclasses.replace(cfg.can, **can)
     if args.sensor_port is not None:
         top["sensor_link"] = dataclasses.replace(cfg.sensor_link, port=args.sensor_port)
     return dataclasses.replace(cfg, **top)

@@ -1,7 +1,10 @@
-"""CAN buses by configuration, the embedded python-can-remote hub, the candump recorder."""
+"""CAN buses by configuration and the command line, the embedded hubs (UDP and
+python-can-remote), the candump recorder."""
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import re
 import socket
 import subprocess
@@ -17,12 +20,16 @@ import pytest
 from hil import can_db
 from hil.can_db import BOW_STATUS, PLANE_CMD, Accepted, FrameEncoder, FrameValidator
 from hil.can_transport import (
+    DEFAULT_HUB,
     HUB_HOST,
     BusRecorder,
     CanConfig,
     CanHub,
     CanTransportError,
+    HubInterface,
     SocketCanUnavailableError,
+    add_can_arguments,
+    can_config_from_args,
     open_bus,
     socketcan_unavailable_reason,
 )
@@ -52,10 +59,11 @@ def _receive(bus: can.BusABC, n: int) -> list[can.Message]:
     return received
 
 
-def _listening_addresses(port: int) -> list[str]:
-    """Local addresses of TCP sockets listening on ``port`` (Linux /proc/net/tcp, IPv4)."""
+def _listening_addresses(port: int, proto: str = "tcp") -> list[str]:
+    """Local addresses of TCP sockets listening on ``port`` (``proto`` "udp": UDP sockets
+    bound to it), from Linux /proc/net/tcp or /proc/net/udp, IPv4 and IPv6."""
     addresses = []
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+    for table in (f"/proc/net/{proto}", f"/proc/net/{proto}6"):
         path = Path(table)
         if not path.is_file():
             continue
@@ -63,14 +71,19 @@ def _listening_addresses(port: int) -> list[str]:
             fields = line.split()
             local, state = fields[1], fields[3]
             address, port_hex = local.rsplit(":", 1)
-            if state == "0A" and int(port_hex, 16) == port:  # 0A = LISTEN
+            listening = proto == "udp" or state == "0A"  # 0A = LISTEN
+            if listening and int(port_hex, 16) == port:
                 addresses.append(address)
     return addresses
 
 
-@pytest.fixture(scope="module")
-def hub() -> Iterator[CanHub]:
-    started = CanHub()
+def _hub_socket_type(interface: HubInterface) -> socket.SocketKind:
+    return socket.SOCK_DGRAM if interface == "udp" else socket.SOCK_STREAM
+
+
+@pytest.fixture(scope="module", params=["udp", "remote"])
+def hub(request: pytest.FixtureRequest) -> Iterator[CanHub]:
+    started = CanHub(interface=request.param)
     try:
         started.start()
         yield started
@@ -95,6 +108,9 @@ def hub_clients(hub: CanHub) -> Iterator[tuple[can.BusABC, can.BusABC]]:
 
 def test_default_config_is_the_loopback_hub() -> None:
     cfg = from_mapping(CanConfig, {})
+    assert (cfg.interface, cfg.channel) == ("udp", "udp://127.0.0.1:54702")
+    assert DEFAULT_HUB == "udp" and CanHub().interface == "udp"
+    cfg = from_mapping(CanConfig, {"interface": "remote", "channel": "ws://127.0.0.1:54701/"})
     assert (cfg.interface, cfg.channel) == ("remote", "ws://127.0.0.1:54701/")
     cfg = from_mapping(CanConfig, {"interface": "socketcan", "channel": "vcan0"})
     assert (cfg.interface, cfg.channel) == ("socketcan", "vcan0")
@@ -104,10 +120,13 @@ def test_default_config_is_the_loopback_hub() -> None:
     ("table", "match"),
     [
         ({"interface": "udp_multicast"}, "udp_multicast"),
-        ({"channel": "ws://0.0.0.0:54701/"}, "loopback"),
-        ({"channel": "ws://192.168.1.4:54701/"}, "loopback"),
-        ({"channel": "http://127.0.0.1:54701/"}, "ws://"),
-        ({"channel": "ws://127.0.0.1/"}, "ws://"),
+        ({"channel": "ws://127.0.0.1:54701/"}, "udp://"),
+        ({"channel": "udp://0.0.0.0:54702"}, "loopback"),
+        ({"interface": "remote"}, "ws://"),
+        ({"interface": "remote", "channel": "ws://0.0.0.0:54701/"}, "loopback"),
+        ({"interface": "remote", "channel": "ws://192.168.1.4:54701/"}, "loopback"),
+        ({"interface": "remote", "channel": "http://127.0.0.1:54701/"}, "ws://"),
+        ({"interface": "remote", "channel": "ws://127.0.0.1/"}, "ws://"),
         ({"interface": "socketcan"}, "interface name"),
         ({"interface": "socketcan", "channel": "vcan0; reboot"}, "interface name"),
         ({"connect_timeout_s": -1.0}, "connect_timeout_s"),
@@ -116,6 +135,33 @@ def test_default_config_is_the_loopback_hub() -> None:
 def test_bad_config_is_refused(table: dict[str, object], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         from_mapping(CanConfig, table)
+
+
+def _cli(argv: list[str], base: CanConfig | None) -> CanConfig | None:
+    parser = argparse.ArgumentParser()
+    add_can_arguments(parser)
+    return can_config_from_args(parser.parse_args(argv), base)
+
+
+def test_command_line_options_override_the_configuration() -> None:
+    base = CanConfig(interface="udp", channel="udp://127.0.0.1:4000", connect_timeout_s=1.5)
+    assert _cli([], base) == base
+    assert _cli([], None) is None  # nothing named: the runner starts its own hub
+    assert _cli(["--can-channel", "udp://127.0.0.1:9"], base) == CanConfig(
+        "udp", "udp://127.0.0.1:9", 1.5
+    )
+    # An interface without a channel joins that interface's default channel.
+    assert _cli(["--can-interface", "remote"], base) == CanConfig(
+        "remote", "ws://127.0.0.1:54701/", 1.5
+    )
+    assert _cli(["--can-interface", "socketcan"], None) == CanConfig("socketcan", "vcan0")
+    assert _cli(["--can-interface", "udp", "--can-channel", "udp://127.0.0.1:7"], None) == (
+        CanConfig("udp", "udp://127.0.0.1:7")
+    )
+    with pytest.raises(ValueError, match="loopback"):
+        _cli(["--can-channel", "udp://10.0.0.1:7"], base)
+    with pytest.raises(SystemExit):
+        _cli(["--can-interface", "udp_multicast"], base)
 
 
 # --- virtual (in-process) --------------------------------------------------------
@@ -153,11 +199,14 @@ def test_recorder_insists_on_a_candump_log(tmp_path: Path) -> None:
 
 
 def test_hub_listens_on_loopback_only(hub: CanHub) -> None:
-    addresses = _listening_addresses(hub.port)
+    proto = "udp" if hub.interface == "udp" else "tcp"
+    addresses = _listening_addresses(hub.port, proto)
     if not addresses:
-        pytest.skip("no /proc/net/tcp to inspect")
-    assert addresses == ["0100007F"]  # 127.0.0.1 in /proc/net/tcp's byte order
-    assert hub.url == f"ws://{HUB_HOST}:{hub.port}/" and HUB_HOST == "127.0.0.1"
+        pytest.skip(f"no /proc/net/{proto} to inspect")
+    assert addresses == ["0100007F"]  # 127.0.0.1 in /proc/net's byte order
+    scheme, tail = ("udp", "") if hub.interface == "udp" else ("ws", "/")
+    assert hub.url == f"{scheme}://{HUB_HOST}:{hub.port}{tail}" and HUB_HOST == "127.0.0.1"
+    assert hub.config == CanConfig(interface=hub.interface, channel=hub.url)
 
 
 def test_two_clients_and_recorder_over_the_hub_then_cantools_decodes_the_log(
@@ -215,16 +264,17 @@ def test_a_client_finds_no_hub_with_a_clear_error() -> None:
     with socket.socket() as probe:
         probe.bind((HUB_HOST, 0))
         port = probe.getsockname()[1]
-    cfg = CanConfig(channel=f"ws://127.0.0.1:{port}/", connect_timeout_s=0.2)
+    cfg = CanConfig(interface="remote", channel=f"ws://127.0.0.1:{port}/", connect_timeout_s=0.2)
     with pytest.raises(CanTransportError, match="no CAN hub answers"):
         open_bus(cfg)
 
 
-def test_hub_that_cannot_bind_reports_its_output() -> None:
-    with socket.socket() as squatter:
-        squatter.bind((HUB_HOST, 0))  # bound, not listening: the hub's bind fails
+@pytest.mark.parametrize("interface", ["udp", "remote"])
+def test_hub_that_cannot_bind_reports_its_output(interface: HubInterface) -> None:
+    with socket.socket(socket.AF_INET, _hub_socket_type(interface)) as squatter:
+        squatter.bind((HUB_HOST, 0))  # bound (TCP: not listening): the hub's bind fails
         port = squatter.getsockname()[1]
-        hub = CanHub(port=port)
+        hub = CanHub(port=port, interface=interface)
         with pytest.raises(
             CanTransportError, match=r"(?s)exited with code .*Address already in use"
         ):
@@ -232,17 +282,23 @@ def test_hub_that_cannot_bind_reports_its_output() -> None:
         assert not hub.running
 
 
-def test_hub_stops_on_context_exit_even_after_an_error() -> None:
-    hub = CanHub()
-    port = 0
+@pytest.mark.parametrize("interface", ["udp", "remote"])
+def test_hub_stops_on_context_exit_even_after_an_error(interface: HubInterface) -> None:
+    hub = CanHub(interface=interface)
+    config = None
     with pytest.raises(RuntimeError, match="boom"), hub:
-        port = hub.port
+        config = hub.config
         assert hub.running
         raise RuntimeError("boom")
-    assert not hub.running
-    with pytest.raises(ConnectionRefusedError):
-        socket.create_connection((HUB_HOST, port), timeout=1.0).close()
+    assert not hub.running and config is not None
+    with pytest.raises(CanTransportError, match="hub answers"):
+        open_bus(dataclasses.replace(config, connect_timeout_s=0.2))
     hub.close()  # a second close is harmless
+
+
+def test_a_hub_is_udp_or_remote() -> None:
+    with pytest.raises(ValueError, match="udp"):
+        CanHub(interface="socketcan")  # type: ignore[arg-type]
 
 
 # --- socketcan -------------------------------------------------------------------

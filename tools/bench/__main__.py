@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hil.can_transport import DEFAULT_HUB
 from hil.inprocess import simulate
 from hil.scenario import inprocess_spec
 from tools.bench import Check, ss6_dive, variant
@@ -36,7 +37,7 @@ from tools.bench.transports import (
     PeakRss,
     bench_inprocess,
     bench_lockstep,
-    bench_ping_pong,
+    bench_ping_pong_by_hub,
     lockstep_vs_rate,
 )
 
@@ -83,8 +84,9 @@ def run(sizes: Sizes, out: Path, profile: bool) -> tuple[list[Check], dict[str, 
     step = bench_control_step(dive, sizes.control_ticks)
     details["control_step"] = dataclasses.asdict(step)
 
-    say("transport ping-pong")
-    ping_hz = bench_ping_pong(sizes.ping_pong_s)
+    say("transport ping-pong (each CAN hub)")
+    ping = bench_ping_pong_by_hub(sizes.ping_pong_s)
+    ping_hz = ping[DEFAULT_HUB]  # the hub the lockstep run uses
 
     say(f"lockstep HIL, {sizes.lockstep_s:g} s simulated")
     lock, rss = bench_lockstep(variant(dive, duration_s=sizes.lockstep_s), out / "lockstep")
@@ -94,6 +96,7 @@ def run(sizes: Sizes, out: Path, profile: bool) -> tuple[list[Check], dict[str, 
         "end_to_end_speedup": lock.end_to_end_speedup,
         "step_rate_hz": lock.step_rate_hz,
         "ping_pong_hz": ping_hz,
+        "ping_pong_hz_by_hub": ping,
     }
 
     say(f"in-process, {sizes.inprocess_s:g} s simulated")

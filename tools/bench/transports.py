@@ -11,6 +11,9 @@ The transport limit is a ping-pong with no work attached: a CAN frame over the
 hub to an echo process, a UDP MAVLink message back, one at a time. A lockstep
 tick needs at least that round trip (sensors out, PLANE_CMD back), so ticks per
 wall second over round trips per second says how much of the step is transport.
+Both run over the default hub (``hil.can_transport.DEFAULT_HUB``) unless told
+otherwise; ``bench_ping_pong_by_hub`` measures the ping-pong over every hub
+``CanHub`` can run, for comparison.
 """
 
 from __future__ import annotations
@@ -22,11 +25,12 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import get_args
 
 import can
 import psutil
 
-from hil.can_transport import CanHub, open_bus
+from hil.can_transport import DEFAULT_HUB, CanHub, HubInterface, open_bus
 from hil.inprocess import simulate
 from hil.mavlink import MavEndpoint
 from hil.runner import CAN_LOG, run_scenario
@@ -102,7 +106,8 @@ class PeakRss:
 
 def _process_name(cmdline: list[str]) -> str:
     if "-m" in cmdline:
-        return cmdline[cmdline.index("-m") + 1]
+        module = cmdline[cmdline.index("-m") + 1]
+        return "can_hub" if module == "hil.udp_can" else module
     return "can_hub" if any("can_remote" in part for part in cmdline) else " ".join(cmdline[:2])
 
 
@@ -113,11 +118,14 @@ def _vm_hwm_mb(pid: int) -> float:
     raise ValueError(f"no VmHWM for pid {pid}")
 
 
-def bench_lockstep(scenario: Scenario, out_dir: Path) -> tuple[LockstepResult, dict[str, float]]:
-    """``run_scenario`` in lockstep; its speed and the peak RSS of its processes."""
+def bench_lockstep(
+    scenario: Scenario, out_dir: Path, hub: HubInterface = DEFAULT_HUB
+) -> tuple[LockstepResult, dict[str, float]]:
+    """``run_scenario`` in lockstep over ``hub``; its speed and the peak RSS of its processes."""
     with PeakRss() as rss:
         t0 = time.perf_counter()
-        outcome = run_scenario(scenario, out_dir)
+        with CanHub(interface=hub) as can_hub:
+            outcome = run_scenario(scenario, out_dir, can=can_hub.config)
         total = time.perf_counter() - t0
     result = LockstepResult(
         simulated_s=float(outcome.summary.get("simulated_s", float("nan"))),
@@ -161,15 +169,19 @@ def _round_trip(bus: can.BusABC, link: MavEndpoint, ping: can.Message) -> None:
         raise RuntimeError("ping-pong: no answer from the echo process within 5 s")
 
 
-def bench_ping_pong(duration_s: float, warmup: int = 50) -> float:
-    """Round trips per wall second: CAN frame over a fresh hub out, UDP MAVLink back."""
-    with CanHub() as hub:
+def bench_ping_pong_by_hub(duration_s: float) -> dict[HubInterface, float]:
+    """``bench_ping_pong`` over each hub ``CanHub`` can run, round trips per wall second."""
+    return {hub: bench_ping_pong(duration_s, hub=hub) for hub in get_args(HubInterface)}
+
+
+def bench_ping_pong(duration_s: float, warmup: int = 50, hub: HubInterface = DEFAULT_HUB) -> float:
+    """Round trips per wall second: CAN frame over a fresh ``hub`` out, UDP MAVLink back."""
+    with CanHub(interface=hub) as can_hub:
         link = MavEndpoint("udpin", "127.0.0.1", 0, source_system=255, source_component=190)
-        bus = open_bus(hub.config)
-        echo = subprocess.Popen(
-            [sys.executable, "-m", "tools.bench.peers", "echo", hub.url, str(link.port)],
-            stdin=subprocess.DEVNULL,
-        )
+        bus = open_bus(can_hub.config)
+        command = [sys.executable, "-m", "tools.bench.peers", "echo", str(link.port)]
+        command += ["--can-interface", can_hub.interface, "--can-channel", can_hub.url]
+        echo = subprocess.Popen(command, stdin=subprocess.DEVNULL)
         try:
             if link.recv(30.0) is None:
                 raise RuntimeError("ping-pong: the echo process did not start within 30 s")

@@ -1,0 +1,496 @@
+"""The loopback UDP CAN bus (hil.udp_can): wire format, hub, client, process, recorder.
+
+Real sockets on 127.0.0.1: the hub runs in a thread for the unit tests and as
+``python -m hil.udp_can`` for the process tests.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import select
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import can
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from hil import can_db
+from hil.can_db import PLANE_CMD, FrameEncoder
+from hil.can_transport import BusRecorder, CanConfig, CanHub, CanTransportError, open_bus
+from hil.config import ConfigError, from_mapping
+from hil.udp_can import (
+    FRAME_BYTES,
+    STAMPED_BYTES,
+    UdpCanBus,
+    UdpCanError,
+    UdpCanHub,
+    decode_frame,
+    encode_frame,
+    parse_channel,
+)
+
+WAIT_S = 10.0  # generous deadline for frames to cross the hub; not a timing assertion
+QUIET_S = 0.2  # how long to wait for a frame that must not come
+MAGIC = b"UCAN"
+
+
+def _frame_bytes(can_id: int, dlc: int, data: bytes) -> bytes:
+    """struct can_frame written out by hand (little-endian u32, u8 len, 3 pad, 8 data)."""
+    return can_id.to_bytes(4, "little") + bytes([dlc, 0, 0, 0]) + data.ljust(8, b"\0")
+
+
+def _stamped(frame: bytes, stamp_ns: int = 1_700_000_000_250_000_000) -> bytes:
+    """A frame as the hub forwards it: then its u64 stamp in ns since the epoch."""
+    return frame + stamp_ns.to_bytes(8, "little")
+
+
+def _wait_for(condition: Callable[[], bool]) -> bool:
+    deadline = time.monotonic() + WAIT_S
+    while not condition():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
+def _same(a: can.Message, b: can.Message, rtr_dlc: bool = True) -> bool:
+    """Same frame; ``rtr_dlc=False`` ignores the length of RTR frames."""
+    return (
+        a.arbitration_id == b.arbitration_id
+        and a.is_extended_id == b.is_extended_id
+        and a.is_remote_frame == b.is_remote_frame
+        and (a.dlc == b.dlc or (a.is_remote_frame and not rtr_dlc))
+        and bytes(a.data) == bytes(b.data)
+    )
+
+
+def _variety() -> list[can.Message]:
+    """Standard and extended IDs, data frames of dlc 0..8, RTR frames."""
+    frames = []
+    for dlc in range(9):
+        data = bytes((17 * dlc + i) & 0xFF for i in range(dlc))
+        frames.append(can.Message(arbitration_id=0x7FF - dlc, data=data, is_extended_id=False))
+        frames.append(can.Message(arbitration_id=0x1FFFFFF0 + dlc, data=data, is_extended_id=True))
+    frames.append(
+        can.Message(arbitration_id=0x123, is_remote_frame=True, dlc=4, is_extended_id=False)
+    )
+    frames.append(
+        can.Message(arbitration_id=0x12345, is_remote_frame=True, dlc=0, is_extended_id=True)
+    )
+    return frames
+
+
+@contextlib.contextmanager
+def running_hub() -> Iterator[UdpCanHub]:
+    """A hub serving in a thread; stopped and closed on exit."""
+    relay = UdpCanHub(port=0)
+    thread = threading.Thread(target=relay.serve, daemon=True)
+    thread.start()
+    try:
+        yield relay
+    finally:
+        relay.stop()
+        thread.join(WAIT_S)
+        relay.close()
+
+
+@pytest.fixture
+def hub() -> Iterator[UdpCanHub]:
+    with running_hub() as relay:
+        yield relay
+
+
+@pytest.fixture
+def clients(hub: UdpCanHub) -> Iterator[list[UdpCanBus]]:
+    buses = [UdpCanBus(hub.channel) for _ in range(3)]
+    try:
+        yield buses
+    finally:
+        for bus in buses:
+            bus.shutdown()
+
+
+class RawMember:
+    """A member of the hub written with a bare socket: it speaks the wire format directly."""
+
+    def __init__(self, hub: UdpCanHub) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.connect(hub.address)
+        self.sock.settimeout(WAIT_S)
+        self.sock.send(MAGIC + bytes([1, 0]))
+        assert self.sock.recv(64) == MAGIC + bytes([2, 0])
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+# --- wire format -----------------------------------------------------------------------
+
+
+@given(
+    extended=st.booleans(),
+    remote=st.booleans(),
+    data=st.binary(max_size=8),
+    rtr_dlc=st.integers(0, 8),
+    raw_id=st.integers(0, 0x1FFFFFFF),
+)
+def test_frames_are_struct_can_frame_and_decode_back(
+    extended: bool, remote: bool, data: bytes, rtr_dlc: int, raw_id: int
+) -> None:
+    can_id = raw_id if extended else raw_id & 0x7FF
+    msg = can.Message(
+        arbitration_id=can_id,
+        is_extended_id=extended,
+        is_remote_frame=remote,
+        data=None if remote else data,
+        dlc=rtr_dlc if remote else len(data),
+    )
+    flags = (0x80000000 if extended else 0) | (0x40000000 if remote else 0)
+    expected = _frame_bytes(can_id | flags, msg.dlc, b"" if remote else data)
+    assert encode_frame(msg) == expected and len(expected) == FRAME_BYTES
+    back = decode_frame(_stamped(expected, 12_500_000_000), "udp://127.0.0.1:1")
+    assert back is not None and _same(back, msg)
+    assert (back.timestamp, back.channel) == (12.5, "udp://127.0.0.1:1")
+
+
+def test_error_frames_carry_the_err_flag() -> None:
+    msg = can.Message(arbitration_id=0x04, is_error_frame=True, data=bytes(8), is_extended_id=False)
+    datagram = encode_frame(msg)
+    assert struct.unpack_from("<I", datagram)[0] == 0x20000004
+    back = decode_frame(_stamped(datagram), "c")
+    assert back is not None and back.is_error_frame and back.arbitration_id == 0x04
+
+
+@pytest.mark.parametrize(
+    "msg",
+    [
+        can.Message(arbitration_id=0x800, is_extended_id=False),
+        can.Message(arbitration_id=0x20000000, is_extended_id=True),
+        can.Message(arbitration_id=0x1, is_fd=True, data=bytes(12)),
+    ],
+)
+def test_what_classic_can_cannot_carry_is_refused(msg: can.Message) -> None:
+    with pytest.raises(ValueError):
+        encode_frame(msg)
+
+
+@pytest.mark.parametrize(
+    "datagram",
+    [
+        b"",
+        bytes(23),
+        bytes(25),
+        _frame_bytes(0x100, 1, b"\x01"),  # a frame without the hub's stamp
+        _stamped(_frame_bytes(0x100, 9, b"")),  # len above 8
+        _stamped(_frame_bytes(0x800, 0, b"")),  # an 11-bit frame with a 12th bit
+    ],
+)
+def test_what_is_not_a_forwarded_frame_does_not_decode(datagram: bytes) -> None:
+    assert len(_stamped(bytes(16))) == STAMPED_BYTES
+    assert decode_frame(datagram, "c") is None
+
+
+@pytest.mark.parametrize(
+    "channel",
+    ["127.0.0.1:5", "ws://127.0.0.1:5/", "udp://127.0.0.1", "udp://0.0.0.0:5", "udp://10.1.2.3:5"],
+)
+def test_channels_are_loopback_udp_urls(channel: str) -> None:
+    with pytest.raises(ValueError):
+        parse_channel(channel)
+    with pytest.raises(ConfigError, match=r"udp://127\.0\.0\.1:PORT|loopback"):
+        from_mapping(CanConfig, {"interface": "udp", "channel": channel})
+
+
+def test_channel_parses() -> None:
+    assert parse_channel("udp://127.0.0.1:54702") == ("127.0.0.1", 54702)
+    assert parse_channel("udp://localhost:7") == ("127.0.0.1", 7)
+
+
+# --- hub and clients -----------------------------------------------------------------------
+
+
+def test_frames_cross_both_ways_intact(clients: list[UdpCanBus]) -> None:
+    a, b, _ = clients
+    frames = _variety()
+    for sender, receiver in ((a, b), (b, a)):
+        for frame in frames:
+            sender.send(frame)
+        got = [receiver.recv(WAIT_S) for _ in frames]
+        assert all(g is not None for g in got)
+        assert all(_same(g, f) for g, f in zip(got, frames, strict=True))  # type: ignore[arg-type]
+        assert all(g.channel == a.channel and g.is_rx for g in got)  # type: ignore[union-attr]
+        assert all(g.timestamp > 1.6e9 for g in got)  # type: ignore[union-attr]  # wall time
+
+
+def test_no_echo_to_the_sender_and_a_third_member_gets_everything(
+    clients: list[UdpCanBus],
+) -> None:
+    a, b, c = clients
+    first = can.Message(arbitration_id=0x10, data=b"a", is_extended_id=False)
+    second = can.Message(arbitration_id=0x11, data=b"b", is_extended_id=False)
+    a.send(first)
+    got_b = b.recv(WAIT_S)
+    b.send(second)
+    # The hub relays in order: had it echoed `first` to a, a would see it before `second`.
+    got_a = a.recv(WAIT_S)
+    assert got_b is not None and _same(got_b, first)
+    assert got_a is not None and _same(got_a, second)
+    got_c = [c.recv(WAIT_S), c.recv(WAIT_S)]
+    assert all(g is not None for g in got_c)
+    assert [bytes(g.data) for g in got_c] == [b"a", b"b"]  # type: ignore[union-attr]
+    # Every member sees the hub's stamp of a frame: the same one, in order.
+    assert got_c[0].timestamp == got_b.timestamp  # type: ignore[union-attr]
+    assert got_c[1].timestamp == got_a.timestamp >= got_b.timestamp  # type: ignore[union-attr]
+    assert a.recv(QUIET_S) is None and b.recv(QUIET_S) is None
+
+
+def test_receive_own_messages_echoes_in_bus_order(hub: UdpCanHub) -> None:
+    with UdpCanBus(hub.channel, receive_own_messages=True) as own, UdpCanBus(hub.channel) as other:
+        frame = can.Message(arbitration_id=0x1ABCDE, data=b"\x01\x02", is_extended_id=True)
+        own.send(frame)
+        back, there = own.recv(WAIT_S), other.recv(WAIT_S)
+        assert back is not None and _same(back, frame)
+        assert there is not None and _same(there, frame)
+
+
+def test_python_can_filters_notifier_and_select(clients: list[UdpCanBus], hub: UdpCanHub) -> None:
+    a, b, _ = clients
+    with UdpCanBus(hub.channel, can_filters=[{"can_id": 0x200, "can_mask": 0x7F0}]) as picky:
+        reader = can.BufferedReader()
+        notifier = can.Notifier(b, [reader], timeout=0.05)
+        try:
+            for can_id in (0x100, 0x205, 0x300, 0x20F):
+                a.send(can.Message(arbitration_id=can_id, data=b"x", is_extended_id=False))
+            # select() on the bus itself (fileno) says a frame is waiting.
+            readable, _, _ = select.select([picky], [], [], WAIT_S)
+            assert readable == [picky]
+            kept = [picky.recv(WAIT_S), picky.recv(WAIT_S)]
+            assert [m.arbitration_id for m in kept if m is not None] == [0x205, 0x20F]
+            assert picky.recv(QUIET_S) is None
+            notified = [reader.get_message(WAIT_S) for _ in range(4)]
+            assert [m.arbitration_id for m in notified if m is not None] == [
+                0x100,
+                0x205,
+                0x300,
+                0x20F,
+            ]
+        finally:
+            notifier.stop()
+
+
+def test_a_client_without_a_hub_gets_a_clear_error() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    channel = f"udp://127.0.0.1:{port}"
+    with pytest.raises(UdpCanError, match=f"no UDP CAN hub answers at {channel} within 0.2 s"):
+        UdpCanBus(channel, connect_timeout_s=0.2)
+    cfg = CanConfig(interface="udp", channel=channel, connect_timeout_s=0.2)
+    with pytest.raises(CanTransportError, match=r"no UDP CAN hub answers.*python -m hil\.udp_can"):
+        open_bus(cfg)
+
+
+def test_a_silent_hub_is_an_error_too() -> None:
+    """Something listens on the port but never answers JOIN."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as mute:
+        mute.bind(("127.0.0.1", 0))
+        channel = f"udp://127.0.0.1:{mute.getsockname()[1]}"
+        with pytest.raises(UdpCanError, match=r"within 0.2 s \(no answer\)"):
+            UdpCanBus(channel, connect_timeout_s=0.2)
+
+
+def test_malformed_datagrams_at_the_hub_are_dropped_and_counted(
+    hub: UdpCanHub, clients: list[UdpCanBus]
+) -> None:
+    a, b, _ = clients
+    member = RawMember(hub)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        garbage = [
+            b"x",
+            bytes(40),
+            _frame_bytes(0x100, 9, b""),
+            _frame_bytes(0x900, 1, b"\x01"),
+            b"NOPE\x01\x00",
+            MAGIC + bytes([9, 0]),
+        ]
+        for datagram in garbage:
+            member.sock.send(datagram)
+        stranger.sendto(_frame_bytes(0x100, 1, b"\x07"), hub.address)
+        member.sock.send(_frame_bytes(0x321, 2, b"ok"))
+        got = [a.recv(WAIT_S), b.recv(WAIT_S)]
+        assert all(g is not None and g.arbitration_id == 0x321 for g in got)
+        assert a.recv(QUIET_S) is None  # neither garbage nor the stranger's frame
+        assert hub.counters.malformed == len(garbage)
+        assert hub.counters.strangers == 1
+        assert hub.counters.frames == 1
+    finally:
+        member.close()
+        stranger.close()
+
+
+def test_malformed_datagrams_at_a_client_are_dropped_and_counted() -> None:
+    """A fake hub (a bare socket) answers JOIN, then sends garbage between frames."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake:
+        fake.bind(("127.0.0.1", 0))
+        fake.settimeout(WAIT_S)
+        result: list[UdpCanBus] = []
+        joiner = threading.Thread(
+            target=lambda: result.append(UdpCanBus(f"udp://127.0.0.1:{fake.getsockname()[1]}"))
+        )
+        joiner.start()
+        join, client = fake.recvfrom(64)
+        assert join == MAGIC + bytes([1, 0])
+        fake.sendto(MAGIC + bytes([2, 0]), client)
+        joiner.join(WAIT_S)
+        (bus,) = result
+        try:
+            for datagram in (
+                bytes(3),
+                _stamped(_frame_bytes(0x7FF, 12, b"")),
+                MAGIC + bytes([2, 0]),  # a late answer to a repeated JOIN: not counted
+                _frame_bytes(0x43, 1, b"\x2b"),  # no stamp
+                _stamped(_frame_bytes(0x42, 1, b"\x2a"), 3_000_000_000),
+                b"\xff" * 24 + b"\x00",
+            ):
+                fake.sendto(datagram, client)
+            got = bus.recv(WAIT_S)
+            assert got is not None and (got.arbitration_id, bytes(got.data)) == (0x42, b"\x2a")
+            assert got.timestamp == 3.0
+            assert bus.recv(QUIET_S) is None
+            assert bus.malformed == 4
+        finally:
+            bus.shutdown()
+        assert fake.recvfrom(64)[0] == MAGIC + bytes([3, 0])  # it left
+
+
+def test_leave_and_dead_members_are_removed(hub: UdpCanHub, clients: list[UdpCanBus]) -> None:
+    a, b, c = clients
+    assert len(hub.members) == 3
+    c.shutdown()
+    assert _wait_for(lambda: len(hub.members) == 2) and hub.counters.leaves == 1
+    dead = RawMember(hub)
+    assert _wait_for(lambda: len(hub.members) == 3)
+    dead.close()  # gone without a word: its port now refuses datagrams
+    for i in range(3):
+        a.send(can.Message(arbitration_id=0x50 + i, data=b"", is_extended_id=False))
+    assert [m.arbitration_id for m in (b.recv(WAIT_S) for _ in range(3)) if m] == [0x50, 0x51, 0x52]
+    assert _wait_for(lambda: hub.counters.dropped == 1)
+    assert sorted(hub.members) == sorted([a._sock.getsockname(), b._sock.getsockname()])
+
+
+def test_a_dead_hub_is_a_can_error_not_a_crash() -> None:
+    with running_hub() as hub:
+        bus = UdpCanBus(hub.channel)
+    try:
+        frame = can.Message(arbitration_id=0x1, data=b"", is_extended_id=False)
+        errors = 0
+        for _ in range(4):  # the refusal of one send is reported on the next call
+            try:
+                bus.send(frame)
+            except can.CanOperationError:
+                errors += 1
+        assert errors >= 1
+    finally:
+        bus.shutdown()
+        bus.shutdown()  # twice is harmless
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.4", "::1", "example.com"])
+def test_the_hub_refuses_a_non_loopback_bind(host: str) -> None:
+    with pytest.raises(ValueError, match="loopback"):
+        UdpCanHub(host=host, port=0)
+
+
+# --- the hub process ---------------------------------------------------------------------
+
+
+def _read_ready(proc: subprocess.Popen[str]) -> dict[str, object]:
+    assert proc.stdout is not None
+    readable, _, _ = select.select([proc.stdout], [], [], WAIT_S)
+    assert readable, "no READY line"
+    line = proc.stdout.readline()
+    assert line.startswith("READY "), line
+    return dict(json.loads(line.removeprefix("READY ")))
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
+def test_hub_process_relays_and_stops_on_a_signal(stop_signal: signal.Signals) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hil.udp_can", "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        ready = _read_ready(proc)
+        assert ready["host"] == "127.0.0.1" and int(str(ready["port"])) > 0
+        channel = f"udp://127.0.0.1:{ready['port']}"
+        with UdpCanBus(channel) as a, UdpCanBus(channel) as b:
+            a.send(can.Message(arbitration_id=0x5BC, data=b"hub", is_extended_id=False))
+            got = b.recv(WAIT_S)
+            assert got is not None and bytes(got.data) == b"hub"
+        proc.send_signal(stop_signal)
+        _, stderr = proc.communicate(timeout=WAIT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0
+    assert "1 frames in, 1 out, 2 joins, 2 leaves" in stderr
+
+
+def test_hub_process_refuses_a_non_loopback_host() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "hil.udp_can", "--host", "0.0.0.0", "--port", "0"],
+        capture_output=True,
+        text=True,
+        timeout=WAIT_S * 3,
+    )
+    assert out.returncode == 2 and out.stdout == ""
+    assert "loopback" in out.stderr and "0.0.0.0" in out.stderr
+
+
+def test_recorder_on_the_hub_process_writes_a_log_python_can_and_cantools_read(
+    tmp_path: Path,
+) -> None:
+    log = tmp_path / "udp.log"
+    encoder = FrameEncoder()
+    commands = [
+        encoder.encode(PLANE_CMD, {"BowAngleCmd": 2.0 * i, "SternAngleCmd": -i, "Mode": 1})
+        for i in range(5)
+    ]
+    sent = _variety() + commands
+    with CanHub() as hub:
+        assert hub.config.interface == "udp" and hub.url.startswith("udp://127.0.0.1:")
+        with BusRecorder(hub.config, log) as recorder, open_bus(hub.config) as sender:
+            for frame in sent:
+                sender.send(frame)
+            assert _wait_for(lambda: recorder.frames == len(sent))
+    logged = list(can.LogReader(log))
+    assert len(logged) == len(sent)
+    # python-can's candump writer drops an RTR frame's length ("123#R", not "123#R4").
+    assert all(_same(got, frame, rtr_dlc=False) for got, frame in zip(logged, sent, strict=True))
+    with log.open() as stdin:
+        out = subprocess.run(
+            [sys.executable, "-m", "cantools", "decode", "--single-line", str(can_db.DBC_PATH)],
+            stdin=stdin,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=True,
+        ).stdout
+    decoded = [line for line in out.splitlines() if "PLANE_CMD(" in line]
+    assert len(decoded) == 5
+    assert "BowAngleCmd: 8.0 deg" in decoded[4] and "SternAngleCmd: -4.0 deg" in decoded[4]
