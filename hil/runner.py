@@ -3,7 +3,7 @@
     python -m hil run SCENARIO.toml [--out DIR] [--realtime] [--can CONFIG]
         [--rerun | --rerun-connect URL | --rerun-save FILE.rrd]
 
-1. starts the embedded CAN hub (python-can-remote on 127.0.0.1) unless ``--can``
+1. starts the embedded CAN hub (loopback UDP, ``hil.udp_can``) unless ``--can``
    names another bus (socketcan on vcan0, say), and records the bus as a
    candump .log;
 2. writes each process's configuration next to the logs and starts the
