@@ -27,14 +27,39 @@ Clocks (``AutopilotProcessConfig.clock``):
   frames the plant sent by then (floor(t / 20 ms) + 1 of each from t = 0), so a
   run reads the same values every time. A servo that misses the wait is not
   waited for again until it sends again (counted in ``status_wait_timeouts``).
-- ``realtime``: ``hil.clock.RealTimeScheduler`` at ``core.rate_hz``; each tick
-  takes the latest sensor values that arrived (none: the estimator predicts, and
-  stale sensors fail their health timeouts).
+- ``realtime``: wall-clock time, paced as ``realtime_trigger`` says. Each tick takes
+  the latest fresh value of each channel among the samples that arrived since the
+  last tick (none: the estimator predicts, and stale sensors fail their health
+  timeouts). The tick's time is when it was due, s since the loop started.
+
+  ``realtime_trigger = "sample"`` (the default): a tick follows the arrival of its
+  sensor sample, as ArduPilot's loop follows its IMU, so the sample-to-PLANE_CMD
+  latency is the transport plus the tick, not the phase between two free-running
+  loops. The loop blocks on the sensor socket with the next deadline as timeout
+  (``hil.clock.TriggeredScheduler`` at ``core.rate_hz``; P = 1 / rate_hz): each
+  HIL_SENSOR makes a tick due at once, but no tick starts sooner than 0.75 P after
+  the previous one nor runs more than one tick ahead of a P grid, so samples faster
+  than the rate are folded into the next tick instead of raising the tick rate. With
+  no sample 1.5 P after the last sampled tick the loop ticks anyway, then every P (the
+  estimator predicts; each such tick counts in ``sensor_link.sample_timeouts``), so a
+  dead sensor never stops the control loop or the CAN commands. ``timing.late_*``
+  is the tick start against the time it was due (when its sample was read or the
+  rate limit released it; the deadline for a timed-out tick): the loop's reaction,
+  the plant's own jitter being in the plant's status. ``overruns`` counts the ticks
+  that started a period late or took two samples that should each have had a tick,
+  ``skipped`` what they lost (``TriggeredScheduler`` defines them).
+
+  ``realtime_trigger = "schedule"``: ``hil.clock.RealTimeScheduler`` ticks at
+  ``core.rate_hz`` on its own deadlines whatever the samples do; ``timing.late_*``
+  is the tick start against its deadline, ``overruns``/``skipped`` the ticks that
+  started after the next was due and the ticks skipped to catch up.
 
 Per tick: parameter changes are installed, the sample's freshness is noted, the
 mode machine ticks (auto-arm, failsafes, mission), its decisions are applied,
 the core ticks with the servos' measured angles and tank content, then TRIM_CMD
-(when due), PLANE_CMD and the heartbeat go out, and the GCS link is serviced.
+(when due), PLANE_CMD and the heartbeat go out; only then, off the path from
+sample to command, the tick's bookkeeping and the GCS link's servicing (once a
+tick, in every clock).
 
 Units: internal (ft, slug, rad, s); the DBC's deg convert through hil.units.
 """
@@ -81,7 +106,7 @@ from autopilot.modes import (
 from autopilot.params import ParameterError, ParameterRegistry
 from autopilot.tunables import TUNABLES, Tunable, replace_path
 from hil.can_transport import CanConfig, open_bus
-from hil.clock import RealTimeScheduler
+from hil.clock import RealTimeScheduler, TriggeredScheduler
 from hil.config import from_mapping, load_toml
 from hil.mavlink import MavEndpoint, UdpLinkConfig
 from hil.sensor_link import SensorDecoder, SensorSample
@@ -90,6 +115,7 @@ from hil.tlog import TlogWriter, wall_clock_usec
 log = logging.getLogger(__name__)
 
 ClockKind = Literal["lockstep", "realtime"]
+RealtimeTrigger = Literal["sample", "schedule"]
 
 #: The process's control rate; AutopilotConfig's own default stays as it is.
 PROCESS_RATE_HZ: Final = 50.0
@@ -98,6 +124,10 @@ GCS_PORT: Final = 14550
 
 #: Tick durations kept for the load and timing statistics.
 _TICK_HISTORY: Final = 10_000
+#: Sensor-link messages read per wait at most, so a flood cannot stall the real-time loop.
+_MAX_SENSOR_READS: Final = 256
+#: The SensorSample values a real-time tick folds (the latest fresh one of each).
+_SAMPLE_VALUES: Final = ("pressure_pa", "pitch_rad", "pitch_rate_rad_s", "heave_velocity_ft_s")
 #: Core telemetry -> NAMED_VALUE_FLOAT name (<= 10 characters), internal units.
 NAMED_VALUES: Final[Mapping[str, str]] = MappingProxyType(
     {
@@ -158,6 +188,10 @@ class AutopilotProcessConfig:
     whose arming checks pass. ``mission`` is AUTO's list of {time_s, depth_ft}
     (autopilot clock, strictly increasing). The vehicle's MAVLink ids are
     ``gcs_link.source_system`` / ``source_component`` (1, 1).
+    ``realtime_trigger``: what paces the real-time loop, ``"sample"`` (a tick on each
+    sensor sample's arrival, rate-limited to ``core.rate_hz``, with a deadline when
+    samples stop) or ``"schedule"`` (fixed-rate deadlines); the module docstring has
+    the rules and what the timing statistics mean in each.
     ``lockstep_status_wait_s``: wall-clock bound of the wait for the servos'
     status frames before a lockstep tick. ``param_file``: a MAVProxy-style parameter
     file (``NAME VALUE`` lines) applied at start, after the configuration: the way
@@ -167,6 +201,7 @@ class AutopilotProcessConfig:
 
     core: AutopilotConfig = field(default_factory=_default_core)
     clock: ClockKind = "realtime"
+    realtime_trigger: RealtimeTrigger = "sample"
     can: CanConfig = field(default_factory=CanConfig)
     sensor_link: UdpLinkConfig = field(
         default_factory=lambda: UdpLinkConfig(role="udpin", port=SENSOR_PORT)
@@ -188,6 +223,11 @@ class AutopilotProcessConfig:
     def __post_init__(self) -> None:
         if self.clock not in get_args(ClockKind):
             raise ValueError(f"clock must be one of {get_args(ClockKind)}, got {self.clock!r}")
+        if self.realtime_trigger not in get_args(RealtimeTrigger):
+            raise ValueError(
+                f"realtime_trigger must be one of {get_args(RealtimeTrigger)}, "
+                f"got {self.realtime_trigger!r}"
+            )
         if self.sensor_link.role != "udpin":
             raise ValueError("sensor_link.role must be udpin: the plant sends to the autopilot")
         if not (math.isfinite(self.lockstep_status_wait_s) and self.lockstep_status_wait_s > 0):
@@ -221,6 +261,29 @@ def _finite_or_none(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [_finite_or_none(v) for v in value]
     return value
+
+
+class _TickDurations:
+    """The last ``size`` tick durations (ns) with their sum kept as they come and go
+    (integers: exact), so the load a status message reports costs O(1), not O(size)."""
+
+    def __init__(self, size: int) -> None:
+        self._ns: deque[int] = deque(maxlen=size)
+        self._sum_ns = 0
+
+    def add(self, duration_ns: int) -> None:
+        if len(self._ns) == self._ns.maxlen:
+            self._sum_ns -= self._ns[0]
+        self._ns.append(duration_ns)
+        self._sum_ns += duration_ns
+
+    def mean_s(self) -> float:
+        """Mean duration, s (0 before the first)."""
+        return self._sum_ns / len(self._ns) / 1e9 if self._ns else 0.0
+
+    def ms(self) -> np.ndarray:
+        """The durations, ms."""
+        return np.asarray(self._ns, dtype=float) / 1e6
 
 
 class AutopilotRuntime:
@@ -258,11 +321,14 @@ class AutopilotRuntime:
         self._fault_flag = False
         self._stop = False
         self._closed = False
-        self._scheduler: RealTimeScheduler | None = None
-        self._tick_s: deque[float] = deque(maxlen=_TICK_HISTORY)
+        self._scheduler: RealTimeScheduler | TriggeredScheduler | None = None
+        self._tick_durations = _TickDurations(_TICK_HISTORY)
+        #: Real time: the latest fresh value of each channel since the last tick.
+        self._folded: dict[str, float | None] = dict.fromkeys(_SAMPLE_VALUES)
         self.ticks = 0
         self.tick_errors = 0
         self.stale_samples = 0
+        self.sample_timeouts = 0
 
         self._tlogs: list[TlogWriter] = []
         self._endpoints: list[MavEndpoint] = []
@@ -499,7 +565,7 @@ class AutopilotRuntime:
             self._last_attitude_s = now
 
     def _control_tick(self, now_s: float, sample: SensorSample) -> None:
-        started = time.perf_counter()
+        started = time.perf_counter_ns()
         self._now_s = now_s
         self._install_pending()
         self._note_sample(sample)
@@ -519,9 +585,10 @@ class AutopilotRuntime:
                 planes = out.planes_rad
             self._set_fault_flag(controlling and out.telemetry.get("fault", 0.0) >= 0.5)
         self.can.send_commands(now_s, planes, self.core.trim.command, controlling)
+        # PLANE_CMD is out: what follows is off the path from sample to command.
+        self._tick_durations.add(time.perf_counter_ns() - started)
         self._planes_sent = np.asarray(planes, dtype=float)
         self.ticks += 1
-        self._tick_s.append(time.perf_counter() - started)
         self.gcs.service(now_s)
 
     def _set_fault_flag(self, fault: bool) -> None:
@@ -535,9 +602,7 @@ class AutopilotRuntime:
                 self._event(INFO, DISTURBANCE_CLEARED)
 
     def _load_pct(self) -> float:
-        if not self._tick_s:
-            return 0.0
-        return 100.0 * float(np.mean(self._tick_s)) * self.core.config.rate_hz
+        return 100.0 * self._tick_durations.mean_s() * self.core.config.rate_hz
 
     # -- loops --------------------------------------------------------------------------------
     def run_once(self, timeout_s: float) -> bool:
@@ -562,34 +627,59 @@ class AutopilotRuntime:
         self.gcs.service(self._now_s)
         return False
 
-    def _latest_sample(self, now_s: float) -> SensorSample:
-        """Real time: the latest fresh value of each channel that arrived since the last tick."""
-        latest: dict[str, float | None] = dict.fromkeys(
-            ("pressure_pa", "pitch_rad", "pitch_rate_rad_s", "heave_velocity_ft_s")
-        )
-        while (msg := self.sensor_endpoint.recv(0.0)) is not None:
+    def _receive_samples(self, timeout_s: float) -> int:
+        """Real time: read the sensor link, waiting at most ``timeout_s`` s for a first
+        message, then what else is queued, folding each sample's fresh values into the
+        next tick's; the number of samples (HIL_SENSORs) read."""
+        samples = 0
+        for _ in range(_MAX_SENSOR_READS):
+            msg = self.sensor_endpoint.recv(timeout_s)
+            if msg is None:
+                break
+            timeout_s = 0.0
             sample = self.decoder.feed(msg)
             if sample is not None:
-                for key in latest:
+                samples += 1
+                for key in _SAMPLE_VALUES:
                     value = getattr(sample, key)
                     if value is not None:
-                        latest[key] = value
-        return SensorSample(time_usec=round(now_s * US_PER_S), **latest)
+                        self._folded[key] = value
+        return samples
+
+    def _realtime_tick(self, now_s: float) -> None:
+        """A real-time tick at ``now_s`` s on the folded sample (emptied for the next)."""
+        sample = SensorSample(time_usec=round(now_s * US_PER_S), **self._folded)
+        self._folded = dict.fromkeys(_SAMPLE_VALUES)
+        self.can.drain(now_s)
+        self._control_tick(now_s, sample)
 
     def run(self) -> None:
         """Run the configured loop until ``stop()``."""
         if self.config.clock == "lockstep":
             while not self._stop:
                 self.run_once(0.1)
-            return
-        scheduler = RealTimeScheduler(self.core.config.rate_hz)
-        self._scheduler = scheduler
+        elif self.config.realtime_trigger == "schedule":
+            self._run_on_schedule()
+        else:
+            self._run_on_samples()
+
+    def _run_on_schedule(self) -> None:
+        scheduler = self._scheduler = RealTimeScheduler(self.core.config.rate_hz)
         while not self._stop:
             tick = scheduler.wait_next()
-            now = tick.due - scheduler.t0
-            sample = self._latest_sample(now)
-            self.can.drain(now)
-            self._control_tick(now, sample)
+            self._receive_samples(0.0)
+            self._realtime_tick(tick.due - scheduler.t0)
+
+    def _run_on_samples(self) -> None:
+        scheduler = self._scheduler = TriggeredScheduler(self.core.config.rate_hz)
+        while not self._stop:
+            tick = scheduler.take()
+            if tick is None:
+                # Block on the sensor socket until a sample comes or the next tick is due.
+                scheduler.trigger(self._receive_samples(scheduler.wait_s()))
+                continue
+            self.sample_timeouts += tick.timed_out
+            self._realtime_tick(tick.due - scheduler.t0)
 
     def stop(self) -> None:
         """Ask ``run()`` to return (safe from a signal handler)."""
@@ -603,6 +693,7 @@ class AutopilotRuntime:
             "sensor_port": self.sensor_endpoint.port,
             "gcs": f"{gcs.host}:{self.gcs_endpoint.port}",
             "clock": self.config.clock,
+            "realtime_trigger": self.config.realtime_trigger,
             "rate_hz": self.core.config.rate_hz,
             "can": {"interface": self.config.can.interface, "channel": self.config.can.channel},
             "params": self.params.count,
@@ -610,7 +701,7 @@ class AutopilotRuntime:
 
     def status_report(self) -> dict[str, Any]:
         """Counters and timing for the status file (JSON-ready)."""
-        ticks_ms = np.asarray(self._tick_s) * 1e3
+        ticks_ms = self._tick_durations.ms()
         timing = (
             {
                 "tick_p50_ms": float(np.percentile(ticks_ms, 50)),
@@ -621,6 +712,7 @@ class AutopilotRuntime:
             else {}
         )
         if self._scheduler is not None:
+            timing["trigger"] = self.config.realtime_trigger
             timing.update(dataclasses.asdict(self._scheduler.stats()))
         link = dataclasses.asdict(self.gcs.stats())
         link["seq_gaps"] = {f"{s}/{c}": n for (s, c), n in self.gcs.stats().seq_gaps.items()}
@@ -641,6 +733,7 @@ class AutopilotRuntime:
                 "orphaned": self.decoder.orphaned,
                 "bad_packets": self.sensor_endpoint.bad_packets,
                 "stale_samples": self.stale_samples,
+                "sample_timeouts": self.sample_timeouts,
             },
             "gcs_link": link,
         }

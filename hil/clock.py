@@ -1,13 +1,16 @@
-"""Clocks of the HIL runtime: a fixed-rate real-time loop and a lockstep simulation clock.
+"""Clocks of the HIL runtime: real-time loops (fixed-rate or triggered) and a lockstep clock.
 
 The plant-simulator process owns simulation time. In real time it follows the
 wall clock through ``RealTimeScheduler``; in lockstep it advances a
 ``LockstepClock`` one step at a time, only after the autopilot's command for
 that step has arrived. Code that only needs the time takes a ``Clock``.
 
-Both build on ``TickSchedule``: tick k is due at start + k * period (computed
-from k, never accumulated, so nothing drifts), and a caller that falls behind
-takes only the latest due tick and skips the missed ones instead of bursting.
+``RealTimeScheduler`` builds on ``TickSchedule``: tick k is due at start + k *
+period (computed from k, never accumulated, so nothing drifts), and a caller
+that falls behind takes only the latest due tick and skips the missed ones
+instead of bursting. ``TriggeredScheduler`` paces a loop by an outside event
+instead (the real-time autopilot: the arrival of a sensor sample), rate-limited
+to its rate and with a deadline when the event stays away.
 
 Accuracy of ``RealTimeScheduler``: ``time.sleep`` on Linux (clock_nanosleep)
 wakes 50-100 us late with the default timer slack, more under load; the
@@ -108,6 +111,8 @@ class TickInfo:
     started: float
     #: started - due, s (>= 0).
     late_by: float
+    #: TriggeredScheduler: no trigger came by the deadline (always False for RealTimeScheduler).
+    timed_out: bool = False
 
 
 @dataclass(frozen=True)
@@ -122,6 +127,42 @@ class SchedulerStats:
     late_p50_ms: float
     late_p99_ms: float
     late_max_ms: float
+
+
+class _TickLog:
+    """Tick counts and the lateness of the recent ticks, as ``SchedulerStats`` reports them."""
+
+    def __init__(self, history: int) -> None:
+        if history < 1:
+            raise ClockError(f"history must be at least 1 tick, got {history!r}")
+        self._late: deque[float] = deque(maxlen=history)
+        self._ticks = 0
+        self._overruns = 0
+        self._skipped = 0
+
+    def record(self, late_by: float, skipped: int) -> None:
+        """A tick that started ``late_by`` s late; ``skipped`` ticks were lost before it."""
+        self._ticks += 1
+        self._late.append(late_by)
+        if skipped > 0:
+            self._overruns += 1
+            self._skipped += skipped
+
+    def stats(self) -> SchedulerStats:
+        if self._late:
+            late_ms = np.asarray(self._late) * 1e3
+            p50, p99 = (float(v) for v in np.percentile(late_ms, [50.0, 99.0]))
+            late_max = float(late_ms.max())
+        else:
+            p50 = p99 = late_max = math.nan
+        return SchedulerStats(
+            ticks=self._ticks,
+            overruns=self._overruns,
+            skipped=self._skipped,
+            late_p50_ms=p50,
+            late_p99_ms=p99,
+            late_max_ms=late_max,
+        )
 
 
 class RealTimeScheduler:
@@ -147,16 +188,12 @@ class RealTimeScheduler:
         self.rate_hz = _positive("rate_hz", rate_hz)
         if not (math.isfinite(spin_s) and spin_s >= 0.0):
             raise ClockError(f"spin_s must be a finite number >= 0 s, got {spin_s!r}")
-        if history < 1:
-            raise ClockError(f"history must be at least 1 tick, got {history!r}")
         self.spin_s = float(spin_s)
+        self._log = _TickLog(history)
         self._clock = clock
         self._sleep = sleep
         self.t0 = clock()
         self._schedule = TickSchedule(1.0 / self.rate_hz, self.t0)
-        self._late: deque[float] = deque(maxlen=history)
-        self._ticks = 0
-        self._overruns = 0
 
     @property
     def period_s(self) -> float:
@@ -189,29 +226,154 @@ class RealTimeScheduler:
         k = self._schedule.take(started)
         if k is None:  # a clock that disagrees with its own deadline by more than TICK_EPS_S
             raise ClockError(f"tick {wanted} not due at {started} s after waiting for it")
-        if k > wanted:
-            self._overruns += 1
         due = self._schedule.due(k)
         late_by = max(0.0, started - due)
-        self._ticks += 1
-        self._late.append(late_by)
+        self._log.record(late_by, k - wanted)
         return TickInfo(k=k, due=due, started=started, late_by=late_by)
 
     def stats(self) -> SchedulerStats:
-        if self._late:
-            late_ms = np.asarray(self._late) * 1e3
-            p50, p99 = (float(v) for v in np.percentile(late_ms, [50.0, 99.0]))
-            late_max = float(late_ms.max())
-        else:
-            p50 = p99 = late_max = math.nan
-        return SchedulerStats(
-            ticks=self._ticks,
-            overruns=self._overruns,
-            skipped=self._schedule.skipped,
-            late_p50_ms=p50,
-            late_p99_ms=p99,
-            late_max_ms=late_max,
-        )
+        return self._log.stats()
+
+
+#: TriggeredScheduler defaults, in periods: the shortest interval between two ticks (it
+#: leaves a trigger at the tick rate a quarter period of jitter) and the wait for a
+#: trigger after a triggered tick before ticking without one.
+MIN_SPACING_PERIODS: Final = 0.75
+TIMEOUT_PERIODS: Final = 1.5
+
+
+class TriggeredScheduler:
+    """Ticks paced by an outside trigger (the real-time autopilot: the arrival of a sensor
+    sample), never faster than ``rate_hz``, and on a deadline when the trigger stays away.
+
+    Times are s on a monotonic clock; P = 1 / rate_hz. The caller reports the triggers as
+    it sees them (``trigger()``), takes the tick due now (``take()``: a ``TickInfo`` or
+    None) and in between blocks, on whatever delivers the triggers, for at most
+    ``wait_s()``. Triggers seen between two ticks are folded into the second: one tick.
+
+    - Spacing: no tick starts sooner than ``min_spacing_s`` (default 0.75 P) after the
+      previous one. A trigger that comes sooner waits for it: a trigger at the tick rate
+      has a quarter period of jitter before it is delayed.
+    - Rate: each tick takes the next slot of a grid of period P and may start at most one
+      period before its slot; a tick later than its slot restarts the grid one period
+      after itself, so lateness and silence save no credit. Over any span T there are at
+      most T / P + 2 ticks, whatever the triggers do (a faster sensor). A trigger that
+      comes too early for the grid is folded into the tick of the next trigger (or the
+      deadline's): one sample waits, instead of every following one being held back.
+    - Deadline: without a trigger a tick is due ``timeout_s`` (default 1.5 P) after the
+      last triggered tick, then every P on that grid (slots missed by a late loop are
+      skipped): the loop keeps its rate when the trigger dies. Such a tick has
+      ``timed_out`` set.
+
+    Statistics (``stats()``, the fields of ``SchedulerStats``): ``late_by`` is the start
+    of a tick against the time it was due: for a triggered tick, when the trigger was
+    reported or when the rules above released it, whichever is later; for a timed-out
+    tick, its deadline (the first one it missed, when the loop was late). It is the
+    loop's own reaction time (the trigger's jitter is its sender's). A tick is an
+    overrun when it started a whole period or more after it was due, or when it folded
+    several triggers that no rule held back (they came while the loop was busy, and
+    each should have had its own tick); ``skipped`` counts the periods or the triggers
+    so lost.
+    """
+
+    def __init__(
+        self,
+        rate_hz: float,
+        *,
+        min_spacing_s: float | None = None,
+        timeout_s: float | None = None,
+        history: int = DEFAULT_HISTORY,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.rate_hz = _positive("rate_hz", rate_hz)
+        period = self.period_s
+        spacing = period * MIN_SPACING_PERIODS if min_spacing_s is None else min_spacing_s
+        if not (math.isfinite(spacing) and 0.0 <= spacing <= period):
+            raise ClockError(f"min_spacing_s must be within 0..{period} s, got {spacing!r}")
+        timeout = period * TIMEOUT_PERIODS if timeout_s is None else timeout_s
+        if not (math.isfinite(timeout) and timeout >= period):
+            raise ClockError(f"timeout_s must be at least one period, {period} s, got {timeout!r}")
+        self.min_spacing_s = float(spacing)
+        self.timeout_s = float(timeout)
+        self._log = _TickLog(history)
+        self._clock = clock
+        self.t0 = clock()
+        self._k = 0
+        #: Start of the last tick (None before the first).
+        self._last: float | None = None
+        #: The rate grid's next slot; the next tick may start one period before it.
+        self._slot = self.t0
+        #: When a tick is due without a trigger.
+        self._deadline = self.t0 + self.timeout_s
+        #: The first trigger since the last tick and how many came; the first that the
+        #: rate grid let through (None: none yet).
+        self._first: float | None = None
+        self._triggers = 0
+        self._eligible: float | None = None
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def trigger(self, count: int = 1) -> None:
+        """Report ``count`` triggers seen now (0: none, for callers that count as they read)."""
+        if count < 0:
+            raise ClockError(f"a trigger count cannot be negative, got {count}")
+        if not count:
+            return
+        now = self._clock()
+        if self._first is None:
+            self._first = now
+        if self._eligible is None and now >= self._slot - self.period_s:
+            self._eligible = now
+        self._triggers += count
+
+    def _earliest(self) -> float:
+        """The earliest start of the next tick: spaced from the last, and no more than one
+        period before its slot."""
+        earliest = self._slot - self.period_s
+        if self._last is not None:
+            earliest = max(earliest, self._last + self.min_spacing_s)
+        return earliest
+
+    def next_due(self) -> float:
+        """When the next tick is due (monotonic s), unless a trigger comes before."""
+        earliest = self._earliest()
+        deadline = max(self._deadline, earliest)
+        return deadline if self._eligible is None else min(deadline, max(self._eligible, earliest))
+
+    def wait_s(self) -> float:
+        """How long the caller may block waiting for triggers before the next ``take()``, s."""
+        return max(0.0, self.next_due() - self._clock())
+
+    def take(self) -> TickInfo | None:
+        """The tick due now, if there is one (it starts now)."""
+        now = self._clock()
+        due = self.next_due()
+        if now < due:
+            return None
+        period = self.period_s
+        late_by = now - due
+        lost = math.floor(late_by / period)
+        triggered = self._first is not None
+        if triggered:
+            held = self._eligible != self._first or self._earliest() > self._first
+            if not held:  # several triggers that no rule held back: the loop was busy
+                lost = max(lost, self._triggers - 1)
+            self._deadline = now + self.timeout_s
+        else:  # the next deadline on the grid, those the loop was too late for skipped
+            self._deadline += (math.floor((now - self._deadline) / period) + 1) * period
+        self._slot = max(self._slot + period, now + period)
+        self._last = now
+        self._first = self._eligible = None
+        self._triggers = 0
+        self._log.record(late_by, lost)
+        tick = TickInfo(k=self._k, due=due, started=now, late_by=late_by, timed_out=not triggered)
+        self._k += 1
+        return tick
+
+    def stats(self) -> SchedulerStats:
+        return self._log.stats()
 
 
 class LockstepClock:

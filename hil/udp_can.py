@@ -413,8 +413,6 @@ class UdpCanBus(can.BusABC):
         except BaseException:
             self._sock.close()
             raise
-        self._poller = select.poll()
-        self._poller.register(self._sock, select.POLLIN)
         super().__init__(channel, can_filters, **kwargs)
 
     def _join(self, timeout_s: float) -> None:
@@ -458,10 +456,11 @@ class UdpCanBus(can.BusABC):
         counted in ``malformed`` (or, a repeated JOINED, ignored) and the wait goes on."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            # With a deadline, poll first: the socket itself blocks.
+            # With a deadline, wait in select first (the socket itself blocks): select
+            # takes microseconds, where poll would round a 0.3 ms wait up to 1 ms.
             if deadline is not None:
-                remaining_ms = max(deadline - time.monotonic(), 0.0) * 1000.0
-                if not self._poller.poll(remaining_ms):
+                remaining = max(deadline - time.monotonic(), 0.0)
+                if not select.select([self._sock], [], [], remaining)[0]:
                     return None, False
             try:
                 datagram = self._sock.recv(_RECV_BYTES)

@@ -15,10 +15,20 @@ Per tick, in this order (the shared HIL design):
 4. CAN frames are handled at t_k (``NodeBank.handle``):
    lockstep: received until one PLANE_CMD answers the tick, waiting at most
    ``lockstep_timeout_s`` of wall time (else the run ends: "autopilot not
-   answering"); real time: whatever has arrived, without waiting;
+   answering"); real time: whatever has arrived, without waiting
+   (``serve_bus``);
 5. the plant holds ``NodeBank.command()`` = [dB rad, dS rad, M_e slug] of
    (2.4) for one period (real time: also for the periods an overrun skipped,
    so that sim time stays k * dt on the wall clock's tick k).
+
+Steps 1-2 are what the autopilot waits for; step 3 (encoding and writing ~10
+MAVLink messages) comes after them so that, in lockstep, it overlaps the
+autopilot's tick on the other core instead of delaying it.
+
+For measurement harnesses (tools.bench.realtime) the class has a small public
+surface: ``receive`` and ``handle_frame`` (the bus, as the loops use it),
+``sensors_sent_s`` (when the last HIL_SENSOR went out) and the real-time hook
+``serve_bus`` that a subclass may override to listen between ticks.
 
 A PLANE_CMD answers a lockstep tick when its length and CRC are right (a
 rolling-counter fault still answers: the frame is the autopilot's, only out
@@ -333,6 +343,8 @@ class PlantProcess:
         self.result: RunResult | None = None
         self._scheduler: RealTimeScheduler | None = None
         self._bus_failed: str | None = None
+        #: ``time.perf_counter()`` when the last tick's HIL_SENSOR went out, s.
+        self.sensors_sent_s = math.nan
         # Truth is logged, never sent: its own sequence numbers, not the link's.
         link = cfg.sensor_link
         self._truth_mav = mavlink.MAVLink(
@@ -438,8 +450,8 @@ class PlantProcess:
                 if remaining <= 0.0:
                     c.lockstep_timeouts += 1
                     return Outcome.NOT_ANSWERING
-                frame = self._recv(min(remaining, STOP_POLL_S))
-                if frame is not None and self._handle(frame, t):
+                frame = self.receive(min(remaining, STOP_POLL_S))
+                if frame is not None and self.handle_frame(frame, t):
                     return None
         finally:
             waited = time.monotonic() - start
@@ -459,30 +471,38 @@ class PlantProcess:
                 self._advance(missed)
             t = self.sim_clock.now_s
             self._emit(t)
-            while (frame := self._recv(0.0)) is not None:
-                self._handle(frame, t)
+            self.serve_bus(t, scheduler.due(k + 1) - scheduler.spin_s)
             self._advance(1)
         return Outcome.STOPPED, ""
 
+    def serve_bus(self, t: float, until: float) -> None:
+        """Real time, step 4 of the tick at ``t`` s: handle the frames that have arrived,
+        without waiting. A subclass may listen until ``until`` (``time.monotonic()`` s:
+        before the scheduler's final spin to the next tick) instead."""
+        while (frame := self.receive(0.0)) is not None:
+            self.handle_frame(frame, t)
+
     # -- one tick's pieces --------------------------------------------------------------
     def _emit(self, t: float) -> None:
-        """Steps 1-3 of a tick at ``t`` s: status frames, sensor messages, truth."""
+        """Steps 1-3 of a tick at ``t`` s: status frames, sensor messages, then (off the
+        autopilot's path) the truth."""
         assert self._link is not None
         for frame in self.nodes.due_frames(t):
             self._send(frame)
         usec = self.sim_clock.now_usec
         for msg in encode_sensors(self._link.mav, self.plant.sense(), usec):
             self._link.send(msg)
-        # Nothing is expected back on the sensor link; reading keeps its counters honest.
-        self._link.recv_all(0.0)
+        self.sensors_sent_s = time.perf_counter()
         if self._truth_tlog is not None:
             truth = encode_truth(
                 self._truth_mav, self.plant.truth(), usec, self.config.plant.hull.speed_ft_s
             )
             self._truth_tlog.write_messages(self._truth_mav, truth)
+        # Nothing is expected back on the sensor link; reading keeps its counters honest.
+        self._link.recv_all(0.0)
         self.counters.ticks += 1
 
-    def _handle(self, frame: can.Message, t: float) -> bool:
+    def handle_frame(self, frame: can.Message, t: float) -> bool:
         """Give ``frame`` to the nodes at ``t`` s; True when it answers a lockstep tick."""
         self.counters.can_received += 1
         self.nodes.handle(frame, t)
@@ -518,7 +538,9 @@ class PlantProcess:
         else:
             self.counters.can_sent += 1
 
-    def _recv(self, timeout_s: float) -> can.Message | None:
+    def receive(self, timeout_s: float) -> can.Message | None:
+        """The next CAN frame, waiting at most ``timeout_s`` s; None if none came or the
+        bus failed (counted, never raised)."""
         assert self._bus is not None
         try:
             return self._bus.recv(timeout=timeout_s)

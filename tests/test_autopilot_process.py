@@ -486,6 +486,159 @@ def test_real_time_loop_ticks_on_its_own_and_takes_the_latest_sensor_values(
     assert rt.status().depth_ft == pytest.approx(expected, abs=0.2)
 
 
+class RealTimeRig:
+    """The runtime's real-time loop in a thread, a plant that only sends samples (UDP on
+    127.0.0.1) and listens for the commands (virtual CAN), a ground-station socket."""
+
+    def __init__(self, tmp_path: Path, rate_hz: float, trigger: str = "sample") -> None:
+        channel = f"ap-{uuid.uuid4()}"
+        self.gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0")
+        self.status_path = tmp_path / "status.json"
+        config = config_from_mapping(
+            {
+                "clock": "realtime",
+                "realtime_trigger": trigger,
+                "core": {"rate_hz": rate_hz},
+                "can": {"interface": "virtual", "channel": channel},
+                "sensor_link": {"role": "udpin", "port": 0},
+                "gcs_link": {"role": "udpout", "port": self.gcs.port.getsockname()[1]},
+                "status_path": str(self.status_path),
+            }
+        )
+        self.listener = can.Bus(interface="virtual", channel=channel)
+        self.runtime = AutopilotRuntime(config)
+        self.sender = MavEndpoint("udpout", "127.0.0.1", self.runtime.sensor_endpoint.port, 42, 1)
+        self.thread = threading.Thread(target=self.runtime.run, daemon=True)
+        self.started = time.monotonic()
+        self.thread.start()
+
+    def send_sample(self, k: int) -> None:
+        """One plant tick's sensor messages (HIL_SENSOR last), 150 kPa, level."""
+        reading = SensorReading(k * DT, 150000.0, 0.0, 0.0, None, True, True, True, False)
+        for msg in encode_sensors(self.sender.mav, reading, round(k * DT * 1e6)):
+            assert self.sender.send(msg)
+
+    def plane_cmds(self, wanted: int = 0, bound_s: float = 2.0) -> int:
+        """PLANE_CMDs received since the last call: all that are queued, waiting (at most
+        ``bound_s`` s) until there are ``wanted``."""
+        count, deadline = 0, time.monotonic() + bound_s
+        while True:
+            wait = max(0.0, deadline - time.monotonic()) if count < wanted else 0.0
+            frame = self.listener.recv(wait)
+            if frame is None:
+                return count
+            count += decode(frame)[0] == PLANE_CMD
+
+    def stop(self) -> tuple[dict[str, Any], float]:
+        """Stop the loop and close; the status report and the wall time the loop ran, s."""
+        self.runtime.stop()
+        self.thread.join(timeout=5.0)
+        span = time.monotonic() - self.started
+        assert not self.thread.is_alive()
+        self.runtime.close()
+        self.sender.close()
+        return json.loads(self.status_path.read_text()), span
+
+    def close(self) -> None:
+        self.listener.shutdown()
+        self.gcs.close()
+
+
+@pytest.fixture
+def rt_rig(tmp_path: Path) -> Iterator[Callable[..., RealTimeRig]]:
+    made: list[RealTimeRig] = []
+
+    def make(rate_hz: float, trigger: str = "sample") -> RealTimeRig:
+        made.append(RealTimeRig(tmp_path, rate_hz, trigger))
+        return made[-1]
+
+    yield make
+    for r in made:
+        r.runtime.stop()
+        r.thread.join(timeout=5.0)
+        r.runtime.close()
+        r.close()
+
+
+def test_each_sample_triggers_a_tick_whose_plane_cmd_follows_it(
+    rt_rig: Callable[..., RealTimeRig],
+) -> None:
+    rate_hz = 4.0  # a long period: a tick between two samples could only be a timeout
+    rig = rt_rig(rate_hz)
+    sent = 6
+    for k in range(sent):
+        due = time.monotonic() + 1.0 / rate_hz
+        rig.send_sample(k)
+        # Its PLANE_CMD comes after it, and before the next sample is sent.
+        assert rig.plane_cmds(wanted=1) == 1, f"no PLANE_CMD answered sample {k}"
+        time.sleep(max(0.0, due - time.monotonic()))
+    report, _ = rig.stop()
+    assert report["sensor_link"]["samples"] == sent
+    assert report["sensor_link"]["sample_timeouts"] == 0
+    assert report["ticks"] == report["timing"]["ticks"] == sent
+    assert report["timing"]["trigger"] == "sample"
+    assert report["timing"]["overruns"] == 0
+    assert rig.plane_cmds() == 0  # nothing more was sent
+
+
+def test_without_samples_the_loop_keeps_its_rate_and_its_gcs_link(
+    rt_rig: Callable[..., RealTimeRig],
+) -> None:
+    rig = rt_rig(PROCESS_RATE_HZ)
+    time.sleep(1.0)
+    report, span = rig.stop()
+    ticks = report["ticks"]
+    # A behaviour, not a benchmark: about the rate (1.5 periods to the first tick).
+    assert 0.5 * span * PROCESS_RATE_HZ <= ticks <= 1.5 * span * PROCESS_RATE_HZ
+    assert report["sensor_link"]["sample_timeouts"] == ticks
+    assert rig.plane_cmds() == ticks
+    assert report["tick_errors"] == 0
+    heartbeats = []
+    while (msg := rig.gcs.recv_match(type="HEARTBEAT", blocking=False)) is not None:
+        heartbeats.append(msg)
+    assert heartbeats, "the GCS link was not serviced"
+    assert not rig.runtime.status().sensors.depth.healthy  # the estimator predicted
+
+
+def test_samples_faster_than_the_rate_do_not_raise_the_tick_rate(
+    rt_rig: Callable[..., RealTimeRig],
+) -> None:
+    rig = rt_rig(PROCESS_RATE_HZ)
+    k, end = 0, time.monotonic() + 1.0
+    while time.monotonic() < end:
+        rig.send_sample(k)  # a sensor at four times the control rate
+        k += 1
+        time.sleep(DT / 4)
+    report, span = rig.stop()
+    ticks, samples = report["ticks"], report["sensor_link"]["samples"]
+    assert samples == k
+    # The rate limit's bound (TriggeredScheduler): at most span / period + 2 ticks.
+    assert 0.5 * span * PROCESS_RATE_HZ <= ticks <= span * PROCESS_RATE_HZ + 2
+    assert samples >= 2 * ticks  # folded, several to a tick
+    assert rig.plane_cmds() == ticks
+    expected = (150000.0 - 101325.0) / (1025.0 * 9.80665) / 0.3048
+    assert rig.runtime.status().depth_ft == pytest.approx(expected, abs=0.2)
+
+
+def test_the_schedule_trigger_ticks_on_its_own_deadlines(
+    rt_rig: Callable[..., RealTimeRig],
+) -> None:
+    rig = rt_rig(PROCESS_RATE_HZ, trigger="schedule")
+    time.sleep(0.5)
+    report, span = rig.stop()
+    assert report["timing"]["trigger"] == "schedule"
+    assert 0.5 * span * PROCESS_RATE_HZ <= report["ticks"] <= 1.5 * span * PROCESS_RATE_HZ
+    assert report["sensor_link"]["sample_timeouts"] == 0  # a schedule does not wait for one
+    assert rig.plane_cmds() == report["ticks"]
+
+
+def test_the_real_time_trigger_is_validated() -> None:
+    assert AutopilotProcessConfig().realtime_trigger == "sample"
+    assert config_from_mapping({"realtime_trigger": "schedule"}).realtime_trigger == "schedule"
+    with pytest.raises(ConfigError, match="realtime_trigger"):
+        config_from_mapping({"realtime_trigger": "imu"})
+
+
 # -- what the outside world may throw at it ----------------------------------------------------
 def test_garbage_frames_packets_and_values_do_not_break_the_loop(rig: Rig) -> None:
     rig.connect_gcs()
@@ -681,7 +834,7 @@ def test_process_over_the_can_hub_ticks_and_stops_on_sigint(tmp_path: Path) -> N
     gcs_port = gcs.port.getsockname()[1]
     with CanHub() as hub:
         cmd = [sys.executable, "-m", "autopilot", "--lockstep", "--sensor-port", "0"]
-        cmd += ["--can-interface", "remote", "--can-channel", hub.url]
+        cmd += ["--can-interface", hub.interface, "--can-channel", hub.url]
         cmd += ["--gcs", f"127.0.0.1:{gcs_port}", "--status", str(status)]
         proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_module_env()

@@ -1,8 +1,11 @@
-"""Clocks of the HIL runtime (hil.clock): tick schedule, real-time scheduler, lockstep clock."""
+"""Clocks of the HIL runtime (hil.clock): tick schedule, real-time and triggered schedulers,
+lockstep clock."""
 
 from __future__ import annotations
 
+import itertools
 import math
+import random
 import statistics
 import time
 
@@ -15,7 +18,9 @@ from hil.clock import (
     ClockError,
     LockstepClock,
     RealTimeScheduler,
+    TickInfo,
     TickSchedule,
+    TriggeredScheduler,
 )
 
 
@@ -183,3 +188,154 @@ def test_both_clocks_satisfy_the_protocol() -> None:
     assert isinstance(real, Clock)
     assert real.now_s == pytest.approx(1.5, abs=1e-5)
     assert real.now_usec == pytest.approx(1_500_000, abs=10)
+
+
+# -- TriggeredScheduler ------------------------------------------------------------
+
+
+class ManualTime:
+    """A monotonic clock that moves only when the test moves it."""
+
+    def __init__(self, start: float = 500.0) -> None:
+        self.now = start
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def drive(
+    rate: float, triggers: list[float], span_s: float, **kwargs: float
+) -> tuple[TriggeredScheduler, list[TickInfo], float]:
+    """A loop on a TriggeredScheduler, as the real-time autopilot runs it: take the tick
+    due, else wait until the next trigger or the scheduler's wake-up time and report the
+    triggers seen. ``triggers``: times after the start, s. Returns the ticks and the start."""
+    clock = ManualTime()
+    sched = TriggeredScheduler(rate, clock=clock, **kwargs)
+    start = clock.now
+    pending = sorted(start + t for t in triggers)
+    ticks: list[TickInfo] = []
+    i = 0
+    while clock.now < start + span_s:
+        tick = sched.take()
+        if tick is not None:
+            ticks.append(tick)
+            continue
+        wake = sched.next_due() if i == len(pending) else min(pending[i], sched.next_due())
+        clock.now = max(clock.now, wake)
+        seen = i
+        while i < len(pending) and pending[i] <= clock.now:
+            i += 1
+        sched.trigger(i - seen)
+    return sched, ticks, start
+
+
+def test_triggers_at_the_rate_each_tick_at_once() -> None:
+    rate, period = 50.0, 0.02
+    rng = random.Random(4)
+    # A sensor at the tick rate whose samples come up to 4 ms late (its loop's jitter).
+    triggers = [k * period + rng.uniform(0.0, 0.004) for k in range(100)]
+    sched, ticks, start = drive(rate, triggers, 100 * period + 0.02)
+    assert len(ticks) == 100 + 1  # the last: 1.5 periods after the last trigger
+    for trigger, tick in zip(triggers, ticks, strict=False):
+        assert tick.started == pytest.approx(start + trigger, abs=1e-12)
+        assert not tick.timed_out and tick.late_by == pytest.approx(0.0, abs=1e-12)
+    assert ticks[-1].timed_out
+    assert ticks[-1].due == pytest.approx(ticks[-2].started + 1.5 * period, abs=1e-12)
+    stats = sched.stats()
+    assert (stats.ticks, stats.overruns, stats.skipped) == (101, 0, 0)
+
+
+def test_without_triggers_ticks_keep_the_rate_on_their_grid() -> None:
+    period = 0.01
+    _, ticks, start = drive(100.0, [0.0], 1.0)
+    assert not ticks[0].timed_out and all(t.timed_out for t in ticks[1:])
+    # 1.5 periods after the last triggered tick, then every period.
+    dues = [t.due - start for t in ticks[1:]]
+    assert dues[0] == pytest.approx(1.5 * period, abs=1e-9)
+    assert dues == pytest.approx([(1.5 + k) * period for k in range(len(dues))], abs=1e-9)
+    assert len(ticks) == 1 + math.floor((1.0 - 1.5 * period) / period) + 1
+
+
+def test_a_late_loop_skips_missed_deadlines_and_counts_an_overrun() -> None:
+    clock = ManualTime()
+    sched = TriggeredScheduler(100.0, clock=clock)
+    clock.now += 0.015
+    first = sched.take()  # at its deadline: no trigger came
+    assert first is not None and first.timed_out and first.late_by == 0.0
+    clock.now += 0.0351  # the body ran 3.5 periods: deadlines at +10, +20, +30 ms passed
+    late = sched.take()
+    assert late is not None and late.due == pytest.approx(first.due + 0.01, abs=1e-12)
+    assert late.late_by == pytest.approx(0.0251, abs=1e-9)
+    stats = sched.stats()
+    assert (stats.overruns, stats.skipped) == (1, 2)  # one tick for three deadlines
+    # Back on the grid (+40 ms, +50 ms...) but never closer than the spacing to a tick.
+    spaced = late.started + sched.min_spacing_s
+    assert sched.next_due() == pytest.approx(max(first.due + 0.04, spaced), abs=1e-12)
+    for _ in range(3):
+        clock.now = sched.next_due()
+        assert sched.take() is not None
+    assert sched.next_due() == pytest.approx(first.due + 0.07, abs=1e-12)
+
+
+def test_triggers_folded_while_the_loop_was_busy_are_an_overrun() -> None:
+    clock = ManualTime()
+    sched = TriggeredScheduler(50.0, clock=clock)
+    sched.trigger()
+    assert sched.take() is not None
+    clock.now += 0.045  # busy: the next two samples came meanwhile and are read together
+    sched.trigger(2)
+    tick = sched.take()
+    assert tick is not None and not tick.timed_out
+    stats = sched.stats()
+    assert (stats.ticks, stats.overruns, stats.skipped) == (2, 1, 1)
+
+
+@pytest.mark.parametrize("ratio", [1.1, 1.5, 2.0, 4.0, 8.0])
+def test_faster_triggers_do_not_raise_the_tick_rate(ratio: float) -> None:
+    rate, span = 50.0, 2.0
+    triggers = [k / (rate * ratio) for k in range(math.ceil(span * rate * ratio))]
+    sched, ticks, _ = drive(rate, triggers, span)
+    assert span * rate - 1 <= len(ticks) <= span * rate + 2
+    gaps = [b.started - a.started for a, b in itertools.pairwise(ticks)]
+    assert min(gaps) >= sched.min_spacing_s - 1e-12
+    assert not any(t.timed_out for t in ticks)
+    assert sched.stats().overruns == 0  # folding a faster sensor is not a missed deadline
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    gaps=st.lists(st.floats(0.0, 0.08), min_size=1, max_size=80),
+    spacing=st.sampled_from([None, 0.0, 0.01, 0.02]),
+)
+def test_triggered_scheduler_property(gaps: list[float], spacing: float | None) -> None:
+    rate, period = 50.0, 0.02
+    triggers = list(itertools.accumulate(gaps))
+    span = triggers[-1] + 0.1
+    sched, ticks, start = drive(rate, triggers, span, min_spacing_s=spacing)
+    starts = [t.started for t in ticks]
+    gaps_between = [b - a for a, b in itertools.pairwise(starts)]
+    # Spaced, never silent longer than the timeout, never more than T / P + 2 in any span.
+    assert all(g >= sched.min_spacing_s - 1e-9 for g in gaps_between)
+    assert starts[0] - start <= sched.timeout_s + 1e-9
+    assert all(g <= sched.timeout_s + 1e-9 for g in gaps_between)
+    for i, j in itertools.combinations(range(len(starts)), 2):
+        assert j - i + 1 <= (starts[j] - starts[i]) / period + 2 + 1e-9
+    # Every trigger is served by a tick within the timeout.
+    for t in triggers:
+        served = [s for s in starts if s >= start + t - 1e-12]
+        assert served and served[0] - (start + t) <= sched.timeout_s + 1e-9
+    assert all(t.late_by == pytest.approx(0.0, abs=1e-9) for t in ticks)
+
+
+def test_triggered_scheduler_rejects_bad_arguments() -> None:
+    for rate in (0.0, -1.0, math.nan):
+        with pytest.raises(ClockError, match="rate_hz"):
+            TriggeredScheduler(rate)
+    with pytest.raises(ClockError, match="min_spacing_s"):
+        TriggeredScheduler(50.0, min_spacing_s=0.03)
+    with pytest.raises(ClockError, match="timeout_s"):
+        TriggeredScheduler(50.0, timeout_s=0.01)
+    with pytest.raises(ClockError, match="negative"):
+        TriggeredScheduler(50.0).trigger(-1)
+    stats = TriggeredScheduler(50.0).stats()
+    assert stats.ticks == 0 and math.isnan(stats.late_p99_ms)

@@ -7,6 +7,7 @@ answers each with a PLANE_CMD), all on 127.0.0.1.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -15,6 +16,8 @@ import signal
 import subprocess
 import sys
 import threading
+import time
+import uuid
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -36,11 +39,12 @@ from hil.can_db import (
 )
 from hil.can_transport import CanConfig, CanHub, open_bus
 from hil.config import ConfigError
-from hil.mavlink import MavEndpoint
+from hil.mavlink import MavEndpoint, UdpLinkConfig
 from hil.sensor_link import SensorDecoder, decode_truth
 from hil.tlog import read_tlog
 from hil.units import deg_to_rad
 from plant_sim.runtime import (
+    PlantProcess,
     PlantProcessConfig,
     PlantProcessError,
     load_plant_process_config,
@@ -439,6 +443,71 @@ def test_realtime_survives_the_hub_dying(tmp_path: Path) -> None:
     assert status["ticks"] + status["skipped_periods"] == 75
     assert status["can_send_errors"] > 0
     assert status["last_bus_error"] is not None
+
+
+class ListeningPlant(PlantProcess):
+    """The pattern of tools.bench.realtime's harness: between real-time ticks, listen on the
+    bus (``serve_bus``) and note which tick each answering PLANE_CMD came in."""
+
+    def __init__(self, config: PlantProcessConfig) -> None:
+        super().__init__(config)
+        self.served: list[float] = []
+        self.answered: list[float] = []
+        self.stamps: list[float] = []
+
+    def serve_bus(self, t: float, until: float) -> None:
+        self.served.append(t)
+        self.stamps.append(self.sensors_sent_s)
+        while (remaining := until - time.monotonic()) > 0:
+            frame = self.receive(remaining)
+            if frame is not None and self.handle_frame(frame, t):
+                self.answered.append(t)
+
+
+def test_realtime_hook_serves_the_bus_between_ticks(tmp_path: Path) -> None:
+    can_config = CanConfig(interface="virtual", channel=f"plant-{uuid.uuid4()}")
+    fake = FakeAutopilot(can_config)
+    try:
+        config = load_plant_process_config(
+            {
+                "rate_hz": RATE_HZ,
+                "duration_s": 0.3,
+                "clock": "realtime",
+                "can": dataclasses.asdict(can_config),
+                "sensor_link": {"port": fake.port},
+            }
+        )
+        with ListeningPlant(config) as plant:
+            plant.run()
+    finally:
+        fake.close()
+    ticks = plant.counters.ticks
+    assert ticks + plant.counters.skipped_periods == 15
+    # Once per emitted tick, at its simulation time, after its HIL_SENSOR went out.
+    assert len(plant.served) == ticks
+    assert all(round(t * 1e6) % DT_US == 0 for t in plant.served)
+    assert plant.served == sorted(set(plant.served))
+    assert all(math.isfinite(s) for s in plant.stamps) and plant.stamps == sorted(plant.stamps)
+    assert [round(t * 1e6) for t in plant.served] == fake.times[: len(plant.served)]
+    # The fake autopilot answers each sample at once: each answer is heard in its own tick.
+    assert plant.answered == sorted(set(plant.answered))
+    assert len(plant.answered) >= ticks - 2
+    assert plant.counters.plane_cmds == len(plant.answered)
+
+
+def test_handle_frame_tells_an_answer_from_a_damaged_or_other_frame() -> None:
+    config = PlantProcessConfig(
+        can=CanConfig(interface="virtual", channel=f"plant-{uuid.uuid4()}"),
+        sensor_link=UdpLinkConfig(role="udpout", port=9),
+    )
+    encoder = FrameEncoder()
+    with PlantProcess(config) as plant:
+        assert plant.receive(0.0) is None
+        assert plant.handle_frame(encoder.encode(PLANE_CMD, _plane_values()), 0.0)
+        assert not any(plant.handle_frame(frame, 0.0) for frame in _garbage(FrameEncoder()))
+        assert plant.counters.plane_cmds == 1
+        assert plant.counters.damaged_plane_cmds == 2  # bad CRC and bad length on its ID
+        assert plant.counters.can_received == 6
 
 
 def test_help() -> None:

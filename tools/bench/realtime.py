@@ -4,18 +4,23 @@ sensor-to-servo-command latency, with and without a ground station streaming.
 Two measurements:
 
 - ``bench_runner``: ``hil.runner.run_scenario(..., realtime=True)``, the processes'
-  status files read afterwards (their RealTimeScheduler statistics: overruns,
-  skipped ticks, lateness of the tick start against its deadline = the jitter).
+  status files read afterwards (their schedulers' statistics: overruns, skipped
+  ticks, lateness of the tick start against when it was due = the jitter; the
+  plant's ``RealTimeScheduler`` and the autopilot's ``TriggeredScheduler`` define
+  them, hil.clock).
 - ``bench_latency``: the status files do not hold the latency, so this harness
-  runs the real autopilot process (``python -m autopilot``, real time) against a
-  plant in this process, ``LatencyPlant``: the project's PlantProcess whose real-time
-  loop, instead of sleeping until the next tick, blocks on the bus and stamps the
-  first PLANE_CMD after each HIL_SENSOR. Latency = that receipt minus the
-  HIL_SENSOR send (perf_counter, one process). The autopilot ticks on its own
-  scheduler, not on the sample's arrival, so the latency includes the phase between
-  the two 50 Hz loops (anything in [0, period)) plus the tick's compute and the
-  CAN transit. A ground station in a third process either only sends heartbeats
-  or requests every stream at the link's maximum rate (REQUEST_DATA_STREAM ALL).
+  runs the real autopilot process (``python -m autopilot``, real time, its
+  configured ``realtime_trigger``: by default a tick on each sample's arrival)
+  against a plant in this process, ``LatencyPlant``: the project's PlantProcess
+  whose real-time loop, instead of sleeping until the next tick, blocks on the bus
+  (its ``serve_bus`` hook) and stamps the first PLANE_CMD after each HIL_SENSOR.
+  Latency = that receipt minus the HIL_SENSOR send (``PlantProcess.sensors_sent_s``;
+  perf_counter, one process). With sample-triggered ticking it is the sensor link's
+  transit, the autopilot's wake-up and tick (up to PLANE_CMD) and the CAN transit
+  back; with ``realtime_trigger = "schedule"`` it would also hold the phase between
+  the two free-running 50 Hz loops (anything in [0, period)). A ground station in a
+  third process either only sends heartbeats or requests every stream at the link's
+  maximum rate (REQUEST_DATA_STREAM ALL).
 """
 
 from __future__ import annotations
@@ -23,7 +28,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -33,11 +37,10 @@ import numpy as np
 import tomli_w
 
 from hil.can_transport import CanHub
-from hil.clock import RealTimeScheduler
 from hil.net import free_port
 from hil.runner import ManagedProcess, run_scenario
 from hil.scenario import Scenario
-from plant_sim.runtime import Outcome, PlantProcess, _within, load_plant_process_config
+from plant_sim.runtime import PlantProcess, load_plant_process_config
 
 
 @dataclass(frozen=True)
@@ -78,42 +81,27 @@ def bench_runner(scenario: Scenario, out_dir: Path) -> RealtimeStats:
 
 
 class LatencyPlant(PlantProcess):
-    """PlantProcess whose real-time loop waits on the bus between ticks and stamps the
-    first PLANE_CMD after each tick's HIL_SENSOR (``latencies_s``)."""
+    """PlantProcess whose real-time loop listens on the bus between ticks and stamps the
+    first PLANE_CMD after each tick's HIL_SENSOR (``latencies_s``, s)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.latencies_s: list[float] = []
 
-    def _run_realtime(self, stop: threading.Event) -> tuple[Outcome, str]:
-        limit = self.config.tick_limit
-        self._scheduler = scheduler = RealTimeScheduler(self.config.rate_hz)
-        while not stop.is_set():
-            k = scheduler.wait_next().k
-            if not _within(limit, k):
-                return Outcome.DURATION, ""
-            missed = k - self.sim_clock.steps
-            if missed > 0:
-                self.counters.skipped_periods += missed
-                self._advance(missed)
-            t = self.sim_clock.now_s
-            self._emit(t)
-            sent = time.perf_counter()
-            answered = False
-            # Listen until the scheduler's final spin before the next tick.
-            until = scheduler.due(k + 1) - scheduler.spin_s
-            while (remaining := until - time.monotonic()) > 0:
-                frame = self._recv(remaining)
-                if frame is not None and self._handle(frame, t) and not answered:
-                    self.latencies_s.append(time.perf_counter() - sent)
-                    answered = True
-            self._advance(1)
-        return Outcome.STOPPED, ""
+    def serve_bus(self, t: float, until: float) -> None:
+        """Handle frames as they come until ``until`` (the scheduler's final spin before
+        the next tick), stamping the first that answers this tick's HIL_SENSOR."""
+        answered = False
+        while (remaining := until - time.monotonic()) > 0:
+            frame = self.receive(remaining)
+            if frame is not None and self.handle_frame(frame, t) and not answered:
+                self.latencies_s.append(time.perf_counter() - self.sensors_sent_s)
+                answered = True
 
 
 @dataclass(frozen=True)
 class LatencyResult:
-    #: The fastest tick: closest to the cost without the phase between the two loops.
+    #: The fastest answer: the transports and the tick at their best.
     latency_min_ms: float
     latency_p50_ms: float
     latency_p99_ms: float
