@@ -33,7 +33,7 @@ import math
 import os
 import select
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Final, Literal, get_args
 
@@ -72,6 +72,9 @@ Address = tuple[str, int]
 #: After the deadline, datagrams already queued are still read, at most this many
 #: per call, so a flood of damaged datagrams cannot keep ``recv`` from returning.
 _LATE_READS: Final = 64
+#: ``send_all``'s datagram size limit: an Ethernet MTU's UDP payload, so a batch would
+#: cross a real network unfragmented too.
+MAX_DATAGRAM_BYTES: Final = 1472
 
 
 class LinkConfigError(ValueError):
@@ -128,6 +131,30 @@ class UdpLinkConfig:
         _check_host(self.host, self.allow_remote)
         _check_id("source_system", self.source_system)
         _check_id("source_component", self.source_component)
+
+
+class _Packets:
+    """Where pymavlink writes packed packets during ``send_all``, to be sent together."""
+
+    def __init__(self) -> None:
+        self.parts: list[bytes] = []
+
+    def write(self, buf: bytes | bytearray) -> None:
+        self.parts.append(bytes(buf))
+
+    def datagrams(self, limit: int) -> Iterator[bytes]:
+        """The packets joined in order into datagrams of at most ``limit`` bytes (a
+        longer packet alone)."""
+        batch: list[bytes] = []
+        size = 0
+        for part in self.parts:
+            if batch and size + len(part) > limit:
+                yield b"".join(batch)
+                batch, size = [], 0
+            batch.append(part)
+            size += len(part)
+        if batch:
+            yield b"".join(batch)
 
 
 class MavEndpoint:
@@ -226,15 +253,25 @@ class MavEndpoint:
         return self.send_all([msg]) == 1
 
     def send_all(self, messages: Iterable[mavlink.MAVLink_message]) -> int:
-        """``send`` each of ``messages`` (one tick's worth), logged as one tlog batch (one
-        write, at most one flush). Returns how many were sent (0 if no peer yet)."""
+        """``send`` each of ``messages`` (one tick's worth) in order, packed into as few
+        datagrams as fit ``MAX_DATAGRAM_BYTES`` (MAVLink over UDP may carry several
+        packets per datagram; receivers parse them in order): the peer wakes once per
+        tick, not once per message. Logged as one tlog batch (one write, at most one
+        flush). Returns how many were sent (0 if no peer yet)."""
         self._check_open()
         if not self.peers:
             return 0
+        mav, packets = self._conn.mav, _Packets()
+        real_file, mav.file = mav.file, packets  # pymavlink's own send packs and counts
         sent = []
-        for msg in messages:
-            self._conn.mav.send(msg)
-            sent.append(msg)
+        try:
+            for msg in messages:
+                mav.send(msg)
+                sent.append(msg)
+        finally:
+            mav.file = real_file
+        for datagram in packets.datagrams(MAX_DATAGRAM_BYTES):
+            self._conn.write(datagram)
         self.sent += len(sent)
         if self._tlog is not None and sent:
             self._tlog.write_records(sent, None)

@@ -490,8 +490,7 @@ class PlantProcess:
         for frame in self.nodes.due_frames(t):
             self._send(frame)
         usec = self.sim_clock.now_usec
-        for msg in encode_sensors(self._link.mav, self.plant.sense(), usec):
-            self._link.send(msg)
+        self._link.send_all(encode_sensors(self._link.mav, self.plant.sense(), usec))
         self.sensors_sent_s = time.perf_counter()
         if self._truth_tlog is not None:
             truth = encode_truth(

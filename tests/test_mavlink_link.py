@@ -305,3 +305,29 @@ def test_send_all_sends_in_order_and_logs_one_batch(tmp_path: Path) -> None:
     assert [m.time_usec for m in got if m is not None] == [0, 1_000, 2_000]
     records = list(read_tlog(tmp_path / "tx.tlog"))
     assert [bytes(m.get_msgbuf()) for _, m in records] == [bytes(m.get_msgbuf()) for m in got]
+
+
+def test_send_all_packs_a_tick_into_one_datagram_and_splits_long_batches() -> None:
+    import socket
+
+    from hil.mavlink import MAX_DATAGRAM_BYTES
+
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.bind(("127.0.0.1", 0))
+    raw.settimeout(WAIT_S)
+    parser = mavlink.MAVLink(None)
+    try:
+        with MavEndpoint("udpout", "127.0.0.1", raw.getsockname()[1], 2, 220) as tx:
+            assert tx.send_all(_hil_sensor(i) for i in range(3)) == 3
+            one = raw.recv(65536)
+            assert [m.time_usec for m in parser.parse_buffer(one)] == [0, 1_000, 2_000]
+            assert tx.send_all(_hil_sensor(i) for i in range(60)) == 60
+            got, sizes = [], []
+            while len(got) < 60:
+                datagram = raw.recv(65536)
+                sizes.append(len(datagram))
+                got += parser.parse_buffer(datagram)
+    finally:
+        raw.close()
+    assert [m.time_usec for m in got] == [1_000 * i for i in range(60)]
+    assert len(sizes) > 1 and max(sizes) <= MAX_DATAGRAM_BYTES

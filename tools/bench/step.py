@@ -99,18 +99,49 @@ def control_step_fn(spec: SimulationSpec) -> Callable[[SensorReading, np.ndarray
     return step
 
 
-def bench_control_step(scenario: Scenario, ticks: int) -> Timing:
-    """Median and p99 of the control step over ``ticks`` replayed ticks of the dive."""
+@dataclass(frozen=True)
+class StepTiming:
+    """The control step over several rounds: the fastest round's ``best`` (median and
+    p99) is the headline, ``round_medians_us`` says how much the machine moved."""
+
+    best: Timing
+    round_medians_us: tuple[float, ...]
+
+
+def bench_control_step(scenario: Scenario, ticks: int, rounds: int = 3) -> StepTiming:
+    """Median and p99 of the control step over ``ticks`` replayed ticks of the dive.
+
+    A first replay, untimed, pays for the warm-up (first calls, allocator, caches)
+    that a process running for minutes pays once. Then ``rounds`` timed replays,
+    each into a fresh autopilot; the round with the lowest median is the result, as
+    ``timeit`` takes the best of its repeats: on a shared machine the slower rounds
+    measure the neighbours (on this 2-vCPU machine whole rounds run ~1.8x slower
+    while the host is busy), so all the rounds' medians are reported beside it.
+    """
+    if rounds < 1:
+        raise ValueError(f"rounds must be at least 1, got {rounds}")
     spec = control_spec(scenario, ticks)
     inputs = record_inputs(spec)
-    step = control_step_fn(spec)
+    _replay(control_step_fn(spec), inputs)
+    timings = [Timing.of(_replay(control_step_fn(spec), inputs)) for _ in range(rounds)]
+    return StepTiming(
+        best=min(timings, key=lambda t: t.median_us),
+        round_medians_us=tuple(t.median_us for t in timings),
+    )
+
+
+def _replay(
+    step: Callable[[SensorReading, np.ndarray], object],
+    inputs: list[tuple[SensorReading, np.ndarray]],
+) -> np.ndarray:
+    """Per-call times of ``step`` over ``inputs``, ns."""
     times = np.empty(len(inputs))
     clock = time.perf_counter_ns
     for k, (reading, applied) in enumerate(inputs):
         t0 = clock()
         step(reading, applied)
         times[k] = clock() - t0
-    return Timing.of(times)
+    return times
 
 
 def profile_control_step(scenario: Scenario, ticks: int, top: int = 15) -> str:
