@@ -47,7 +47,11 @@ Clocks (``AutopilotProcessConfig.clock``):
   rate limit released it; the deadline for a timed-out tick): the loop's reaction,
   the plant's own jitter being in the plant's status. ``overruns`` counts the ticks
   that started a period late or took two samples that should each have had a tick,
-  ``skipped`` what they lost (``TriggeredScheduler`` defines them).
+  ``skipped`` what they lost (``TriggeredScheduler`` defines them). From
+  ``realtime_spin_s`` before the next sample is expected (a period after the last
+  tick) until as long after, the loop polls the socket instead of sleeping: a core
+  that slept adds its wake-up and cold caches to the latency (measured here: p50
+  1.4 -> 1.1 ms, docs/performance.md), at the cost of up to 2 x spin / P of a core.
 
   ``realtime_trigger = "schedule"``: ``hil.clock.RealTimeScheduler`` ticks at
   ``core.rate_hz`` on its own deadlines whatever the samples do; ``timing.late_*``
@@ -191,7 +195,9 @@ class AutopilotProcessConfig:
     ``realtime_trigger``: what paces the real-time loop, ``"sample"`` (a tick on each
     sensor sample's arrival, rate-limited to ``core.rate_hz``, with a deadline when
     samples stop) or ``"schedule"`` (fixed-rate deadlines); the module docstring has
-    the rules and what the timing statistics mean in each.
+    the rules and what the timing statistics mean in each. ``realtime_spin_s``: the
+    half-width (s) of the polling window around each expected sample in ``"sample"``
+    mode; 0 sleeps until the sample comes.
     ``lockstep_status_wait_s``: wall-clock bound of the wait for the servos'
     status frames before a lockstep tick. ``param_file``: a MAVProxy-style parameter
     file (``NAME VALUE`` lines) applied at start, after the configuration: the way
@@ -202,6 +208,7 @@ class AutopilotProcessConfig:
     core: AutopilotConfig = field(default_factory=_default_core)
     clock: ClockKind = "realtime"
     realtime_trigger: RealtimeTrigger = "sample"
+    realtime_spin_s: float = 5e-4
     can: CanConfig = field(default_factory=CanConfig)
     sensor_link: UdpLinkConfig = field(
         default_factory=lambda: UdpLinkConfig(role="udpin", port=SENSOR_PORT)
@@ -227,6 +234,12 @@ class AutopilotProcessConfig:
             raise ValueError(
                 f"realtime_trigger must be one of {get_args(RealtimeTrigger)}, "
                 f"got {self.realtime_trigger!r}"
+            )
+        period_s = 1.0 / self.core.rate_hz
+        if not (math.isfinite(self.realtime_spin_s) and 0.0 <= self.realtime_spin_s < period_s / 4):
+            raise ValueError(
+                f"realtime_spin_s must be >= 0 s and below a quarter period ({period_s / 4:g} s), "
+                f"got {self.realtime_spin_s!r}"
             )
         if self.sensor_link.role != "udpin":
             raise ValueError("sensor_link.role must be udpin: the plant sends to the autopilot")
@@ -675,11 +688,26 @@ class AutopilotRuntime:
         while not self._stop:
             tick = scheduler.take()
             if tick is None:
-                # Block on the sensor socket until a sample comes or the next tick is due.
-                scheduler.trigger(self._receive_samples(scheduler.wait_s()))
+                scheduler.trigger(self._await_samples(scheduler))
                 continue
             self.sample_timeouts += tick.timed_out
             self._realtime_tick(tick.due - scheduler.t0)
+
+    def _await_samples(self, scheduler: TriggeredScheduler) -> int:
+        """Wait on the sensor socket until a sample comes or the next tick is due; the
+        samples read. Around the time the next sample is expected (a period after the
+        last tick) the wait polls instead of sleeping, so the sample does not also wait
+        for this core to wake up and its caches to warm."""
+        spin = self.config.realtime_spin_s
+        expected = scheduler.last_tick_s + scheduler.period_s
+        asleep = min(scheduler.wait_s(), expected - spin - time.monotonic())
+        if asleep > 0.0 and (samples := self._receive_samples(asleep)):
+            return samples
+        until = min(scheduler.next_due(), expected + spin)
+        while time.monotonic() < until:
+            if samples := self._receive_samples(0.0):
+                return samples
+        return self._receive_samples(scheduler.wait_s())
 
     def stop(self) -> None:
         """Ask ``run()`` to return (safe from a signal handler)."""

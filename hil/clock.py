@@ -342,6 +342,11 @@ class TriggeredScheduler:
         deadline = max(self._deadline, earliest)
         return deadline if self._eligible is None else min(deadline, max(self._eligible, earliest))
 
+    @property
+    def last_tick_s(self) -> float:
+        """When the last tick started (the clock's time; t0 before the first)."""
+        return self.t0 if self._last is None else self._last
+
     def wait_s(self) -> float:
         """How long the caller may block waiting for triggers before the next ``take()``, s."""
         return max(0.0, self.next_due() - self._clock())

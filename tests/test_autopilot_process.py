@@ -490,7 +490,9 @@ class RealTimeRig:
     """The runtime's real-time loop in a thread, a plant that only sends samples (UDP on
     127.0.0.1) and listens for the commands (virtual CAN), a ground-station socket."""
 
-    def __init__(self, tmp_path: Path, rate_hz: float, trigger: str = "sample") -> None:
+    def __init__(
+        self, tmp_path: Path, rate_hz: float, trigger: str = "sample", spin_s: float = 5e-4
+    ) -> None:
         channel = f"ap-{uuid.uuid4()}"
         self.gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0")
         self.status_path = tmp_path / "status.json"
@@ -498,6 +500,7 @@ class RealTimeRig:
             {
                 "clock": "realtime",
                 "realtime_trigger": trigger,
+                "realtime_spin_s": spin_s,
                 "core": {"rate_hz": rate_hz},
                 "can": {"interface": "virtual", "channel": channel},
                 "sensor_link": {"role": "udpin", "port": 0},
@@ -548,8 +551,8 @@ class RealTimeRig:
 def rt_rig(tmp_path: Path) -> Iterator[Callable[..., RealTimeRig]]:
     made: list[RealTimeRig] = []
 
-    def make(rate_hz: float, trigger: str = "sample") -> RealTimeRig:
-        made.append(RealTimeRig(tmp_path, rate_hz, trigger))
+    def make(rate_hz: float, trigger: str = "sample", spin_s: float = 5e-4) -> RealTimeRig:
+        made.append(RealTimeRig(tmp_path, rate_hz, trigger, spin_s))
         return made[-1]
 
     yield make
@@ -560,11 +563,12 @@ def rt_rig(tmp_path: Path) -> Iterator[Callable[..., RealTimeRig]]:
         r.close()
 
 
+@pytest.mark.parametrize("spin_s", [0.0, 0.05])  # sleeping, and polling round each sample
 def test_each_sample_triggers_a_tick_whose_plane_cmd_follows_it(
-    rt_rig: Callable[..., RealTimeRig],
+    rt_rig: Callable[..., RealTimeRig], spin_s: float
 ) -> None:
     rate_hz = 4.0  # a long period: a tick between two samples could only be a timeout
-    rig = rt_rig(rate_hz)
+    rig = rt_rig(rate_hz, spin_s=spin_s)
     sent = 6
     for k in range(sent):
         due = time.monotonic() + 1.0 / rate_hz
@@ -637,6 +641,10 @@ def test_the_real_time_trigger_is_validated() -> None:
     assert config_from_mapping({"realtime_trigger": "schedule"}).realtime_trigger == "schedule"
     with pytest.raises(ConfigError, match="realtime_trigger"):
         config_from_mapping({"realtime_trigger": "imu"})
+    assert config_from_mapping({"realtime_spin_s": 0.0}).realtime_spin_s == 0.0
+    for bad in (-1e-3, 0.01, math.nan):  # a quarter period at 50 Hz is 5 ms
+        with pytest.raises(ConfigError, match="realtime_spin_s"):
+            config_from_mapping({"realtime_spin_s": bad})
 
 
 # -- what the outside world may throw at it ----------------------------------------------------

@@ -339,3 +339,15 @@ def test_triggered_scheduler_rejects_bad_arguments() -> None:
         TriggeredScheduler(50.0).trigger(-1)
     stats = TriggeredScheduler(50.0).stats()
     assert stats.ticks == 0 and math.isnan(stats.late_p99_ms)
+
+
+def test_last_tick_time_is_when_the_last_tick_started() -> None:
+    clock = ManualTime()
+    sched = TriggeredScheduler(50.0, clock=clock)
+    assert sched.last_tick_s == sched.t0  # no tick yet
+    clock.now += 0.003
+    sched.trigger()
+    tick = sched.take()
+    assert tick is not None and sched.last_tick_s == tick.started == clock.now
+    clock.now += 0.001
+    assert sched.take() is None and sched.last_tick_s == tick.started
