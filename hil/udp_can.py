@@ -255,8 +255,10 @@ class UdpCanHub:
             raise ValueError(f"port must be 0..65535, got {port!r}")
         address = _loopback_ipv4(host)
         self.counters = HubCounters()
-        #: member address -> whether it receives its own frames
+        #: member address -> whether it receives its own frames; in forwarding order
         self._members: dict[Address, bool] = {}
+        #: members that have sent a frame (the bus's nodes, not its listeners)
+        self._senders: set[Address] = set()
         self._stop = threading.Event()
         self._sock = _udp_socket()
         try:
@@ -281,6 +283,11 @@ class UdpCanHub:
 
     @property
     def members(self) -> list[Address]:
+        """In the order frames are forwarded: the members that send frames (the bus's
+        nodes), in the order they first sent, then those that only listen (recorders,
+        viewers) in the order they joined. A sleeping listener takes the hub ~0.1 ms
+        to wake (a datagram to a blocked process on another vCPU): listeners last,
+        it does not delay the nodes' frames (PLANE_CMD to the servos)."""
         return list(self._members)
 
     def serve(self) -> None:
@@ -327,6 +334,12 @@ class UdpCanHub:
                 self.counters.malformed += 1
             else:
                 self.counters.frames += 1
+                if sender not in self._senders:
+                    self._senders.add(sender)
+                    # Stable: the senders first, each group keeping its order.
+                    self._members = dict(
+                        sorted(self._members.items(), key=lambda m: m[0] not in self._senders)
+                    )
                 stamped = datagram + _STAMP.pack(stamp_ns)
                 for member in list(self._members):
                     if member != sender or echo:
@@ -341,6 +354,7 @@ class UdpCanHub:
             self._send(_JOINED_DATAGRAM, sender)
         elif control[0] == LEAVE:
             self.counters.leaves += self._members.pop(sender, None) is not None
+            self._senders.discard(sender)
         else:
             self.counters.malformed += 1
 
@@ -371,6 +385,7 @@ class UdpCanHub:
                 return
             if self._members.pop(address, None) is not None:
                 self.counters.dropped += 1
+            self._senders.discard(address)
 
 
 # --- the client -------------------------------------------------------------------------------

@@ -494,3 +494,22 @@ def test_recorder_on_the_hub_process_writes_a_log_python_can_and_cantools_read(
     decoded = [line for line in out.splitlines() if "PLANE_CMD(" in line]
     assert len(decoded) == 5
     assert "BowAngleCmd: 8.0 deg" in decoded[4] and "SternAngleCmd: -4.0 deg" in decoded[4]
+
+
+def test_frames_go_to_the_sending_members_before_the_listeners(
+    hub: UdpCanHub, clients: list[UdpCanBus]
+) -> None:
+    listener, a, b = clients  # joined in this order; the listener never sends
+    names = {bus._sock.getsockname(): name for bus, name in zip(clients, "LAB", strict=True)}
+    assert [names[m] for m in hub.members] == ["L", "A", "B"]
+    b.send(can.Message(arbitration_id=0x60, data=b"", is_extended_id=False))
+    assert a.recv(WAIT_S) is not None
+    assert _wait_for(lambda: [names[m] for m in hub.members] == ["B", "L", "A"])
+    a.send(can.Message(arbitration_id=0x61, data=b"", is_extended_id=False))
+    assert b.recv(WAIT_S) is not None
+    assert _wait_for(lambda: [names[m] for m in hub.members] == ["B", "A", "L"])
+    # The listener still gets every frame, in bus order.
+    assert [m.arbitration_id for m in (listener.recv(WAIT_S) for _ in range(2)) if m] == [
+        0x60,
+        0x61,
+    ]
