@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from hypothesis import strategies as st
 
 from autopilot import vehicle
 from autopilot.controller import Controller, Reference
@@ -23,6 +24,14 @@ LIMIT = vehicle.PLANE_LIMIT_RAD
 HALF_BOW_HEAVE_LBF = 0.5 * vehicle.B_THESIS[W, vehicle.BOW] * LIMIT / vehicle.R_THESIS[W, 0]
 
 RefFn = Callable[[float], Reference]
+
+#: Vehicle states [w ft/s, Q rad/s, theta rad, h ft] anywhere a controller may meet them.
+VEHICLE_STATES = st.tuples(
+    st.floats(-5.0, 5.0),
+    st.floats(-0.3, 0.3),
+    st.floats(-0.8, 0.8),
+    st.floats(0.0, 500.0),
+)
 
 
 @dataclass

@@ -7,8 +7,6 @@ import argparse
 import dataclasses
 import re
 import socket
-import subprocess
-import sys
 import time
 import uuid
 from collections.abc import Iterator
@@ -17,7 +15,6 @@ from pathlib import Path
 import can
 import pytest
 
-from hil import can_db
 from hil.can_db import BOW_STATUS, PLANE_CMD, Accepted, FrameEncoder, FrameValidator
 from hil.can_transport import (
     DEFAULT_HUB,
@@ -34,6 +31,7 @@ from hil.can_transport import (
     socketcan_unavailable_reason,
 )
 from hil.config import ConfigError, from_mapping
+from tests.candump import cantools_decode
 
 WAIT_S = 10.0  # generous deadline for frames to cross the hub; not a timing assertion
 
@@ -242,16 +240,8 @@ def test_two_clients_and_recorder_over_the_hub_then_cantools_decodes_the_log(
     lines = log.read_text().splitlines()
     assert len(lines) == len(sent)
     assert all(re.match(r"\(\d+\.\d+\) \S+ [0-9A-F]{3}#[0-9A-F]+", line) for line in lines)
-    with log.open() as stdin:
-        out = subprocess.run(
-            [sys.executable, "-m", "cantools", "decode", "--single-line", str(can_db.DBC_PATH)],
-            stdin=stdin,
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=True,
-        ).stdout
-    decoded = [line for line in out.splitlines() if "::" in line]
+    decoded = cantools_decode(log)
+    out = "\n".join(decoded)
     assert len(decoded) == len(sent)
     assert sum("PLANE_CMD(" in line for line in decoded) == 10
     assert sum("BOW_STATUS(" in line for line in decoded) == 10

@@ -17,6 +17,7 @@ from tests.closed_loop import (
     DT,
     HALF_BOW_HEAVE_LBF,
     LIMIT,
+    VEHICLE_STATES,
     heave_load,
     hold_depth,
     simulate,
@@ -89,12 +90,7 @@ def test_anti_windup_bounds_the_overshoot_after_a_long_saturation() -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(
-    x=st.tuples(
-        st.floats(-5.0, 5.0),
-        st.floats(-0.3, 0.3),
-        st.floats(-0.8, 0.8),
-        st.floats(0.0, 500.0),
-    ),
+    x=VEHICLE_STATES,
     h_d=st.floats(0.0, 500.0),
     rate_d=st.floats(-3.0, 3.0),
     acc_d=st.floats(-0.1, 0.1),

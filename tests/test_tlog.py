@@ -148,8 +148,10 @@ def test_empty_log(tmp_path: Path) -> None:
     assert not result.truncated
 
 
-def test_every_record_reaches_the_os_before_a_crash(tmp_path: Path) -> None:
-    """A child process writes and dies without closing; nothing written is lost."""
+@pytest.mark.parametrize("batch", [1, 10])  # a record per call, and a tick's records per call
+def test_what_a_call_wrote_reaches_the_os_before_a_crash(tmp_path: Path, batch: int) -> None:
+    """A child process writes 20 calls of ``batch`` records each and dies without closing;
+    nothing written is lost (one flush per call: durability at call granularity)."""
     path = tmp_path / "crash.tlog"
     script = (
         "import os, sys\n"
@@ -157,8 +159,10 @@ def test_every_record_reaches_the_os_before_a_crash(tmp_path: Path) -> None:
         "from hil.tlog import TlogWriter\n"
         "mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)\n"
         "log = TlogWriter(sys.argv[1])\n"
-        "for i in range(25):\n"
-        "    log.write_messages(mav, [mavlink.MAVLink_heartbeat_message(12, 3, 0, i, 4, 3)], i)\n"
+        "for call in range(20):\n"
+        f"    records = [mavlink.MAVLink_heartbeat_message(12, 3, 0, {batch} * call + i, 4, 3)\n"
+        f"               for i in range({batch})]\n"
+        "    log.write_messages(mav, records, 20_000 * call)\n"
         "os._exit(3)\n"
     )
     root = Path(__file__).resolve().parents[1]
@@ -167,34 +171,12 @@ def test_every_record_reaches_the_os_before_a_crash(tmp_path: Path) -> None:
     )
     assert done.returncode == 3
     result = read_tlog(path)
-    assert [m.custom_mode for _, m in result] == list(range(25))
+    records = list(result)
+    n = 20 * batch
     assert not result.truncated
-
-
-def test_a_batch_reaches_the_os_when_its_call_returns(tmp_path: Path) -> None:
-    """write_messages writes a tick's records and flushes once: all are there after a crash."""
-    path = tmp_path / "ticks.tlog"
-    script = (
-        "import os, sys\n"
-        "from hil.mavlink import mavlink\n"
-        "from hil.tlog import TlogWriter\n"
-        "mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)\n"
-        "log = TlogWriter(sys.argv[1])\n"
-        "for tick in range(20):\n"
-        "    batch = [mavlink.MAVLink_heartbeat_message(12, 3, 0, 10 * tick + i, 4, 3)\n"
-        "             for i in range(10)]\n"
-        "    log.write_messages(mav, batch, 20_000 * tick)\n"
-        "os._exit(3)\n"
-    )
-    root = Path(__file__).resolve().parents[1]
-    done = subprocess.run(
-        [sys.executable, "-c", script, str(path)], cwd=root, timeout=60, check=False
-    )
-    assert done.returncode == 3
-    records = list(read_tlog(path))
-    assert [m.custom_mode for _, m in records] == list(range(200))
-    assert [round(t * 1e6) for t, _ in records] == [20_000 * (i // 10) for i in range(200)]
-    assert [m.get_seq() for _, m in records] == [i % 256 for i in range(200)]
+    assert [m.custom_mode for _, m in records] == list(range(n))
+    assert [round(t * 1e6) for t, _ in records] == [20_000 * (i // batch) for i in range(n)]
+    assert [m.get_seq() for _, m in records] == [i % 256 for i in range(n)]
 
 
 def test_a_message_that_cannot_be_packed_writes_nothing_of_its_batch(tmp_path: Path) -> None:

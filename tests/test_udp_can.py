@@ -24,7 +24,6 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil import can_db
 from hil.can_db import PLANE_CMD, FrameEncoder
 from hil.can_transport import BusRecorder, CanConfig, CanHub, CanTransportError, open_bus
 from hil.config import ConfigError, from_mapping
@@ -38,6 +37,7 @@ from hil.udp_can import (
     encode_frame,
     parse_channel,
 )
+from tests.candump import cantools_decode
 
 WAIT_S = 10.0  # generous deadline for frames to cross the hub; not a timing assertion
 QUIET_S = 0.2  # how long to wait for a frame that must not come
@@ -482,16 +482,7 @@ def test_recorder_on_the_hub_process_writes_a_log_python_can_and_cantools_read(
     assert len(logged) == len(sent)
     # python-can's candump writer drops an RTR frame's length ("123#R", not "123#R4").
     assert all(_same(got, frame, rtr_dlc=False) for got, frame in zip(logged, sent, strict=True))
-    with log.open() as stdin:
-        out = subprocess.run(
-            [sys.executable, "-m", "cantools", "decode", "--single-line", str(can_db.DBC_PATH)],
-            stdin=stdin,
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=True,
-        ).stdout
-    decoded = [line for line in out.splitlines() if "PLANE_CMD(" in line]
+    decoded = [line for line in cantools_decode(log) if "PLANE_CMD(" in line]
     assert len(decoded) == 5
     assert "BowAngleCmd: 8.0 deg" in decoded[4] and "SternAngleCmd: -4.0 deg" in decoded[4]
 

@@ -1,0 +1,24 @@
+"""Reading a recorded candump .log back as a user would: with cantools and the DBC."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from hil import can_db
+
+
+def cantools_decode(log: Path) -> list[str]:
+    """The decoded lines ``python -m cantools decode --single-line hil/vehicle.dbc < log``
+    prints (the lines that name a message), in order."""
+    with log.open() as stdin:
+        out = subprocess.run(
+            [sys.executable, "-m", "cantools", "decode", "--single-line", str(can_db.DBC_PATH)],
+            stdin=stdin,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=True,
+        ).stdout
+    return [line for line in out.splitlines() if "::" in line]
