@@ -2,14 +2,15 @@
 
 Four interfaces (``CanConfig.interface``):
 
-- ``udp`` (the default): the loopback UDP hub of ``hil.udp_can`` joins the
-  autopilot and plant-simulator processes on machines without kernel CAN (one
-  datagram per frame and receiver, SocketCAN frame layout, 127.0.0.1 unicast
-  only). ``CanHub`` runs one as a subprocess.
+- ``udp`` (the default): the loopback UDP bus of ``hil.udp_can`` joins the
+  autopilot and plant-simulator processes on machines without kernel CAN (each
+  member sends a frame straight to each other member, SocketCAN frame layout,
+  127.0.0.1 unicast only; its hub only keeps the list of members). ``CanHub``
+  runs the hub as a subprocess.
 - ``remote``: a python-can-remote hub (websocket, 127.0.0.1), which any python-can
   tool joins; ``CanHub(interface="remote")`` runs one. It relays each frame over
   TCP and a websocket to every client: several times the CPU per frame of the
-  UDP hub, and a slower round trip (docs/performance.md).
+  UDP bus, and a slower round trip (docs/performance.md).
 - ``socketcan``: kernel CAN (vcan0 for HIL on a Linux host, can0 on the vehicle).
 - ``virtual``: python-can's in-process bus, for unit tests only.
 

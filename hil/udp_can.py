@@ -1,43 +1,58 @@
-"""A CAN bus over loopback UDP unicast: a relay hub and a python-can interface.
+"""A CAN bus over loopback UDP unicast: frames go straight from sender to receivers;
+a hub keeps the list of members.
 
 The processes of a HIL run need one shared CAN bus on machines without kernel
-CAN. This one costs a datagram per frame and per receiver: each client sends
-its frames to the hub, which forwards every frame to all other members.
+CAN. On this one each member sends every frame itself to every other member,
+one datagram per receiver: a frame crosses one process boundary, as on a kernel
+bus, instead of two through a relay (each crossing wakes a sleeping process,
+~0.1 ms in a VM: docs/performance.md). The hub is the bus's registry only: it
+tells every member who is on the bus, and no frame passes through it.
 Everything stays on 127.0.0.1 (unicast only; no multicast, no other host).
 
-Wire format: a member sends one UDP datagram per frame (``FRAME_BYTES`` = 16),
-the Linux SocketCAN ``struct can_frame`` in little-endian byte order (the
-kernel's own layout on every little-endian host), so any tool that understands
-SocketCAN frames reads it::
+Frames (member to member) are ``FRAME_DATAGRAM_BYTES`` = 24 long: the Linux
+SocketCAN ``struct can_frame`` in little-endian byte order (the kernel's own
+layout on every little-endian host), then the frame's timestamp::
 
     u32 can_id   identifier | CAN_EFF_FLAG (29-bit ID) | CAN_RTR_FLAG | CAN_ERR_FLAG
     u8  len      data length code, 0..8
     u8  pad[3]   zero when sent, ignored when received
     u8  data[8]  the payload, zero-padded (an RTR frame carries none)
+    u64 stamp_ns the wall time the sender sent the frame, ns since the epoch
 
-The hub forwards each frame as the same 16 bytes followed by its timestamp
-(``STAMPED_BYTES`` = 24)::
+Every receiver so sees the same timestamp for the same frame, as every socket
+on a vcan interface does (a stamp taken by each receiver would differ between
+members by however long each took to read it, and the candump log and the live
+view would disagree). Each receiver gets a sender's frames in the order they
+were sent; frames of different senders have no single order across receivers
+(there is no arbitration), so tools order by the stamps.
 
-    u64 stamp_ns the wall time the frame reached the hub, ns since the epoch
+Control datagrams (member and hub) start with the magic ``b"UCAN"``, an opcode
+and a flags byte (zero). A member sends ``JOIN`` (those 6 bytes, then the u16
+port its frames come to: 8 bytes) to join and ``LEAVE`` (6 bytes) when shut
+down. The hub sends ``MEMBERS``: the 6 bytes, then each member's
+IPv4 address (4 bytes, network order) and port (u16, little-endian), in the
+order they joined. It sends the list to every member when it changes (to the
+members already on the bus first, then, as the answer to its JOIN, to the one
+that joined, so a new member's first frames never reach a member that has not
+heard of it yet), and to all every ``REFRESH_S``, which heals a lost update and
+finds members that died without a LEAVE (their ports refuse the datagram).
+Anything else is malformed: it is dropped and counted, never fatal.
 
-(the kernel's stamp, SO_TIMESTAMPNS). Every member so sees the same timestamp
-for the same frame, as every socket on a vcan interface does; a stamp taken by
-each receiver would differ between members by however long the hub took
-between their sends, and the candump log and the live view would disagree.
+Each member has two sockets: frames come to its data socket (the port its JOIN
+names and the lists give), the hub's lists to its control socket (the address
+the JOIN came from), so a member takes the latest list before each send without
+reading past frames it has not received yet.
 
-Control datagrams are ``CONTROL_BYTES`` = 6 long (never 16 or 24): the magic
-``b"UCAN"``, an opcode (``JOIN``, ``JOINED``, ``LEAVE``) and a flags byte
-(``ECHO`` in a JOIN: the hub also sends the member's own frames back to it).
-A client joins (JOIN, the hub answers JOINED), sends and receives frames, and
-leaves (LEAVE) when shut down. Anything else is malformed: it is dropped and
-counted, never fatal.
-
-- ``UdpCanHub``: the relay (``python -m hil.udp_can --port PORT`` runs one; it
-  prints one ``READY {"host": ..., "port": ...}`` line and stops on SIGTERM or
-  SIGINT). A member whose datagrams the kernel refuses (ICMP port unreachable:
-  it exited without leaving) is dropped.
+- ``UdpCanHub``: the registry (``python -m hil.udp_can --port PORT`` runs one;
+  it prints one ``READY {"host": ..., "port": ...}`` line and stops on SIGTERM
+  or SIGINT). Members already on the bus keep exchanging frames when the hub
+  stops; only joining needs it (a hub started again starts an empty list).
 - ``UdpCanBus``: a ``can.BusABC`` (python-can filters, ``can.Notifier``,
-  ``fileno()`` for select) joined to a hub at the channel ``udp://127.0.0.1:PORT``.
+  ``fileno()`` for select) on the bus whose hub is at ``udp://127.0.0.1:PORT``.
+  It sends each frame first to the members it has received frames from (the
+  bus's nodes), then to those that have sent it none (recorders, viewers): a
+  datagram to a sleeping listener costs the sender ~0.1 ms, which must not
+  delay a node's frame (PLANE_CMD to the servos).
 """
 
 from __future__ import annotations
@@ -73,39 +88,40 @@ CAN_EFF_MASK: Final = 0x1FFFFFFF
 #: struct can_frame: can_id, len, 3 pad bytes, data.
 _FRAME: Final = struct.Struct("<IB3x8s")
 FRAME_BYTES: Final = _FRAME.size
-#: What the hub appends to a frame it forwards: the frame's wall time, ns since the epoch.
+#: What follows the frame in its datagram: the sender's wall time, ns since the epoch.
 _STAMP: Final = struct.Struct("<Q")
-STAMPED_BYTES: Final = FRAME_BYTES + _STAMP.size
+FRAME_DATAGRAM_BYTES: Final = FRAME_BYTES + _STAMP.size
 MAX_DLC: Final = 8
 
 MAGIC: Final = b"UCAN"
 JOIN: Final = 1
-JOINED: Final = 2
+MEMBERS: Final = 2
 LEAVE: Final = 3
-#: JOIN flag: the hub sends the member's own frames back to it.
-ECHO: Final = 0x01
 _CONTROL: Final = struct.Struct("<4sBB")
 CONTROL_BYTES: Final = _CONTROL.size
-_JOINED_DATAGRAM: Final = _CONTROL.pack(MAGIC, JOINED, 0)
+#: One member in a MEMBERS datagram: IPv4 address (network order), port.
+_MEMBER: Final = struct.Struct("<4sH")
+#: A JOIN: the header, then the port the member's frames come to.
+_PORT: Final = struct.Struct("<H")
+JOIN_BYTES: Final = CONTROL_BYTES + _PORT.size
 _LEAVE_DATAGRAM: Final = _CONTROL.pack(MAGIC, LEAVE, 0)
+#: A MEMBERS datagram stays within one unfragmented loopback-safe UDP payload.
+MAX_MEMBERS: Final = (1472 - CONTROL_BYTES) // _MEMBER.size
+#: The hub sends every member the list this often, s.
+REFRESH_S: Final = 0.5
 
-#: Read a few bytes more than a frame, so a longer datagram shows as too long.
-_RECV_BYTES: Final = 64
+#: Read buffer: the longest MEMBERS datagram, and more than a frame datagram, so a
+#: longer datagram shows as too long.
+_RECV_BYTES: Final = 2048
 #: Asked of the kernel for each socket (capped by net.core.rmem_max): ~2000 frames
 #: queued at ~1 KiB of kernel memory each, so a burst is not dropped.
 RCVBUF_BYTES: Final = 2 * 1024 * 1024
 #: Linux IP_RECVERR (Python's socket module does not name it): ICMP errors go to
 #: the socket's error queue with the address that refused them.
 _IP_RECVERR: Final = 11
-#: Linux SO_TIMESTAMPNS (Python's socket module does not name it either): each datagram
-#: comes with the wall time it was queued, a struct timespec in the ancillary data
-#: (python-can's socketcan stamps frames the same way).
-_SO_TIMESTAMPNS: Final = 35
-_TIMESPEC: Final = struct.Struct("@qq")
-_ANCILLARY_BYTES: Final = socket.CMSG_SPACE(_TIMESPEC.size)
 #: How often the hub's loop looks at its stop flag, s.
 _HUB_POLL_S: Final = 0.1
-#: Wait for JOINED before asking again, s.
+#: Wait for the hub's answer before asking again, s.
 _JOIN_RETRY_S: Final = 0.05
 
 Address = tuple[str, int]
@@ -147,7 +163,7 @@ def channel_of(port: int, host: str = LOOPBACK) -> str:
 
 
 def encode_frame(msg: can.Message) -> bytes:
-    """The datagram of ``msg`` (struct can_frame); ValueError for what classic CAN cannot carry."""
+    """The struct can_frame of ``msg``; ValueError for what classic CAN cannot carry."""
     if msg.is_fd:
         raise ValueError("the UDP CAN bus carries classic CAN frames only, not CAN FD")
     if not 0 <= msg.dlc <= MAX_DLC:
@@ -167,12 +183,18 @@ def encode_frame(msg: can.Message) -> bytes:
     return _FRAME.pack(can_id, msg.dlc, b"" if msg.is_remote_frame else bytes(msg.data))
 
 
-def unpack_frame(datagram: bytes) -> tuple[int, int, bytes] | None:
-    """(can_id with its flags, len, data) of a frame datagram, or None if it is not one:
+def frame_datagram(msg: can.Message, stamp_ns: int) -> bytes:
+    """The datagram of ``msg`` sent at ``stamp_ns`` (ns since the epoch); ValueError as
+    ``encode_frame``."""
+    return encode_frame(msg) + _STAMP.pack(stamp_ns)
+
+
+def unpack_frame(frame: bytes) -> tuple[int, int, bytes] | None:
+    """(can_id with its flags, len, data) of a struct can_frame, or None if it is not one:
     not 16 bytes, len above 8, or a standard (11-bit) ID with higher bits set."""
-    if len(datagram) != FRAME_BYTES:
+    if len(frame) != FRAME_BYTES:
         return None
-    can_id, dlc, data = _FRAME.unpack(datagram)
+    can_id, dlc, data = _FRAME.unpack(frame)
     eleven_bits = not can_id & (CAN_EFF_FLAG | CAN_ERR_FLAG)
     if dlc > MAX_DLC or (eleven_bits and (can_id & CAN_EFF_MASK) > CAN_SFF_MASK):
         return None
@@ -180,9 +202,9 @@ def unpack_frame(datagram: bytes) -> tuple[int, int, bytes] | None:
 
 
 def decode_frame(datagram: bytes, channel: str) -> can.Message | None:
-    """The ``can.Message`` of a frame the hub forwarded (struct can_frame, then its u64
-    stamp in ns), on ``channel``; None if the datagram is not one."""
-    if len(datagram) != STAMPED_BYTES:
+    """The ``can.Message`` of a frame datagram (struct can_frame, then its u64 stamp in
+    ns), on ``channel``; None if the datagram is not one."""
+    if len(datagram) != FRAME_DATAGRAM_BYTES:
         return None
     unpacked = unpack_frame(datagram[:FRAME_BYTES])
     if unpacked is None:
@@ -202,21 +224,48 @@ def decode_frame(datagram: bytes, channel: str) -> can.Message | None:
     )
 
 
+def members_datagram(members: list[Address]) -> bytes:
+    """The MEMBERS datagram listing ``members`` (IPv4 loopback addresses), in order."""
+    if len(members) > MAX_MEMBERS:
+        raise ValueError(f"at most {MAX_MEMBERS} members fit one list, got {len(members)}")
+    entries = b"".join(_MEMBER.pack(socket.inet_aton(host), port) for host, port in members)
+    return _CONTROL.pack(MAGIC, MEMBERS, 0) + entries
+
+
+def parse_members(datagram: bytes) -> list[Address] | None:
+    """The members a MEMBERS datagram lists, or None if it is not a well-formed one (a
+    wrong header, a length that is not whole entries, an address off the loopback)."""
+    body = len(datagram) - CONTROL_BYTES
+    if body < 0 or body % _MEMBER.size or _control(datagram[:CONTROL_BYTES]) != (MEMBERS, 0):
+        return None
+    members = []
+    for packed, port in _MEMBER.iter_unpack(datagram[CONTROL_BYTES:]):
+        host = socket.inet_ntoa(packed)
+        if not ipaddress.IPv4Address(host).is_loopback or port == 0:
+            return None
+        members.append((host, port))
+    return members
+
+
 def _control(datagram: bytes) -> tuple[int, int] | None:
-    """(opcode, flags) of a control datagram, or None if it is not one."""
+    """(opcode, flags) of a 6-byte control datagram, or None if it is not one."""
     if len(datagram) != CONTROL_BYTES:
         return None
     magic, op, flags = _CONTROL.unpack(datagram)
     return (op, flags) if magic == MAGIC else None
 
 
-def _kernel_stamp_ns(ancillary: list[tuple[int, int, bytes]]) -> int:
-    """The SO_TIMESTAMPNS wall time of a received datagram, ns since the epoch."""
-    for level, kind, data in ancillary:
-        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
-            seconds, nanoseconds = _TIMESPEC.unpack_from(data)
-            return int(seconds * 1_000_000_000 + nanoseconds)
-    return time.time_ns()  # the kernel always sends it once asked; now is the next best
+def join_datagram(data_port: int) -> bytes:
+    """The JOIN of a member whose frames come to ``data_port`` (on the joining address)."""
+    return _CONTROL.pack(MAGIC, JOIN, 0) + _PORT.pack(data_port)
+
+
+def _join_port(datagram: bytes) -> int | None:
+    """The data port of a JOIN, or None if the datagram is not one."""
+    if len(datagram) != JOIN_BYTES or _control(datagram[:CONTROL_BYTES]) != (JOIN, 0):
+        return None
+    port = int(_PORT.unpack_from(datagram, CONTROL_BYTES)[0])
+    return port or None
 
 
 def _udp_socket() -> socket.socket:
@@ -230,21 +279,21 @@ def _udp_socket() -> socket.socket:
 
 @dataclass
 class HubCounters:
-    """What the hub has seen (datagrams)."""
+    """What the hub has seen and sent (datagrams)."""
 
-    frames: int = 0  #: frames received from members
-    forwarded: int = 0  #: frame datagrams sent to members
-    malformed: int = 0  #: neither a frame nor a control datagram
-    strangers: int = 0  #: frames from an address that has not joined
     joins: int = 0
     leaves: int = 0
     dropped: int = 0  #: members dropped because their port refused a datagram
-    send_errors: int = 0  #: sends that failed for another reason (the frame is lost for them)
+    refused: int = 0  #: JOINs refused: the bus already had MAX_MEMBERS members
+    lists_sent: int = 0  #: MEMBERS datagrams sent
+    malformed: int = 0  #: not a JOIN or a LEAVE (frames included: none go to the hub)
+    send_errors: int = 0  #: sends that failed for another reason
     recv_errors: int = 0  #: receives that failed (not seen on loopback)
 
 
 class UdpCanHub:
-    """The relay: one UDP socket on 127.0.0.1:``port`` (0: any free port) and its members.
+    """The registry: one UDP socket on 127.0.0.1:``port`` (0: any free port) and the
+    list of members.
 
     ``serve()`` runs the loop until ``stop()`` (from another thread or a signal
     handler); ``close()`` releases the socket. Not thread-safe otherwise.
@@ -255,15 +304,15 @@ class UdpCanHub:
             raise ValueError(f"port must be 0..65535, got {port!r}")
         address = _loopback_ipv4(host)
         self.counters = HubCounters()
-        #: member address -> whether it receives its own frames; in forwarding order
-        self._members: dict[Address, bool] = {}
-        #: members that have sent a frame (the bus's nodes, not its listeners)
-        self._senders: set[Address] = set()
+        #: control address -> data address, in the order they joined
+        self._members: dict[Address, Address] = {}
+        #: control addresses that refused a datagram, dropped once the queue is read
+        #: (a LEAVE queued behind the refusal is a leave, not a death)
+        self._refused: set[Address] = set()
         self._stop = threading.Event()
         self._sock = _udp_socket()
         try:
             self._sock.setsockopt(socket.SOL_IP, _IP_RECVERR, 1)
-            self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
             self._sock.bind((address, port))
         except OSError as exc:
             self._sock.close()
@@ -283,23 +332,22 @@ class UdpCanHub:
 
     @property
     def members(self) -> list[Address]:
-        """In the order frames are forwarded: the members that send frames (the bus's
-        nodes), in the order they first sent, then those that only listen (recorders,
-        viewers) in the order they joined. A sleeping listener takes the hub ~0.1 ms
-        to wake (a datagram to a blocked process on another vCPU): listeners last,
-        it does not delay the nodes' frames (PLANE_CMD to the servos)."""
-        return list(self._members)
+        """Where the members receive frames, in the order they joined."""
+        return list(self._members.values())
 
     def serve(self) -> None:
-        """Relay until ``stop()``; errors from the outside world are counted, never raised."""
+        """Serve until ``stop()``; errors from the outside world are counted, never raised."""
         poller = select.poll()
         poller.register(self._sock, select.POLLIN)
-        timeout_ms = _HUB_POLL_S * 1000.0
+        next_refresh = time.monotonic() + REFRESH_S
         while not self._stop.is_set():
-            for _fd, events in poller.poll(timeout_ms):
+            for _fd, events in poller.poll(_HUB_POLL_S * 1000.0):
                 if events & select.POLLERR:
-                    self._drop_refused()
+                    self._note_refused()
                 self._drain()
+            if time.monotonic() >= next_refresh:
+                next_refresh = time.monotonic() + REFRESH_S
+                self._announce()
 
     def stop(self) -> None:
         self._stop.set()
@@ -310,99 +358,108 @@ class UdpCanHub:
     def _drain(self) -> None:
         while True:
             try:
-                datagram, ancillary, _flags, sender = self._sock.recvmsg(
-                    _RECV_BYTES, _ANCILLARY_BYTES
-                )
+                datagram, sender = self._sock.recvfrom(_RECV_BYTES)
             except BlockingIOError:
+                self._drop_refused()
                 return
             except ConnectionRefusedError:  # reported for an earlier send
-                self._drop_refused()
+                self._note_refused()
                 continue
             except OSError:
                 self.counters.recv_errors += 1
                 return
-            self._handle(datagram, sender, _kernel_stamp_ns(ancillary))
+            self._handle(datagram, sender)
 
-    def _handle(self, datagram: bytes, sender: Address, stamp_ns: int) -> None:
-        """One datagram from ``sender``, received at ``stamp_ns`` (ns since the epoch):
-        forward a frame with its stamp, or act on a control datagram."""
-        if len(datagram) == FRAME_BYTES:
-            echo = self._members.get(sender)
-            if echo is None:
-                self.counters.strangers += 1
-            elif unpack_frame(datagram) is None:
-                self.counters.malformed += 1
-            else:
-                self.counters.frames += 1
-                if sender not in self._senders:
-                    self._senders.add(sender)
-                    # Stable: the senders first, each group keeping its order.
-                    self._members = dict(
-                        sorted(self._members.items(), key=lambda m: m[0] not in self._senders)
-                    )
-                stamped = datagram + _STAMP.pack(stamp_ns)
-                for member in list(self._members):
-                    if member != sender or echo:
-                        self.counters.forwarded += self._send(stamped, member)
-            return
-        control = _control(datagram)
-        if control is None:
-            self.counters.malformed += 1
-        elif control[0] == JOIN:
-            self.counters.joins += 1
-            self._members[sender] = bool(control[1] & ECHO)
-            self._send(_JOINED_DATAGRAM, sender)
-        elif control[0] == LEAVE:
-            self.counters.leaves += self._members.pop(sender, None) is not None
-            self._senders.discard(sender)
+    def _handle(self, datagram: bytes, sender: Address) -> None:
+        """One datagram from the control socket ``sender``: a JOIN or a LEAVE."""
+        port = _join_port(datagram)
+        if port is not None:
+            self._join(sender, (sender[0], port))
+        elif _control(datagram) == (LEAVE, 0):
+            if sender in self._members:
+                del self._members[sender]
+                self.counters.leaves += 1
+                self._announce()
         else:
             self.counters.malformed += 1
 
-    def _send(self, datagram: bytes, member: Address) -> bool:
-        """Send ``datagram`` to ``member``; whether it went."""
+    def _join(self, control: Address, data: Address) -> None:
+        """Add the member (again: a repeated JOIN is answered the same) and announce it:
+        to the others first, then to it (module docstring)."""
+        self.counters.joins += 1
+        if self._members.get(control) != data:
+            if control not in self._members and len(self._members) >= MAX_MEMBERS:
+                self.counters.refused += 1
+                return
+            self._members[control] = data
+            self._announce(but=control)
+        self._send(members_datagram(self.members), control)
+
+    def _announce(self, but: Address | None = None) -> None:
+        """Send the list to every member (except ``but``)."""
+        datagram = members_datagram(self.members)
+        for control in list(self._members):
+            if control != but:
+                self._send(datagram, control)
+
+    def _send(self, datagram: bytes, control: Address) -> None:
         # A refusal is reported on the socket's next call, whichever address that
         # call is for (and that call sends nothing): drop who refused, then retry.
         for _attempt in range(2):
             try:
-                self._sock.sendto(datagram, member)
+                self._sock.sendto(datagram, control)
             except ConnectionRefusedError:
-                self._drop_refused()
-                if member not in self._members:
-                    return False
+                self._note_refused()
+                if control in self._refused:
+                    return
                 continue
             except OSError:
                 break
-            return True
+            self.counters.lists_sent += 1
+            return
         self.counters.send_errors += 1
-        return False
 
-    def _drop_refused(self) -> None:
-        """Drop the members whose port refused a datagram (the socket's error queue names them)."""
+    def _note_refused(self) -> None:
+        """Read the socket's error queue: who refused a datagram (ICMP port unreachable)."""
         while True:
             try:
                 _data, _anc, _flags, address = self._sock.recvmsg(1, 512, socket.MSG_ERRQUEUE)
             except OSError:  # BlockingIOError: the queue is empty
                 return
-            if self._members.pop(address, None) is not None:
-                self.counters.dropped += 1
-            self._senders.discard(address)
+            self._refused.add(address)
+
+    def _drop_refused(self) -> None:
+        """Drop the members that refused a datagram and have not left since; tell the
+        others."""
+        self._note_refused()
+        dropped = [control for control in self._refused if control in self._members]
+        self._refused.clear()
+        for control in dropped:
+            del self._members[control]
+        self.counters.dropped += len(dropped)
+        if dropped:
+            self._announce()
 
 
 # --- the client -------------------------------------------------------------------------------
 
 
 class UdpCanBus(can.BusABC):
-    """A python-can bus joined to the ``UdpCanHub`` at ``channel`` (``udp://127.0.0.1:PORT``).
+    """A python-can bus on the UDP CAN bus whose ``UdpCanHub`` is at ``channel``
+    (``udp://127.0.0.1:PORT``).
 
-    The socket is bound to 127.0.0.1 (any port) and connected to the hub, so the
-    kernel delivers datagrams from the hub only. ``connect_timeout_s``: how long
-    the constructor keeps asking the hub to let it join before raising
-    ``UdpCanError``, s. ``receive_own_messages``: the hub also sends this
-    client's frames back to it (in bus order). Received frames carry ``channel``
-    and the wall time they reached the hub (s since the epoch; the same for every
-    member, see the module docstring), not the time a busy process got round to
-    reading them.
-    ``malformed``: datagrams received that were not frames (dropped).
+    Two sockets on 127.0.0.1 (any ports): frames come to the data socket (its
+    ``fileno()`` is the bus's, for select), the hub's lists to the control socket,
+    connected to the hub. ``connect_timeout_s``: how long the constructor keeps
+    asking the hub to let it join before raising ``UdpCanError``, s.
+    ``receive_own_messages``: this client's frames also come back to it (sent to
+    itself with the others). Received frames carry ``channel`` and the wall time
+    they were sent (s since the epoch; the same for every member, see the module
+    docstring), not the time a busy process got round to reading them. Counted,
+    not raised: ``malformed`` datagrams (neither a frame nor a well-formed list),
+    ``strangers`` (frames from an address not on the bus). Thread-safe as
+    python-can needs: ``send`` in one thread while a ``can.Notifier`` receives in
+    another.
     """
 
     def __init__(
@@ -417,35 +474,48 @@ class UdpCanBus(can.BusABC):
             raise ValueError(f"connect_timeout_s must be >= 0 s, got {connect_timeout_s!r}")
         self._hub = parse_channel(channel)
         self.channel = channel
-        self.channel_info = f"UDP CAN hub at {self._hub[0]}:{self._hub[1]}"
+        self.channel_info = f"UDP CAN bus of the hub at {self._hub[0]}:{self._hub[1]}"
         self.receive_own_messages = receive_own_messages
         self.malformed = 0
+        self.strangers = 0
+        #: the members this one sends to (itself too with receive_own_messages), in the
+        #: hub's order; replaced, never changed, so the Notifier's thread may read it
+        #: while another thread sends
+        self._members: dict[Address, None] = {}
+        #: members this one has received frames from, in the order they first sent
+        self._talkers: dict[Address, None] = {}
+        #: where a frame goes, in order: the talkers, then the others
+        self._targets: tuple[Address, ...] = ()
+        self._lists = threading.Lock()  # one thread at a time takes the hub's lists
         self._sock = _udp_socket()
+        self._control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((LOOPBACK, 0))
-            self._sock.connect(self._hub)
+            self._address: Address = self._sock.getsockname()
+            self._control.bind((LOOPBACK, 0))
+            self._control.connect(self._hub)
             self._join(connect_timeout_s)
+            self._control.setblocking(False)
         except BaseException:
             self._sock.close()
+            self._control.close()
             raise
         super().__init__(channel, can_filters, **kwargs)
 
     def _join(self, timeout_s: float) -> None:
-        """Ask the hub to join until it answers JOINED, within ``timeout_s``."""
-        join = _CONTROL.pack(MAGIC, JOIN, ECHO if self.receive_own_messages else 0)
+        """Ask the hub to join until it answers with a list, within ``timeout_s``."""
+        join = join_datagram(self._address[1])
         deadline = time.monotonic() + timeout_s
         last_error = "no answer"
         while True:
             try:
-                self._sock.send(join)
-                # Frames cannot come before JOINED: the hub adds a member as it answers.
-                self._sock.settimeout(min(_JOIN_RETRY_S, max(deadline - time.monotonic(), 1e-3)))
-                if self._sock.recv(_RECV_BYTES) == _JOINED_DATAGRAM:
-                    self._sock.settimeout(None)
+                self._control.send(join)
+                wait_s = min(_JOIN_RETRY_S, max(deadline - time.monotonic(), 1e-3))
+                if select.select([self._control], [], [], wait_s)[0] and self._take_list(
+                    self._control.recv(_RECV_BYTES)
+                ):
                     return
-            except TimeoutError:
-                last_error = "no answer"
-            except OSError as exc:  # ConnectionRefusedError: nothing listens there yet
+            except ConnectionRefusedError as exc:  # nothing listens there (yet)
                 last_error = str(exc)
                 time.sleep(min(_JOIN_RETRY_S, max(deadline - time.monotonic(), 0.0)))
             if time.monotonic() >= deadline:
@@ -453,22 +523,60 @@ class UdpCanBus(can.BusABC):
                     f"no UDP CAN hub answers at {self.channel} within {timeout_s} s ({last_error})"
                 )
 
+    def _take_list(self, datagram: bytes) -> bool:
+        """Take a datagram from the hub; whether it was a list of the members."""
+        members = parse_members(datagram)
+        if members is None:
+            self.malformed += 1
+            return False
+        if not self.receive_own_messages and self._address in members:
+            members.remove(self._address)
+        self._members = dict.fromkeys(members)
+        self._order_targets()
+        return True
+
+    def _take_lists(self) -> None:
+        """Take the lists the hub has sent since the last look (never waits)."""
+        with self._lists:
+            while True:
+                try:
+                    datagram = self._control.recv(_RECV_BYTES)
+                except OSError:  # BlockingIOError: none; ConnectionRefused: no hub now
+                    return
+                self._take_list(datagram)
+
+    @property
+    def targets(self) -> list[Address]:
+        """Where a frame sent now goes, in order: the members that have sent this one
+        frames (in the order they first did), then the others (in the hub's order)."""
+        return list(self._targets)
+
+    def _order_targets(self) -> None:
+        talkers = [m for m in self._talkers if m in self._members]
+        self._targets = (*talkers, *(m for m in self._members if m not in self._talkers))
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Send ``msg`` to the hub (UDP to loopback does not block: ``timeout`` is unused)."""
+        """Send ``msg`` to every member (UDP to loopback does not block: ``timeout`` is
+        unused); CanOperationError if a send failed (the others still went)."""
         try:
-            datagram = encode_frame(msg)
+            datagram = frame_datagram(msg, time.time_ns())
         except ValueError as exc:
             raise can.CanOperationError(f"cannot send 0x{msg.arbitration_id:X}: {exc}") from exc
-        try:
-            self._sock.send(datagram)
-        except OSError as exc:  # ConnectionRefusedError: the hub is gone
+        self._take_lists()  # a sender that never receives still learns who joined
+        failed = []
+        for member in self._targets:
+            try:
+                self._sock.sendto(datagram, member)
+            except OSError as exc:  # not seen on loopback (a full kernel buffer, ENOBUFS)
+                failed.append(f"{member[0]}:{member[1]}: {exc}")
+        if failed:
             raise can.CanOperationError(
-                f"send to the UDP CAN hub at {self.channel} failed: {exc}"
-            ) from exc
+                f"0x{msg.arbitration_id:X} did not reach {'; '.join(failed)}"
+            )
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         """The next frame within ``timeout`` s (None: wait for ever); other datagrams are
-        counted in ``malformed`` (or, a repeated JOINED, ignored) and the wait goes on."""
+        counted (``malformed``, ``strangers``) and the wait goes on."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             # With a deadline, wait in select first (the socket itself blocks): select
@@ -478,28 +586,37 @@ class UdpCanBus(can.BusABC):
                 if not select.select([self._sock], [], [], remaining)[0]:
                     return None, False
             try:
-                datagram = self._sock.recv(_RECV_BYTES)
-            except OSError as exc:  # ConnectionRefusedError: the hub is gone
+                datagram, sender = self._sock.recvfrom(_RECV_BYTES)
+            except OSError as exc:  # not seen on loopback
                 raise can.CanOperationError(
-                    f"receive from the UDP CAN hub at {self.channel} failed: {exc}"
+                    f"receive on the UDP CAN bus {self.channel} failed: {exc}"
                 ) from exc
             msg = decode_frame(datagram, self.channel)
-            if msg is not None:
-                return msg, False
-            if datagram != _JOINED_DATAGRAM:  # an answer to a repeated JOIN is expected
+            if msg is None:
                 self.malformed += 1
+                continue
+            if sender not in self._members:
+                self._take_lists()  # it may have joined since the last look
+                if sender not in self._members:
+                    self.strangers += 1
+                    continue
+            if sender not in self._talkers:
+                self._talkers[sender] = None
+                self._order_targets()
+            return msg, False
 
     def fileno(self) -> int:
         return self._sock.fileno()
 
     def shutdown(self) -> None:
-        """Leave the hub and close the socket; safe to call twice."""
+        """Leave the bus and close the sockets; safe to call twice."""
         if self._is_shutdown:
             return
         super().shutdown()
         with contextlib.suppress(OSError):  # the hub is gone: nothing to leave
-            self._sock.send(_LEAVE_DATAGRAM)
+            self._control.send(_LEAVE_DATAGRAM)
         self._sock.close()
+        self._control.close()
 
 
 # --- python -m hil.udp_can ---------------------------------------------------------------------
@@ -508,7 +625,8 @@ class UdpCanBus(can.BusABC):
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m hil.udp_can",
-        description="A CAN bus hub over loopback UDP: relays every frame to the other members.",
+        description="The hub of a CAN bus over loopback UDP: keeps and sends the list of "
+        "members, who send their frames to each other.",
     )
     parser.add_argument("--host", default=LOOPBACK, help="loopback address to bind (127.0.0.1)")
     parser.add_argument(
@@ -536,9 +654,9 @@ def main(argv: list[str] | None = None) -> int:
         hub.close()
     c = hub.counters
     print(
-        f"udp_can: stopped; {c.frames} frames in, {c.forwarded} out, {c.joins} joins, "
-        f"{c.leaves} leaves, {c.dropped} dropped members, {c.malformed} malformed, "
-        f"{c.strangers} from strangers, {c.send_errors} send and {c.recv_errors} receive errors",
+        f"udp_can: stopped; {c.joins} joins, {c.leaves} leaves, {c.dropped} dropped members, "
+        f"{c.refused} refused, {c.lists_sent} member lists sent, {c.malformed} malformed, "
+        f"{c.send_errors} send and {c.recv_errors} receive errors",
         file=sys.stderr,
     )
     return 0

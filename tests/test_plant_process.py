@@ -244,6 +244,7 @@ def lockstep_config(hub: CanHub, duration_s: float | None = 2.0, timeout_s: floa
         f"lockstep_timeout_s = {timeout_s}\n"
         f"{duration}"
         "[can]\n"
+        f'interface = "{hub.config.interface}"\n'
         f'channel = "{hub.url}"\n'
         "[plant]\n"
         "initial_depth_ft = 30.0\n"
@@ -417,7 +418,10 @@ def test_realtime_smoke(hub: CanHub, tmp_path_factory: pytest.TempPathFactory) -
 
 
 def test_realtime_survives_the_hub_dying(tmp_path: Path) -> None:
-    with CanHub() as own_hub, MavEndpoint("udpin", "127.0.0.1", 0, 1, 1) as listener:
+    # python-can-remote's hub relays every frame: its death fails the plant's sends.
+    # (The UDP bus's hub is not on the frames' path: its death fails nothing.)
+    remote = CanHub(interface="remote")
+    with remote as own_hub, MavEndpoint("udpin", "127.0.0.1", 0, 1, 1) as listener:
         config = _write_config(tmp_path / "plant.toml", lockstep_config(own_hub, 1.5))
         command = [sys.executable, "-m", "plant_sim", "--config", str(config), "--realtime"]
         command += ["--sensor-port", str(listener.port), "--status", str(tmp_path / "s.json")]

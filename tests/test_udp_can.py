@@ -1,4 +1,4 @@
-"""The loopback UDP CAN bus (hil.udp_can): wire format, hub, client, process, recorder.
+"""The loopback UDP CAN bus (hil.udp_can): wire format, hub, members, process, recorder.
 
 Real sockets on 127.0.0.1: the hub runs in a thread for the unit tests and as
 ``python -m hil.udp_can`` for the process tests.
@@ -29,17 +29,22 @@ from hil.can_transport import BusRecorder, CanConfig, CanHub, CanTransportError,
 from hil.config import ConfigError, from_mapping
 from hil.udp_can import (
     FRAME_BYTES,
-    STAMPED_BYTES,
+    FRAME_DATAGRAM_BYTES,
+    MAX_MEMBERS,
+    REFRESH_S,
     UdpCanBus,
     UdpCanError,
     UdpCanHub,
     decode_frame,
     encode_frame,
+    join_datagram,
+    members_datagram,
     parse_channel,
+    parse_members,
 )
 from tests.candump import cantools_decode
 
-WAIT_S = 10.0  # generous deadline for frames to cross the hub; not a timing assertion
+WAIT_S = 10.0  # generous deadline for frames and lists to arrive; not a timing assertion
 QUIET_S = 0.2  # how long to wait for a frame that must not come
 MAGIC = b"UCAN"
 
@@ -50,7 +55,7 @@ def _frame_bytes(can_id: int, dlc: int, data: bytes) -> bytes:
 
 
 def _stamped(frame: bytes, stamp_ns: int = 1_700_000_000_250_000_000) -> bytes:
-    """A frame as the hub forwards it: then its u64 stamp in ns since the epoch."""
+    """A frame datagram as a member sends it: then its u64 stamp in ns since the epoch."""
     return frame + stamp_ns.to_bytes(8, "little")
 
 
@@ -120,19 +125,35 @@ def clients(hub: UdpCanHub) -> Iterator[list[UdpCanBus]]:
             bus.shutdown()
 
 
+def _members_bytes(*ports: int) -> bytes:
+    """A MEMBERS datagram written out by hand: header, then 127.0.0.1 and each port."""
+    return (
+        MAGIC
+        + bytes([2, 0])
+        + b"".join(bytes([127, 0, 0, 1]) + p.to_bytes(2, "little") for p in ports)
+    )
+
+
 class RawMember:
-    """A member of the hub written with a bare socket: it speaks the wire format directly."""
+    """A member written with bare sockets: it speaks the wire format directly (one socket
+    for the hub, one for frames)."""
 
     def __init__(self, hub: UdpCanHub) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.connect(hub.address)
-        self.sock.settimeout(WAIT_S)
-        self.sock.send(MAGIC + bytes([1, 0]))
-        assert self.sock.recv(64) == MAGIC + bytes([2, 0])
+        self.data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.data.bind(("127.0.0.1", 0))
+        self.data.settimeout(WAIT_S)
+        self.port = self.data.getsockname()[1]
+        self.control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.control.bind(("127.0.0.1", 0))
+        self.control.connect(hub.address)
+        self.control.settimeout(WAIT_S)
+        self.control.send(MAGIC + bytes([1, 0]) + self.port.to_bytes(2, "little"))
+        members = parse_members(self.control.recv(2048))
+        assert members is not None and ("127.0.0.1", self.port) in members
 
     def close(self) -> None:
-        self.sock.close()
+        self.data.close()
+        self.control.close()
 
 
 # --- wire format -----------------------------------------------------------------------
@@ -191,13 +212,13 @@ def test_what_classic_can_cannot_carry_is_refused(msg: can.Message) -> None:
         b"",
         bytes(23),
         bytes(25),
-        _frame_bytes(0x100, 1, b"\x01"),  # a frame without the hub's stamp
+        _frame_bytes(0x100, 1, b"\x01"),  # a frame without its stamp
         _stamped(_frame_bytes(0x100, 9, b"")),  # len above 8
         _stamped(_frame_bytes(0x800, 0, b"")),  # an 11-bit frame with a 12th bit
     ],
 )
-def test_what_is_not_a_forwarded_frame_does_not_decode(datagram: bytes) -> None:
-    assert len(_stamped(bytes(16))) == STAMPED_BYTES
+def test_what_is_not_a_frame_datagram_does_not_decode(datagram: bytes) -> None:
+    assert len(_stamped(bytes(16))) == FRAME_DATAGRAM_BYTES
     assert decode_frame(datagram, "c") is None
 
 
@@ -217,7 +238,39 @@ def test_channel_parses() -> None:
     assert parse_channel("udp://localhost:7") == ("127.0.0.1", 7)
 
 
-# --- hub and clients -----------------------------------------------------------------------
+@given(ports=st.lists(st.integers(1, 65535), max_size=MAX_MEMBERS))
+def test_member_lists_are_whole_entries_and_parse_back(ports: list[int]) -> None:
+    members = [("127.0.0.1", port) for port in ports]
+    datagram = members_datagram(members)
+    assert datagram == _members_bytes(*ports)
+    assert parse_members(datagram) == members
+
+
+@pytest.mark.parametrize(
+    "datagram",
+    [
+        MAGIC + bytes([2, 0]) + bytes([127, 0, 0, 1, 5]),  # half an entry
+        MAGIC + bytes([2, 0]) + bytes([10, 0, 0, 1, 5, 0]),  # off the loopback
+        MAGIC + bytes([2, 0]) + bytes([127, 0, 0, 1, 0, 0]),  # port 0
+        MAGIC + bytes([1, 0]) + bytes([127, 0, 0, 1, 5, 0]),  # a JOIN's opcode
+        b"NOPE" + bytes([2, 0]),
+        b"",
+    ],
+)
+def test_what_is_not_a_member_list_does_not_parse(datagram: bytes) -> None:
+    assert parse_members(datagram) is None
+
+
+def test_a_list_longer_than_a_datagram_is_refused() -> None:
+    with pytest.raises(ValueError, match=f"at most {MAX_MEMBERS}"):
+        members_datagram([("127.0.0.1", 1000 + i) for i in range(MAX_MEMBERS + 1)])
+
+
+def test_a_join_names_the_data_port() -> None:
+    assert join_datagram(0xBEEF) == MAGIC + bytes([1, 0, 0xEF, 0xBE])
+
+
+# --- hub and members -------------------------------------------------------------------
 
 
 def test_frames_cross_both_ways_intact(clients: list[UdpCanBus]) -> None:
@@ -242,26 +295,41 @@ def test_no_echo_to_the_sender_and_a_third_member_gets_everything(
     a.send(first)
     got_b = b.recv(WAIT_S)
     b.send(second)
-    # The hub relays in order: had it echoed `first` to a, a would see it before `second`.
+    # Had `first` come back to a, a would see it before `second`.
     got_a = a.recv(WAIT_S)
     assert got_b is not None and _same(got_b, first)
     assert got_a is not None and _same(got_a, second)
     got_c = [c.recv(WAIT_S), c.recv(WAIT_S)]
     assert all(g is not None for g in got_c)
     assert [bytes(g.data) for g in got_c] == [b"a", b"b"]  # type: ignore[union-attr]
-    # Every member sees the hub's stamp of a frame: the same one, in order.
+    # Every member sees the sender's stamp of a frame: the same one.
     assert got_c[0].timestamp == got_b.timestamp  # type: ignore[union-attr]
     assert got_c[1].timestamp == got_a.timestamp >= got_b.timestamp  # type: ignore[union-attr]
     assert a.recv(QUIET_S) is None and b.recv(QUIET_S) is None
 
 
-def test_receive_own_messages_echoes_in_bus_order(hub: UdpCanHub) -> None:
+def test_frames_do_not_pass_through_the_hub(hub: UdpCanHub, clients: list[UdpCanBus]) -> None:
+    a, b, _ = clients
+    before = hub.counters.lists_sent
+    hub.stop()  # the registry is gone: the members already on the bus still talk
+    for _ in range(2):
+        a.send(can.Message(arbitration_id=0x33, data=b"p2p", is_extended_id=False))
+    assert [bytes(m.data) for m in (b.recv(WAIT_S), b.recv(WAIT_S)) if m] == [b"p2p"] * 2
+    assert hub.counters.malformed == 0 and hub.counters.lists_sent == before
+
+
+def test_receive_own_messages_echoes_in_order(hub: UdpCanHub) -> None:
     with UdpCanBus(hub.channel, receive_own_messages=True) as own, UdpCanBus(hub.channel) as other:
-        frame = can.Message(arbitration_id=0x1ABCDE, data=b"\x01\x02", is_extended_id=True)
-        own.send(frame)
-        back, there = own.recv(WAIT_S), other.recv(WAIT_S)
-        assert back is not None and _same(back, frame)
-        assert there is not None and _same(there, frame)
+        frames = [
+            can.Message(arbitration_id=0x1ABCDE, data=bytes([i]), is_extended_id=True)
+            for i in range(3)
+        ]
+        for frame in frames:
+            own.send(frame)
+        back = [own.recv(WAIT_S) for _ in frames]
+        there = [other.recv(WAIT_S) for _ in frames]
+        assert all(m is not None and _same(m, f) for m, f in zip(back, frames, strict=True))
+        assert all(m is not None and _same(m, f) for m, f in zip(there, frames, strict=True))
 
 
 def test_python_can_filters_notifier_and_select(clients: list[UdpCanBus], hub: UdpCanHub) -> None:
@@ -289,6 +357,19 @@ def test_python_can_filters_notifier_and_select(clients: list[UdpCanBus], hub: U
             notifier.stop()
 
 
+def test_a_member_that_only_sends_reaches_members_that_joined_after_it(hub: UdpCanHub) -> None:
+    # The talker never receives: it learns of the others as it sends.
+    with (
+        UdpCanBus(hub.channel) as talker,
+        UdpCanBus(hub.channel) as late,
+        UdpCanBus(hub.channel) as later,
+    ):
+        talker.send(can.Message(arbitration_id=0x44, data=b"hi", is_extended_id=False))
+        for member in (late, later):
+            got = member.recv(WAIT_S)
+            assert got is not None and bytes(got.data) == b"hi"
+
+
 def test_a_client_without_a_hub_gets_a_clear_error() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
@@ -313,66 +394,72 @@ def test_a_silent_hub_is_an_error_too() -> None:
 def test_malformed_datagrams_at_the_hub_are_dropped_and_counted(
     hub: UdpCanHub, clients: list[UdpCanBus]
 ) -> None:
-    a, b, _ = clients
     member = RawMember(hub)
     stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         garbage = [
             b"x",
             bytes(40),
-            _frame_bytes(0x100, 9, b""),
-            _frame_bytes(0x900, 1, b"\x01"),
+            _stamped(_frame_bytes(0x100, 1, b"\x01")),  # a frame: they never go to the hub
+            MAGIC + bytes([1, 0]),  # a JOIN without its port
+            MAGIC + bytes([1, 0, 0, 0]),  # ... or with port 0
             b"NOPE\x01\x00",
             MAGIC + bytes([9, 0]),
         ]
         for datagram in garbage:
-            member.sock.send(datagram)
-        stranger.sendto(_frame_bytes(0x100, 1, b"\x07"), hub.address)
-        member.sock.send(_frame_bytes(0x321, 2, b"ok"))
-        got = [a.recv(WAIT_S), b.recv(WAIT_S)]
-        assert all(g is not None and g.arbitration_id == 0x321 for g in got)
-        assert a.recv(QUIET_S) is None  # neither garbage nor the stranger's frame
-        assert hub.counters.malformed == len(garbage)
-        assert hub.counters.strangers == 1
-        assert hub.counters.frames == 1
+            member.control.send(datagram)
+        stranger.sendto(MAGIC + bytes([3, 0]), hub.address)  # LEAVE from a non-member
+        assert _wait_for(lambda: hub.counters.malformed == len(garbage))
+        assert len(hub.members) == 4 and hub.counters.leaves == 0
     finally:
         member.close()
         stranger.close()
 
 
-def test_malformed_datagrams_at_a_client_are_dropped_and_counted() -> None:
-    """A fake hub (a bare socket) answers JOIN, then sends garbage between frames."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake:
-        fake.bind(("127.0.0.1", 0))
-        fake.settimeout(WAIT_S)
+def test_malformed_datagrams_and_strangers_at_a_member_are_dropped_and_counted() -> None:
+    """A fake hub (a bare socket) answers JOIN with a list that names a fake member;
+    garbage, and a frame from an address not on the list, come between good frames."""
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake_hub,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
+    ):
+        for sock in (fake_hub, peer, stranger):
+            sock.bind(("127.0.0.1", 0))
+        fake_hub.settimeout(WAIT_S)
+        peer_port = peer.getsockname()[1]
         result: list[UdpCanBus] = []
         joiner = threading.Thread(
-            target=lambda: result.append(UdpCanBus(f"udp://127.0.0.1:{fake.getsockname()[1]}"))
+            target=lambda: result.append(UdpCanBus(f"udp://127.0.0.1:{fake_hub.getsockname()[1]}"))
         )
         joiner.start()
-        join, client = fake.recvfrom(64)
-        assert join == MAGIC + bytes([1, 0])
-        fake.sendto(MAGIC + bytes([2, 0]), client)
+        join, control = fake_hub.recvfrom(64)
+        assert join[:6] == MAGIC + bytes([1, 0]) and len(join) == 8
+        data_port = int.from_bytes(join[6:], "little")
+        fake_hub.sendto(_members_bytes(peer_port, data_port), control)
         joiner.join(WAIT_S)
         (bus,) = result
         try:
+            assert bus.targets == [("127.0.0.1", peer_port)]
+            fake_hub.sendto(MAGIC + bytes([2, 0, 1]), control)  # a list cut short
+            member = ("127.0.0.1", data_port)
             for datagram in (
                 bytes(3),
                 _stamped(_frame_bytes(0x7FF, 12, b"")),
-                MAGIC + bytes([2, 0]),  # a late answer to a repeated JOIN: not counted
                 _frame_bytes(0x43, 1, b"\x2b"),  # no stamp
-                _stamped(_frame_bytes(0x42, 1, b"\x2a"), 3_000_000_000),
                 b"\xff" * 24 + b"\x00",
             ):
-                fake.sendto(datagram, client)
+                peer.sendto(datagram, member)
+            stranger.sendto(_stamped(_frame_bytes(0x41, 1, b"\x29")), member)
+            peer.sendto(_stamped(_frame_bytes(0x42, 1, b"\x2a"), 3_000_000_000), member)
             got = bus.recv(WAIT_S)
             assert got is not None and (got.arbitration_id, bytes(got.data)) == (0x42, b"\x2a")
             assert got.timestamp == 3.0
             assert bus.recv(QUIET_S) is None
-            assert bus.malformed == 4
+            assert (bus.malformed, bus.strangers) == (5, 1)
         finally:
             bus.shutdown()
-        assert fake.recvfrom(64)[0] == MAGIC + bytes([3, 0])  # it left
+        assert fake_hub.recvfrom(64)[0] == MAGIC + bytes([3, 0])  # it left
 
 
 def test_leave_and_dead_members_are_removed(hub: UdpCanHub, clients: list[UdpCanBus]) -> None:
@@ -382,29 +469,30 @@ def test_leave_and_dead_members_are_removed(hub: UdpCanHub, clients: list[UdpCan
     assert _wait_for(lambda: len(hub.members) == 2) and hub.counters.leaves == 1
     dead = RawMember(hub)
     assert _wait_for(lambda: len(hub.members) == 3)
-    dead.close()  # gone without a word: its port now refuses datagrams
-    for i in range(3):
-        a.send(can.Message(arbitration_id=0x50 + i, data=b"", is_extended_id=False))
-    assert [m.arbitration_id for m in (b.recv(WAIT_S) for _ in range(3)) if m] == [0x50, 0x51, 0x52]
+    dead.close()  # gone without a word: its ports now refuse datagrams
+    # The hub's next refresh (every REFRESH_S) finds it; the members hear at once.
     assert _wait_for(lambda: hub.counters.dropped == 1)
-    assert sorted(hub.members) == sorted([a._sock.getsockname(), b._sock.getsockname()])
+    assert sorted(hub.members) == sorted([a._address, b._address])
+    assert REFRESH_S < WAIT_S
+    a.send(can.Message(arbitration_id=0x50, data=b"", is_extended_id=False))
+    assert a.targets == [b._address]
+    got = b.recv(WAIT_S)
+    assert got is not None and got.arbitration_id == 0x50
 
 
-def test_a_dead_hub_is_a_can_error_not_a_crash() -> None:
-    with running_hub() as hub:
-        bus = UdpCanBus(hub.channel)
-    try:
-        frame = can.Message(arbitration_id=0x1, data=b"", is_extended_id=False)
-        errors = 0
-        for _ in range(4):  # the refusal of one send is reported on the next call
-            try:
-                bus.send(frame)
-            except can.CanOperationError:
-                errors += 1
-        assert errors >= 1
-    finally:
-        bus.shutdown()
-        bus.shutdown()  # twice is harmless
+def test_frames_go_to_the_sending_members_before_the_listeners(
+    clients: list[UdpCanBus],
+) -> None:
+    listener, a, b = clients  # joined in this order; the listener never sends
+    names = {bus._address: name for bus, name in zip(clients, "LAB", strict=True)}
+    a.send(can.Message(arbitration_id=0x5F, data=b"", is_extended_id=False))  # takes the list
+    assert [names[m] for m in a.targets] == ["L", "B"]
+    b.send(can.Message(arbitration_id=0x60, data=b"", is_extended_id=False))
+    assert a.recv(WAIT_S) is not None
+    assert [names[m] for m in a.targets] == ["B", "L"]
+    # The listener still gets every frame, each sender's in its order.
+    got = [m.arbitration_id for m in (listener.recv(WAIT_S) for _ in range(2)) if m]
+    assert sorted(got) == [0x5F, 0x60]
 
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.4", "::1", "example.com"])
@@ -426,7 +514,7 @@ def _read_ready(proc: subprocess.Popen[str]) -> dict[str, object]:
 
 
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
-def test_hub_process_relays_and_stops_on_a_signal(stop_signal: signal.Signals) -> None:
+def test_hub_process_serves_and_stops_on_a_signal(stop_signal: signal.Signals) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "hil.udp_can", "--port", "0"],
         stdout=subprocess.PIPE,
@@ -448,7 +536,7 @@ def test_hub_process_relays_and_stops_on_a_signal(stop_signal: signal.Signals) -
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0
-    assert "1 frames in, 1 out, 2 joins, 2 leaves" in stderr
+    assert "2 joins, 2 leaves, 0 dropped members" in stderr
 
 
 def test_hub_process_refuses_a_non_loopback_host() -> None:
@@ -485,22 +573,3 @@ def test_recorder_on_the_hub_process_writes_a_log_python_can_and_cantools_read(
     decoded = [line for line in cantools_decode(log) if "PLANE_CMD(" in line]
     assert len(decoded) == 5
     assert "BowAngleCmd: 8.0 deg" in decoded[4] and "SternAngleCmd: -4.0 deg" in decoded[4]
-
-
-def test_frames_go_to_the_sending_members_before_the_listeners(
-    hub: UdpCanHub, clients: list[UdpCanBus]
-) -> None:
-    listener, a, b = clients  # joined in this order; the listener never sends
-    names = {bus._sock.getsockname(): name for bus, name in zip(clients, "LAB", strict=True)}
-    assert [names[m] for m in hub.members] == ["L", "A", "B"]
-    b.send(can.Message(arbitration_id=0x60, data=b"", is_extended_id=False))
-    assert a.recv(WAIT_S) is not None
-    assert _wait_for(lambda: [names[m] for m in hub.members] == ["B", "L", "A"])
-    a.send(can.Message(arbitration_id=0x61, data=b"", is_extended_id=False))
-    assert b.recv(WAIT_S) is not None
-    assert _wait_for(lambda: [names[m] for m in hub.members] == ["B", "A", "L"])
-    # The listener still gets every frame, in bus order.
-    assert [m.arbitration_id for m in (listener.recv(WAIT_S) for _ in range(2)) if m] == [
-        0x60,
-        0x61,
-    ]

@@ -4,7 +4,7 @@
     python -m tools.bench.peers gcs UDP_PORT [--stream]
 
 ``echo`` answers every CAN frame on the bus (``hil.can_transport.add_can_arguments``;
-default the UDP hub) with a MAVLink HEARTBEAT to 127.0.0.1:UDP_PORT (one heartbeat on
+default the UDP bus) with a MAVLink HEARTBEAT to 127.0.0.1:UDP_PORT (one heartbeat on
 joining the bus says it is ready); a frame holding b"stop" ends it.
 ``gcs`` is a ground station listening on UDP_PORT: heartbeats at 1 Hz, and with
 ``--stream`` every data stream requested at FULL_RATE_HZ (REQUEST_DATA_STREAM ALL, the

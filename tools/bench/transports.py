@@ -8,7 +8,7 @@ summary's computation are not counted; the end-to-end figure (the whole
 ``run_scenario`` call) is reported beside it.
 
 The transport limit is a ping-pong with no work attached: a CAN frame over the
-hub to an echo process, a UDP MAVLink message back, one at a time. A lockstep
+bus to an echo process, a UDP MAVLink message back, one at a time. A lockstep
 tick needs at least that round trip (sensors out, PLANE_CMD back), so ticks per
 wall second over round trips per second says how much of the step is transport.
 Both run over the default hub (``hil.can_transport.DEFAULT_HUB``) unless told
