@@ -109,7 +109,7 @@ from autopilot.modes import (
 )
 from autopilot.params import ParameterError, ParameterRegistry
 from autopilot.tunables import TUNABLES, Tunable, replace_path
-from hil.can_transport import CanConfig, open_bus
+from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import RealTimeScheduler, TriggeredScheduler
 from hil.config import from_mapping, load_toml
 from hil.mavlink import MavEndpoint, UdpLinkConfig
@@ -783,8 +783,8 @@ class AutopilotRuntime:
             endpoint.close()
         for tlog in self._tlogs:
             tlog.close()
-        if self._bus is not None:
-            self._bus.shutdown()
+        if self._bus is not None and (failure := close_bus(self._bus)) is not None:
+            log.warning("CAN shutdown failed: %s", failure)
 
     def __enter__(self) -> AutopilotRuntime:
         return self

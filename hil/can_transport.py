@@ -31,6 +31,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -225,6 +226,18 @@ def open_bus(cfg: CanConfig) -> can.BusABC:
     return can.Bus(interface=cfg.interface, channel=cfg.channel)
 
 
+def close_bus(bus: can.BusABC) -> str | None:
+    """Shut ``bus`` down. One whose peer is gone (python-can-remote's hub died) cannot:
+    the error's text is returned, not raised, and the bus is marked shut down so
+    that its finaliser does not try (and fail) again; None when it went well."""
+    try:
+        bus.shutdown()
+    except Exception as exc:  # python-can interfaces raise CanError, OSError or their own
+        can.BusABC.shutdown(bus)
+        return f"{type(exc).__name__}: {exc}"
+    return None
+
+
 class CanHub:
     """A CAN hub (one shared bus) in a subprocess on 127.0.0.1.
 
@@ -371,12 +384,82 @@ class CanHub:
         self.close()
 
 
+class BusPoller:
+    """Feeds ``listeners`` (callables, or ``can.Listener``s) every frame of ``bus``, as a
+    ``can.Notifier`` does, but a thread reads what has queued every ``period_s``
+    instead of waiting on the bus: a sender pays for waking a process blocked on its
+    socket (~0.1 ms per datagram in a VM, more than the frame's own cost:
+    docs/performance.md), and a log or a viewer does not need a frame the moment it
+    comes (its stamp is the sender's). For listeners only: a node that must answer
+    frames waits on the bus. A receive that fails is counted (``errors``,
+    ``last_error``) and tried again next period, never fatal. ``stop()`` reads what
+    is left, then stops the ``can.Listener``s (a writer flushes and closes its file);
+    the bus stays open.
+    """
+
+    #: The socket holds far more than a bus sends in this time (hil.udp_can.RCVBUF_BYTES).
+    DEFAULT_PERIOD_S: Final = 0.01
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        listeners: list[Callable[[can.Message], object]],
+        period_s: float = DEFAULT_PERIOD_S,
+    ) -> None:
+        if not period_s > 0.0:
+            raise ValueError(f"period_s must be > 0 s, got {period_s!r}")
+        self.bus = bus
+        self.listeners = list(listeners)
+        self.period_s = float(period_s)
+        self.errors = 0
+        self.last_error: str | None = None
+        self._stopping = threading.Event()
+        self._thread: threading.Thread | None = threading.Thread(
+            target=self._run, name=f"BusPoller {bus.channel_info}", daemon=True
+        )
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stopping.wait(self.period_s):
+            self._read()
+        self._read()
+
+    def _read(self) -> None:
+        """Give every frame queued now to the listeners."""
+        while True:
+            try:
+                frame = self.bus.recv(0.0)
+            # python-can interfaces raise CanError, OSError or their own (can_remote:
+            # WebsocketClosed).
+            except Exception as exc:
+                self.errors += 1
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                return
+            if frame is None:
+                return
+            for listener in self.listeners:
+                listener(frame)
+
+    def stop(self) -> None:
+        """Read what is left, then stop the listeners; safe to call twice."""
+        thread, self._thread = self._thread, None
+        if thread is None:
+            return
+        self._stopping.set()
+        thread.join()
+        for listener in self.listeners:
+            if isinstance(listener, can.Listener):
+                listener.stop()
+
+
 class BusRecorder:
     """Writes every frame on the bus ``cfg`` names to the candump log ``path``.
 
     It joins the bus as one more client, so it records what others send from
-    the moment the constructor returns. ``stop()`` (or leaving the context)
-    flushes and closes the file.
+    the moment the constructor returns; a ``BusPoller`` reads the frames.
+    ``stop()`` (or leaving the context) writes the rest, flushes and closes the
+    file, and leaves the bus. Failures to read or to leave are counted
+    (``errors``, ``last_error``), never raised.
     """
 
     def __init__(self, cfg: CanConfig, path: str | Path) -> None:
@@ -384,16 +467,15 @@ class BusRecorder:
         if self.path.suffix != ".log":
             raise ValueError(f"a candump log must end in .log, got {self.path.name!r}")
         self._frames = 0
+        self._shutdown_error: str | None = None
         self._bus = open_bus(cfg)
         try:
             writer = can.Logger(self.path)
-            # A short receive timeout lets stop() return promptly.
-            self._notifier: can.Notifier | None = can.Notifier(
-                self._bus, [writer, self._count], timeout=0.1
-            )
         except BaseException:
             self._bus.shutdown()
             raise
+        self._poller = BusPoller(self._bus, [writer, self._count])
+        self._stopped = False
 
     def _count(self, _frame: can.Message) -> None:
         self._frames += 1
@@ -403,15 +485,23 @@ class BusRecorder:
         """Frames received so far (all of them are in the file once stopped)."""
         return self._frames
 
+    @property
+    def errors(self) -> int:
+        return self._poller.errors + (self._shutdown_error is not None)
+
+    @property
+    def last_error(self) -> str | None:
+        return self._shutdown_error or self._poller.last_error
+
     def stop(self) -> None:
-        """Stop recording; stopping the notifier stops (flushes and closes) the writer."""
-        notifier, self._notifier = self._notifier, None
-        if notifier is None:
+        """Stop recording: write what is left, flush and close the file, leave the bus."""
+        if self._stopped:
             return
+        self._stopped = True
         try:
-            notifier.stop()
+            self._poller.stop()
         finally:
-            self._bus.shutdown()
+            self._shutdown_error = close_bus(self._bus)
 
     def __enter__(self) -> BusRecorder:
         return self

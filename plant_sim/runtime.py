@@ -63,7 +63,7 @@ from typing import Any, Final, Literal, TypeVar, get_args
 import can
 
 from hil.can_db import PLANE_CMD_ID, decode
-from hil.can_transport import CanConfig, open_bus
+from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import ClockError, LockstepClock, RealTimeScheduler
 from hil.config import ConfigError, from_mapping
 from hil.mavlink import MavEndpoint, UdpLinkConfig, mavlink
@@ -520,10 +520,10 @@ class PlantProcess:
             _log.info("fault %s: %s %s at t = %.3f s", tr.action, e.target, e.kind, tr.time_s)
         self.sim_clock.advance(periods)
 
-    def _bus_error(self, what: str, exc: Exception) -> None:
-        self.counters.last_bus_error = f"{what}: {type(exc).__name__}: {exc}"
+    def _bus_error(self, what: str, failure: str) -> None:
+        self.counters.last_bus_error = f"{what}: {failure}"
         if self._bus_failed is None:
-            _log.warning("CAN %s failed: %s", what, exc)
+            _log.warning("CAN %s failed: %s", what, failure)
         self._bus_failed = self.counters.last_bus_error
 
     def _send(self, frame: can.Message) -> None:
@@ -533,7 +533,7 @@ class PlantProcess:
         # python-can interfaces raise CanError, OSError or their own (can_remote: WebsocketClosed).
         except Exception as exc:
             self.counters.can_send_errors += 1
-            self._bus_error("send", exc)
+            self._bus_error("send", f"{type(exc).__name__}: {exc}")
         else:
             self.counters.can_sent += 1
 
@@ -545,7 +545,7 @@ class PlantProcess:
             return self._bus.recv(timeout=timeout_s)
         except Exception as exc:  # as in _send
             self.counters.can_recv_errors += 1
-            self._bus_error("receive", exc)
+            self._bus_error("receive", f"{type(exc).__name__}: {exc}")
             return None
 
     # -- status and shutdown ------------------------------------------------------------
@@ -615,12 +615,9 @@ class PlantProcess:
 
     def _shutdown(self, bus: can.BusABC) -> None:
         """Shut ``bus`` down; one whose peer is gone (the hub died) cannot: counted, no error."""
-        try:
-            bus.shutdown()
-        except Exception as exc:  # as in _send
-            self._bus_error("shutdown", exc)
-            # Mark it shut down, so that its finaliser does not try (and fail) again.
-            can.BusABC.shutdown(bus)
+        failure = close_bus(bus)
+        if failure is not None:
+            self._bus_error("shutdown", failure)
 
     def __enter__(self) -> PlantProcess:
         return self

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import re
 import socket
 import time
@@ -186,6 +187,30 @@ def test_virtual_buses_of_one_channel_exchange_valid_frames(tmp_path: Path) -> N
     finally:
         sender.shutdown()
         receiver.shutdown()
+
+
+# python-can-remote's client leaves its TCP socket to the collector when its hub is gone.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_recorder_keeps_what_came_when_its_bus_fails_and_stops_cleanly(tmp_path: Path) -> None:
+    """python-can-remote's hub relays every frame: once it is gone, the recorder's reads
+    fail; they are counted, and the frames from before are in the log."""
+    log = tmp_path / "failed.log"
+    with CanHub(interface="remote") as remote:
+        recorder = BusRecorder(remote.config, log)
+        with open_bus(remote.config) as sender:
+            for i in range(3):
+                sender.send(can.Message(arbitration_id=0x70 + i, data=b"r", is_extended_id=False))
+            deadline = time.monotonic() + WAIT_S
+            while recorder.frames < 3 and time.monotonic() < deadline:
+                time.sleep(0.01)
+    deadline = time.monotonic() + WAIT_S
+    while recorder.errors == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    recorder.stop()
+    assert recorder.frames == 3 and recorder.errors > 0 and recorder.last_error
+    assert [m.arbitration_id for m in can.LogReader(log)] == [0x70, 0x71, 0x72]
+    del recorder
+    gc.collect()  # the socket's warning comes here, where the mark above filters it
 
 
 def test_recorder_insists_on_a_candump_log(tmp_path: Path) -> None:

@@ -28,6 +28,7 @@ recording has them): the plane-limit lines.
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 import threading
@@ -42,7 +43,7 @@ import numpy as np
 import rerun as rr
 
 from hil.can_db import BOW_STATUS_ID, FrameError, decode
-from hil.can_transport import CanConfig, open_bus
+from hil.can_transport import BusPoller, CanConfig, close_bus, open_bus
 from hil.mavlink import mavlink
 from hil.net import is_loopback
 from hil.sensor_link import decode_truth
@@ -56,6 +57,8 @@ from tools.rrd import (
     send_hull,
     send_scene,
 )
+
+_log = logging.getLogger(__name__)
 
 #: 3D frames per second of simulated time (as tools.rrd draws them by default).
 SCENE_HZ = 5.0
@@ -214,7 +217,7 @@ class LiveTap:
         self._can_anchors: list[can.Message] = []
         self._can_anchor_tick = 0
         self._bus: can.BusABC | None = None
-        self._notifier: can.Notifier | None = None
+        self._poller: BusPoller | None = None
         self.counts = {"mavlink": 0, "can": 0, "can_damaged": 0, "truth": 0}
         # Truth rows so far, for the 3D scene; frames before _next_frame are logged.
         self._truth_rows: list[Any] = []
@@ -254,7 +257,7 @@ class LiveTap:
         if self._bus is not None:
             raise ValueError("the tap already listens to a CAN bus")
         self._bus = open_bus(cfg)
-        self._notifier = can.Notifier(self._bus, [self.on_can], timeout=0.1)
+        self._poller = BusPoller(self._bus, [self.on_can])
 
     def on_can(self, frame: can.Message) -> None:
         """One frame of the bus (wall-time stamp); logged once the next BOW_STATUS is seen."""
@@ -336,13 +339,14 @@ class LiveTap:
     def close(self) -> None:
         """Stop listening, log what is left (the last truth records, the CAN frames after the
         last BOW_STATUS), flush and disconnect the stream. Idempotent."""
-        notifier, self._notifier = self._notifier, None
-        if notifier is not None:
+        poller, self._poller = self._poller, None
+        if poller is not None:
             try:
-                notifier.stop()
+                poller.stop()
             finally:
                 assert self._bus is not None
-                self._bus.shutdown()
+                if (failure := close_bus(self._bus)) is not None:
+                    _log.warning("CAN shutdown failed: %s", failure)
         if self._tail is not None:
             self.poll_truth(self._tail.path)
             self._tail.close()
