@@ -46,7 +46,9 @@ reading past frames it has not received yet.
 - ``UdpCanHub``: the registry (``python -m hil.udp_can --port PORT`` runs one;
   it prints one ``READY {"host": ..., "port": ...}`` line and stops on SIGTERM
   or SIGINT). Members already on the bus keep exchanging frames when the hub
-  stops; only joining needs it (a hub started again starts an empty list).
+  stops; only joining needs it. A hub started again on the same port starts with
+  an empty list: a member that has heard no list for ``REJOIN_S`` joins again as
+  it next sends or receives, so the bus is whole again within a few seconds.
 - ``UdpCanBus``: a ``can.BusABC`` (python-can filters, ``can.Notifier``,
   ``fileno()`` for select) on the bus whose hub is at ``udp://127.0.0.1:PORT``.
   It sends each frame first to the members it has received frames from (the
@@ -109,6 +111,9 @@ _LEAVE_DATAGRAM: Final = _CONTROL.pack(MAGIC, LEAVE, 0)
 MAX_MEMBERS: Final = (1472 - CONTROL_BYTES) // _MEMBER.size
 #: The hub sends every member the list this often, s.
 REFRESH_S: Final = 0.5
+#: A member that has heard no list for this long asks to join again, s: its hub was
+#: restarted (with an empty list) or lost it.
+REJOIN_S: Final = 3 * REFRESH_S
 
 #: Read buffer: the longest MEMBERS datagram, and more than a frame datagram, so a
 #: longer datagram shows as too long.
@@ -457,7 +462,7 @@ class UdpCanBus(can.BusABC):
     they were sent (s since the epoch; the same for every member, see the module
     docstring), not the time a busy process got round to reading them. Counted,
     not raised: ``malformed`` datagrams (neither a frame nor a well-formed list),
-    ``strangers`` (frames from an address not on the bus). Thread-safe as
+    ``strangers`` (frames from an address no list has named). Thread-safe as
     python-can needs: ``send`` in one thread while a ``can.Notifier`` receives in
     another.
     """
@@ -482,11 +487,17 @@ class UdpCanBus(can.BusABC):
         #: hub's order; replaced, never changed, so the Notifier's thread may read it
         #: while another thread sends
         self._members: dict[Address, None] = {}
+        #: every address any list has named: a frame from a member that has left since
+        #: it sent it (a LEAVE's list can overtake its last frames) is still delivered
+        self._ever: set[Address] = set()
         #: members this one has received frames from, in the order they first sent
         self._talkers: dict[Address, None] = {}
         #: where a frame goes, in order: the talkers, then the others
         self._targets: tuple[Address, ...] = ()
         self._lists = threading.Lock()  # one thread at a time takes the hub's lists
+        #: when (monotonic s) a list last came, the control socket was last read, and
+        #: this member last asked to join again
+        self._heard_s = self._looked_s = self._asked_s = time.monotonic()
         self._sock = _udp_socket()
         self._control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -532,18 +543,26 @@ class UdpCanBus(can.BusABC):
         if not self.receive_own_messages and self._address in members:
             members.remove(self._address)
         self._members = dict.fromkeys(members)
+        self._ever.update(members)
         self._order_targets()
+        self._heard_s = time.monotonic()
         return True
 
     def _take_lists(self) -> None:
-        """Take the lists the hub has sent since the last look (never waits)."""
+        """Take the lists the hub has sent since the last look (never waits); join again
+        when none has come for ``REJOIN_S``."""
         with self._lists:
             while True:
                 try:
                     datagram = self._control.recv(_RECV_BYTES)
                 except OSError:  # BlockingIOError: none; ConnectionRefused: no hub now
-                    return
+                    break
                 self._take_list(datagram)
+            now = self._looked_s = time.monotonic()
+            if now - self._heard_s > REJOIN_S and now - self._asked_s > REFRESH_S:
+                self._asked_s = now
+                with contextlib.suppress(OSError):  # no hub yet: ask again later
+                    self._control.send(join_datagram(self._address[1]))
 
     @property
     def targets(self) -> list[Address]:
@@ -579,6 +598,8 @@ class UdpCanBus(can.BusABC):
         counted (``malformed``, ``strangers``) and the wait goes on."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
+            if time.monotonic() - self._looked_s > REFRESH_S:
+                self._take_lists()  # a member that only receives hears of a restarted hub
             # With a deadline, wait in select first (the socket itself blocks): select
             # takes microseconds, where poll would round a 0.3 ms wait up to 1 ms.
             if deadline is not None:
@@ -595,9 +616,9 @@ class UdpCanBus(can.BusABC):
             if msg is None:
                 self.malformed += 1
                 continue
-            if sender not in self._members:
+            if sender not in self._ever:
                 self._take_lists()  # it may have joined since the last look
-                if sender not in self._members:
+                if sender not in self._ever:
                     self.strangers += 1
                     continue
             if sender not in self._talkers:

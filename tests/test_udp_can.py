@@ -96,23 +96,23 @@ def _variety() -> list[can.Message]:
 
 
 @contextlib.contextmanager
-def running_hub() -> Iterator[UdpCanHub]:
-    """A hub serving in a thread; stopped and closed on exit."""
-    relay = UdpCanHub(port=0)
-    thread = threading.Thread(target=relay.serve, daemon=True)
+def running_hub(port: int = 0) -> Iterator[UdpCanHub]:
+    """A hub on ``port`` (0: any free one) serving in a thread; stopped and closed on exit."""
+    registry = UdpCanHub(port=port)
+    thread = threading.Thread(target=registry.serve, daemon=True)
     thread.start()
     try:
-        yield relay
+        yield registry
     finally:
-        relay.stop()
+        registry.stop()
         thread.join(WAIT_S)
-        relay.close()
+        registry.close()
 
 
 @pytest.fixture
 def hub() -> Iterator[UdpCanHub]:
-    with running_hub() as relay:
-        yield relay
+    with running_hub() as registry:
+        yield registry
 
 
 @pytest.fixture
@@ -355,6 +355,54 @@ def test_python_can_filters_notifier_and_select(clients: list[UdpCanBus], hub: U
             ]
         finally:
             notifier.stop()
+
+
+def test_members_join_a_restarted_hub_again_and_reach_those_that_joined_it() -> None:
+    with running_hub() as first:
+        port = first.address[1]
+        old_a, old_b = UdpCanBus(first.channel), UdpCanBus(first.channel)
+    try:
+        with running_hub(port) as second:  # the same port, and no members
+            new = UdpCanBus(second.channel)
+            try:
+                assert new.targets == []  # the new hub knows of nobody else yet
+                # The old members hear no list for REJOIN_S and join again as they go on.
+                probe = can.Message(arbitration_id=0x77, data=b"again", is_extended_id=False)
+
+                def all_rejoined() -> bool:
+                    old_a.send(probe)
+                    old_b.recv(0.0)
+                    return len(second.members) == 3
+
+                assert _wait_for(all_rejoined)
+                while new.recv(0.0) is not None:  # what came while it waited
+                    pass
+                old_a.send(probe)
+                got = new.recv(WAIT_S)
+                assert got is not None and bytes(got.data) == b"again"
+                new.send(can.Message(arbitration_id=0x78, data=b"hello", is_extended_id=False))
+                assert _wait_for(
+                    lambda: (m := old_b.recv(0.0)) is not None and m.arbitration_id == 0x78
+                )
+            finally:
+                new.shutdown()
+    finally:
+        old_a.shutdown()
+        old_b.shutdown()
+
+
+def test_frames_of_a_member_that_has_left_since_are_still_delivered(hub: UdpCanHub) -> None:
+    """The list that announces a LEAVE can reach a receiver before it reads the frames the
+    member sent just before leaving (python -m can.player, then exit)."""
+    with UdpCanBus(hub.channel) as receiver:
+        with UdpCanBus(hub.channel) as brief:
+            for i in range(5):
+                brief.send(can.Message(arbitration_id=0x90 + i, data=b"", is_extended_id=False))
+        assert _wait_for(lambda: len(hub.members) == 1)
+        receiver._take_lists()  # the LEAVE's list is taken before the frames are read
+        got = [receiver.recv(WAIT_S) for _ in range(5)]
+        assert [m.arbitration_id for m in got if m is not None] == [0x90 + i for i in range(5)]
+        assert receiver.strangers == 0
 
 
 def test_a_member_that_only_sends_reaches_members_that_joined_after_it(hub: UdpCanHub) -> None:
