@@ -24,6 +24,7 @@ from tests.closed_loop import (
     smooth_depth_step,
     tail,
 )
+from tests.config_checks import assert_field_rejected
 
 START = np.array([0.0, 0.0, 0.0, 30.0])
 
@@ -133,10 +134,7 @@ def test_reset_forgets_the_integrals() -> None:
     ],
 )
 def test_invalid_configuration_is_rejected(field: str, value: float) -> None:
-    with pytest.raises(ValueError, match=field):
-        LqiConfig(**{field: value})
-    with pytest.raises(ConfigError, match=field):
-        from_mapping(LqiConfig, {field: value})
+    assert_field_rejected(LqiConfig, field, value)
 
 
 def test_configuration_loads_from_a_toml_table() -> None:

@@ -24,6 +24,7 @@ from tests.closed_loop import (
     smooth_depth_step,
     tail,
 )
+from tests.config_checks import assert_field_rejected
 
 
 def test_allocation_gain_matches_the_plant_in_steady_state() -> None:
@@ -147,10 +148,7 @@ def test_reset_forgets_the_integrals() -> None:
     ],
 )
 def test_invalid_configuration_is_rejected(field: str, value: float) -> None:
-    with pytest.raises(ValueError, match=field):
-        PidConfig(**{field: value})
-    with pytest.raises(ConfigError, match=field):
-        from_mapping(PidConfig, {field: value})
+    assert_field_rejected(PidConfig, field, value)
 
 
 def test_pitch_loop_too_fast_for_the_planes_is_rejected() -> None:
