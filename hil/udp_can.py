@@ -571,8 +571,10 @@ class UdpCanBus(can.BusABC):
         return list(self._targets)
 
     def _order_targets(self) -> None:
-        talkers = [m for m in self._talkers if m in self._members]
-        self._targets = (*talkers, *(m for m in self._members if m not in self._talkers))
+        # Snapshots: a Notifier's thread may add a talker while another takes a list.
+        members, talkers = self._members, list(self._talkers)
+        first = [m for m in talkers if m in members]
+        self._targets = (*first, *(m for m in members if m not in first))
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Send ``msg`` to every member (UDP to loopback does not block: ``timeout`` is
