@@ -23,8 +23,9 @@ damage and says where it stopped.
 ``read_tlog`` parses with pymavlink's sequential tlog reader
 (``mavutil.mavlogfile``, what ``mavutil.mavlink_connection(path)`` opens apart
 from its memory-mapped index, ``mavmmaplog``, which raises AttributeError on a
-log whose truncated last record is the first of its message type). Stamps are
-read from the file itself, so they are exact to the microsecond.
+log whose truncated last record is the first of its message type), without the
+bookkeeping its base class keeps for a live link (``_LogFile``). Stamps are read
+from the file itself, so they are exact to the microsecond.
 """
 
 from __future__ import annotations
@@ -157,6 +158,22 @@ class TlogWriter:
         self.close()
 
 
+class _LogFile(mavutil.mavlogfile):
+    """``mavutil.mavlogfile`` without what ``mavfile.post_message`` keeps for a live link
+    (a copy of the last message of each type and system, packet-loss counts, the
+    uptime), which a reader of whole logs does not use and which was a third of the
+    read: 7.4-7.8 -> 4.7-4.9 s (3 runs each) for the 300 000 records of a 600 s truth
+    log. What ``mavlogfile`` itself keeps stays: the state its timestamp
+    resynchronisation after a damaged record reads (``pre_message``)."""
+
+    def post_message(self, msg: mavlink.MAVLink_message) -> None:
+        msg._timestamp = self._timestamp
+        msg._link = self._link
+        self._last_message = msg
+        if msg.get_type() != "BAD_DATA":
+            self._last_timestamp = msg._timestamp
+
+
 class TlogRecord(NamedTuple):
     timestamp_s: float
     message: mavlink.MAVLink_message
@@ -191,7 +208,7 @@ class TlogReadResult:
         self.size_bytes = self.path.stat().st_size
         if self.size_bytes == 0:
             return
-        conn = mavutil.mavlogfile(str(self.path))
+        conn = _LogFile(str(self.path))
         try:
             while (msg := conn.recv_msg()) is not None:
                 if msg.get_type() == "BAD_DATA":

@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hil.mavlink import mavlink, mavutil
 from hil.tlog import TlogWriter, read_tlog
@@ -138,6 +140,29 @@ def test_damaged_record_in_the_middle_is_skipped_and_counted(tmp_path: Path) -> 
     assert [round(t * 1e6) for t, _ in records] == [10, 20, 40, 50]
     assert result.bad_records == 1
     assert not result.truncated
+
+
+@settings(max_examples=40, deadline=None)
+@given(flips=st.lists(st.tuples(st.integers(0, 10**6), st.integers(1, 255)), max_size=4))
+def test_reader_reads_what_pymavlinks_reader_reads_damage_and_all(
+    tmp_path_factory: pytest.TempPathFactory, flips: list[tuple[int, int]]
+) -> None:
+    """read_tlog drops mavfile's live-link bookkeeping, nothing of mavlogfile's parsing:
+    on any damage (bytes flipped anywhere) it yields the messages that
+    mavutil.mavlogfile yields."""
+    path = tmp_path_factory.mktemp("flip") / "f.tlog"
+    _write(path, 12, [1000 * i for i in range(12)])
+    raw = bytearray(path.read_bytes())
+    for at, mask in flips:
+        raw[at % len(raw)] ^= mask
+    path.write_bytes(bytes(raw))
+    conn = mavutil.mavlogfile(str(path))
+    theirs = []
+    while (msg := conn.recv_msg()) is not None:
+        if msg.get_type() != "BAD_DATA":
+            theirs.append(bytes(msg.get_msgbuf()))
+    conn.close()
+    assert [bytes(m.get_msgbuf()) for m in read_tlog(path).messages()] == theirs
 
 
 def test_empty_log(tmp_path: Path) -> None:
