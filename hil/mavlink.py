@@ -44,7 +44,7 @@ os.environ["MAVLINK_DIALECT"] = DIALECT
 # Only after the environment above is set.
 from pymavlink import mavutil  # noqa: E402
 
-from hil.net import is_loopback  # noqa: E402
+from hil.net import MAX_UDP_PAYLOAD, is_loopback  # noqa: E402
 
 # Explicitly, in case pymavlink was imported before this module set the environment.
 mavutil.set_dialect(DIALECT)
@@ -72,9 +72,8 @@ Address = tuple[str, int]
 #: After the deadline, datagrams already queued are still read, at most this many
 #: per call, so a flood of damaged datagrams cannot keep ``recv`` from returning.
 _LATE_READS: Final = 64
-#: ``send_all``'s datagram size limit: an Ethernet MTU's UDP payload, so a batch would
-#: cross a real network unfragmented too.
-MAX_DATAGRAM_BYTES: Final = 1472
+#: ``send_all``'s datagram size limit (``hil.net.MAX_UDP_PAYLOAD``).
+MAX_DATAGRAM_BYTES: Final = MAX_UDP_PAYLOAD
 
 
 class LinkConfigError(ValueError):

@@ -6,6 +6,9 @@ import ipaddress
 import socket
 
 LOOPBACK = "127.0.0.1"
+#: The largest UDP payload an Ethernet MTU carries unfragmented (1500 - 20 - 8 bytes):
+#: the project's datagrams stay within it, so they would cross a real network whole.
+MAX_UDP_PAYLOAD = 1472
 
 
 def is_loopback(host: str) -> bool:

@@ -76,7 +76,7 @@ from urllib.parse import urlsplit
 
 import can
 
-from hil.net import LOOPBACK
+from hil.net import LOOPBACK, MAX_UDP_PAYLOAD
 
 #: The hub's port unless told otherwise (python-can-remote's default is 54701, TCP).
 DEFAULT_PORT: Final = 54702
@@ -107,8 +107,8 @@ _MEMBER: Final = struct.Struct("<4sH")
 _PORT: Final = struct.Struct("<H")
 JOIN_BYTES: Final = CONTROL_BYTES + _PORT.size
 _LEAVE_DATAGRAM: Final = _CONTROL.pack(MAGIC, LEAVE, 0)
-#: A MEMBERS datagram stays within one unfragmented loopback-safe UDP payload.
-MAX_MEMBERS: Final = (1472 - CONTROL_BYTES) // _MEMBER.size
+#: As many as one MEMBERS datagram holds (``hil.net.MAX_UDP_PAYLOAD``).
+MAX_MEMBERS: Final = (MAX_UDP_PAYLOAD - CONTROL_BYTES) // _MEMBER.size
 #: The hub sends every member the list this often, s.
 REFRESH_S: Final = 0.5
 #: A member that has heard no list for this long asks to join again, s: its hub was
