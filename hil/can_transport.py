@@ -44,7 +44,7 @@ import can
 from can_remote import DEFAULT_PORT
 
 from hil import udp_can
-from hil.net import LOOPBACK, free_port, is_loopback
+from hil.net import LOOPBACK, free_port, is_loopback, url_port
 
 #: The hub only ever listens on the loopback interface.
 HUB_HOST: Final = LOOPBACK
@@ -116,10 +116,7 @@ class CanConfig:
             udp_can.parse_channel(self.channel)
         elif self.interface == "remote":
             url = urlsplit(self.channel)
-            try:
-                port = url.port
-            except ValueError:
-                port = None
+            port = url_port(url)
             if url.scheme != "ws" or url.hostname is None or port is None:
                 raise ValueError(
                     f"remote channel must be ws://127.0.0.1:PORT/, got {self.channel!r}"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ipaddress
 import socket
+from urllib.parse import SplitResult
 
 LOOPBACK = "127.0.0.1"
 #: The largest UDP payload an Ethernet MTU carries unfragmented (1500 - 20 - 8 bytes):
@@ -26,3 +27,12 @@ def free_port(kind: socket.SocketKind = socket.SOCK_DGRAM) -> int:
     with socket.socket(socket.AF_INET, kind) as probe:
         probe.bind((LOOPBACK, 0))
         return int(probe.getsockname()[1])
+
+
+def url_port(url: SplitResult) -> int | None:
+    """The port of a parsed URL, or None when it has none or one outside 0..65535
+    (``SplitResult.port`` raises ValueError for that)."""
+    try:
+        return url.port
+    except ValueError:
+        return None

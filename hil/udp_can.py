@@ -76,7 +76,7 @@ from urllib.parse import urlsplit
 
 import can
 
-from hil.net import LOOPBACK, MAX_UDP_PAYLOAD
+from hil.net import LOOPBACK, MAX_UDP_PAYLOAD, url_port
 
 #: The hub's port unless told otherwise (python-can-remote's default is 54701, TCP).
 DEFAULT_PORT: Final = 54702
@@ -153,10 +153,7 @@ def _loopback_ipv4(host: str) -> str:
 def parse_channel(channel: str) -> Address:
     """(host, port) of a channel ``udp://127.0.0.1:PORT``; ValueError if it is not one."""
     url = urlsplit(channel)
-    try:
-        port = url.port
-    except ValueError:
-        port = None
+    port = url_port(url)
     if url.scheme != SCHEME or url.hostname is None or port is None or url.path not in ("", "/"):
         raise ValueError(f"a UDP CAN channel is udp://127.0.0.1:PORT, got {channel!r}")
     return _loopback_ipv4(url.hostname), port

@@ -45,7 +45,7 @@ import rerun as rr
 from hil.can_db import BOW_STATUS_ID, FrameError, decode
 from hil.can_transport import BusPoller, CanConfig, close_bus, open_bus
 from hil.mavlink import mavlink
-from hil.net import is_loopback
+from hil.net import is_loopback, url_port
 from hil.sensor_link import decode_truth
 from tools import telemetry as tm
 from tools.rrd import (
@@ -79,10 +79,7 @@ class LiveSinkError(ValueError):
 def check_connect_url(url: str) -> str:
     """``url`` if it is ``rerun+http://<loopback>:PORT/proxy``; else LiveSinkError."""
     parts = urlsplit(url)
-    try:
-        port = parts.port
-    except ValueError:
-        port = None
+    port = url_port(parts)
     if parts.scheme != "rerun+http" or parts.hostname is None or port is None:
         raise LiveSinkError(f"expected rerun+http://127.0.0.1:PORT/proxy, got {url!r}")
     if not is_loopback(parts.hostname):
