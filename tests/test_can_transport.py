@@ -20,6 +20,7 @@ from hil.can_db import BOW_STATUS, PLANE_CMD, Accepted, FrameEncoder, FrameValid
 from hil.can_transport import (
     DEFAULT_HUB,
     HUB_HOST,
+    BusPoller,
     BusRecorder,
     CanConfig,
     CanHub,
@@ -211,6 +212,34 @@ def test_recorder_keeps_what_came_when_its_bus_fails_and_stops_cleanly(tmp_path:
     assert [m.arbitration_id for m in can.LogReader(log)] == [0x70, 0x71, 0x72]
     del recorder
     gc.collect()  # the socket's warning comes here, where the mark above filters it
+
+
+def test_poller_feeds_every_listener_in_order_and_reads_the_rest_on_stop() -> None:
+    cfg = CanConfig(interface="virtual", channel=f"test-{uuid.uuid4()}")
+    with open_bus(cfg) as sender, open_bus(cfg) as listened:
+        seen: list[int] = []
+        buffered = can.BufferedReader()  # a can.Listener: stop() stops it too
+        poller = BusPoller(listened, [lambda m: seen.append(m.arbitration_id), buffered])
+        for i in range(3):
+            sender.send(can.Message(arbitration_id=0x10 + i, data=b"p", is_extended_id=False))
+        deadline = time.monotonic() + WAIT_S
+        while len(seen) < 3 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        sender.send(can.Message(arbitration_id=0x20, data=b"last", is_extended_id=False))
+        poller.stop()  # the last frame came after the poller's last look, or not: all read
+        poller.stop()  # twice is harmless
+        assert seen == [0x10, 0x11, 0x12, 0x20]
+        got = [buffered.get_message(0.0) for _ in range(4)]
+        assert [m.arbitration_id for m in got if m is not None] == seen
+        with pytest.raises(RuntimeError, match="stopped"):  # stop() stopped the reader
+            buffered.on_message_received(got[0])  # type: ignore[arg-type]
+        assert poller.errors == 0
+
+
+def test_poller_refuses_a_period_that_is_not_positive() -> None:
+    cfg = CanConfig(interface="virtual", channel=f"test-{uuid.uuid4()}")
+    with open_bus(cfg) as bus, pytest.raises(ValueError, match="period_s"):
+        BusPoller(bus, [], period_s=0.0)
 
 
 def test_recorder_insists_on_a_candump_log(tmp_path: Path) -> None:
