@@ -124,6 +124,11 @@ RCVBUF_BYTES: Final = 2 * 1024 * 1024
 #: Linux IP_RECVERR (Python's socket module does not name it): ICMP errors go to
 #: the socket's error queue with the address that refused them.
 _IP_RECVERR: Final = 11
+#: Linux SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; not named by every Python's socket module):
+#: the kernel stamps each datagram with its arrival (CLOCK_REALTIME, struct timespec).
+_SO_TIMESTAMPNS: Final = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC: Final = struct.Struct("@ll")
+_ANC_BYTES: Final = socket.CMSG_SPACE(_TIMESPEC.size)
 #: How often the hub's loop looks at its stop flag, s.
 _HUB_POLL_S: Final = 0.1
 #: Wait for the hub's answer before asking again, s.
@@ -268,6 +273,15 @@ def _join_port(datagram: bytes) -> int | None:
         return None
     port = int(_PORT.unpack_from(datagram, CONTROL_BYTES)[0])
     return port or None
+
+
+def _arrival_s(ancillary: list[tuple[int, int, bytes]]) -> float | None:
+    """The kernel's arrival stamp among a datagram's ancillary data (s since the epoch)."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            return sec + nsec * 1e-9
+    return None
 
 
 def _udp_socket() -> socket.socket:
@@ -480,6 +494,11 @@ class UdpCanBus(can.BusABC):
         self.receive_own_messages = receive_own_messages
         self.malformed = 0
         self.strangers = 0
+        #: When the frame ``recv`` returned last reached this member's socket: the
+        #: kernel's stamp, wall clock s since the epoch (None before the first). The
+        #: frame's ``timestamp`` is the sender's, the same for every receiver; this is
+        #: the receiver's own, however late it reads the frame.
+        self.arrival_s: float | None = None
         #: the members this one sends to (itself too with receive_own_messages), in the
         #: hub's order; replaced, never changed, so the Notifier's thread may read it
         #: while another thread sends
@@ -498,6 +517,7 @@ class UdpCanBus(can.BusABC):
         self._sock = _udp_socket()
         self._control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
+            self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
             self._sock.bind((LOOPBACK, 0))
             self._address: Address = self._sock.getsockname()
             self._control.bind((LOOPBACK, 0))
@@ -606,7 +626,7 @@ class UdpCanBus(can.BusABC):
                 if not select.select([self._sock], [], [], remaining)[0]:
                     return None, False
             try:
-                datagram, sender = self._sock.recvfrom(_RECV_BYTES)
+                datagram, ancillary, _flags, sender = self._sock.recvmsg(_RECV_BYTES, _ANC_BYTES)
             except OSError as exc:  # not seen on loopback
                 raise can.CanOperationError(
                     f"receive on the UDP CAN bus {self.channel} failed: {exc}"
@@ -623,6 +643,7 @@ class UdpCanBus(can.BusABC):
             if sender not in self._talkers:
                 self._talkers[sender] = None
                 self._order_targets()
+            self.arrival_s = _arrival_s(ancillary)
             return msg, False
 
     def fileno(self) -> int:

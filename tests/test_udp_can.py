@@ -286,6 +286,23 @@ def test_frames_cross_both_ways_intact(clients: list[UdpCanBus]) -> None:
         assert all(g.timestamp > 1.6e9 for g in got)  # type: ignore[union-attr]  # wall time
 
 
+def test_each_frame_carries_the_senders_stamp_and_the_receiver_its_arrival(
+    clients: list[UdpCanBus],
+) -> None:
+    sender, receiver, _ = clients
+    assert receiver.arrival_s is None  # nothing received yet
+    before = time.time()
+    sender.send(can.Message(arbitration_id=0x21, data=b"a", is_extended_id=False))
+    time.sleep(0.05)  # read late: the arrival is still when it came, not when it was read
+    got = receiver.recv(WAIT_S)
+    read = time.time()
+    assert got is not None and receiver.arrival_s is not None
+    assert before <= got.timestamp <= receiver.arrival_s <= read - 0.04
+    first = receiver.arrival_s
+    sender.send(can.Message(arbitration_id=0x22, data=b"b", is_extended_id=False))
+    assert receiver.recv(WAIT_S) is not None and receiver.arrival_s > first
+
+
 def test_no_echo_to_the_sender_and_a_third_member_gets_everything(
     clients: list[UdpCanBus],
 ) -> None:
