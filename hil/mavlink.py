@@ -196,6 +196,8 @@ class MavEndpoint:
         self.last_bad_reason: str | None = None
         self.received = 0
         self.sent = 0
+        #: When ``send_all`` last handed a batch to the socket (``time.time()``, s).
+        self.sent_at_s = math.nan
 
     @classmethod
     def from_config(cls, config: UdpLinkConfig, tlog: TlogWriter | None = None) -> MavEndpoint:
@@ -256,7 +258,8 @@ class MavEndpoint:
         datagrams as fit ``MAX_DATAGRAM_BYTES`` (MAVLink over UDP may carry several
         packets per datagram; receivers parse them in order): the peer wakes once per
         tick, not once per message. Logged as one tlog batch (one write, at most one
-        flush). Returns how many were sent (0 if no peer yet)."""
+        flush). Returns how many were sent (0 if no peer yet); ``sent_at_s`` is when the
+        first datagram went to the socket (wall clock, s)."""
         self._check_open()
         if not self.peers:
             return 0
@@ -269,6 +272,7 @@ class MavEndpoint:
                 sent.append(msg)
         finally:
             mav.file = real_file
+        self.sent_at_s = time.time()
         for datagram in packets.datagrams(MAX_DATAGRAM_BYTES):
             self._conn.write(datagram)
         self.sent += len(sent)

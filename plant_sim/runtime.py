@@ -15,11 +15,18 @@ Per tick, in this order (the shared HIL design):
 4. CAN frames are handled at t_k (``NodeBank.handle``):
    lockstep: received until one PLANE_CMD answers the tick, waiting at most
    ``lockstep_timeout_s`` of wall time (else the run ends: "autopilot not
-   answering"); real time: whatever has arrived, without waiting
-   (``serve_bus``);
+   answering"); real time: at the start of the next wall-clock tick, whatever
+   has arrived during the period, without waiting (``serve_bus``);
 5. the plant holds ``NodeBank.command()`` = [dB rad, dS rad, M_e slug] of
    (2.4) for one period (real time: also for the periods an overrun skipped,
    so that sim time stays k * dt on the wall clock's tick k).
+
+In real time, steps 4-5 of tick k so run when tick k+1 is due, just before its
+steps 1-3: the commands that answer t_k's sample within the period drive the
+plant from t_k, as in lockstep (the same discrete loop in both clocks, where
+handling the frames right after step 3 would hold each command a period later),
+and the integration runs while the autopilot waits for its next sample instead
+of while it computes its answer to this one.
 
 Steps 1-2 are what the autopilot waits for; step 3 (encoding and writing ~10
 MAVLink messages) comes after them so that, in lockstep, it overlaps the
@@ -27,8 +34,9 @@ autopilot's tick on the other core instead of delaying it.
 
 For measurement harnesses (tools.bench.realtime) the class has a small public
 surface: ``receive`` and ``handle_frame`` (the bus, as the loops use it),
-``sensors_sent_s`` (when the last HIL_SENSOR went out) and the real-time hook
-``serve_bus`` that a subclass may override to listen between ticks.
+``arrival_s`` (when the frame received last reached the plant, where the bus
+knows), ``sensors_sent_s`` (when the last HIL_SENSOR went out) and the
+real-time hook ``serve_bus`` that a subclass may override to watch the frames.
 
 A PLANE_CMD answers a lockstep tick when its length and CRC are right (a
 rolling-counter fault still answers: the frame is the autopilot's, only out
@@ -343,7 +351,8 @@ class PlantProcess:
         self.result: RunResult | None = None
         self._scheduler: RealTimeScheduler | None = None
         self._bus_failed: str | None = None
-        #: ``time.perf_counter()`` when the last tick's HIL_SENSOR went out, s.
+        #: When the last tick's sensor datagram went to the socket: wall clock
+        #: (``time.time()``), s, the clock of the CAN frames' stamps and of ``arrival_s``.
         self.sensors_sent_s = math.nan
         # Truth is logged, never sent: its own sequence numbers, not the link's.
         link = cfg.sensor_link
@@ -463,22 +472,23 @@ class PlantProcess:
         self._scheduler = scheduler = RealTimeScheduler(self.config.rate_hz)
         while not stop.is_set():
             k = scheduler.wait_next().k
+            emitted = self.counters.ticks > 0
+            if emitted:  # steps 4-5 of the tick emitted last
+                self.serve_bus(self.sim_clock.now_s)
+            # Periods beyond the one since the last tick: an overrun (or a late start),
+            # the held command spans the skipped periods.
+            periods = k - self.sim_clock.steps
+            if periods > 0:
+                self.counters.skipped_periods += periods - emitted
+                self._advance(periods)
             if not _within(limit, k):
                 return Outcome.DURATION, ""
-            missed = k - self.sim_clock.steps
-            if missed > 0:  # an overrun: the held command spans the skipped periods
-                self.counters.skipped_periods += missed
-                self._advance(missed)
-            t = self.sim_clock.now_s
-            self._emit(t)
-            self.serve_bus(t, scheduler.due(k + 1) - scheduler.spin_s)
-            self._advance(1)
+            self._emit(self.sim_clock.now_s)
         return Outcome.STOPPED, ""
 
-    def serve_bus(self, t: float, until: float) -> None:
-        """Real time, step 4 of the tick at ``t`` s: handle the frames that have arrived,
-        without waiting. A subclass may listen until ``until`` (``time.monotonic()`` s:
-        before the scheduler's final spin to the next tick) instead."""
+    def serve_bus(self, t: float) -> None:
+        """Real time, step 4 of the tick at ``t`` s (run when the next tick is due): handle
+        the frames that have arrived since, without waiting."""
         while (frame := self.receive(0.0)) is not None:
             self.handle_frame(frame, t)
 
@@ -491,7 +501,7 @@ class PlantProcess:
             self._send(frame)
         usec = self.sim_clock.now_usec
         self._link.send_all(encode_sensors(self._link.mav, self.plant.sense(), usec))
-        self.sensors_sent_s = time.perf_counter()
+        self.sensors_sent_s = self._link.sent_at_s
         if self._truth_tlog is not None:
             truth = encode_truth(
                 self._truth_mav, self.plant.truth(), usec, self.config.plant.hull.speed_ft_s
@@ -547,6 +557,13 @@ class PlantProcess:
             self.counters.can_recv_errors += 1
             self._bus_error("receive", f"{type(exc).__name__}: {exc}")
             return None
+
+    def arrival_s(self) -> float | None:
+        """When the frame ``receive`` returned last reached this process (wall clock s,
+        the kernel's stamp: ``hil.udp_can.UdpCanBus.arrival_s``); None on a bus that
+        does not tell."""
+        arrival = getattr(self._bus, "arrival_s", None)
+        return arrival if isinstance(arrival, float) else None
 
     # -- status and shutdown ------------------------------------------------------------
     def status(self) -> dict[str, Any]:

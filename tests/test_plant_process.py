@@ -16,7 +16,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 import uuid
 from collections import Counter
 from collections.abc import Iterator
@@ -450,8 +449,8 @@ def test_realtime_survives_the_hub_dying(tmp_path: Path) -> None:
 
 
 class ListeningPlant(PlantProcess):
-    """The pattern of tools.bench.realtime's harness: between real-time ticks, listen on the
-    bus (``serve_bus``) and note which tick each answering PLANE_CMD came in."""
+    """The pattern of tools.bench.realtime's harness: watch what ``serve_bus`` reads and
+    note which tick each answering PLANE_CMD is handled at."""
 
     def __init__(self, config: PlantProcessConfig) -> None:
         super().__init__(config)
@@ -459,12 +458,11 @@ class ListeningPlant(PlantProcess):
         self.answered: list[float] = []
         self.stamps: list[float] = []
 
-    def serve_bus(self, t: float, until: float) -> None:
+    def serve_bus(self, t: float) -> None:
         self.served.append(t)
         self.stamps.append(self.sensors_sent_s)
-        while (remaining := until - time.monotonic()) > 0:
-            frame = self.receive(remaining)
-            if frame is not None and self.handle_frame(frame, t):
+        while (frame := self.receive(0.0)) is not None:
+            if self.handle_frame(frame, t):
                 self.answered.append(t)
 
 
