@@ -10,7 +10,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tools.bench import Check
+from tools.bench.realtime import Answers
 
 REPO = Path(__file__).resolve().parents[1]
 KEYS = (
@@ -51,3 +54,14 @@ def test_check_verdict_follows_its_sense() -> None:
     assert not Check("k", "x", 110.0, "us", 100.0, "<=").passed
     assert Check("k", "x", 120.0, "x", 100.0, ">=").passed
     assert not Check("k", "x", math.nan, "x", 100.0, ">=").passed
+
+
+def test_an_answer_goes_to_the_latest_open_request_before_it() -> None:
+    answers = Answers()
+    for at in (0.0, 0.02, 0.04):
+        answers.request(at)
+    answers.answer(0.001)  # the first request's
+    answers.answer(0.0015)  # a second answer to it: nothing open before it
+    answers.answer(0.045)  # the third's; the second stays unanswered
+    answers.answer(0.05)
+    assert answers.latencies_s == pytest.approx([0.001, 0.005])

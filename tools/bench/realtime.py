@@ -11,16 +11,22 @@ Two measurements:
 - ``bench_latency``: the status files do not hold the latency, so this harness
   runs the real autopilot process (``python -m autopilot``, real time, its
   configured ``realtime_trigger``: by default a tick on each sample's arrival)
-  against a plant in this process, ``LatencyPlant``: the project's PlantProcess
-  whose real-time loop, instead of sleeping until the next tick, blocks on the bus
-  (its ``serve_bus`` hook) and stamps the first PLANE_CMD after each HIL_SENSOR.
-  Latency = that receipt minus the HIL_SENSOR send (``PlantProcess.sensors_sent_s``;
-  perf_counter, one process). With sample-triggered ticking it is the sensor link's
-  transit, the autopilot's wake-up and tick (up to PLANE_CMD) and the CAN transit
-  back; with ``realtime_trigger = "schedule"`` it would also hold the phase between
-  the two free-running 50 Hz loops (anything in [0, period)). A ground station in a
-  third process either only sends heartbeats or requests every stream at the link's
-  maximum rate (REQUEST_DATA_STREAM ALL).
+  against a plant in this process, ``LatencyPlant``: the project's PlantProcess,
+  running as it does in a HIL run (its real-time loop reads the bus once a period
+  without waiting and sleeps in between), that stamps each PLANE_CMD with the
+  kernel's arrival time of its datagram (``PlantProcess.arrival_s``, the UDP CAN
+  bus's SO_TIMESTAMPNS). Latency = that arrival minus the latest HIL_SENSOR send
+  before it (``PlantProcess.sensors_sent_s``; both wall clock, one machine). With
+  sample-triggered ticking it is the sensor link's transit, the autopilot's wake-up
+  and tick, and PLANE_CMD's send up to its delivery to the plant's socket: when the
+  command has reached the servos' emulation, as a CAN controller would stamp it,
+  however late the plant's loop reads it. (A harness that waited on the bus for the
+  command instead would change what it measures: every PLANE_CMD would then wake a
+  sleeping receiver, which costs the autopilot's send ~0.1 ms here,
+  docs/performance.md.) With ``realtime_trigger = "schedule"`` it would also hold
+  the phase between the two free-running 50 Hz loops (anything in [0, period)). A
+  ground station in a third process either only sends heartbeats or requests every
+  stream at the link's maximum rate (REQUEST_DATA_STREAM ALL).
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
+from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -80,23 +86,42 @@ def bench_runner(scenario: Scenario, out_dir: Path) -> RealtimeStats:
     return realtime_stats(s.get("autopilot_status", {}), s.get("plant_status", {}))
 
 
+class Answers:
+    """Latencies of answers to requests: an answer at t answers the latest request at or
+    before t that is still open, and closes it and the ones before it (``keep``: the
+    open requests kept, at most)."""
+
+    def __init__(self, keep: int = 8) -> None:
+        self._open: deque[float] = deque(maxlen=keep)
+        self.latencies_s: list[float] = []
+
+    def request(self, at_s: float) -> None:
+        self._open.append(at_s)
+
+    def answer(self, at_s: float) -> None:
+        before = [r for r in self._open if r <= at_s]
+        if not before:
+            return  # nothing open: a second answer to the same request
+        self.latencies_s.append(at_s - before[-1])
+        while self._open and self._open[0] <= before[-1]:
+            self._open.popleft()
+
+
 class LatencyPlant(PlantProcess):
-    """PlantProcess whose real-time loop listens on the bus between ticks and stamps the
-    first PLANE_CMD after each tick's HIL_SENSOR (``latencies_s``, s)."""
+    """PlantProcess that stamps each PLANE_CMD with its arrival: ``answers.latencies_s``
+    (s) holds, for each HIL_SENSOR answered, its first PLANE_CMD's arrival minus its send."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.latencies_s: list[float] = []
+        self.answers = Answers()
 
-    def serve_bus(self, t: float, until: float) -> None:
-        """Handle frames as they come until ``until`` (the scheduler's final spin before
-        the next tick), stamping the first that answers this tick's HIL_SENSOR."""
-        answered = False
-        while (remaining := until - time.monotonic()) > 0:
-            frame = self.receive(remaining)
-            if frame is not None and self.handle_frame(frame, t) and not answered:
-                self.latencies_s.append(time.perf_counter() - self.sensors_sent_s)
-                answered = True
+    def serve_bus(self, t: float) -> None:
+        """The plant's own step 4 (what has arrived during the period, without waiting),
+        stamping each PLANE_CMD."""
+        self.answers.request(self.sensors_sent_s)
+        while (frame := self.receive(0.0)) is not None:
+            if self.handle_frame(frame, t) and (arrival := self.arrival_s()) is not None:
+                self.answers.answer(arrival)
 
 
 @dataclass(frozen=True)
@@ -165,7 +190,7 @@ def bench_latency(scenario: Scenario, out_dir: Path, stream: bool) -> LatencyRes
         gcs.terminate()
         gcs.wait(5.0)
     ap_status = json.loads((out_dir / "autopilot_status.json").read_text())
-    lat_ms = np.asarray(plant.latencies_s) * 1e3
+    lat_ms = np.asarray(plant.answers.latencies_s) * 1e3
     return LatencyResult(
         latency_min_ms=float(lat_ms.min()) if lat_ms.size else float("nan"),
         latency_p50_ms=float(np.percentile(lat_ms, 50)) if lat_ms.size else float("nan"),
