@@ -494,11 +494,8 @@ class UdpCanBus(can.BusABC):
         self.receive_own_messages = receive_own_messages
         self.malformed = 0
         self.strangers = 0
-        #: When the frame ``recv`` returned last reached this member's socket: the
-        #: kernel's stamp, wall clock s since the epoch (None before the first). The
-        #: frame's ``timestamp`` is the sender's, the same for every receiver; this is
-        #: the receiver's own, however late it reads the frame.
-        self.arrival_s: float | None = None
+        #: The ancillary data of the frame ``recv`` returned last (``arrival_s``).
+        self._ancillary: list[tuple[int, int, bytes]] = []
         #: the members this one sends to (itself too with receive_own_messages), in the
         #: hub's order; replaced, never changed, so the Notifier's thread may read it
         #: while another thread sends
@@ -643,8 +640,16 @@ class UdpCanBus(can.BusABC):
             if sender not in self._talkers:
                 self._talkers[sender] = None
                 self._order_targets()
-            self.arrival_s = _arrival_s(ancillary)
+            self._ancillary = ancillary  # parsed only when asked for
             return msg, False
+
+    @property
+    def arrival_s(self) -> float | None:
+        """When the frame ``recv`` returned last reached this member's socket: the kernel's
+        stamp, wall clock s since the epoch (None before the first). The frame's
+        ``timestamp`` is the sender's, the same for every receiver; this is the
+        receiver's own, however late it reads the frame."""
+        return _arrival_s(self._ancillary)
 
     def fileno(self) -> int:
         return self._sock.fileno()

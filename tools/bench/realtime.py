@@ -39,6 +39,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 import tomli_w
 
@@ -116,12 +117,16 @@ class LatencyPlant(PlantProcess):
         self.answers = Answers()
 
     def serve_bus(self, t: float) -> None:
-        """The plant's own step 4 (what has arrived during the period, without waiting),
-        stamping each PLANE_CMD."""
+        """The plant's own step 4; the last sensor send waits for its answer."""
         self.answers.request(self.sensors_sent_s)
-        while (frame := self.receive(0.0)) is not None:
-            if self.handle_frame(frame, t) and (arrival := self.arrival_s()) is not None:
-                self.answers.answer(arrival)
+        super().serve_bus(t)
+
+    def handle_frame(self, frame: can.Message, t: float) -> bool:
+        """The plant's own handling; a PLANE_CMD that answers is stamped on arrival."""
+        answers = super().handle_frame(frame, t)
+        if answers and (arrival := self.arrival_s()) is not None:
+            self.answers.answer(arrival)
+        return answers
 
 
 @dataclass(frozen=True)
