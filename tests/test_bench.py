@@ -4,15 +4,21 @@ depend on the machine; the harness working is what is tested."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from tools.bench import Check
+from hil.scenario import inprocess_spec
+from plant_sim.plant import Plant
+from plant_sim.waves import WaveField
+from tools.bench import Check, ss6_dive, variant
+from tools.bench.floor import bare_closed_loop, feedback_gain
 from tools.bench.realtime import Answers
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,6 +53,8 @@ def test_smoke_run_writes_every_key_as_a_number(tmp_path: Path) -> None:
         assert isinstance(result["passed"][key], bool)
     # Every check is printed with its verdict.
     assert sum(line.startswith(("PASS", "FAIL")) for line in proc.stdout.splitlines()) == len(KEYS)
+    for key in ("lockstep_ceiling_speedup", "inprocess_floor_speedup"):
+        assert math.isfinite(result[key]) and result[key] > 0, key
 
 
 def test_check_verdict_follows_its_sense() -> None:
@@ -65,3 +73,39 @@ def test_an_answer_goes_to_the_latest_open_request_before_it() -> None:
     answers.answer(0.045)  # the third's; the second stays unanswered
     answers.answer(0.05)
     assert answers.latencies_s == pytest.approx([0.001, 0.005])
+
+
+def _dive_plant_config(duration_s: float) -> tuple[object, object]:
+    spec = inprocess_spec(variant(ss6_dive(), duration_s=duration_s))
+    return spec, spec.plant.sea.events[0].sea
+
+
+def test_the_floor_integrates_the_plants_own_physics() -> None:
+    """With no feedback and the tank empty, the bare loop and the project's Plant (RK4 of
+    (2.5), (5.9), the affine sea) follow the same trajectory: the floor does the same
+    physics, only without the autopilot and the plant's bookkeeping."""
+    spec, sea = _dive_plant_config(20.0)
+    plant = Plant(dataclasses.replace(spec.plant, initial_depth_ft=30.0, initial_tank_slug=0.0))
+    reference = []
+    for _ in range(1000):
+        reference.append(plant.truth().state.copy())
+        plant.advance(np.zeros(3), 0.02)
+    bare = bare_closed_loop(
+        WaveField.from_config(sea), sea.sea_state, duration_s=20.0, rate_hz=50.0,
+        initial_depth_ft=30.0, depth_ref_ft=30.0, gain=np.zeros((2, 4)),
+    )  # fmt: skip
+    assert bare.shape == (1000, 4)
+    assert abs(reference[-1][3] - 30.0) > 1.0  # the sea moves the boat: not a trivial match
+    np.testing.assert_allclose(bare, np.array(reference), rtol=0.0, atol=1e-9)
+
+
+def test_the_floors_feedback_regulates_depth_in_calm_water() -> None:
+    """The bare loop is a working regulator, not arithmetic on a diverging state."""
+    _, sea = _dive_plant_config(2.0)
+    calm = dataclasses.replace(sea, sea_state=0)
+    states = bare_closed_loop(
+        WaveField.from_config(calm), 0, duration_s=120.0, rate_hz=50.0,
+        initial_depth_ft=0.0, depth_ref_ft=30.0, gain=feedback_gain(),
+    )  # fmt: skip
+    assert np.all(np.abs(states[-500:, 3] - 30.0) < 0.05)  # the last 10 s
+    assert np.abs(states[:, 2]).max() < 0.15  # pitch, rad: the planes did not lose it

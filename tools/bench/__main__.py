@@ -25,6 +25,7 @@ from hil.can_transport import DEFAULT_HUB
 from hil.inprocess import simulate
 from hil.scenario import inprocess_spec
 from tools.bench import Check, ss6_dive, variant
+from tools.bench.floor import bench_floor
 from tools.bench.realtime import bench_latency, bench_runner
 from tools.bench.step import (
     _top,
@@ -103,6 +104,10 @@ def run(sizes: Sizes, out: Path, profile: bool) -> tuple[list[Check], dict[str, 
     sim_s, wall_s = bench_inprocess(variant(dive, duration_s=sizes.inprocess_s))
     details["inprocess"] = {"simulated_s": sim_s, "wall_s": wall_s}
 
+    say("in-process floor (the bare closed loop)")
+    floor = bench_floor(variant(dive, duration_s=sizes.inprocess_s))
+    details["inprocess_floor"] = {**dataclasses.asdict(floor), "speedup": floor.speedup}
+
     rt_dive = variant(dive, duration_s=sizes.realtime_s)
     realtime: dict[str, Any] = {}
     if sizes.runner_realtime:
@@ -140,7 +145,22 @@ def run(sizes: Sizes, out: Path, profile: bool) -> tuple[list[Check], dict[str, 
         details["profile_inprocess"] = _profile_inprocess(
             variant(dive, duration_s=sizes.inprocess_s)
         )
+    details["limits"] = _limits(details, ping_hz, dive.run.rate_hz)
     return _checks(details, ping_hz), details
+
+
+def _limits(d: dict[str, Any], ping_hz: float, rate_hz: float) -> dict[str, float]:
+    """The ceilings the speed targets are held against, measured in this run.
+
+    A lockstep tick needs at least one round trip (the sample one way, the command
+    back), so the ping-pong rate over the control rate is the lockstep speed with no
+    work at all; the bare closed loop (tools.bench.floor) is the in-process speed
+    with no autopilot.
+    """
+    return {
+        "lockstep_ceiling_speedup": ping_hz / rate_hz,
+        "inprocess_floor_speedup": d["inprocess_floor"]["speedup"],
+    }
 
 
 def _profile_inprocess(scenario: Any) -> str:
@@ -195,11 +215,19 @@ def main(argv: list[str] | None = None) -> int:
         checks, details = run(MODES[mode], args.out or Path(tmp), args.profile)
     for c in checks:
         print(c.line())
+    limits = details["limits"]
+    print(
+        "\nlimits measured in this run:\n"
+        f"  lockstep with no work per tick (ping-pong rate / control rate): "
+        f"{limits['lockstep_ceiling_speedup']:.4g} x RT\n"
+        f"  in-process bare closed loop (plant + linear feedback, no autopilot): "
+        f"{limits['inprocess_floor_speedup']:.4g} x RT"
+    )
     for key in ("profile_control_step", "profile_inprocess"):
         if key in details:
             print(f"\n== {key} ==\n{details.pop(key)}")
     if args.json is not None:
-        result = {c.key: c.value for c in checks}
+        result = {c.key: c.value for c in checks} | limits
         result |= {"mode": mode, "passed": {c.key: c.passed for c in checks}, "details": details}
         args.json.write_text(json.dumps(result, indent=2, default=str) + "\n")
     return 0
