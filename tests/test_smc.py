@@ -486,7 +486,7 @@ def test_two_input_allocation_matches_bounded_least_squares(
     from autopilot.smc import Allocator
 
     G = np.array(g).reshape(2, 2)
-    if abs(np.linalg.det(G)) < 1e-2:
+    if abs(g[0] * g[3] - g[1] * g[2]) < 1e-2:  # det by hand: numpy's warns on singular G
         return  # the law needs an invertible S B
     limits = InputLimits.symmetric(1.0, 2)
     u = Allocator(G, limits, np.array(w))(np.array(c))

@@ -8,8 +8,8 @@ clipped to the planes' limit. The elevation depends on time alone, so it is summ
 over the N components for every RK4 stage time of the run beforehand, in blocks of
 vectorised numpy (``_elevations``); the loop itself is float arithmetic. Nothing
 else: no estimator, observer, fault detection, SMC, allocation, trim, guidance, servo
-dynamics, telemetry, events or input checks, and each tick's state kept in a
-preallocated array.
+dynamics, free-surface clamp, telemetry, events or input checks, and each tick's
+state kept in a preallocated array.
 
 Its speed is a ceiling, measured in the same run as ``hil.inprocess.simulate``: the
 project's loop does all of this and the whole autopilot besides, so the gap between
@@ -35,9 +35,10 @@ from plant_sim.waves import AFFINE_TABLE, WaveField
 Array = NDArray[np.float64]
 
 #: LQR weights of the floor's feedback: the depth error (1/ft^2) and each plane
-#: (1/rad^2). Placing poles faster than the hull's own (-0.03..-0.09 1/s) needs
-#: gains that saturate the planes on a 30 ft step and lose the loop; these keep
-#: the dive within 0.15 rad of pitch (tests/test_bench.py).
+#: (1/rad^2). The hull's own poles are 0, -0.028 and -0.037 +- 0.044j 1/s; gains
+#: placing all four at -0.04..-0.8 1/s saturated the planes on the 30 ft step and
+#: lost the depth even in calm water, where these hold it within 0.15 rad of pitch
+#: (tests/test_bench.py).
 DEPTH_WEIGHT = 0.1
 PLANE_WEIGHT = 1.0
 
