@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hil.inprocess import SimulationSpec
 from hil.scenario import inprocess_spec
 from plant_sim.plant import Plant
-from plant_sim.waves import WaveField
+from plant_sim.waves import SeaConfig, WaveField
 from tools.bench import Check, ss6_dive, variant
 from tools.bench.floor import bare_closed_loop, feedback_gain
 from tools.bench.realtime import Answers
@@ -75,7 +76,7 @@ def test_an_answer_goes_to_the_latest_open_request_before_it() -> None:
     assert answers.latencies_s == pytest.approx([0.001, 0.005])
 
 
-def _dive_plant_config(duration_s: float) -> tuple[object, object]:
+def _dive_plant_config(duration_s: float) -> tuple[SimulationSpec, SeaConfig]:
     spec = inprocess_spec(variant(ss6_dive(), duration_s=duration_s))
     return spec, spec.plant.sea.events[0].sea
 
