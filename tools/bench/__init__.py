@@ -10,7 +10,9 @@ What is measured (docs/performance.md has the method and the numbers):
   CAN + UDP ping-pong rate that bounds it, the in-process speed of the same
   scenario, the processes' peak RSS, and lockstep speed against the control rate;
 - ``tools.bench.realtime``: the real-time mode's missed deadlines, loop jitter and
-  sensor-to-servo-command latency, with and without a ground station streaming.
+  sensor-to-servo-command latency, with and without a ground station streaming;
+- ``tools.bench.floor``: the in-process floor, a bare closed loop of the same plant
+  with no autopilot, reported beside the in-process speed as its limit.
 
 This package holds what they share: the result type and the scenario variants.
 """

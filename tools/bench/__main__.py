@@ -1,7 +1,8 @@
 """python -m tools.bench [--quick | --smoke] [--json PATH] [--out DIR] [--profile]
 
 Runs every benchmark of tools.bench, prints each number beside its target with
-PASS/FAIL, and with ``--json`` writes them as one object. ``--quick`` is the
+PASS/FAIL, then the limits measured in the same run (lockstep with no work per tick,
+the in-process floor), and with ``--json`` writes them as one object. ``--quick`` is the
 under-a-minute version (shorter runs, no control-rate sweep); ``--smoke`` is
 smaller still, for the test suite: its numbers say that the harness works, not
 how fast anything is. ``--profile`` prints cProfile tables of the control step and
