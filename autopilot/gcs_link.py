@@ -549,6 +549,7 @@ class GcsLink:
             "PARAM_SET": self._on_param_set,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "TIMESYNC": self._on_timesync,
         }
         self._commands: dict[int, Callable[[tuple[float, ...]], tuple[CommandResult, list]]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
@@ -615,12 +616,26 @@ class GcsLink:
     # -- public -----------------------------------------------------------------------------
     def service(self, now_s: float) -> None:
         """Handle what arrived (without blocking), then send what is due at ``now_s`` (s)."""
+        self.receive(now_s)
+        self.send_due(now_s)
+
+    def receive(self, now_s: float) -> int:
+        """Handle what has arrived, at most ``max_rx_per_service`` messages, without
+        blocking (replies go out as each is handled); the number handled."""
         self._now_s = now_s
+        handled = 0
         for _ in range(self._config.max_rx_per_service):
             msg = self._ep.recv(0.0)
             if msg is None:
                 break
             self._handle(msg)
+            handled += 1
+        return handled
+
+    def send_due(self, now_s: float) -> None:
+        """Check the GCS failsafe, then send the vehicle's events, the streams due at
+        ``now_s`` (s) and the next burst of a parameter download."""
+        self._now_s = now_s
         self._check_failsafe(now_s)
         for severity, text in self._vehicle.pop_events():
             self._send_text(severity, text)
@@ -959,6 +974,15 @@ class GcsLink:
         for msg_id in ids:
             self._streams[msg_id].interval_s = 1.0 / rate if on else None
             self._streams[msg_id].due_s = -math.inf
+
+    def _on_timesync(self, msg: Message) -> None:
+        # A request has tc1 = 0; the answer echoes ts1 with the vehicle's clock in ns (as
+        # ArduPilot's GCS_MAVLINK::handle_timesync). In lockstep that clock is simulation
+        # time, so the answer also tells the sender that everything it sent before the
+        # request has been handled (the runner's ground station relies on it).
+        # At boot (t = 0 in lockstep) the answer says 1 ns: tc1 = 0 would make it a request.
+        if msg.tc1 == 0:
+            self._send(self._mav.timesync_encode(max(round(self._now_s * 1e9), 1), msg.ts1))
 
     def _on_mission_request_list(self, msg: Message) -> None:
         # No missions: an empty list lets a ground station finish its start-up download.

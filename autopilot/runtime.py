@@ -63,7 +63,8 @@ mode machine ticks (auto-arm, failsafes, mission), its decisions are applied,
 the core ticks with the servos' measured angles and tank content, then TRIM_CMD
 (when due), PLANE_CMD and the heartbeat go out; only then, off the path from
 sample to command, the tick's bookkeeping and the GCS link's servicing (once a
-tick, in every clock).
+tick; in lockstep only its sending: what ground stations send is handled between
+ticks, as it arrives, in ``run_once``).
 
 Units: internal (ft, slug, rad, s); the DBC's deg convert through hil.units.
 """
@@ -74,6 +75,7 @@ import dataclasses
 import json
 import logging
 import math
+import select
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -602,7 +604,12 @@ class AutopilotRuntime:
         self._tick_durations.add(time.perf_counter_ns() - started)
         self._planes_sent = np.asarray(planes, dtype=float)
         self.ticks += 1
-        self.gcs.service(now_s)
+        if self.config.clock == "lockstep":
+            # Lockstep handles ground-station input only between ticks (run_once), so what
+            # a ground station sent reaches the same tick whatever the host's timing.
+            self.gcs.send_due(now_s)
+        else:
+            self.gcs.service(now_s)
 
     def _set_fault_flag(self, fault: bool) -> None:
         """The controller's disturbance/fault flag as the ground station hears of it: a
@@ -620,22 +627,40 @@ class AutopilotRuntime:
     # -- loops --------------------------------------------------------------------------------
     def run_once(self, timeout_s: float) -> bool:
         """Lockstep: wait at most ``timeout_s`` (wall) for the next HIL_SENSOR and tick on
-        it (True); without one, only the CAN frames and the GCS link are serviced."""
+        it (True); without one, only the CAN frames and the GCS link are serviced.
+
+        While it waits, the ground-station link is handled as its messages arrive, at the
+        last tick's time: everything a ground station sent between two samples takes
+        effect at the next tick. A ground station that waits for the answer to a TIMESYNC
+        before letting the simulation go on (the runner's, ``hil.runner``) so has its
+        messages reach a known tick in every run."""
         deadline = time.monotonic() + timeout_s
-        while (msg := self.sensor_endpoint.recv(max(0.0, deadline - time.monotonic()))) is not None:
-            sample = self.decoder.feed(msg)
-            if sample is None:
-                continue
-            if self._last_sample_usec is not None and sample.time_usec <= self._last_sample_usec:
-                self.stale_samples += 1
-                continue
-            self._last_sample_usec = sample.time_usec
-            self.can.await_status(
-                sample.time_usec, self.config.lockstep_status_wait_s, sample.time_s
-            )
-            self.can.drain(sample.time_s)
-            self._control_tick(sample.time_s, sample)
-            return True
+        self.gcs.service(self._now_s)
+        waiting_on = [self.sensor_endpoint.fileno(), self.gcs_endpoint.fileno()]
+        while True:
+            while (msg := self.sensor_endpoint.recv(0.0)) is not None:
+                sample = self.decoder.feed(msg)
+                if sample is None:
+                    continue
+                if (
+                    self._last_sample_usec is not None
+                    and sample.time_usec <= self._last_sample_usec
+                ):
+                    self.stale_samples += 1
+                    continue
+                self._last_sample_usec = sample.time_usec
+                self.can.await_status(
+                    sample.time_usec, self.config.lockstep_status_wait_s, sample.time_s
+                )
+                self.can.drain(sample.time_s)
+                self._control_tick(sample.time_s, sample)
+                return True
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                break
+            readable, _, _ = select.select(waiting_on, [], [], remaining)
+            if self.gcs_endpoint.fileno() in readable:
+                self.gcs.service(self._now_s)
         self.can.drain(self._now_s)
         self.gcs.service(self._now_s)
         return False

@@ -26,10 +26,12 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import select
 import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -42,6 +44,7 @@ from autopilot import vehicle
 from autopilot.core import AutopilotConfig
 from autopilot.guidance import DepthTargetFilter
 from hil.can_transport import BusRecorder, CanConfig, CanHub
+from hil.gcs_sync import SyncServer
 from hil.mavlink import MavEndpoint, mavlink
 from hil.net import free_port
 from hil.scenario import GcsAction, Scenario
@@ -53,6 +56,8 @@ from tools.metrics import depth_run_metrics, wave_band_cutoff_hz
 READY_TIMEOUT_S = 30.0
 #: Ground-station heartbeat period, s of the vehicle's clock.
 HEARTBEAT_PERIOD_S = 0.5
+#: Wall time the runner's ground station waits for the vehicle at a lockstep barrier, s.
+BARRIER_TIMEOUT_S = 20.0
 STOP_TIMEOUT_S = 10.0
 #: Names of the files a run writes into its output directory.
 GCS_TLOG = "gcs.tlog"
@@ -138,9 +143,17 @@ class ManagedProcess:
 
 
 class GroundStation:
-    """The runner's own ground station: heartbeats, and the scenario's actions played at
-    the simulation time the vehicle reports (SYSTEM_TIME / ATTITUDE time_boot_ms).
-    Every message received is also handed to ``tap`` when there is one."""
+    """The runner's own ground station: heartbeats, and the scenario's actions at their
+    simulation time. Every message received is also handed to ``tap`` when there is one.
+
+    Lockstep: on the simulated clock, through the plant's barrier (``hil.gcs_sync``).
+    ``at_barrier(t)`` sends what is due by ``t`` in one datagram, followed by a TIMESYNC,
+    and returns once the vehicle has answered it (so has handled the rest), with the next
+    time it needs the simulation to stop at: the vehicle sees the same heartbeats and
+    commands at the same ticks in every run, whatever the host's load.
+
+    Real time: ``service()`` follows the simulation time the vehicle reports
+    (SYSTEM_TIME / ATTITUDE time_boot_ms)."""
 
     def __init__(
         self, endpoint: MavEndpoint, actions: tuple[GcsAction, ...], tap: Tap | None = None
@@ -152,31 +165,73 @@ class GroundStation:
         self.sent: list[dict[str, Any]] = []
         self._last_heartbeat = -math.inf
         self._target: tuple[int, int] | None = None
+        self._timesync_token = 0
+        self._timesync_answered = 0
 
-    def service(self) -> None:
-        mav = self.endpoint.mav
-        for msg in self.endpoint.recv_all(0.02):
+    def receive(self, timeout_s: float = 0.0) -> None:
+        """Take what the vehicle sent, waiting at most ``timeout_s`` s for a first message."""
+        for msg in self.endpoint.recv_all(timeout_s):
             if self.tap is not None:
                 self.tap.on_mavlink(msg)
             kind = msg.get_type()
             if kind == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_SUBMARINE:
                 self._target = (msg.get_srcSystem(), msg.get_srcComponent())
+            elif kind == "TIMESYNC" and msg.tc1 != 0:
+                self._timesync_answered = max(self._timesync_answered, msg.ts1)
             elif kind in ("ATTITUDE", "SYSTEM_TIME", "NAMED_VALUE_FLOAT", "VFR_HUD"):
                 boot_ms = getattr(msg, "time_boot_ms", None)
                 if boot_ms is not None:
                     self.vehicle_time_s = max(self.vehicle_time_s, boot_ms / 1000.0)
-        # Heartbeats on the vehicle's clock: in lockstep it runs faster than the wall
-        # clock, and the vehicle's GCS failsafe counts its own time.
-        now = self.vehicle_time_s
-        if self._target is not None and now - self._last_heartbeat >= HEARTBEAT_PERIOD_S:
-            self.endpoint.send(
+
+    def service(self) -> None:
+        """Real time: receive, then send what is due at the vehicle's reported time."""
+        self.receive(0.02)
+        if self._target is not None:
+            self.endpoint.send_all(self._due(self.vehicle_time_s))
+
+    def at_barrier(self, t_s: float) -> float:
+        """Lockstep: send what is due at ``t_s`` (s of simulation time) and wait until the
+        vehicle has handled it; the time of the next barrier, s. Raises
+        RunnerError when the vehicle does not answer within ``BARRIER_TIMEOUT_S``."""
+        deadline = time.monotonic() + BARRIER_TIMEOUT_S
+        while self._target is None:  # the vehicle's first heartbeat: whom to talk to
+            self._check(deadline, "sent no heartbeat")
+            self.receive(0.05)
+        self.vehicle_time_s = t_s
+        self._timesync_token += 1
+        token = self._timesync_token
+        batch = self._due(t_s)
+        batch.append(self.endpoint.mav.timesync_encode(0, token))
+        self.endpoint.send_all(batch)
+        while self._timesync_answered < token:
+            self._check(deadline, f"did not answer TIMESYNC at t = {t_s:.3f} s")
+            self.receive(0.05)
+        upcoming = [self._last_heartbeat + HEARTBEAT_PERIOD_S]
+        if self.pending:
+            upcoming.append(self.pending[0].time_s)
+        return min(upcoming)
+
+    @staticmethod
+    def _check(deadline: float, what: str) -> None:
+        if time.monotonic() > deadline:
+            raise RunnerError(f"the autopilot {what} within {BARRIER_TIMEOUT_S:g} s (wall)")
+
+    def _due(self, now: float) -> list[Any]:
+        """The heartbeat (on the vehicle's clock: its GCS failsafe counts its own time) and
+        the actions due at ``now`` s; the actions are recorded as sent."""
+        assert self._target is not None
+        due = []
+        if now - self._last_heartbeat >= HEARTBEAT_PERIOD_S - 1e-9:
+            mav = self.endpoint.mav
+            due.append(
                 mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             )
             self._last_heartbeat = now
-        while self._target and self.pending and self.pending[0].time_s <= self.vehicle_time_s:
+        while self.pending and self.pending[0].time_s <= now + 1e-9:
             action = self.pending.pop(0)
-            self.endpoint.send(self._message(action, *self._target))
-            self.sent.append({**asdict(action), "sent_at_vehicle_time_s": self.vehicle_time_s})
+            due.append(self._message(action, *self._target))
+            self.sent.append({**asdict(action), "sent_at_vehicle_time_s": now})
+        return due
 
     def _message(self, action: GcsAction, system: int, component: int) -> Any:
         mav = self.endpoint.mav
@@ -241,6 +296,8 @@ class HilSession:
     autopilot: ManagedProcess
     plant: ManagedProcess
     exit_codes: dict[str, int] = field(default_factory=dict)
+    #: Lockstep: the plant's barrier, which puts ``gcs`` on the simulated clock.
+    sync: SyncServer | None = None
 
     def running(self) -> bool:
         return self.plant.proc.poll() is None and self.autopilot.proc.poll() is None
@@ -255,11 +312,15 @@ def hil_session(
     can: CanConfig | None = None,
     python: str = sys.executable,
     tap: Tap | None = None,
+    barrier: bool = True,
 ) -> Iterator[HilSession]:
     """Start the bus (unless ``can`` names one), its recorder, the autopilot and the plant
     simulator for ``scenario``; on exit stop them (plant first) and record exit codes.
     ``tap`` joins the bus before the processes start and is closed after they stopped
-    (before the bus goes away), even when starting fails."""
+    (before the bus goes away), even when starting fails. In lockstep, ``barrier`` puts
+    ``session.gcs`` on the simulated clock (``session.sync``, served by a
+    ``GroundStation``); False lets the simulation run free of whatever drives
+    ``session.gcs`` (an interactive ground station in a test)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     clock = "realtime" if realtime else "lockstep"
     sensor_port = free_port()
@@ -275,6 +336,9 @@ def hil_session(
             tap.listen_can(can)
         gcs = MavEndpoint("udpin", "127.0.0.1", 0, source_system=255, source_component=190)
         stack.callback(gcs.close)
+        sync = SyncServer() if barrier and not realtime else None
+        if sync is not None:
+            stack.callback(sync.close)
 
         autopilot_table = scenario.autopilot_table()
         autopilot_table.update(
@@ -296,6 +360,8 @@ def hil_session(
             "sensor_tlog": str(out_dir / SENSOR_TLOG),
             "status_path": str(out_dir / "plant_status.json"),
         }
+        if sync is not None:
+            plant_table["gcs_sync"] = {"port": sync.port}
         _write_toml(out_dir / "autopilot.toml", autopilot_table)
         _write_toml(out_dir / "plant.toml", plant_table)
         try:
@@ -313,8 +379,12 @@ def hil_session(
                 out_dir / "plant_sim.stderr.log",
             )
             started.append(plant)
-            plant.wait_ready()
-            yield HilSession(gcs=gcs, autopilot=autopilot, plant=plant, exit_codes=exit_codes)
+            ready = plant.wait_ready()
+            if sync is not None:
+                sync.connect(int(ready["gcs_sync_port"]))
+            yield HilSession(
+                gcs=gcs, autopilot=autopilot, plant=plant, exit_codes=exit_codes, sync=sync
+            )
         finally:
             # Normal end, Ctrl-C or an error: stop what runs, plant first.
             for p in sorted(started, key=lambda p: p.name != "plant_sim"):
@@ -338,7 +408,10 @@ def run_scenario(
     ) as session:
         station = GroundStation(session.gcs, scenario.gcs, tap)
         while session.running():
-            station.service()
+            if session.sync is None:
+                station.service()
+            else:
+                _lockstep_service(session.sync, station)
             if tap is not None:
                 tap.poll_truth(out_dir / TRUTH_TLOG)
         sent = station.sent
@@ -346,6 +419,15 @@ def run_scenario(
     summary = summarize(scenario, out_dir, exit_codes, sent)
     (out_dir / SUMMARY).write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     return RunOutcome(summary=summary, exit_codes=exit_codes)
+
+
+def _lockstep_service(sync: SyncServer, station: GroundStation) -> None:
+    """Wait a little for the plant's next barrier and serve it; take the vehicle's traffic."""
+    readable, _, _ = select.select([sync.fileno(), station.endpoint.fileno()], [], [], 0.05)
+    if sync.fileno() in readable and (usec := sync.poll(0.0)) is not None:
+        next_s = station.at_barrier(usec / 1e6)
+        sync.release(usec, max(round(next_s * 1e6), usec + 1))
+    station.receive(0.0)
 
 
 def _json_default(v: Any) -> Any:

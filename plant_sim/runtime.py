@@ -74,6 +74,7 @@ from hil.can_db import PLANE_CMD_ID, decode
 from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import ClockError, LockstepClock, RealTimeScheduler
 from hil.config import ConfigError, from_mapping
+from hil.gcs_sync import GcsSyncConfig, SyncClient, SyncTimeoutError
 from hil.mavlink import MavEndpoint, UdpLinkConfig, mavlink
 from hil.sensor_link import encode_sensors, encode_truth
 from hil.tlog import TlogWriter, wall_clock_usec
@@ -122,8 +123,10 @@ class PlantProcessConfig:
     ``rate_hz``: ticks per second of simulation time (the autopilot's control rate);
     1 / rate_hz must be whole microseconds. ``duration_s``: simulation time to
     run, s (None: until stopped). ``lockstep_timeout_s``: wall time a lockstep
-    tick waits for its PLANE_CMD, s. ``truth_tlog``, ``sensor_tlog``,
-    ``status_path``: files to write (None: not written).
+    tick waits for its PLANE_CMD, s. ``gcs_sync``: lockstep only, the ground station
+    whose barrier the run stops at (``hil.gcs_sync``; None: no ground station on the
+    simulated clock). ``truth_tlog``, ``sensor_tlog``, ``status_path``: files to write
+    (None: not written).
     """
 
     plant: PlantConfig = field(default_factory=PlantConfig)
@@ -133,6 +136,7 @@ class PlantProcessConfig:
     can: CanConfig = field(default_factory=CanConfig)
     sensor_link: UdpLinkConfig = field(default_factory=_default_sensor_link)
     lockstep_timeout_s: float = 5.0
+    gcs_sync: GcsSyncConfig | None = None
     truth_tlog: str | None = None
     sensor_tlog: str | None = None
     status_path: str | None = None
@@ -269,6 +273,7 @@ class Outcome(StrEnum):
     DURATION = "duration"
     STOPPED = "stopped"
     NOT_ANSWERING = "autopilot not answering"
+    GCS_NOT_ANSWERING = "ground station not answering"
     BUS_FAILED = "CAN bus failed"
 
 
@@ -363,11 +368,15 @@ class PlantProcess:
         self._sensor_tlog: TlogWriter | None = None
         self._bus: can.BusABC | None = None
         self._link: MavEndpoint | None = None
+        self._sync: SyncClient | None = None
+        self._sync_failure = ""
         try:
             self._truth_tlog = self._open_tlog(cfg.truth_tlog)
             self._sensor_tlog = self._open_tlog(cfg.sensor_tlog)
             self._link = MavEndpoint.from_config(link, self._sensor_tlog)
             self._bus = open_bus(cfg.can)
+            if cfg.gcs_sync is not None and cfg.clock == "lockstep":
+                self._sync = SyncClient(cfg.gcs_sync)
         except BaseException:
             self.close(write_status=False)
             raise
@@ -389,6 +398,7 @@ class PlantProcess:
             "rate_hz": cfg.rate_hz,
             "clock": cfg.clock,
             "sensor_port": cfg.sensor_link.port,
+            "gcs_sync_port": None if self._sync is None else self._sync.port,
             "can_interface": cfg.can.interface,
             "can_channel": cfg.can.channel,
         }
@@ -425,6 +435,10 @@ class PlantProcess:
             if stop.is_set():
                 return Outcome.STOPPED, ""
             t = self.sim_clock.now_s
+            if self._sync is not None and self._sync.due(self.sim_clock.now_usec):
+                outcome = self._await_gcs(stop)
+                if outcome is not None:
+                    return outcome, self._failure_message(outcome, t)
             self._emit(t)
             outcome = self._await_plane_cmd(t, stop)
             if outcome is not None:
@@ -441,7 +455,19 @@ class PlantProcess:
             )
         if outcome is Outcome.BUS_FAILED:
             return f"CAN bus failed at t = {t:.3f} s: {self._bus_failed}"
+        if outcome is Outcome.GCS_NOT_ANSWERING:
+            return f"ground station not answering: {self._sync_failure}"
         return ""
+
+    def _await_gcs(self, stop: threading.Event) -> Outcome | None:
+        """Wait at the ground station's barrier (``hil.gcs_sync``); None when released."""
+        assert self._sync is not None
+        try:
+            released = self._sync.wait(self.sim_clock.now_usec, stop)
+        except SyncTimeoutError as exc:
+            self._sync_failure = str(exc)
+            return Outcome.GCS_NOT_ANSWERING
+        return None if released else Outcome.STOPPED
 
     def _await_plane_cmd(self, t: float, stop: threading.Event) -> Outcome | None:
         """Handle frames at ``t`` until a PLANE_CMD answers the tick; None when one did."""
@@ -603,6 +629,12 @@ class PlantProcess:
             },
             "faults": [_transition(tr) for tr in self.plant.transitions],
         }
+        if self._sync is not None:
+            status["gcs_sync"] = {
+                "barriers": self._sync.barriers,
+                "malformed": self._sync.malformed,
+                "wait_total_s": self._sync.wait_total_s,
+            }
         if self._scheduler is not None:
             stats = dataclasses.asdict(self._scheduler.stats())
             status["realtime"] = {k: _finite_or_none(v) for k, v in stats.items()}
@@ -624,6 +656,8 @@ class PlantProcess:
                     tlog.close()
             if self._link is not None:
                 self._link.close()  # its counters stay readable for the status
+            if self._sync is not None:
+                self._sync.close()
             if bus is not None:
                 self._shutdown(bus)
         finally:

@@ -62,7 +62,8 @@ def test_ground_station_session(tmp_path: Path) -> None:
     path = tmp_path / "gcs.toml"
     path.write_text(SCENARIO)
     scenario = load_scenario(path)
-    with hil_session(scenario, tmp_path / "run") as session:
+    # The test is the ground station, on wall time: no lockstep barrier to serve.
+    with hil_session(scenario, tmp_path / "run", barrier=False) as session:
         gcs = session.gcs
         hb = _wait(gcs, "HEARTBEAT", lambda m: m.type == mavlink.MAV_TYPE_SUBMARINE)
         vehicle = (hb.get_srcSystem(), hb.get_srcComponent())
