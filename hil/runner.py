@@ -51,8 +51,11 @@ from hil.scenario import GcsAction, Scenario
 from hil.sensor_link import decode_truth
 from hil.tlog import read_tlog
 from hil.units import ft_to_m
+from hil.verdict import judge
+from tools.events import RunEvent, read_events
 from tools.metrics import depth_run_metrics, wave_band_cutoff_hz
 
+CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
 READY_TIMEOUT_S = 30.0
 #: Ground-station heartbeat period, s of the vehicle's clock.
 HEARTBEAT_PERIOD_S = 0.5
@@ -272,7 +275,8 @@ class RunOutcome:
 
     @property
     def ok(self) -> bool:
-        return all(code == 0 for code in self.exit_codes.values())
+        """The run's verdict (``hil.verdict``): processes, unscripted events, expectations."""
+        return bool(self.summary.get("ok"))
 
 
 def _write_toml(path: Path, table: dict[str, Any]) -> None:
@@ -462,12 +466,9 @@ def summarize(
     exit_codes: dict[str, int],
     gcs_actions: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """The run's metrics from the truth log, with the processes' own counters."""
-    summary: dict[str, Any] = {
-        "scenario": scenario.name,
-        "exit_codes": exit_codes,
-        "ok": all(c == 0 for c in exit_codes.values()),
-    }
+    """The run's metrics from the truth log, its events from the ground-station log, the
+    processes' own counters, and the verdict (``ok``, ``verdict``: why not)."""
+    summary: dict[str, Any] = {"scenario": scenario.name, "exit_codes": exit_codes}
     truth_path = out_dir / TRUTH_TLOG
     if truth_path.exists():
         log = read_tlog(truth_path)
@@ -499,7 +500,37 @@ def summarize(
                 summary[name.removesuffix(".json")] = json.loads(path.read_text())
     if gcs_actions:
         summary["gcs_actions"] = gcs_actions
+    if (out_dir / GCS_TLOG).exists():
+        summary.update(event_counts(scenario, read_events(out_dir / GCS_TLOG)))
+    verdict = judge(summary, scenario.expect)
+    summary["ok"] = verdict.ok
+    summary["verdict"] = list(verdict.failures)
+    summary["expectations"] = list(verdict.checks)
     return summary
+
+
+def event_counts(scenario: Scenario, events: list[RunEvent]) -> dict[str, Any]:
+    """The events as the summary lists them, and the counts the verdict reads: changes no
+    ground station asked for (an auto-arm the scenario configures is asked for),
+    failsafes, and texts of severity CRITICAL or worse."""
+    auto_arm = bool(scenario.autopilot.get("auto_arm", False))
+    unscripted = {"mode": 0, "arm": 0, "disarm": 0}
+    for e in events:
+        if e.kind in unscripted and not e.commanded:
+            if e.kind == "arm" and auto_arm:
+                auto_arm = False  # the first arm only
+                continue
+            unscripted[e.kind] += 1
+    return {
+        "events": [e.as_dict() for e in events],
+        "unscripted_mode_changes": unscripted["mode"],
+        "unscripted_arms": unscripted["arm"],
+        "unscripted_disarms": unscripted["disarm"],
+        "failsafes": sum(e.kind == "failsafe" for e in events),
+        "critical_texts": sum(
+            e.kind == "text" and e.severity is not None and e.severity <= CRITICAL for e in events
+        ),
+    }
 
 
 def sea_state_of(scenario: Scenario) -> int:
@@ -508,15 +539,30 @@ def sea_state_of(scenario: Scenario) -> int:
     return int(sea.get("sea_state", 0)) if "events" not in sea else scenario.trim_sea_state()
 
 
+#: Events printed at most (summary.json has them all).
+PRINTED_EVENTS = 20
+
+
 def print_summary(summary: dict[str, Any], stream: IO[str] = sys.stdout) -> None:
     keys = [
         "scenario", "ok", "ticks", "simulated_s", "max_depth_error_ft", "rms_depth_error_ft",
         "mean_depth_offset_ft", "max_pitch_error_deg", "left_surface", "plane_saturation_pct",
-        "plane_tv_deg_per_min", "hf_power_ratio",
+        "plane_tv_deg_per_min", "hf_power_ratio", "failsafes", "unscripted_mode_changes",
+        "unscripted_disarms", "critical_texts",
     ]  # fmt: skip
     for k in keys:
         if k in summary:
             v = summary[k]
             stream.write(f"{k:>24}: {v:.4g}\n" if isinstance(v, float) else f"{k:>24}: {v}\n")
     stream.write(f"{'exit_codes':>24}: {summary.get('exit_codes')}\n")
+    events = summary.get("events", [])
+    if events:
+        stream.write(f"events ({len(events)}):\n")
+        for e in events[:PRINTED_EVENTS]:
+            how = " (commanded)" if e.get("commanded") else ""
+            stream.write(f"  {e['time_s']:10.2f} s  {e['kind']:<16} {e['text']}{how}\n")
+        if len(events) > PRINTED_EVENTS:
+            stream.write(f"  ... {len(events) - PRINTED_EVENTS} more in summary.json\n")
+    for reason in summary.get("verdict", []):
+        stream.write(f"NOT OK: {reason}\n")
     stream.flush()

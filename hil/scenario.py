@@ -13,9 +13,13 @@
     [plant]               # plant_sim.runtime.load_plant_config: hull, sea, sensors, faults
     [autopilot]           # autopilot.runtime.config_from_mapping: core, mission, auto_arm ...
     [[gcs]]               # ground-station actions the runner performs over MAVLink
-    time_s = 20.0         # (simulation time, as the vehicle reports it)
+    time_s = 20.0         # (simulation time; lockstep: at the first tick at or after it)
     action = "depth"      # "arm" | "disarm" | "mode" (value: ArduSub mode number) | "depth" (ft)
     value = 20.0
+
+    [expect]              # bounds on the run's summary (hil.verdict): the run's verdict
+    max_depth_error_ft = { max = 1.2 }
+    failsafes = 0
 
 The runner fills in what only it knows (ports, log paths, the clock) and writes
 each process's configuration as a TOML file next to the logs, so a run can be
@@ -33,6 +37,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from autopilot.trim import a_priori_tank
 from hil.config import ConfigError, from_mapping, load_toml
+from hil.verdict import Expectation, expectations_from_toml
 
 if TYPE_CHECKING:
     from hil.inprocess import SimulationSpec
@@ -81,6 +86,8 @@ class Scenario:
     plant: Mapping[str, Any] = field(default_factory=dict)
     autopilot: Mapping[str, Any] = field(default_factory=dict)
     gcs: tuple[GcsAction, ...] = ()
+    #: The ``[expect]`` table: bounds the run's summary must meet.
+    expect: tuple[Expectation, ...] = ()
     source: Path | None = None
 
     def plant_table(self) -> dict[str, Any]:
@@ -132,7 +139,7 @@ def load_scenario(path: str | Path) -> Scenario:
     own loaders when the runner builds their configurations)."""
     p = Path(path)
     data = load_toml(p)
-    known = {"name", "description", "run", "plant", "autopilot", "gcs"}
+    known = {"name", "description", "run", "plant", "autopilot", "gcs", "expect"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"{p}: unknown key(s) {unknown}; expected some of {sorted(known)}")
@@ -147,6 +154,7 @@ def load_scenario(path: str | Path) -> Scenario:
             plant=data.get("plant", {}),
             autopilot=data.get("autopilot", {}),
             gcs=gcs,
+            expect=expectations_from_toml(data.get("expect", {})),
             source=p,
         )
     except (ConfigError, ValueError) as exc:
