@@ -470,9 +470,12 @@ def summarize(
     processes' own counters, and the verdict (``ok``, ``verdict``: why not)."""
     summary: dict[str, Any] = {"scenario": scenario.name, "exit_codes": exit_codes}
     truth_path = out_dir / TRUTH_TLOG
+    end_stamp_s = None
     if truth_path.exists():
         log = read_tlog(truth_path)
-        rows = decode_truth(log.messages())
+        records = list(log)
+        rows = decode_truth(r.message for r in records)
+        end_stamp_s = records[-1].timestamp_s if records else None
         summary["truth_log_truncated"] = log.truncated
         if rows:
             t = np.array([r.time_s for r in rows])
@@ -501,7 +504,8 @@ def summarize(
     if gcs_actions:
         summary["gcs_actions"] = gcs_actions
     if (out_dir / GCS_TLOG).exists():
-        summary.update(event_counts(scenario, read_events(out_dir / GCS_TLOG)))
+        events = read_events(out_dir / GCS_TLOG, end_stamp_s=end_stamp_s)
+        summary.update(event_counts(scenario, events))
     verdict = judge(summary, scenario.expect)
     summary["ok"] = verdict.ok
     summary["verdict"] = list(verdict.failures)
@@ -510,9 +514,12 @@ def summarize(
 
 
 def event_counts(scenario: Scenario, events: list[RunEvent]) -> dict[str, Any]:
-    """The events as the summary lists them, and the counts the verdict reads: changes no
-    ground station asked for (an auto-arm the scenario configures is asked for),
-    failsafes, and texts of severity CRITICAL or worse."""
+    """The events as the summary lists them, and the counts the verdict reads (of the events
+    until the simulation's end, not its shutdown's): changes no ground station asked for
+    (an auto-arm the scenario configures is asked for), failsafes, and texts of severity
+    CRITICAL or worse."""
+    listed = events
+    events = [e for e in events if not e.after_end]
     auto_arm = bool(scenario.autopilot.get("auto_arm", False))
     unscripted = {"mode": 0, "arm": 0, "disarm": 0}
     for e in events:
@@ -522,7 +529,7 @@ def event_counts(scenario: Scenario, events: list[RunEvent]) -> dict[str, Any]:
                 continue
             unscripted[e.kind] += 1
     return {
-        "events": [e.as_dict() for e in events],
+        "events": [e.as_dict() for e in listed],
         "unscripted_mode_changes": unscripted["mode"],
         "unscripted_arms": unscripted["arm"],
         "unscripted_disarms": unscripted["disarm"],
@@ -560,6 +567,7 @@ def print_summary(summary: dict[str, Any], stream: IO[str] = sys.stdout) -> None
         stream.write(f"events ({len(events)}):\n")
         for e in events[:PRINTED_EVENTS]:
             how = " (commanded)" if e.get("commanded") else ""
+            how += " (after the end)" if e.get("after_end") else ""
             stream.write(f"  {e['time_s']:10.2f} s  {e['kind']:<16} {e['text']}{how}\n")
         if len(events) > PRINTED_EVENTS:
             stream.write(f"  ... {len(events) - PRINTED_EVENTS} more in summary.json\n")

@@ -161,6 +161,9 @@ def test_events_time_commanded_changes_and_failsafes(tmp_path: Path) -> None:
         (4.5, "failsafe_cleared", "cleared", False),
     ]
     assert read_events(path)[2].severity == 2
+    # What the vehicle did after the simulation's last sample is its shutdown's.
+    late = [(e.kind, e.after_end) for e in read_events(path, end_stamp_s=T0 + 4.0)][-3:]
+    assert late == [("failsafe", False), ("disarm", True), ("failsafe_cleared", True)]
 
 
 def test_event_counts_take_a_configured_auto_arm_as_scripted(tmp_path: Path) -> None:

@@ -17,10 +17,16 @@ first HEARTBEAT is the initial state, not a change. Times are the vehicle's cloc
 (s since its start, the simulation time in lockstep): each record's stamp less the
 offset between the stamps and the vehicle's ``time_boot_ms``, taken from the first
 message that carries both, so the same log gives the same times whatever clock stamped it.
+
+``end_stamp_s`` (the stamp of the simulation's last sample, which the plant's logs carry
+on the same clock as the vehicle's) marks what came after the run: in real time the
+vehicle goes on ticking until it is stopped, and sees its sensors and servos fall silent.
+Those events are listed (``after_end``), and the verdict does not count them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -46,6 +52,8 @@ class RunEvent:
     severity: int | None = None
     #: Mode and arming changes: a ground station asked for it.
     commanded: bool = False
+    #: Recorded after the simulation's last sample (the run's shutdown).
+    after_end: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -87,10 +95,12 @@ class _Requests:
         return False
 
 
-def events_from_records(records: Iterable[TlogRecord], vehicle_system: int = 1) -> list[RunEvent]:
+def events_from_records(
+    records: Iterable[TlogRecord], vehicle_system: int = 1, end_stamp_s: float | None = None
+) -> list[RunEvent]:
     """The events of a ground-station link's records (see the module docstring);
     ``vehicle_system`` is the vehicle's MAVLink system id (everything else is a ground
-    station)."""
+    station); events stamped after ``end_stamp_s`` are ``after_end``."""
     offset_s: float | None = None
     pending: list[tuple[float, Any]] = []  # records before the clock offset is known
     events: list[RunEvent] = []
@@ -105,12 +115,16 @@ def events_from_records(records: Iterable[TlogRecord], vehicle_system: int = 1) 
         if msg.get_srcSystem() != vehicle_system:
             requests.note(msg)
             return
+        new: list[RunEvent] = []
         if kind == "STATUSTEXT":
             text = _statustext(msg, texts)
             if text is not None:
-                events.append(RunEvent(t, "text", text, severity=int(msg.severity)))
+                new.append(RunEvent(t, "text", text, severity=int(msg.severity)))
         elif kind == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_SUBMARINE:
-            _heartbeat(t, msg, state, requests, events)
+            _heartbeat(t, msg, state, requests, new)
+        if end_stamp_s is not None and stamp_s > end_stamp_s:
+            new = [dataclasses.replace(e, after_end=True) for e in new]
+        events.extend(new)
 
     for stamp_s, msg in records:
         if offset_s is None:
@@ -161,6 +175,8 @@ def _heartbeat(
     state.update(mode=mode, armed=armed, critical=critical)
 
 
-def read_events(path: str | Path, vehicle_system: int = 1) -> list[RunEvent]:
+def read_events(
+    path: str | Path, vehicle_system: int = 1, end_stamp_s: float | None = None
+) -> list[RunEvent]:
     """The events of the .tlog at ``path``; a damaged tail ends them where it starts."""
-    return events_from_records(read_tlog(path), vehicle_system)
+    return events_from_records(read_tlog(path), vehicle_system, end_stamp_s)
