@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint clean
+.PHONY: demo test test-scenarios lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q
+
+# Every shipped scenario in full against its [expect] bounds.
+test-scenarios: $(STAMP)
+	$(PY) -m pytest -q -m slow tests/test_scenarios.py
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

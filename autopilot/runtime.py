@@ -112,7 +112,7 @@ from autopilot.modes import (
 from autopilot.params import ParameterError, ParameterRegistry
 from autopilot.tunables import TUNABLES, Tunable, replace_path
 from hil.can_transport import CanConfig, close_bus, open_bus
-from hil.clock import RealTimeScheduler, TriggeredScheduler
+from hil.clock import REALTIME_NICE, RealTimeScheduler, TriggeredScheduler, raise_priority
 from hil.config import from_mapping, load_toml
 from hil.mavlink import MavEndpoint, UdpLinkConfig
 from hil.sensor_link import SensorDecoder, SensorSample
@@ -199,7 +199,9 @@ class AutopilotProcessConfig:
     samples stop) or ``"schedule"`` (fixed-rate deadlines); the module docstring has
     the rules and what the timing statistics mean in each. ``realtime_spin_s``: the
     half-width (s) of the polling window around each expected sample in ``"sample"``
-    mode; 0 sleeps until the sample comes.
+    mode; 0 sleeps until the sample comes. ``realtime_nice``: the niceness the real-time
+    loop asks for (``hil.clock.raise_priority``; refused without CAP_SYS_NICE, noted in the
+    status as ``priority``).
     ``lockstep_status_wait_s``: wall-clock bound of the wait for the servos'
     status frames before a lockstep tick. ``param_file``: a MAVProxy-style parameter
     file (``NAME VALUE`` lines) applied at start, after the configuration: the way
@@ -211,6 +213,7 @@ class AutopilotProcessConfig:
     clock: ClockKind = "realtime"
     realtime_trigger: RealtimeTrigger = "sample"
     realtime_spin_s: float = 5e-4
+    realtime_nice: int = REALTIME_NICE
     can: CanConfig = field(default_factory=CanConfig)
     sensor_link: UdpLinkConfig = field(
         default_factory=lambda: UdpLinkConfig(role="udpin", port=SENSOR_PORT)
@@ -344,6 +347,8 @@ class AutopilotRuntime:
         self.tick_errors = 0
         self.stale_samples = 0
         self.sample_timeouts = 0
+        #: Why the real-time loop runs without its ``realtime_nice`` (None: it has it).
+        self.priority_refused: str | None = None
 
         self._tlogs: list[TlogWriter] = []
         self._endpoints: list[MavEndpoint] = []
@@ -693,6 +698,10 @@ class AutopilotRuntime:
 
     def run(self) -> None:
         """Run the configured loop until ``stop()``."""
+        if self.config.clock == "realtime":
+            self.priority_refused = raise_priority(self.config.realtime_nice)
+            if self.priority_refused:
+                log.warning("%s", self.priority_refused)
         if self.config.clock == "lockstep":
             while not self._stop:
                 self.run_once(0.1)
@@ -766,6 +775,7 @@ class AutopilotRuntime:
         )
         if self._scheduler is not None:
             timing["trigger"] = self.config.realtime_trigger
+            timing["priority"] = self.priority_refused or f"nice {self.config.realtime_nice}"
             timing.update(dataclasses.asdict(self._scheduler.stats()))
         link = dataclasses.asdict(self.gcs.stats())
         link["seq_gaps"] = {f"{s}/{c}": n for (s, c), n in self.gcs.stats().seq_gaps.items()}

@@ -23,6 +23,7 @@ time: ``stats()`` reports the lateness actually achieved.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -411,3 +412,26 @@ class LockstepClock:
     @property
     def now_s(self) -> float:
         return self.now_usec / US_PER_S
+
+
+#: Niceness the real-time loops ask for by default: a loop of a HIL run outranks a
+#: compile job or a browser on a busy laptop without starving it (CFS gives nice -10
+#: about 10 times the share of a nice-0 process; a real-time policy such as ArduPilot's
+#: Linux HAL uses would let a runaway loop take the core).
+REALTIME_NICE: Final = -10
+
+
+def raise_priority(nice: int) -> str | None:
+    """Set this process's niceness to ``nice`` (-20..19) unless it is already there or
+    below (the priority is never lowered); None when done, else why not (a user without
+    CAP_SYS_NICE may not go below 0: the loop then runs at its usual priority)."""
+    if not -20 <= nice <= 19:
+        raise ValueError(f"nice must be in -20..19, got {nice}")
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    if current <= nice:
+        return None
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError as exc:
+        return f"cannot set nice {nice} ({exc.strerror}); running at nice {current}"
+    return None

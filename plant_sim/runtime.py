@@ -72,7 +72,13 @@ import can
 
 from hil.can_db import PLANE_CMD_ID, decode
 from hil.can_transport import CanConfig, close_bus, open_bus
-from hil.clock import ClockError, LockstepClock, RealTimeScheduler
+from hil.clock import (
+    REALTIME_NICE,
+    ClockError,
+    LockstepClock,
+    RealTimeScheduler,
+    raise_priority,
+)
 from hil.config import ConfigError, from_mapping
 from hil.gcs_sync import GcsSyncConfig, SyncClient, SyncTimeoutError
 from hil.mavlink import MavEndpoint, UdpLinkConfig, mavlink
@@ -125,7 +131,8 @@ class PlantProcessConfig:
     run, s (None: until stopped). ``lockstep_timeout_s``: wall time a lockstep
     tick waits for its PLANE_CMD, s. ``gcs_sync``: lockstep only, the ground station
     whose barrier the run stops at (``hil.gcs_sync``; None: no ground station on the
-    simulated clock). ``truth_tlog``, ``sensor_tlog``, ``status_path``: files to write
+    simulated clock). ``realtime_nice``: the niceness the real-time loop asks for
+    (``hil.clock.raise_priority``). ``truth_tlog``, ``sensor_tlog``, ``status_path``: files to write
     (None: not written).
     """
 
@@ -136,6 +143,7 @@ class PlantProcessConfig:
     can: CanConfig = field(default_factory=CanConfig)
     sensor_link: UdpLinkConfig = field(default_factory=_default_sensor_link)
     lockstep_timeout_s: float = 5.0
+    realtime_nice: int = REALTIME_NICE
     gcs_sync: GcsSyncConfig | None = None
     truth_tlog: str | None = None
     sensor_tlog: str | None = None
@@ -370,6 +378,8 @@ class PlantProcess:
         self._link: MavEndpoint | None = None
         self._sync: SyncClient | None = None
         self._sync_failure = ""
+        #: Why the real-time loop runs without its ``realtime_nice`` (None: it has it).
+        self.priority_refused: str | None = None
         try:
             self._truth_tlog = self._open_tlog(cfg.truth_tlog)
             self._sensor_tlog = self._open_tlog(cfg.sensor_tlog)
@@ -495,6 +505,9 @@ class PlantProcess:
 
     def _run_realtime(self, stop: threading.Event) -> tuple[Outcome, str]:
         limit = self.config.tick_limit
+        self.priority_refused = raise_priority(self.config.realtime_nice)
+        if self.priority_refused:
+            _log.warning("%s", self.priority_refused)
         self._scheduler = scheduler = RealTimeScheduler(self.config.rate_hz)
         while not stop.is_set():
             k = scheduler.wait_next().k
@@ -638,6 +651,9 @@ class PlantProcess:
         if self._scheduler is not None:
             stats = dataclasses.asdict(self._scheduler.stats())
             status["realtime"] = {k: _finite_or_none(v) for k, v in stats.items()}
+            status["realtime"]["priority"] = (
+                self.priority_refused or f"nice {self.config.realtime_nice}"
+            )
         return status
 
     def write_status(self, path: str | Path) -> None:

@@ -351,3 +351,29 @@ def test_last_tick_time_is_when_the_last_tick_started() -> None:
     assert tick is not None and sched.last_tick_s == tick.started == clock.now
     clock.now += 0.001
     assert sched.take() is None and sched.last_tick_s == tick.started
+
+
+def test_raise_priority_never_lowers_it_and_says_why_it_cannot() -> None:
+    import os
+    import subprocess
+    import sys
+
+    from hil.clock import raise_priority
+
+    with pytest.raises(ValueError, match=r"nice must be in -20\.\.19"):
+        raise_priority(-21)
+    # In a child, so this process keeps its priority: a nicer request changes nothing,
+    # and going below 0 as a user without CAP_SYS_NICE is refused with the reason.
+    code = (
+        "import os; from hil.clock import raise_priority\n"
+        "os.nice(5)\n"
+        "assert raise_priority(10) is None and os.getpriority(os.PRIO_PROCESS, 0) == 5\n"
+        "why = raise_priority(-10)\n"
+        "now = os.getpriority(os.PRIO_PROCESS, 0)\n"
+        "refused = why is not None and why.startswith('cannot set nice -10')\n"
+        "assert (why is None and now == -10) or (refused and now == 5)\n"
+        "print(why is None)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == str(os.geteuid() == 0)
