@@ -34,6 +34,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from autopilot.mission_protocol import MESSAGE_TYPES as MISSION_MESSAGE_TYPES
+from autopilot.mission_protocol import MissionProtocol, Output
 from autopilot.params import ParameterRegistry, ParamSpec
 from hil.mavlink import mavlink
 from hil.units import CM_PER_M, MM_PER_M, PA_PER_HPA, deg_to_rad, ft_to_m, m_to_ft, rad_to_deg
@@ -508,8 +510,10 @@ class GcsLink:
         vehicle: GcsVehicle,
         config: GcsConfig | None = None,
         on_gcs_failsafe: GcsFailsafeCallback | None = None,
+        missions: MissionProtocol | None = None,
     ) -> None:
         self._ep = endpoint
+        self._missions = missions
         self._vehicle = vehicle
         self._params = vehicle.params
         self._config = config if config is not None else GcsConfig()
@@ -550,6 +554,8 @@ class GcsLink:
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
         }
+        if missions is not None:  # the mission protocol (autopilot.mission_protocol)
+            self._handlers.update(dict.fromkeys(MISSION_MESSAGE_TYPES, self._on_mission))
         self._commands: dict[int, Callable[[tuple[float, ...]], tuple[CommandResult, list]]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
             mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
@@ -621,6 +627,8 @@ class GcsLink:
             if msg is None:
                 break
             self._handle(msg)
+        if self._missions is not None:
+            self._send_output(self._missions.update(now_s))
         self._check_failsafe(now_s)
         for severity, text in self._vehicle.pop_events():
             self._send_text(severity, text)
@@ -959,6 +967,16 @@ class GcsLink:
         for msg_id in ids:
             self._streams[msg_id].interval_s = 1.0 / rate if on else None
             self._streams[msg_id].due_s = -math.inf
+
+    def _on_mission(self, msg: Message) -> None:
+        if self._missions is not None and self._for_us(msg.target_system, msg.target_component):
+            self._send_output(self._missions.handle(msg, self._now_s))
+
+    def _send_output(self, out: Output) -> None:
+        for reply in out.messages:
+            self._send(reply)
+        for severity, text in out.texts:
+            self._send_text(severity, text)
 
     def _on_mission_request_list(self, msg: Message) -> None:
         # No missions: an empty list lets a ground station finish its start-up download.

@@ -13,9 +13,14 @@ Modes (ArduSub's numbers, so ground stations name them):
 - ALT_HOLD: depth hold; the target is the depth at engagement (entering the mode
   armed, or arming in it), then whatever the ground station sends.
 - SURFACE: depth target 0 ft.
-- AUTO: a mission of timed depth targets (time_s on the autopilot clock,
-  depth_ft), each handed to the guidance at its time. Entering AUTO late takes the
-  latest item already due; before the first item it holds the depth at entry.
+- AUTO: a mission, from one of two sources, chosen when AUTO is entered (or
+  armed in): the MAVLink mission (``MissionRunner``: uploaded by a ground
+  station, kept in the mission file) when one is stored (an item after home),
+  else the configuration's mission of timed depth targets (time_s on the
+  autopilot clock, depth_ft), each handed to the guidance at its time (entering
+  AUTO late takes the latest item already due; before the first item it holds
+  the depth at entry). The uploaded mission replaces the configured one while
+  it is stored; clearing it brings the configured one back. docs/missions.md.
 
 The core flies the planes only when armed in a depth mode (ALT_HOLD, SURFACE,
 AUTO); disarmed, the planes are commanded to 0 (the runtime sends them in
@@ -58,7 +63,10 @@ from autopilot.gcs_link import (
     CommandResult,
     mode_name,
 )
+from autopilot.mission_store import MissionCommand, home_command
+from autopilot.params import ParameterRegistry, ParamSpec
 from hil.mavlink import mavlink
+from hil.units import m_to_ft
 
 MODE_AUTO: Final[int] = mavlink.SUB_MODE_AUTO
 #: The modes this vehicle flies, by ArduSub number.
@@ -102,6 +110,184 @@ class MissionItem:
                 f"mission depth_ft must be finite and >= 0 ft (at or below the surface), "
                 f"got {self.depth_ft!r}"
             )
+
+
+MISSION_STATE_NO_MISSION: Final[int] = mavlink.MISSION_STATE_NO_MISSION
+MISSION_STATE_NOT_STARTED: Final[int] = mavlink.MISSION_STATE_NOT_STARTED
+MISSION_STATE_ACTIVE: Final[int] = mavlink.MISSION_STATE_ACTIVE
+MISSION_STATE_COMPLETE: Final[int] = mavlink.MISSION_STATE_COMPLETE
+
+
+class MissionRunner:
+    """The MAVLink mission and its execution in AUTO, as ArduSub's AP_Mission and
+    ModeAuto fly it, for depth alone.
+
+    State (AP_Mission's): ``stopped`` (not started, or AUTO left), ``running``,
+    ``complete``. ``current`` is the item being flown (0 before the first).
+    Entering AUTO starts the mission at item 1, or, with MIS_RESTART = 0 (the
+    default) and a mission stopped part-way, resumes it by restarting the item
+    it was flying (its depth target again, its hold time from the start); a
+    completed mission starts again. MISSION_SET_CURRENT while running jumps
+    there; while not running it sets where the next AUTO resumes.
+
+    An item starts ("Mission: N WAYPOINT" event) by setting its depth target
+    (``MissionCommand.depth_m``; None: the depth at that moment); it is reached
+    when the depth estimate is within MIS_ACCEPT_FT of the target, then holds
+    for its time (``hold_s``; LOITER_UNLIM forever) and completes ("Reached
+    command #N", MISSION_ITEM_REACHED), and the next starts in the same tick.
+    After the last item the mission is complete and the vehicle holds the last
+    target (ArduSub loiters at its stopping point), still in AUTO.
+
+    A mission uploaded while it runs replaces the items, and the item in flight
+    carries on (ArduPilot's behaviour); one uploaded while it is stopped or
+    complete starts from item 1 at the next AUTO.
+    """
+
+    def __init__(self, items: tuple[MissionCommand, ...] = ()) -> None:
+        self.items: tuple[MissionCommand, ...] = ()
+        self.state = "stopped"
+        self.current = 0
+        #: Depth acceptance, ft (MIS_ACCEPT_FT).
+        self.accept_ft = 1.0
+        #: MIS_RESTART: 1 restarts the mission at each AUTO, 0 resumes it.
+        self.restart = False
+        self._force_resume = False
+        self._started = False
+        self._target_ft: float | None = None
+        self._reached_s: float | None = None
+        self._reached: list[int] = []
+        self.load(items)
+
+    def register_params(self, params: ParameterRegistry) -> None:
+        """MIS_RESTART and MIS_ACCEPT_FT, applied as they change."""
+        self.restart = bool(
+            params.register(
+                ParamSpec(
+                    "MIS_RESTART",
+                    0,
+                    0,
+                    1,
+                    kind="enum",
+                    description="Mission start when entering AUTO (ArduPilot's values)",
+                    choices={0: "Resume Mission", 1: "Restart Mission"},
+                ),
+                lambda v: setattr(self, "restart", bool(v)),
+            )
+        )
+        self.accept_ft = float(
+            params.register(
+                ParamSpec(
+                    "MIS_ACCEPT_FT",
+                    1.0,
+                    0.1,
+                    20.0,
+                    unit="ft",
+                    description="Depth error within which a mission item's depth is reached",
+                ),
+                lambda v: setattr(self, "accept_ft", float(v)),
+            )
+        )
+
+    @property
+    def present(self) -> bool:
+        """There is something to fly: an item after home (AP_Mission::present)."""
+        return len(self.items) > 1
+
+    @property
+    def mission_state(self) -> int:
+        """MISSION_CURRENT's mission_state, as ArduPilot maps its own."""
+        if not self.present:
+            return MISSION_STATE_NO_MISSION
+        return {
+            "stopped": MISSION_STATE_NOT_STARTED,
+            "running": MISSION_STATE_ACTIVE,
+            "complete": MISSION_STATE_COMPLETE,
+        }[self.state]
+
+    def load(self, items: tuple[MissionCommand, ...]) -> None:
+        """Install a mission (item 0 becomes home)."""
+        self.items = (home_command(), *items[1:]) if items else ()
+        if self.state != "running":
+            self.state = "stopped"
+            self.current = 0
+            self._force_resume = False
+
+    def clear(self) -> bool:
+        """Remove the mission; refused (False) while it runs, as AP_Mission::clear."""
+        if self.state == "running":
+            return False
+        self.load(())
+        return True
+
+    def pop_reached(self) -> list[int]:
+        reached, self._reached = self._reached, []
+        return reached
+
+    def start_or_resume(self) -> None:
+        """Entering AUTO (or arming in it): start or resume, per MIS_RESTART."""
+        resume = self._force_resume or not self.restart
+        fresh = self.state == "complete" or self.current == 0
+        if (fresh or not resume) and not self._force_resume:
+            self.current = 1
+        self._force_resume = False
+        self.state = "running"
+        self._started = False
+
+    def stop(self) -> None:
+        """AUTO left: the item in flight will be restarted by a resume."""
+        if self.state == "running":
+            self.state = "stopped"
+        self._started = False
+
+    def set_current(self, seq: int) -> bool:
+        """Jump to item ``seq`` (0 means 1); False if there is no such item to fly."""
+        if seq >= len(self.items) or not self.present:
+            return False
+        self.current = max(seq, 1)
+        self._started = False
+        if self.state != "running":
+            self.state = "stopped"
+            self._force_resume = True
+        return True
+
+    def step(self, now_s: float, depth_ft: float) -> tuple[float | None, list[Event]]:
+        """One AUTO tick: (new depth target or None, events)."""
+        events: list[Event] = []
+        target: float | None = None
+        while self.state == "running":
+            if self.current >= len(self.items):  # replaced by a shorter mission
+                self.current = max(0, len(self.items) - 1)
+                self._complete(events)
+                break
+            item = self.items[self.current]
+            if not self._started:
+                depth_m = item.depth_m
+                self._target_ft = depth_ft if depth_m is None else m_to_ft(depth_m)
+                self._started = True
+                self._reached_s = None
+                target = self._target_ft
+                events.append((INFO, f"Mission: {self.current} {item.label}"))
+            assert self._target_ft is not None
+            if self._reached_s is None and abs(depth_ft - self._target_ft) <= self.accept_ft:
+                self._reached_s = now_s
+            hold = item.hold_s
+            if self._reached_s is None or hold is None:
+                break
+            if now_s - self._reached_s + _TIME_EPS_S < hold:
+                break
+            events.append((INFO, f"Reached command #{self.current}"))
+            self._reached.append(self.current)
+            if self.current + 1 >= len(self.items):
+                self._complete(events)  # the last item stays current, as in ArduPilot
+                break
+            self.current += 1
+            self._started = False
+        return target, events
+
+    def _complete(self, events: list[Event]) -> None:
+        self.state = "complete"
+        self._started = False
+        events.append((INFO, "Mission complete"))
 
 
 @dataclass(frozen=True)
@@ -181,6 +367,9 @@ class ModeMachine:
         auto_arm: bool = False,
     ) -> None:
         self.mission: tuple[MissionItem, ...] = tuple(mission)
+        #: The MAVLink mission (flown in AUTO in preference to ``mission`` when present).
+        self.plan = MissionRunner()
+        self._flying_plan = False
         times = [item.time_s for item in self.mission]
         if any(b <= a for a, b in pairwise(times)):
             raise ValueError(f"mission times must be strictly increasing, got {times}")
@@ -256,8 +445,8 @@ class ModeMachine:
             return CommandResult.ok()
         if mode in DEPTH_MODES and not snap.health.depth_ok:
             return CommandResult.refused(f"{MODES[mode]} needs a healthy depth sensor")
-        if mode == MODE_AUTO and not self.mission:
-            return CommandResult.refused("AUTO needs a mission (none configured)")
+        if mode == MODE_AUTO and not (self.mission or self.plan.present):
+            return CommandResult.refused("AUTO needs a mission (none uploaded or configured)")
         self._enter(mode, snap, f"Mode {MODES[mode]}")
         return CommandResult.ok()
 
@@ -300,7 +489,10 @@ class ModeMachine:
         self._check_depth(snap)
         self._check_servos(snap.health)
         if self.controlling and self.mode == MODE_AUTO:
-            self._advance_mission(snap.now_s)
+            if self._flying_plan:
+                self._step_plan(snap)
+            else:
+                self._advance_mission(snap.now_s)
 
     # -- internals ------------------------------------------------------------------------
     def _event(self, severity: int, text: str) -> None:
@@ -311,6 +503,8 @@ class ModeMachine:
         self._event(INFO if text == "Disarmed" else CRITICAL, text)
 
     def _enter(self, mode: int, snap: Snapshot, text: str, severity: int = INFO) -> None:
+        if self.mode == MODE_AUTO and mode != MODE_AUTO:
+            self.plan.stop()
         self.mode = mode
         self._event(severity, text)
         self._engage(snap)
@@ -323,7 +517,13 @@ class ModeMachine:
             self._target = snap.depth_ft
         elif self.mode == MODE_SURFACE:
             self._target = 0.0
+        elif self.plan.present:
+            self._flying_plan = True
+            self._target = snap.depth_ft
+            self.plan.start_or_resume()
+            self._step_plan(snap)
         else:
+            self._flying_plan = False
             due = [
                 i for i, item in enumerate(self.mission) if item.time_s <= snap.now_s + _TIME_EPS_S
             ]
@@ -338,6 +538,20 @@ class ModeMachine:
             self._next_item += 1
             self._target = item.depth_ft
             self._event(INFO, f"Mission item {self._next_item}/{n}: {item.depth_ft:g} ft")
+
+    def _step_plan(self, snap: Snapshot) -> None:
+        target, events = self.plan.step(snap.now_s, snap.depth_ft)
+        self._events.extend(events)
+        if target is not None:
+            self._target = target
+
+    # -- the MAVLink mission (MissionHost of autopilot.mission_protocol, less the store) -----
+    def set_current_item(self, seq: int) -> bool:
+        return self.plan.set_current(seq)
+
+    def mission_current(self) -> tuple[int, int, int]:
+        """(seq, MISSION_STATE, mission_mode) for MISSION_CURRENT."""
+        return self.plan.current, self.plan.mission_state, int(self.mode == MODE_AUTO)
 
     def _check_depth(self, snap: Snapshot) -> None:
         if snap.health.depth_ok:

@@ -97,6 +97,8 @@ from autopilot.gcs_link import (
     VehicleStatus,
 )
 from autopilot.guidance import DepthEnvelopeError
+from autopilot.mission_protocol import MissionProtocol, MissionProtocolConfig
+from autopilot.mission_store import MissionCommand, MissionFile, MissionFileError
 from autopilot.modes import (
     INFO,
     MODE_MANUAL,
@@ -202,6 +204,11 @@ class AutopilotProcessConfig:
     status frames before a lockstep tick. ``param_file``: a MAVProxy-style parameter
     file (``NAME VALUE`` lines) applied at start, after the configuration: the way
     to set the parameters that have no configuration field (FS_GCS_ENABLE...).
+    ``mission_file``: where the MAVLink mission is kept across restarts (QGC WPL
+    110, the format of MAVProxy's ``wp save``; loaded at start, rewritten at each
+    upload and clear); None keeps it in memory only. ``mission_protocol``: its
+    limits and timing. AUTO flies the uploaded mission when one is stored, else
+    ``mission`` (``autopilot.modes``; docs/missions.md).
     Log paths: None = not written.
     """
 
@@ -226,6 +233,8 @@ class AutopilotProcessConfig:
     sensor_tlog: str | None = None
     status_path: str | None = None
     param_file: str | None = None
+    mission_file: str | None = None
+    mission_protocol: MissionProtocolConfig = field(default_factory=MissionProtocolConfig)
 
     def __post_init__(self) -> None:
         if self.clock not in get_args(ClockKind):
@@ -320,6 +329,8 @@ class AutopilotRuntime:
         self._pending: CoreParts | None = None
         self._events: list[tuple[int, str]] = []
         self._register_tunables()
+        self.modes.plan.register_params(self.params)
+        self._mission_file = None if cfg.mission_file is None else MissionFile(cfg.mission_file)
 
         self._now_s = 0.0
         self._last_sample_usec: int | None = None
@@ -355,9 +366,17 @@ class AutopilotRuntime:
             raise
         self.can = VehicleCan(self._bus)
         self.decoder = SensorDecoder()
-        self.gcs = GcsLink(self.gcs_endpoint, self, cfg.gcs, on_gcs_failsafe=self._on_gcs_failsafe)
+        missions = MissionProtocol(self.gcs_endpoint.mav, self, cfg.mission_protocol)
+        self.gcs = GcsLink(
+            self.gcs_endpoint,
+            self,
+            cfg.gcs,
+            on_gcs_failsafe=self._on_gcs_failsafe,
+            missions=missions,
+        )
         if cfg.param_file is not None:
             self._load_param_file(cfg.param_file)
+        self._load_mission()
 
     def _endpoint(self, link: UdpLinkConfig, tlog_path: str | None) -> MavEndpoint:
         tlog = None
@@ -456,6 +475,58 @@ class AutopilotRuntime:
     def pop_events(self) -> list[tuple[int, str]]:
         events, self._events = self._events, []
         return events
+
+    # -- MissionHost (autopilot.mission_protocol) ---------------------------------------------
+    def _load_mission(self) -> None:
+        """The kept mission, at start. A file that cannot be read is reported and left as
+        it is (until an upload or a clear rewrites it); the vehicle starts with no mission."""
+        if self._mission_file is None:
+            return
+        try:
+            items = self._mission_file.load()
+        except MissionFileError as exc:
+            self._event(WARNING, f"Mission file not loaded: {exc}")
+            return
+        self.modes.plan.load(items)
+        if items:
+            self._event(INFO, f"Mission of {len(items) - 1} items loaded")
+
+    def _keep_mission(self, items: tuple[MissionCommand, ...]) -> bool:
+        if self._mission_file is None:
+            return True
+        try:
+            self._mission_file.save(items)
+        except OSError as exc:
+            self._event(WARNING, f"Mission not saved: {exc}")
+            return False
+        return True
+
+    def mission_items(self) -> tuple[MissionCommand, ...]:
+        return self.modes.plan.items
+
+    def replace_mission(self, items: tuple[MissionCommand, ...]) -> bool:
+        plan = self.modes.plan
+        kept = plan.items
+        plan.load(tuple(items))
+        if not self._keep_mission(plan.items):
+            plan.load(kept)
+            return False
+        return True
+
+    def clear_mission(self) -> bool:
+        plan = self.modes.plan
+        if plan.state == "running" or not self._keep_mission(()):
+            return False
+        return plan.clear()
+
+    def set_current_item(self, seq: int) -> bool:
+        return self.modes.set_current_item(seq)
+
+    def mission_current(self) -> tuple[int, int, int]:
+        return self.modes.mission_current()
+
+    def pop_reached(self) -> list[int]:
+        return self.modes.plan.pop_reached()
 
     def status(self) -> VehicleStatus:
         x = self._x_hat()
