@@ -824,6 +824,11 @@ class AutopilotRuntime:
             "armed": self.modes.armed,
             "mode": MODES[self.modes.mode],
             "failsafes": sorted(self.modes.failsafes),
+            "mission": {
+                "items": max(0, len(self.modes.plan.items) - 1),
+                "current": self.modes.plan.current,
+                "state": self.modes.plan.state,
+            },
             "timing": timing,
             "can": self.can.stats(),
             "sensor_link": {
