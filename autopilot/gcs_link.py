@@ -554,8 +554,6 @@ class GcsLink:
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
         }
-        if missions is not None:  # the mission protocol (autopilot.mission_protocol)
-            self._handlers.update(dict.fromkeys(MISSION_MESSAGE_TYPES, self._on_mission))
         self._commands: dict[int, Callable[[tuple[float, ...]], tuple[CommandResult, list]]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
             mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
@@ -564,6 +562,9 @@ class GcsLink:
             mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
         }
+        if missions is not None:  # the mission protocol (autopilot.mission_protocol)
+            self._handlers.update(dict.fromkeys(MISSION_MESSAGE_TYPES, self._on_mission))
+            self._commands[mavlink.MAV_CMD_DO_SET_MISSION_CURRENT] = self._cmd_mission_current
 
         self._now_s = 0.0
         self._param_queue: deque[int] = deque()
@@ -971,6 +972,16 @@ class GcsLink:
     def _on_mission(self, msg: Message) -> None:
         if self._missions is not None and self._for_us(msg.target_system, msg.target_component):
             self._send_output(self._missions.handle(msg, self._now_s))
+
+    def _cmd_mission_current(self, p: tuple[float, ...]) -> tuple[CommandResult, list]:
+        seq = _as_int(p[0])
+        if seq is None or not 0 <= seq <= _UINT16_MAX:
+            return CommandResult.refused(f"param1 {p[0]} is not an item number"), []
+        assert self._missions is not None
+        current = self._missions.set_current(seq)
+        if current is None:
+            return CommandResult.refused(f"no item {seq}", mavlink.MAV_RESULT_FAILED), []
+        return CommandResult.ok(), [current]
 
     def _send_output(self, out: Output) -> None:
         for reply in out.messages:

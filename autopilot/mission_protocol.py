@@ -32,6 +32,8 @@ MissionItemProtocol do for MAV_MISSION_TYPE_MISSION:
 - MISSION_SET_CURRENT: the vehicle jumps to that item (0 means 1); on success
   MISSION_CURRENT with exactly the requested seq, as ArduPilot sends it (some
   ground stations take it as the acknowledgement); no answer on failure.
+  MAV_CMD_DO_SET_MISSION_CURRENT, the command form (``set_current``), is
+  acknowledged ACCEPTED (then MISSION_CURRENT) or FAILED.
 - MISSION_CURRENT (seq, total excluding home, mission_state, mission_mode) at
   ``current_hz`` and whenever the current item changes; MISSION_ITEM_REACHED
   when an item completes.
@@ -379,3 +381,11 @@ class MissionProtocol:
     def _on_set_current(self, msg: Message, out: Output) -> None:
         if self._host.set_current_item(msg.seq):
             out.messages.append(self.mission_current_msg(msg.seq))
+
+    def set_current(self, seq: int) -> Message | None:
+        """MAV_CMD_DO_SET_MISSION_CURRENT (MAVProxy's ``wp set``): the MISSION_CURRENT to
+        send after the ACCEPTED, or None for MAV_RESULT_FAILED (no such item). Its param2
+        (reset jump counters) changes nothing: this vehicle flies no jumps."""
+        if not self._host.set_current_item(seq):
+            return None
+        return self.mission_current_msg(seq)

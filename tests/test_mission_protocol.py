@@ -339,3 +339,12 @@ def test_mission_current_stream_and_item_reached(proto: MissionProtocol, host: H
         mavlink.MISSION_STATE_ACTIVE,
         1,
     )
+
+
+def test_the_set_current_command(proto: MissionProtocol, host: Host) -> None:
+    assert proto.set_current(1) is None  # no mission: MAV_RESULT_FAILED
+    upload(proto)
+    current = proto.set_current(3)
+    assert current is not None and current.seq == 3
+    assert host.runner.current == 3
+    assert proto.set_current(4) is None
