@@ -5,7 +5,8 @@ It loads a waypoint file with pymavlink's MAVWPLoader (as MAVProxy's ``wp load``
 uploads the 3-item depth mission item by item as the vehicle requests them, arms,
 switches to AUTO and sees MISSION_CURRENT advance and MISSION_ITEM_REACHED for each
 item while the boat dives, downloads the mission back equal, then restarts the
-autopilot (a second session on the same mission file) and finds it kept, clears it
+autopilot (a second session on the same mission file) and finds it kept, sets the
+current item with MAV_CMD_DO_SET_MISSION_CURRENT (MAVProxy's ``wp set``), clears it
 and finds it gone.
 """
 
@@ -39,6 +40,8 @@ sea_state = 1
 auto_arm = false
 initial_mode = 19
 mission_file = "{mission_file}"
+[autopilot.core.guidance]
+max_accel_ft_s2 = 0.02
 [autopilot.core.control]
 kind = "approach2"
 [autopilot.core.estimator]
@@ -183,6 +186,13 @@ def test_mission_upload_fly_download_restart_clear(tmp_path: Path) -> None:
         gcs = Station(session.gcs)
         kept = gcs.download()
         assert [fields(m) for m in kept] == [fields(m) for m in got]
+        # MAVProxy's "wp set": the command form of MISSION_SET_CURRENT.
+        set_current = mavlink.MAV_CMD_DO_SET_MISSION_CURRENT
+        assert gcs.command(set_current, 2) == mavlink.MAV_RESULT_ACCEPTED
+        assert gcs.wait("MISSION_CURRENT", lambda m: m.seq == 2).mission_state == (
+            mavlink.MISSION_STATE_NOT_STARTED
+        )
+        assert gcs.command(set_current, 9) == mavlink.MAV_RESULT_FAILED
         gcs.send(gcs.gcs.mav.mission_clear_all_encode(*gcs.vehicle, 0))
         assert gcs.wait("MISSION_ACK").type == mavlink.MAV_MISSION_ACCEPTED
         assert gcs.download() == []
