@@ -225,9 +225,8 @@ class MissionRunner:
 
     def start_or_resume(self) -> None:
         """Entering AUTO (or arming in it): start or resume, per MIS_RESTART."""
-        resume = self._force_resume or not self.restart
-        fresh = self.state == "complete" or self.current == 0
-        if (fresh or not resume) and not self._force_resume:
+        fresh = self.restart or self.state == "complete" or self.current == 0
+        if fresh and not self._force_resume:  # a set current item is resumed whatever
             self.current = 1
         self._force_resume = False
         self.state = "running"
