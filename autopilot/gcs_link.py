@@ -34,6 +34,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from autopilot.mission_protocol import MESSAGE_TYPES as MISSION_MESSAGE_TYPES
+from autopilot.mission_protocol import MissionProtocol, Output
 from autopilot.params import ParameterRegistry, ParamSpec
 from hil.mavlink import mavlink
 from hil.units import CM_PER_M, MM_PER_M, PA_PER_HPA, deg_to_rad, ft_to_m, m_to_ft, rad_to_deg
@@ -508,8 +510,10 @@ class GcsLink:
         vehicle: GcsVehicle,
         config: GcsConfig | None = None,
         on_gcs_failsafe: GcsFailsafeCallback | None = None,
+        missions: MissionProtocol | None = None,
     ) -> None:
         self._ep = endpoint
+        self._missions = missions
         self._vehicle = vehicle
         self._params = vehicle.params
         self._config = config if config is not None else GcsConfig()
@@ -559,6 +563,9 @@ class GcsLink:
             mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
         }
+        if missions is not None:  # the mission protocol (autopilot.mission_protocol)
+            self._handlers.update(dict.fromkeys(MISSION_MESSAGE_TYPES, self._on_mission))
+            self._commands[mavlink.MAV_CMD_DO_SET_MISSION_CURRENT] = self._cmd_mission_current
 
         self._now_s = 0.0
         self._param_queue: deque[int] = deque()
@@ -633,9 +640,12 @@ class GcsLink:
         return handled
 
     def send_due(self, now_s: float) -> None:
-        """Check the GCS failsafe, then send the vehicle's events, the streams due at
-        ``now_s`` (s) and the next burst of a parameter download."""
+        """Check the GCS failsafe and the mission protocol's timeouts, then send the
+        vehicle's events, the streams due at ``now_s`` (s) and the next burst of a
+        parameter download."""
         self._now_s = now_s
+        if self._missions is not None:
+            self._send_output(self._missions.update(now_s))
         self._check_failsafe(now_s)
         for severity, text in self._vehicle.pop_events():
             self._send_text(severity, text)
@@ -983,6 +993,26 @@ class GcsLink:
         # At boot (t = 0 in lockstep) the answer says 1 ns: tc1 = 0 would make it a request.
         if msg.tc1 == 0:
             self._send(self._mav.timesync_encode(max(round(self._now_s * 1e9), 1), msg.ts1))
+
+    def _on_mission(self, msg: Message) -> None:
+        if self._missions is not None and self._for_us(msg.target_system, msg.target_component):
+            self._send_output(self._missions.handle(msg, self._now_s))
+
+    def _cmd_mission_current(self, p: tuple[float, ...]) -> tuple[CommandResult, list]:
+        seq = _as_int(p[0])
+        if seq is None or not 0 <= seq <= _UINT16_MAX:
+            return CommandResult.refused(f"param1 {p[0]} is not an item number"), []
+        assert self._missions is not None
+        current = self._missions.set_current(seq)
+        if current is None:
+            return CommandResult.refused(f"no item {seq}", mavlink.MAV_RESULT_FAILED), []
+        return CommandResult.ok(), [current]
+
+    def _send_output(self, out: Output) -> None:
+        for reply in out.messages:
+            self._send(reply)
+        for severity, text in out.texts:
+            self._send_text(severity, text)
 
     def _on_mission_request_list(self, msg: Message) -> None:
         # No missions: an empty list lets a ground station finish its start-up download.
