@@ -15,7 +15,21 @@ End-to-end protection, in the spirit of AUTOSAR E2E profile 1:
 - its 4-bit ``Counter`` rolls +1 mod 16 per frame. ``FrameEncoder`` keeps one
   counter per message on the sending side; ``FrameValidator`` checks it on the
   receiving side and rejects repeated and skipped counters, frames whose length
-  differs from the DBC and frames with a bad CRC, counting each reason.
+  differs from the DBC and frames with a bad CRC, counting each reason;
+- a decoded value outside its signal's DBC [min, max] is rejected (``range``),
+  whatever the frame's other signals (an ``Ok`` = 1) say.
+
+Authentication in the style of AUTOSAR SecOC (hil.secoc, docs/can_security.md):
+every protected message also carries a 24-bit truncated MAC (``Mac``, bytes 4..6),
+and its ``Counter`` is the 4 least significant bits of a 64-bit freshness value.
+Given a key, ``FrameEncoder`` fills the MAC and ``FrameValidator`` checks it with a
+freshness value newer than the last accepted (reasons ``mac`` and ``replay``) in
+place of the counter rule. Without a key (a bus without SecOC, a logger) the
+encoder sends Mac = 0 and the validator checks the E2E protection only.
+
+The validator also counts ``intrusions``: frames that only a second sender of the
+message explains (a MAC failure behind a good CRC, a replay of an authentic frame,
+or without a key a repeated counter with other data than the frame it repeats).
 
 A servo combines the pieces like this: each ``Accepted`` command feeds a
 ``CommandWatchdog``; when the watchdog reports ``TIMED_OUT`` the servo goes to
@@ -39,6 +53,8 @@ import can
 import cantools
 from cantools.database.can import Database, Message
 from crccheck.crc import Crc8SaeJ1850
+
+from hil.secoc import FV_EPOCH, MAC_BYTES, FreshnessVerifier, SecOcKey, Verdict
 
 #: The vehicle's CAN database, installed next to this module as package data.
 DBC_PATH: Final = Path(__file__).with_name("vehicle.dbc")
@@ -65,11 +81,16 @@ HEARTBEATS: Final[Mapping[str, str]] = MappingProxyType(
 
 COUNTER_SIGNAL: Final = "Counter"
 CRC_SIGNAL: Final = "Crc"
+MAC_SIGNAL: Final = "Mac"
 MODE_SIGNAL: Final = "Mode"
 STATE_SIGNAL: Final = "State"
 REJECTED_FRAMES_SIGNAL: Final = "RejectedFrames"
 COUNTER_BITS: Final = 4
 COUNTER_MODULO: Final = 1 << COUNTER_BITS
+#: Bytes of a secured frame: data bytes 0..3 hold the authentic signals and the
+#: counter, 4..6 the MAC, 7 the CRC.
+SECURED_LENGTH: Final = 8
+AUTHENTIC_BYTES: Final = 4
 #: A command times out after this many of its cycle times without a valid frame.
 COMMAND_TIMEOUT_CYCLES: Final = 5
 
@@ -110,6 +131,9 @@ class RejectReason(StrEnum):
     CRC = "crc"
     COUNTER_REPEAT = "counter_repeat"
     COUNTER_SKIP = "counter_skip"
+    RANGE = "range"
+    MAC = "mac"
+    REPLAY = "replay"
 
 
 class FrameError(ValueError):
@@ -219,11 +243,16 @@ def _check_database(db: Database) -> None:
             raise DatabaseError(f"{where}: signals must be little-endian")
         if (CRC_SIGNAL in signals) != (COUNTER_SIGNAL in signals):
             raise DatabaseError(f"{where}: needs both {COUNTER_SIGNAL} and {CRC_SIGNAL}, or none")
+        if (CRC_SIGNAL in signals) != (MAC_SIGNAL in signals):
+            raise DatabaseError(f"{where}: a protected message is secured too ({MAC_SIGNAL})")
         if CRC_SIGNAL in signals:
-            crc = signals[CRC_SIGNAL]
-            if crc.length != 8 or crc.start != 8 * (msg.length - 1):
-                raise DatabaseError(f"{where}: {CRC_SIGNAL} must be the 8-bit last byte")
-            if signals[COUNTER_SIGNAL].length != COUNTER_BITS:
+            crc, mac, counter = (signals[n] for n in (CRC_SIGNAL, MAC_SIGNAL, COUNTER_SIGNAL))
+            if msg.length != SECURED_LENGTH or crc.length != 8 or crc.start != 56:
+                raise DatabaseError(f"{where}: {CRC_SIGNAL} must be the last of 8 bytes")
+            # With the MAC and the CRC there, the other signals can only be in bytes 0..3.
+            if mac.start != 8 * AUTHENTIC_BYTES or mac.length != 8 * MAC_BYTES:
+                raise DatabaseError(f"{where}: {MAC_SIGNAL} must be bytes 4..6")
+            if counter.length != COUNTER_BITS or COUNTER_MODULO != FV_EPOCH:
                 raise DatabaseError(f"{where}: {COUNTER_SIGNAL} must have {COUNTER_BITS} bits")
         for signal_name, enum in ((MODE_SIGNAL, CommandMode), (STATE_SIGNAL, NodeState)):
             if signal_name in signals:
@@ -245,10 +274,30 @@ def _check_database(db: Database) -> None:
 
 _check_database(DATABASE)
 
-#: Largest value of the saturating ``RejectedFrames`` status count (its raw maximum).
-REJECTED_FRAMES_MAX: Final = (
-    1 << message(BOW_STATUS).get_signal_by_name(REJECTED_FRAMES_SIGNAL).length
-) - 1
+
+def rejected_frames_max(name: str) -> int:
+    """Largest value of message ``name``'s saturating ``RejectedFrames`` count (its raw max)."""
+    return (1 << message(name).get_signal_by_name(REJECTED_FRAMES_SIGNAL).length) - 1
+
+
+@functools.cache
+def _ranges(name: str) -> tuple[tuple[str, float, float], ...]:
+    """(signal, min, max) of message ``name``, widened by half a step for the rounding
+    of raw * scale."""
+    return tuple(
+        (s.name, float(s.minimum) - abs(s.scale) / 2, float(s.maximum) + abs(s.scale) / 2)
+        for s in message(name).signals
+        if s.minimum is not None and s.maximum is not None
+    )
+
+
+def out_of_range(name: str, values: Mapping[str, float]) -> str | None:
+    """The first signal of ``values`` outside its DBC [min, max], described; None if none."""
+    for signal, low, high in _ranges(name):
+        value = values.get(signal)
+        if value is not None and not low <= value <= high:
+            return f"{name}.{signal} = {value:g} outside the DBC's range"
+    return None
 
 
 def _check_values(msg: Message, values: Mapping[str, float | str]) -> None:
@@ -264,9 +313,11 @@ def _check_values(msg: Message, values: Mapping[str, float | str]) -> None:
 
 
 class FrameEncoder:
-    """Encodes physical values into frames, with one rolling counter per protected message."""
+    """Encodes physical values into frames, with one freshness value per protected message
+    (its low 4 bits are the rolling counter); with ``key`` the frames carry their MAC."""
 
-    def __init__(self) -> None:
+    def __init__(self, key: SecOcKey | None = None) -> None:
+        self._key = key
         self._counters: dict[str, int] = {}
 
     def reset(self) -> None:
@@ -276,26 +327,33 @@ class FrameEncoder:
     def encode(self, name: str, values: Mapping[str, float | str]) -> can.Message:
         """Frame of message ``name`` from its physical values (DBC units: deg, slug, slug/s, s).
 
-        ``values`` holds every signal except ``Counter`` and ``Crc``, which the
-        encoder fills. Enumerated signals take a number or a VAL_ name. A value
+        ``values`` holds every signal except ``Counter``, ``Mac`` and ``Crc``, which
+        the encoder fills. Enumerated signals take a number or a VAL_ name. A value
         outside the DBC's [min, max] raises CanEncodeError: nothing is clipped.
         """
         msg = message(name)
         protected = is_protected(name)
-        reserved = {COUNTER_SIGNAL, CRC_SIGNAL} & set(values) if protected else set()
+        reserved = {COUNTER_SIGNAL, MAC_SIGNAL, CRC_SIGNAL} & set(values) if protected else set()
         if reserved:
             raise CanEncodeError(f"{name}: {sorted(reserved)} are set by the encoder, not given")
         _check_values(msg, values)
         counter = self._counters.get(name, 0)
-        full = {**values, COUNTER_SIGNAL: counter, CRC_SIGNAL: 0} if protected else dict(values)
+        full = (
+            {**values, COUNTER_SIGNAL: counter % COUNTER_MODULO, MAC_SIGNAL: 0, CRC_SIGNAL: 0}
+            if protected
+            else dict(values)
+        )
         try:
             data = bytearray(msg.encode(full, scaling=True, padding=False, strict=True))
         except (cantools.database.EncodeError, ValueError) as exc:
             raise CanEncodeError(f"{name}: {exc}") from exc
         if protected:
+            if self._key is not None:
+                mac = self._key.mac(msg.frame_id, bytes(data[:AUTHENTIC_BYTES]), counter)
+                data[AUTHENTIC_BYTES : AUTHENTIC_BYTES + MAC_BYTES] = mac
             data[-1] = e2e_crc(msg.frame_id, data[:-1])
-            # The counter advances only for frames actually produced.
-            self._counters[name] = (counter + 1) % COUNTER_MODULO
+            # The freshness advances only for frames actually produced.
+            self._counters[name] = counter + 1
         return can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False)
 
 
@@ -347,24 +405,41 @@ class Rejected:
 
 
 class FrameValidator:
-    """Receiver-side checks of length, CRC and rolling counter, per message.
+    """Receiver-side checks of length, CRC, signal ranges and freshness, per message.
 
     ``names`` are the messages this receiver consumes (default: all of the DBC);
-    frames of other or unknown IDs are ignored. A counter equal to the last
-    accepted one + 1 mod 16 is accepted, as is any counter on the first frame
-    after construction or ``reset``. A repeated counter is rejected; a skipped
-    one is rejected and resynchronises, so the next in-order frame passes. Frames
-    failing length or CRC leave the counter state alone.
+    frames of other or unknown IDs are ignored. Frames failing length, CRC or a
+    range are rejected and leave the freshness state alone.
+
+    Without ``key``: a counter equal to the last accepted one + 1 mod 16 is
+    accepted, as is any counter on the first frame after construction or
+    ``reset``. A repeated counter is rejected; a skipped one is rejected and
+    resynchronises, so the next in-order frame passes.
+
+    With ``key``, for the protected messages: the MAC must match with a freshness
+    value newer than the last accepted (hil.secoc.FreshnessVerifier; ``now_s``, the
+    receiver's clock in s, sizes the window after lost frames); ``reset`` does not
+    forget the freshness, so no frame is ever accepted twice.
     """
 
-    def __init__(self, names: Iterable[str] | None = None) -> None:
+    def __init__(self, names: Iterable[str] | None = None, key: SecOcKey | None = None) -> None:
         chosen = [m.name for m in DATABASE.messages] if names is None else list(names)
         self._ids = {frame_id(n) for n in chosen}
-        self._last: dict[str, int] = {}
+        self._key = key
+        self._last: dict[str, tuple[int, bytes]] = {}
+        self._freshness = {n: FreshnessVerifier(cycle_time_s(n)) for n in chosen if is_protected(n)}
         self._rejections: Counter[RejectReason] = Counter()
+        self.intrusions = 0
+        #: What the last intrusion was (message and reason), None before the first.
+        self.last_intrusion: str | None = None
+
+    @property
+    def authenticating(self) -> bool:
+        return self._key is not None
 
     def reset(self, name: str | None = None) -> None:
-        """Forget the last counter of ``name`` (all messages if None): start or after a timeout."""
+        """Forget the last counter of ``name`` (all messages if None): start or after a
+        timeout. The freshness of authenticated messages is kept."""
         if name is None:
             self._last.clear()
         else:
@@ -380,13 +455,14 @@ class FrameValidator:
     def rejected_total(self) -> int:
         return sum(self._rejections.values())
 
-    @property
-    def rejected_frames(self) -> int:
-        """The saturating count for a status message's ``RejectedFrames`` signal."""
-        return min(self.rejected_total, REJECTED_FRAMES_MAX)
+    def rejected_frames(self, name: str) -> int:
+        """The saturating count for status message ``name``'s ``RejectedFrames`` signal."""
+        return min(self.rejected_total, rejected_frames_max(name))
 
-    def validate(self, frame: can.Message) -> Accepted | Rejected | None:
-        """Check one received frame; None when it is not a watched message."""
+    def validate(
+        self, frame: can.Message, now_s: float | None = None
+    ) -> Accepted | Rejected | None:
+        """Check one frame received at ``now_s``; None when it is not a watched message."""
         try:
             msg = _message_of(frame)
         except UnknownFrameError:
@@ -397,21 +473,61 @@ class FrameValidator:
             name, values = decode(frame)
         except (LengthError, CrcError) as exc:
             return self._reject(msg.name, exc.reason, str(exc))
+        bad = out_of_range(name, values)
+        if bad is not None:
+            return self._reject(name, RejectReason.RANGE, bad)
         if COUNTER_SIGNAL not in values:
             return Accepted(name, values)
+        data = bytes(frame.data)
+        if self._key is not None:
+            return self._authenticate(msg, name, values, data, now_s)
         counter = int(values[COUNTER_SIGNAL])
         last = self._last.get(name)
         if last is not None:
-            step = (counter - last) % COUNTER_MODULO
+            step = (counter - last[0]) % COUNTER_MODULO
             if step == 0:
+                if data != last[1]:
+                    self._intrusion(name, "a repeated counter with other data")
                 return self._reject(name, RejectReason.COUNTER_REPEAT, f"counter {counter} again")
             if step != 1:
-                self._last[name] = counter
+                self._last[name] = (counter, data)
                 return self._reject(
-                    name, RejectReason.COUNTER_SKIP, f"counter {counter} after {last}"
+                    name, RejectReason.COUNTER_SKIP, f"counter {counter} after {last[0]}"
                 )
-        self._last[name] = counter
+        self._last[name] = (counter, data)
         return Accepted(name, values)
+
+    def _authenticate(
+        self,
+        msg: Message,
+        name: str,
+        values: dict[str, float],
+        data: bytes,
+        now_s: float | None,
+    ) -> Accepted | Rejected:
+        assert self._key is not None
+        result = self._freshness[name].verify(
+            self._key,
+            msg.frame_id,
+            data[:AUTHENTIC_BYTES],
+            int(values[COUNTER_SIGNAL]),
+            data[AUTHENTIC_BYTES : AUTHENTIC_BYTES + MAC_BYTES],
+            now_s,
+        )
+        if result.verdict is Verdict.AUTHENTIC:
+            return Accepted(name, values)
+        # The CRC was good: not a damaged frame but one its genuine sender did not send now.
+        if result.verdict is Verdict.REPLAY:
+            self._intrusion(name, "a replayed frame")
+            return self._reject(
+                name, RejectReason.REPLAY, f"freshness {result.freshness} already accepted"
+            )
+        self._intrusion(name, "a MAC failure")
+        return self._reject(name, RejectReason.MAC, "no freshness in the window verifies the MAC")
+
+    def _intrusion(self, name: str, what: str) -> None:
+        self.intrusions += 1
+        self.last_intrusion = f"{name}: {what}"
 
     def _reject(self, name: str, reason: RejectReason, detail: str) -> Rejected:
         self._rejections[reason] += 1

@@ -1,16 +1,25 @@
 """The plant's CAN nodes: the bow and stern hydroplane servos and the trim-tank pump.
 
 Each node behaves as a real servo on the vehicle CAN (hil/vehicle.dbc): it
-checks every command frame with its own ``FrameValidator`` (length, CRC,
-rolling counter), feeds a ``CommandWatchdog`` with each valid one, and acts on
-the command's ``Mode``:
+checks every command frame with its own ``FrameValidator`` (length, CRC, ranges,
+rolling counter; with the run's key the SecOC MAC and freshness instead of the
+counter rule), feeds a ``CommandWatchdog`` with each valid one, and acts on the
+command's ``Mode``:
 
+- from start until the first valid command the node awaits it (``AwaitingCmd``):
+  it holds the actuator where it is, and that is no fault and no failsafe;
 - POSITION: drive to the commanded value (plane angle rad, tank content slug);
 - HOLD: drive to where the actuator was when HOLD began;
-- FAILSAFE, and while the command has timed out (also from start until the
-  first valid command): a plane drives to ``ServoConfig.failsafe_deg``, the
-  pump stops (holds the content it had when the failsafe began). On a timeout
-  the validator is reset, so the first frame after the outage is accepted.
+- FAILSAFE, and while the command has timed out after commands had come: a
+  plane drives to ``ServoConfig.failsafe_deg``, the pump stops (holds the content
+  it had when the failsafe began). On a timeout the validator is reset, so the
+  first frame after the outage is accepted (with a key: the first authentic one).
+
+A frame that only a second sender of the command explains (hil.can_db's
+intrusions: a MAC failure behind a good CRC, a replay, a repeated counter with
+other data) is counted and latches ``BusIntrusion`` in the node's status frames;
+the node goes on following the authentic commands. ``NodeBank.shutdown_frames``
+are the heartbeats with State STOPPED that announce a planned shutdown.
 
 Nodes hold no thread and read no wall clock: the plant process passes the
 simulation time (s) to every call. A node does not move its actuator either:
@@ -24,19 +33,19 @@ returns at most one of each per call, however long since the last call.
 
 Assumptions (the thesis describes no servo electronics):
 
-- A command beyond the +-30 deg limit of section 2.4 is passed on unclipped:
-  the servo model (2.20)-(2.21) clips it and flags it, and the status frame
-  reports OverLimit from the servo.
+- A command within the DBC's +-30 deg but beyond a servo's configured limit
+  (``ServoConfig.limit_deg``) is passed on unclipped: the servo model
+  (2.20)-(2.21) clips it and flags it, and the status frame reports OverLimit.
 - ``Ok`` = no detectable fault and not in failsafe: not jammed (stuck), not
   over the limit, no timeout, Mode not FAILSAFE. A bias or a loss of
   effectiveness is invisible to the servo's electronics and leaves Ok set.
 - HOLD latches the encoder reading; with a bias fault active the plane then
   moves once by the bias (the servo model tracks its command without the bias).
-- A frame that passes the E2E checks but carries an undefined Mode is rejected
-  (reason ``mode``) and counted in RejectedFrames like the E2E rejections.
-- PumpRate is measured as the content change between two status frames over
-  their time difference (0 on the first). Status values beyond a signal's DBC
-  range are saturated to it, as a real sensor saturates.
+- A frame with an undefined Mode or a value outside its signal's DBC range
+  (a plane command beyond +-30 deg) is rejected (reason ``range``) and counted
+  in RejectedFrames like the E2E rejections.
+- Status values beyond a signal's DBC range are saturated to it, as a real
+  sensor saturates.
 """
 
 from __future__ import annotations
@@ -60,7 +69,6 @@ from hil.can_db import (
     HEARTBEATS,
     MODE_SIGNAL,
     PLANE_CMD,
-    REJECTED_FRAMES_MAX,
     STATE_SIGNAL,
     STERN_SERVO,
     STERN_STATUS,
@@ -80,6 +88,7 @@ from hil.can_db import (
     message,
 )
 from hil.clock import TICK_EPS_S, TickSchedule
+from hil.secoc import SecOcKey
 from hil.units import deg_to_rad, rad_to_deg
 from plant_sim.actuators import ActuatorSet, Pump, Servo
 
@@ -87,9 +96,6 @@ Array = NDArray[np.float64]
 PlaneName = Literal["bow", "stern"]
 
 _log = logging.getLogger(__name__)
-
-#: Rejection reason of a frame that passed the E2E checks with an undefined Mode.
-MODE_REJECT: Final = "mode"
 
 # node name, status message, command signal of each plane.
 _PLANES: Final[Mapping[str, tuple[str, str, str]]] = MappingProxyType(
@@ -106,14 +112,18 @@ class NodeError(ValueError):
 
 @dataclass(frozen=True)
 class NodeStats:
-    """What one node received: accepted frames, rejections per reason, command timeouts."""
+    """What one node received: accepted frames, rejections per reason, command timeouts,
+    frames from a second sender (intrusions)."""
 
     accepted: int
-    #: Rejected command frames per reason (the RejectReason values and ``mode``).
+    #: Rejected command frames per reason (the RejectReason values).
     rejected: Mapping[str, int]
     timeouts: int
     recoveries: int
     in_failsafe: bool
+    awaiting_command: bool
+    intrusions: int
+    last_intrusion: str | None
 
     @property
     def rejected_total(self) -> int:
@@ -170,26 +180,28 @@ class ActuatorNode(ABC):
         status_name: str,
         timeout_s: float | None,
         start_s: float,
+        key: SecOcKey | None,
     ) -> None:
         self.node = node
         self.command_name = command_name
         self.command_id = frame_id(command_name)
         self.status_name = status_name
         self.start_s = float(start_s)
-        self._validator = FrameValidator([command_name])
+        self._validator = FrameValidator([command_name], key)
         self._watchdog = CommandWatchdog(
             command_timeout_s(command_name) if timeout_s is None else timeout_s
         )
-        self._encoder = FrameEncoder()
+        self._encoder = FrameEncoder(key)
         self._status_ticks = TickSchedule(cycle_time_s(status_name), self.start_s)
         self._heartbeat_ticks = TickSchedule(cycle_time_s(HEARTBEATS[node]), self.start_s)
         self._now = -math.inf
-        # The watchdog starts timed out, so does the node: failsafe until a command.
-        self._mode = CommandMode.FAILSAFE
+        # Awaiting the first command: hold where the actuator is (the watchdog starts
+        # timed out, but no command has been lost yet).
+        self._mode = CommandMode.HOLD
         self._commanded = 0.0
         self._latched = self._present()
         self._accepted = 0
-        self._bad_mode = 0
+        self._intrusion_logged = False
         self._timeouts = 0
         self._recoveries = 0
 
@@ -229,6 +241,15 @@ class ActuatorNode(ABC):
         return self._mode is CommandMode.FAILSAFE
 
     @property
+    def awaiting_command(self) -> bool:
+        """No valid command has come since start."""
+        return self._accepted == 0
+
+    @property
+    def intrusions(self) -> int:
+        return self._validator.intrusions
+
+    @property
     def target(self) -> float:
         """What the actuator is driving to (rad or slug)."""
         if self._mode is CommandMode.POSITION:
@@ -261,14 +282,13 @@ class ActuatorNode(ABC):
     def handle(self, frame: can.Message, t: float) -> bool:
         """A frame received at ``t`` s; True when it was a valid command for this node."""
         t = self.poll(t)
-        result = self._validator.validate(frame)
+        result = self._validator.validate(frame, t)
+        if self._validator.intrusions and not self._intrusion_logged:
+            self._intrusion_logged = True  # the first one; the status and stats count them all
+            _log.warning("%s: CAN bus intrusion, %s", self.node, self._validator.last_intrusion)
         if not isinstance(result, Accepted):
             return False
-        try:
-            mode = CommandMode(int(result.values[MODE_SIGNAL]))
-        except ValueError:
-            self._bad_mode += 1
-            return False
+        mode = CommandMode(int(result.values[MODE_SIGNAL]))  # its range was checked
         value = self._command_value(result.values)
         self._accepted += 1
         if self._watchdog.feed(t) is WatchdogEvent.RECOVERED:
@@ -281,24 +301,28 @@ class ActuatorNode(ABC):
     @property
     def rejected_frames(self) -> int:
         """The saturating RejectedFrames count of the status frame."""
-        return min(self._validator.rejected_total + self._bad_mode, REJECTED_FRAMES_MAX)
+        return self._validator.rejected_frames(self.status_name)
 
     def stats(self) -> NodeStats:
         rejected = {str(reason): n for reason, n in self._validator.rejections.items()}
-        rejected[MODE_REJECT] = self._bad_mode
         return NodeStats(
             accepted=self._accepted,
             rejected=MappingProxyType(rejected),
             timeouts=self._timeouts,
             recoveries=self._recoveries,
             in_failsafe=self.in_failsafe,
+            awaiting_command=self.awaiting_command,
+            intrusions=self.intrusions,
+            last_intrusion=self._validator.last_intrusion,
         )
 
     # -- transmission ---------------------------------------------------------
     def _common_status(self) -> dict[str, float]:
         return {
             "Ok": int(not (self._faulted() or self.in_failsafe)),
-            "CmdTimeoutFailsafe": int(self.timed_out),
+            "CmdTimeoutFailsafe": int(self.timed_out and not self.awaiting_command),
+            "AwaitingCmd": int(self.awaiting_command),
+            "BusIntrusion": int(self.intrusions > 0),
             "RejectedFrames": self.rejected_frames,
         }
 
@@ -312,10 +336,17 @@ class ActuatorNode(ABC):
                 self._encoder.encode(self.status_name, _saturated(self.status_name, values))
             )
         if self._heartbeat_ticks.take(t) is not None:
-            heartbeat = HEARTBEATS[self.node]
-            values = {STATE_SIGNAL: NodeState.OPERATIONAL, "Uptime": math.floor(t - self.start_s)}
-            frames.append(self._encoder.encode(heartbeat, _saturated(heartbeat, values)))
+            frames.append(self._heartbeat(t, NodeState.OPERATIONAL))
         return frames
+
+    def _heartbeat(self, t: float, state: NodeState) -> can.Message:
+        heartbeat = HEARTBEATS[self.node]
+        values = {STATE_SIGNAL: state, "Uptime": math.floor(t - self.start_s)}
+        return self._encoder.encode(heartbeat, _saturated(heartbeat, values))
+
+    def shutdown_frame(self, t: float) -> can.Message:
+        """The heartbeat with State STOPPED that announces a planned shutdown at ``t`` s."""
+        return self._heartbeat(self.poll(t), NodeState.STOPPED)
 
 
 class PlaneServoNode(ActuatorNode):
@@ -331,6 +362,7 @@ class PlaneServoNode(ActuatorNode):
         *,
         timeout_s: float | None = None,
         start_s: float = 0.0,
+        key: SecOcKey | None = None,
     ) -> None:
         if which not in _PLANES:
             raise NodeError(f"which must be one of {sorted(_PLANES)}, got {which!r}")
@@ -338,7 +370,7 @@ class PlaneServoNode(ActuatorNode):
         self.which = which
         self.servo = servo
         self._failsafe_rad = deg_to_rad(servo.config.failsafe_deg)
-        super().__init__(node, PLANE_CMD, status_name, timeout_s, start_s)
+        super().__init__(node, PLANE_CMD, status_name, timeout_s, start_s, key)
 
     def _present(self) -> float:
         return self.servo.position
@@ -368,10 +400,16 @@ class PumpNode(ActuatorNode):
     ``timeout_s``: command timeout, s (default ``command_timeout_s(TRIM_CMD)``).
     """
 
-    def __init__(self, pump: Pump, *, timeout_s: float | None = None, start_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        pump: Pump,
+        *,
+        timeout_s: float | None = None,
+        start_s: float = 0.0,
+        key: SecOcKey | None = None,
+    ) -> None:
         self.pump = pump
-        self._last_status: tuple[float, float] | None = None  # (t s, content slug)
-        super().__init__(TRIM_PUMP, TRIM_CMD, TRIM_STATUS, timeout_s, start_s)
+        super().__init__(TRIM_PUMP, TRIM_CMD, TRIM_STATUS, timeout_s, start_s, key)
 
     def _present(self) -> float:
         return self.pump.content
@@ -387,16 +425,7 @@ class PumpNode(ActuatorNode):
         return status.stuck or status.over_limit
 
     def _status_values(self, t: float) -> dict[str, float]:
-        content = self.pump.content
-        rate = 0.0
-        if self._last_status is not None and t > self._last_status[0]:
-            rate = (content - self._last_status[1]) / (t - self._last_status[0])
-        self._last_status = (t, content)
-        return {
-            "TankContent": content,
-            "PumpRate": rate,
-            "Stuck": int(self.pump.status.stuck),
-        }
+        return {"TankContent": self.pump.content, "Stuck": int(self.pump.status.stuck)}
 
 
 @dataclass(frozen=True)
@@ -416,7 +445,8 @@ class NodeBankConfig:
 
 
 class NodeBank:
-    """The plant's three CAN nodes over one ``ActuatorSet``; bus traffic never raises out."""
+    """The plant's three CAN nodes over one ``ActuatorSet``; bus traffic never raises out.
+    ``key``: the run's SecOC key (None: the E2E protection only)."""
 
     def __init__(
         self,
@@ -424,14 +454,19 @@ class NodeBank:
         config: NodeBankConfig | None = None,
         *,
         start_s: float = 0.0,
+        key: SecOcKey | None = None,
     ) -> None:
         self.config = config or NodeBankConfig()
         plane_timeout = self.config.plane_timeout_s
-        self.bow = PlaneServoNode("bow", actuators.bow, timeout_s=plane_timeout, start_s=start_s)
-        self.stern = PlaneServoNode(
-            "stern", actuators.stern, timeout_s=plane_timeout, start_s=start_s
+        self.bow = PlaneServoNode(
+            "bow", actuators.bow, timeout_s=plane_timeout, start_s=start_s, key=key
         )
-        self.pump = PumpNode(actuators.pump, timeout_s=self.config.trim_timeout_s, start_s=start_s)
+        self.stern = PlaneServoNode(
+            "stern", actuators.stern, timeout_s=plane_timeout, start_s=start_s, key=key
+        )
+        self.pump = PumpNode(
+            actuators.pump, timeout_s=self.config.trim_timeout_s, start_s=start_s, key=key
+        )
         self.nodes: tuple[ActuatorNode, ...] = (self.bow, self.stern, self.pump)
         self._command_ids = frozenset(node.command_id for node in self.nodes)
         self._ignored = 0
@@ -478,6 +513,11 @@ class NodeBank:
         """Every node's status and heartbeat frames due at ``t`` s."""
         self.poll(t)
         return [frame for node in self.nodes for frame in node.due_frames(t)]
+
+    def shutdown_frames(self, t: float) -> list[can.Message]:
+        """Every node's STOPPED heartbeat: the plant shuts down as planned at ``t`` s."""
+        self.poll(t)
+        return [node.shutdown_frame(t) for node in self.nodes]
 
     def command(self) -> Array:
         """[dB rad, dS rad, M_e slug] the actuators are driving to (what Plant.advance takes)."""

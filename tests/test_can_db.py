@@ -48,7 +48,7 @@ def _crc8_sae_j1850(data: bytes) -> int:
 
 
 def _user_signals(name: str) -> list[cantools.database.can.Signal]:
-    return [s for s in can_db.message(name).signals if s.name not in ("Counter", "Crc")]
+    return [s for s in can_db.message(name).signals if s.name not in ("Counter", "Mac", "Crc")]
 
 
 @st.composite
@@ -114,7 +114,7 @@ def test_plane_commands_are_limited_to_30_deg_in_hundredths() -> None:
             -30,
             30,
             0.01,
-            16,
+            13,
             True,
         )
         assert sig.unit == "deg"
@@ -145,12 +145,26 @@ def test_every_signal_is_commented_with_its_unit_and_fits_its_bits() -> None:
             assert raw_lo * sig.scale <= sig.minimum <= sig.maximum <= raw_hi * sig.scale, where
 
 
-def test_database_check_refuses_a_dbc_whose_crc_is_not_the_last_byte() -> None:
-    text = can_db.DBC_PATH.read_text().replace(
-        "BO_ 257 TRIM_CMD: 5 AUTOPILOT", "BO_ 257 TRIM_CMD: 6 AUTOPILOT"
-    )
-    with pytest.raises(can_db.DatabaseError, match=r"TRIM_CMD: Crc must be the 8-bit last byte"):
-        can_db._check_database(cantools.database.load_string(text, database_format="dbc"))
+_TRIM_CRC = ' SG_ Crc : 56|8@1+ (1,0) [0|255] "" TRIM_PUMP'
+_TRIM_MAC = ' SG_ Mac : 32|24@1+ (1,0) [0|16777215] "" TRIM_PUMP'
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "match"),
+    [
+        (_TRIM_CRC, _TRIM_CRC.replace("56|8", "56|4"), "TRIM_CMD: Crc must be the last of 8"),
+        (_TRIM_MAC, _TRIM_MAC.replace("32|24", "32|16"), "TRIM_CMD: Mac must be bytes 4..6"),
+        (_TRIM_MAC + "\n", "", "TRIM_CMD: a protected message is secured too"),
+    ],
+)
+def test_database_check_refuses_a_dbc_off_the_secured_layout(
+    old: str, new: str, match: str
+) -> None:
+    text = can_db.DBC_PATH.read_text()
+    assert old in text
+    with pytest.raises(can_db.DatabaseError, match=match):
+        db = cantools.database.load_string(text.replace(old, new, 1), database_format="dbc")
+        can_db._check_database(db)
 
 
 def test_cantools_dump_reads_the_dbc() -> None:
@@ -225,6 +239,8 @@ def test_a_frame_copied_onto_another_id_fails_the_crc() -> None:
             "Jammed": 0,
             "OverLimit": 0,
             "CmdTimeoutFailsafe": 0,
+            "AwaitingCmd": 0,
+            "BusIntrusion": 0,
             "RejectedFrames": 0,
         },
     )
@@ -241,7 +257,7 @@ def test_wrong_length_is_rejected(length_change: int) -> None:
     data = bytes(frame.data)
     data = data[:-1] if length_change < 0 else data + b"\x00"
     bad = _with_data(frame, data)
-    with pytest.raises(LengthError, match="the DBC says 7"):
+    with pytest.raises(LengthError, match="the DBC says 8"):
         can_db.decode(bad)
     validator = FrameValidator()
     verdict = validator.validate(bad)
@@ -328,10 +344,7 @@ def test_skipped_counter_is_rejected_then_resynchronises() -> None:
     assert isinstance(verdict, Rejected) and verdict.reason is RejectReason.COUNTER_SKIP
     assert isinstance(validator.validate(f3), Accepted)
     assert validator.rejections == {
-        RejectReason.LENGTH: 0,
-        RejectReason.CRC: 0,
-        RejectReason.COUNTER_REPEAT: 0,
-        RejectReason.COUNTER_SKIP: 1,
+        reason: int(reason is RejectReason.COUNTER_SKIP) for reason in RejectReason
     }
 
 
@@ -364,7 +377,53 @@ def test_rejected_frames_count_saturates_at_255() -> None:
     for _ in range(300):
         validator.validate(frame)
     assert validator.rejected_total == 300
-    assert validator.rejected_frames == 255
+    assert validator.rejected_frames(BOW_STATUS) == 255
+    assert validator.rejected_frames(TRIM_STATUS) == 127  # its 7-bit field
+
+
+def _crafted(name: str, raw: dict[str, int]) -> can.Message:
+    """A frame of raw signal values (unscaled) with a good CRC, as a buggy or hostile
+    sender would make it."""
+    msg = can_db.message(name)
+    values = {s.name: 0 for s in msg.signals} | raw
+    data = bytearray(msg.encode(values, scaling=False, strict=False))
+    data[-1] = can_db.e2e_crc(msg.frame_id, data[:-1])
+    return can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False)
+
+
+@pytest.mark.parametrize(
+    ("name", "raw", "signal"),
+    [
+        (BOW_STATUS, {"MeasuredAngle": 8191, "Ok": 1}, "MeasuredAngle"),  # 81.91 deg, Ok = 1
+        (STERN_STATUS, {"MeasuredAngle": -4501, "Ok": 1}, "MeasuredAngle"),
+        (PLANE_CMD, {"BowAngleCmd": 3001, "Mode": 1}, "BowAngleCmd"),
+        (PLANE_CMD, {"Mode": 3}, "Mode"),
+        (TRIM_CMD, {"Mode": 200}, "Mode"),
+    ],
+)
+def test_values_outside_the_dbc_range_are_rejected_whatever_ok_says(
+    name: str, raw: dict[str, int], signal: str
+) -> None:
+    validator = FrameValidator([name])
+    verdict = validator.validate(_crafted(name, raw))
+    assert isinstance(verdict, Rejected) and verdict.reason is RejectReason.RANGE
+    assert signal in verdict.detail
+    edge = _crafted(name, {k: (4500 if k == "MeasuredAngle" else v) for k, v in raw.items()})
+    if name == BOW_STATUS:  # exactly the range's end is in range
+        assert isinstance(FrameValidator([name]).validate(edge), Accepted)
+
+
+def test_a_repeated_counter_with_other_data_is_an_intrusion() -> None:
+    validator = FrameValidator([PLANE_CMD])
+    genuine, spoofer = FrameEncoder(), FrameEncoder()
+    assert isinstance(validator.validate(genuine.encode(PLANE_CMD, PLANE)), Accepted)
+    same = validator.validate(_plane_frames(1)[0])  # counter 0 again, same data: a repeat
+    assert isinstance(same, Rejected) and validator.intrusions == 0
+    spoofer.encode(PLANE_CMD, PLANE)
+    assert isinstance(validator.validate(spoofer.encode(PLANE_CMD, {**PLANE, "Mode": 2})), Accepted)
+    other = validator.validate(genuine.encode(PLANE_CMD, PLANE))  # counter 1 again, other data
+    assert isinstance(other, Rejected) and other.reason is RejectReason.COUNTER_REPEAT
+    assert validator.intrusions == 1 and "PLANE_CMD" in (validator.last_intrusion or "")
 
 
 # --- command watchdog ----------------------------------------------------------

@@ -26,10 +26,10 @@ from hil.can_db import (
     decode,
 )
 from hil.config import ConfigError, from_mapping
+from hil.secoc import SecOcKey, generate_key
 from hil.units import deg_to_rad, rad_to_deg
 from plant_sim.actuators import ActuatorConfig, ActuatorSet, PumpConfig, ServoConfig
 from plant_sim.servo_nodes import (
-    MODE_REJECT,
     NodeBank,
     NodeBankConfig,
     NodeError,
@@ -60,7 +60,7 @@ def raw_plane(bow_deg: float, stern_deg: float, mode: int) -> dict[str, float]:
 def crafted(name: str, values: Mapping[str, float], counter: int) -> can.Message:
     """A frame with a valid CRC carrying raw values the strict encoder refuses."""
     msg = can_db.message(name)
-    data = bytearray(msg.encode({**values, "Counter": counter, "Crc": 0}, strict=False))
+    data = bytearray(msg.encode({**values, "Counter": counter, "Mac": 0, "Crc": 0}, strict=False))
     data[-1] = can_db.e2e_crc(msg.frame_id, data[:-1])
     return can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False)
 
@@ -69,11 +69,14 @@ class Rig:
     """Actuators, the node bank and an autopilot-side encoder, stepped in DT of sim time."""
 
     def __init__(
-        self, actuators: ActuatorConfig = CONFIG, config: NodeBankConfig | None = None
+        self,
+        actuators: ActuatorConfig = CONFIG,
+        config: NodeBankConfig | None = None,
+        key: SecOcKey | None = None,
     ) -> None:
         self.actuators = ActuatorSet(actuators)
-        self.bank = NodeBank(self.actuators, config)
-        self.encoder = FrameEncoder()
+        self.bank = NodeBank(self.actuators, config, key=key)
+        self.encoder = FrameEncoder(key)
         self.steps = 0
         self.received: list[tuple[float, str, dict[str, float]]] = []
 
@@ -105,20 +108,23 @@ class Rig:
         return next(values for _, n, values in reversed(self.received) if n == name)
 
 
-def test_nodes_start_in_failsafe() -> None:
+def test_nodes_await_their_first_command_holding_and_not_in_failsafe() -> None:
     rig = Rig()
     rig.actuators.bow.reset(deg_to_rad(10.0))
     rig.actuators.pump.reset(12.3)
     rig.bank = NodeBank(rig.actuators)  # built on the reset actuators, as the plant does
-    assert rig.bank.command() == pytest.approx(
-        [deg_to_rad(FAILSAFE_DEG), deg_to_rad(-FAILSAFE_DEG), 12.3], abs=1e-12
-    )
-    rig.run(6.0)  # 7 lag time constants (2.20)-(2.21)
-    assert rad_to_deg(rig.actuators.bow.position) == pytest.approx(FAILSAFE_DEG, abs=0.05)
+    assert rig.bank.command() == pytest.approx([deg_to_rad(10.0), 0.0, 12.3], abs=1e-12)
+    rig.run(6.0)  # 7 lag time constants (2.20)-(2.21): where a failsafe would have gone
+    assert rad_to_deg(rig.actuators.bow.position) == pytest.approx(10.0, abs=1e-9)
     assert rig.actuators.pump.content == pytest.approx(12.3, abs=1e-12)
     for name in (BOW_STATUS, STERN_STATUS, TRIM_STATUS):
         status = rig.last(name)
-        assert (status["CmdTimeoutFailsafe"], status["Ok"]) == (1, 0)
+        assert (status["AwaitingCmd"], status["CmdTimeoutFailsafe"], status["Ok"]) == (1, 0, 1)
+    assert not any(node.in_failsafe for node in rig.bank.nodes)
+    assert all(s.awaiting_command and s.timeouts == 0 for s in rig.bank.stats().nodes.values())
+    rig.run(0.2, plane(5.0, 5.0), trim(20.0))
+    for name in (BOW_STATUS, STERN_STATUS, TRIM_STATUS):
+        assert (rig.last(name)["AwaitingCmd"], rig.last(name)["CmdTimeoutFailsafe"]) == (0, 0)
 
 
 def test_position_command_and_measured_angle_in_status() -> None:
@@ -135,7 +141,6 @@ def test_position_command_and_measured_angle_in_status() -> None:
         assert (status["Ok"], status["CmdTimeoutFailsafe"], status["RejectedFrames"]) == (1, 0, 0)
     pump = rig.last(TRIM_STATUS)
     assert pump["TankContent"] == pytest.approx(rig.actuators.pump.content, abs=0.05)
-    assert pump["PumpRate"] == pytest.approx(PumpConfig().rate_slug_s, abs=0.002)
     assert pump["Ok"] == 1
     stats = rig.bank.stats().nodes
     assert stats["BOW_SERVO"].accepted == stats["TRIM_PUMP"].accepted == 100
@@ -227,17 +232,26 @@ def test_configured_timeout() -> None:
         from_mapping(NodeBankConfig, {"plane_timeout_s": -0.1})
 
 
-def test_pump_stops_on_timeout_and_reports_its_rate() -> None:
+def _pump_rate(rig: Rig) -> float:
+    """The pump's flow (slug/s) from its last two status frames, as a receiver gets it."""
+    (t0, v0), (t1, v1) = [(t, v["TankContent"]) for t, n, v in rig.received if n == TRIM_STATUS][
+        -2:
+    ]
+    return (v1 - v0) / (t1 - t0)
+
+
+def test_pump_stops_on_timeout() -> None:
     rig = Rig()
     rig.run(2.0, trim_cmd=trim(100.0))
-    assert rig.last(TRIM_STATUS)["PumpRate"] == pytest.approx(3.0, abs=0.002)
+    assert _pump_rate(rig) == pytest.approx(PumpConfig().rate_slug_s, abs=0.5)
     rig.run(0.62)  # TRIM_CMD times out after 500 ms
     stopped = rig.actuators.pump.content
     assert 5.0 < stopped < 100.0
     rig.run(2.0)
     assert rig.actuators.pump.content == stopped
     status = rig.last(TRIM_STATUS)
-    assert (status["PumpRate"], status["CmdTimeoutFailsafe"], status["Ok"]) == (0.0, 1, 0)
+    assert _pump_rate(rig) == 0.0
+    assert (status["CmdTimeoutFailsafe"], status["AwaitingCmd"], status["Ok"]) == (1, 0, 0)
 
 
 def test_hold_keeps_the_present_angle_and_failsafe_mode_goes_to_failsafe() -> None:
@@ -256,26 +270,33 @@ def test_hold_keeps_the_present_angle_and_failsafe_mode_goes_to_failsafe() -> No
     assert (status["Ok"], status["CmdTimeoutFailsafe"]) == (0, 0)
 
 
-def test_out_of_range_command_is_clipped_by_the_servo_and_flagged() -> None:
+def test_command_beyond_the_dbc_range_is_rejected() -> None:
     rig = Rig()
-    for k in range(500):  # 10 s: 12 lag time constants, long enough to reach the limit
-        rig.bank.handle(crafted(PLANE_CMD, raw_plane(45.0, 0.0, 1), counter=k % 16), rig.t)
-        assert rig.bank.command()[0] == pytest.approx(deg_to_rad(45.0), abs=1e-12)
-        rig.run(DT)
-    assert rad_to_deg(rig.actuators.bow.position) == pytest.approx(30.0, abs=0.05)
+    rig.run(0.5, plane(10.0, 10.0))
+    rig.bank.handle(crafted(PLANE_CMD, raw_plane(40.0, 0.0, 1), counter=25 % 16), rig.t)
+    assert rig.bank.command()[0] == pytest.approx(deg_to_rad(10.0), abs=1e-12)
+    assert rig.bank.stats().nodes["BOW_SERVO"].rejected[str(RejectReason.RANGE)] == 1
+
+
+def test_command_beyond_the_servo_limit_is_clipped_by_the_servo_and_flagged() -> None:
+    limited = ActuatorConfig(bow=ServoConfig(limit_deg=20.0), stern=ServoConfig())
+    rig = Rig(limited)
+    rig.run(10.0, plane(25.0, 0.0))  # 12 lag time constants, long enough to reach the limit
+    assert rig.bank.command()[0] == pytest.approx(deg_to_rad(25.0), abs=1e-12)
+    assert rad_to_deg(rig.actuators.bow.position) == pytest.approx(20.0, abs=0.05)
     status = rig.last(BOW_STATUS)
     assert (status["OverLimit"], status["Ok"]) == (1, 0)
     assert rig.last(STERN_STATUS)["OverLimit"] == 0
-    assert status["MeasuredAngle"] <= 30.0
+    assert status["MeasuredAngle"] <= 20.0
 
 
 def test_jam_and_undefined_mode_are_reported() -> None:
     rig = Rig()
     rig.run(0.5, plane(10.0, 10.0))
     rig.actuators.bow.jam()
-    rig.bank.handle(crafted(PLANE_CMD, raw_plane(-10.0, -10.0, 7), counter=25 % 16), rig.t)
+    rig.bank.handle(crafted(PLANE_CMD, raw_plane(-10.0, -10.0, 3), counter=25 % 16), rig.t)
     stats = rig.bank.stats().nodes["BOW_SERVO"]
-    assert stats.rejected[MODE_REJECT] == 1
+    assert stats.rejected[str(RejectReason.RANGE)] == 1
     assert rig.bank.command()[0] == pytest.approx(deg_to_rad(10.0), abs=1e-12)
     rig.run(DT)
     status = rig.last(BOW_STATUS)
@@ -346,7 +367,7 @@ def test_garbage_never_raises_out_of_the_bank(can_id: int, data: bytes, extended
     bank.due_frames(0.02)
     bow = bank.stats().nodes["BOW_SERVO"]
     if not bow.accepted:
-        assert bank.command()[0] == pytest.approx(deg_to_rad(FAILSAFE_DEG), abs=1e-12)
+        assert bank.command()[0] == 0.0  # awaiting: holding where it was built
     assert all(math.isfinite(v) for v in bank.command())
 
 
@@ -393,3 +414,88 @@ def test_frames_flow_over_a_virtual_bus_pair() -> None:
     finally:
         autopilot.shutdown()
         plant_bus.shutdown()
+
+
+def _spoof_after_each(rig: Rig, seconds: float, spoofer: FrameEncoder) -> None:
+    """The attack of issue 16: after each genuine PLANE_CMD, one with counter + 1 that
+    commands +25/-25 deg, from a sender with ``spoofer``'s key (or none)."""
+    for _ in range(round(seconds / DT)):
+        genuine = rig.encoder.encode(PLANE_CMD, plane(5.0, -5.0))
+        rig.bank.handle(genuine, rig.t)
+        counter = int(decode(genuine)[1]["Counter"])
+        while True:  # the spoofer's own counter, brought to the genuine one's + 1
+            forged = spoofer.encode(PLANE_CMD, plane(25.0, -25.0))
+            if int(decode(forged)[1]["Counter"]) == (counter + 1) % 16:
+                break
+        rig.bank.handle(forged, rig.t)
+        rig.bank.poll(rig.t)
+        rig.actuators.step(rig.bank.command(), DT)
+        rig.steps += 1
+        rig.received.extend((rig.t, *decode(f)) for f in rig.bank.due_frames(rig.t))
+
+
+def test_with_a_key_a_spoofer_cannot_move_the_planes_and_is_reported() -> None:
+    key = generate_key()
+    rig = Rig(key=key)
+    _spoof_after_each(rig, 3.0, FrameEncoder())  # no key: Mac = 0
+    assert rad_to_deg(rig.actuators.bow.position) == pytest.approx(5.0, abs=0.2)
+    assert rad_to_deg(rig.actuators.stern.position) == pytest.approx(-5.0, abs=0.2)
+    for node, status in (("BOW_SERVO", BOW_STATUS), ("STERN_SERVO", STERN_STATUS)):
+        stats = rig.bank.stats().nodes[node]
+        assert stats.accepted == 150 and stats.timeouts == 0
+        assert stats.intrusions == stats.rejected[str(RejectReason.MAC)] == 150
+        assert rig.last(status)["BusIntrusion"] == 1 and rig.last(status)["Ok"] == 1
+    assert rig.last(TRIM_STATUS)["BusIntrusion"] == 0
+
+
+def test_with_a_key_a_second_key_holder_is_detected() -> None:
+    key = generate_key()
+    rig = Rig(key=key)
+    _spoof_after_each(rig, 1.0, FrameEncoder(key))
+    stats = rig.bank.stats().nodes["BOW_SERVO"]
+    # The key holder's frames authenticate; the genuine ones after them are replays.
+    assert stats.rejected[str(RejectReason.REPLAY)] >= 49
+    assert stats.intrusions == stats.rejected[str(RejectReason.REPLAY)]
+    assert rig.last(BOW_STATUS)["BusIntrusion"] == 1
+
+
+def test_without_a_key_the_spoofer_is_still_detected() -> None:
+    rig = Rig()
+    _spoof_after_each(rig, 1.0, FrameEncoder())
+    stats = rig.bank.stats().nodes["BOW_SERVO"]
+    # E2E alone cannot keep the spoofer out (why SecOC), but a genuine frame rejected as
+    # a repeat of other data gives it away.
+    assert stats.intrusions >= 49
+    assert rig.last(BOW_STATUS)["BusIntrusion"] == 1
+
+
+def test_with_a_key_frames_resynchronise_after_an_outage_and_replays_are_refused() -> None:
+    key = generate_key()
+    rig = Rig(key=key)
+    rig.run(1.0, plane(10.0, -10.0))
+    recorded = rig.encoder.encode(PLANE_CMD, plane(10.0, -10.0))
+    rig.bank.handle(recorded, rig.t)
+    rig.run(3.0)  # an outage: the commands time out
+    assert rig.bank.bow.timed_out
+    for _ in range(97):  # 97 frames lost on the way: six epochs of the 4-bit counter
+        rig.encoder.encode(PLANE_CMD, plane(0.0, 0.0))
+    rig.bank.handle(recorded, rig.t)  # a replay after the timeout is still refused
+    assert rig.bank.bow.timed_out
+    rig.send(PLANE_CMD, plane(15.0, -15.0))
+    assert not rig.bank.bow.timed_out
+    assert rig.bank.command()[:2] == pytest.approx([deg_to_rad(15.0), deg_to_rad(-15.0)], abs=1e-12)
+    stats = rig.bank.stats().nodes["BOW_SERVO"]
+    assert stats.rejected[str(RejectReason.REPLAY)] == 1 and stats.rejected_total == 1
+
+
+def test_shutdown_frames_announce_a_planned_stop() -> None:
+    key = generate_key()
+    bank = NodeBank(ActuatorSet(), key=key)
+    bank.due_frames(0.0)
+    frames = bank.shutdown_frames(2.5)
+    validator = can_db.FrameValidator([HEARTBEATS[n] for n in HEARTBEATS if n != "AUTOPILOT"], key)
+    decoded = [validator.validate(f, 2.5) for f in frames]
+    assert [d.name for d in decoded] == [
+        HEARTBEATS[n] for n in ("BOW_SERVO", "STERN_SERVO", "TRIM_PUMP")
+    ]
+    assert all(d.values["State"] == NodeState.STOPPED for d in decoded)
