@@ -1,8 +1,17 @@
 """The vehicle side of the CAN bus: plane and trim commands out, servo and pump status in.
 
 PLANE_CMD every tick, TRIM_CMD at its DBC cycle, the autopilot heartbeat; status
-frames through a ``FrameValidator`` (rejections counted). Angles travel in the DBC's
-deg and convert through hil.units.
+frames through a ``FrameValidator`` (rejections counted; with the run's key the
+frames are authenticated, SecOC-style: hil.secoc). Angles travel in the DBC's deg
+and convert through hil.units.
+
+Events for STATUSTEXT (``pop_events``): CRITICAL on a CAN bus intrusion, whether
+this side sees it in the status frames (a forged or replayed status, a second
+sender of one) or a node reports it (``BusIntrusion``: a second sender of its
+command). A node that announces a planned shutdown (a heartbeat with State
+STOPPED) is not reported as lost when its status frames stop; once every node has,
+the vehicle is shutting down (``vehicle_stopped``, an INFO event) and the runtime
+stops looking for failsafes, since sensors and servos fall silent together.
 """
 
 from __future__ import annotations
@@ -17,9 +26,7 @@ from typing import Any, Final
 import can
 import numpy as np
 
-from autopilot.modes import (
-    ServoReport,
-)
+from autopilot.modes import CRITICAL, INFO, Event, ServoReport
 from hil.can_db import (
     AUTOPILOT,
     BOW_SERVO,
@@ -32,16 +39,16 @@ from hil.can_db import (
     TRIM_CMD,
     TRIM_PUMP,
     TRIM_STATUS,
-    Accepted,
     CommandMode,
     FrameEncoder,
     FrameValidator,
     NodeState,
-    command_timeout_s,
+    Rejected,
     cycle_time_s,
     message,
 )
 from hil.clock import TickSchedule
+from hil.secoc import SecOcKey
 from hil.units import deg_to_rad, rad_to_deg
 
 log = logging.getLogger(__name__)
@@ -49,9 +56,11 @@ log = logging.getLogger(__name__)
 US_PER_S: Final = 1_000_000
 _PLANE_STATUS: Final = {"bow": BOW_STATUS, "stern": STERN_STATUS}
 _STATUS_CYCLE_US: Final = round(cycle_time_s(BOW_STATUS) * US_PER_S)
-#: A servo reports CmdTimeoutFailsafe from its start until its first command; only a
-#: timeout reported this long after the first PLANE_CMD went out is a fault, s.
-_TIMEOUT_GRACE_S: Final = command_timeout_s(PLANE_CMD) + cycle_time_s(BOW_STATUS)
+#: Node of each status message, as an intrusion event names it.
+_STATUS_NODE: Final = {BOW_STATUS: BOW_SERVO, STERN_STATUS: STERN_SERVO, TRIM_STATUS: TRIM_PUMP}
+_HEARTBEAT_NODE: Final = {HEARTBEATS[n]: n for n in (BOW_SERVO, STERN_SERVO, TRIM_PUMP)}
+#: While intrusions go on, the CRITICAL event is repeated at most this often, s.
+INTRUSION_REPEAT_S: Final = 10.0
 #: Frames read per drain at most, so a flooded bus cannot stall a tick.
 _MAX_DRAIN: Final = 1000
 
@@ -63,6 +72,7 @@ def _signal_range(name: str, signal: str) -> tuple[float, float]:
 
 _PLANE_CMD_DEG: Final = _signal_range(PLANE_CMD, "BowAngleCmd")  # SternAngleCmd's too
 _TANK_CMD_SLUG: Final = _signal_range(TRIM_CMD, "TankContentCmd")
+_UPTIME_MAX_S: Final = _signal_range(HEARTBEATS[AUTOPILOT], "Uptime")[1]
 
 
 #: Core telemetry -> NAMED_VALUE_FLOAT name (<= 10 characters), internal units.
@@ -74,6 +84,8 @@ class _NodeStatus:
     received: int = 0
     last_s: float | None = None
     values: Mapping[str, float] = field(default_factory=dict)
+    #: The node reported BusIntrusion (a second sender of its command).
+    intrusion: bool = False
 
     def fresh(self, now_s: float, timeout_s: float) -> bool:
         return self.last_s is not None and now_s - self.last_s <= timeout_s
@@ -85,21 +97,26 @@ class VehicleCan:
     Receives BOW/STERN/TRIM_STATUS and the nodes' heartbeats through a
     FrameValidator; sends PLANE_CMD per tick, TRIM_CMD at its 100 ms cycle and
     AUTOPILOT_HEARTBEAT at 1 s, on the autopilot clock. Bus errors and bad
-    frames are counted, never raised.
+    frames are counted, never raised. ``key``: the run's SecOC key (None: the
+    E2E protection only).
     """
 
-    def __init__(self, bus: can.BusABC) -> None:
+    def __init__(self, bus: can.BusABC, key: SecOcKey | None = None) -> None:
         self.bus = bus
         nodes = (BOW_SERVO, STERN_SERVO, TRIM_PUMP)
         self._validator = FrameValidator(
-            [BOW_STATUS, STERN_STATUS, TRIM_STATUS, *(HEARTBEATS[n] for n in nodes)]
+            [BOW_STATUS, STERN_STATUS, TRIM_STATUS, *(HEARTBEATS[n] for n in nodes)], key
         )
-        self._encoder = FrameEncoder()
+        self._encoder = FrameEncoder(key)
         self.status = {name: _NodeStatus() for name in (BOW_STATUS, STERN_STATUS, TRIM_STATUS)}
         self.heartbeats: dict[str, float] = {}
+        #: Nodes that announced a planned shutdown (heartbeat State STOPPED).
+        self.stopped: set[str] = set()
+        self._events: list[Event] = []
+        self._intrusions_announced = 0
+        self._intrusion_announced_s = -math.inf
         self._trim_ticks = TickSchedule(cycle_time_s(TRIM_CMD))
         self._heartbeat_ticks = TickSchedule(cycle_time_s(HEARTBEATS[AUTOPILOT]))
-        self._first_command_s: float | None = None
         # Lockstep: status frames expected by t = floor(t / cycle) + 1 + offset.
         self._offset = dict.fromkeys(_PLANE_STATUS.values(), 0)
         self._awaited = dict.fromkeys(_PLANE_STATUS.values(), True)
@@ -126,23 +143,61 @@ class VehicleCan:
         """One received frame at ``now_s``; whatever it holds, it does not raise."""
         self.frames_received += 1
         try:
-            result = self._validator.validate(frame)
+            result = self._validator.validate(frame, now_s)
         except Exception:  # a frame the codec chokes on must not stop the loop
             self.malformed += 1
             log.debug("malformed CAN frame %s", frame, exc_info=True)
             return
         if result is None:
             self.ignored += 1
-        elif isinstance(result, Accepted):
-            if result.name in self.status:
-                st = self.status[result.name]
-                st.received += 1
-                st.last_s = now_s
-                st.values = result.values
-                if result.name in self._awaited:
-                    self._awaited[result.name] = True
-            else:
-                self.heartbeats[result.name] = now_s
+        elif isinstance(result, Rejected):
+            self._check_intrusions(now_s)
+        elif result.name in self.status:
+            st = self.status[result.name]
+            st.received += 1
+            st.last_s = now_s
+            st.values = result.values
+            if result.name in self._awaited:
+                self._awaited[result.name] = True
+            if result.values.get("BusIntrusion") and not st.intrusion:
+                st.intrusion = True
+                command = TRIM_CMD if result.name == TRIM_STATUS else PLANE_CMD
+                text = f"CAN intrusion: 2 {command} senders ({_STATUS_NODE[result.name]})"
+                self._events.append((CRITICAL, text))
+        else:
+            self.heartbeats[result.name] = now_s
+            node = _HEARTBEAT_NODE[result.name]
+            if int(result.values[STATE_SIGNAL]) != NodeState.STOPPED:
+                self.stopped.discard(node)
+                return
+            was_stopped = self.vehicle_stopped
+            self.stopped.add(node)
+            if self.vehicle_stopped and not was_stopped:
+                self._events.append((INFO, "Vehicle CAN nodes stopped: shutting down"))
+
+    @property
+    def vehicle_stopped(self) -> bool:
+        """Every node of the vehicle announced a planned shutdown."""
+        return self.stopped == set(_HEARTBEAT_NODE.values())
+
+    def _check_intrusions(self, now_s: float) -> None:
+        """A CRITICAL event on the first intrusion seen here, then at most every
+        INTRUSION_REPEAT_S while more come."""
+        count = self._validator.intrusions
+        if count == self._intrusions_announced:
+            return
+        if now_s - self._intrusion_announced_s < INTRUSION_REPEAT_S:
+            return
+        self._events.append(
+            (CRITICAL, f"CAN intrusion ({count}): {self._validator.last_intrusion}")
+        )
+        self._intrusions_announced = count
+        self._intrusion_announced_s = now_s
+
+    def pop_events(self) -> list[Event]:
+        """(MAV_SEVERITY, text) events since the last call."""
+        events, self._events = self._events, []
+        return events
 
     def drain(self, now_s: float) -> None:
         """Handle the frames already received, without waiting."""
@@ -185,16 +240,16 @@ class VehicleCan:
 
     # -- what the frames say ------------------------------------------------------------------
     def servo_report(self, plane: str, now_s: float, timeout_s: float) -> ServoReport:
-        st = self.status[_PLANE_STATUS[plane]]
+        name = _PLANE_STATUS[plane]
+        st = self.status[name]
         reporting = st.fresh(now_s, timeout_s)
-        commanding = self._first_command_s is not None and (
-            now_s - self._first_command_s > _TIMEOUT_GRACE_S
-        )
         return ServoReport(
             reporting=reporting,
             jammed=reporting and bool(st.values.get("Jammed", 0)),
-            timed_out=reporting and commanding and bool(st.values.get("CmdTimeoutFailsafe", 0)),
+            # A servo awaiting its first command reports no timeout (hil/vehicle.dbc).
+            timed_out=reporting and bool(st.values.get("CmdTimeoutFailsafe", 0)),
             ever_reported=st.received > 0,
+            stopped=_STATUS_NODE[name] in self.stopped,
         )
 
     def measured(
@@ -238,10 +293,9 @@ class VehicleCan:
         self._send(
             PLANE_CMD, {"BowAngleCmd": bow, "SternAngleCmd": stern, "Mode": CommandMode.POSITION}
         )
-        if self._first_command_s is None:
-            self._first_command_s = now_s
         if self._heartbeat_ticks.take(now_s) is not None:
-            values = {STATE_SIGNAL: NodeState.OPERATIONAL, "Uptime": max(0, math.floor(now_s))}
+            uptime = min(max(0, math.floor(now_s)), _UPTIME_MAX_S)
+            values = {STATE_SIGNAL: NodeState.OPERATIONAL, "Uptime": uptime}
             self._send(HEARTBEATS[AUTOPILOT], values)
 
     def stats(self) -> dict[str, Any]:
@@ -249,6 +303,10 @@ class VehicleCan:
             "frames_received": self.frames_received,
             "frames_sent": self.frames_sent,
             "rejected": {str(k): v for k, v in self._validator.rejections.items()},
+            "authenticated": self._validator.authenticating,
+            "intrusions": self._validator.intrusions,
+            "last_intrusion": self._validator.last_intrusion,
+            "nodes_stopped": sorted(self.stopped),
             "ignored": self.ignored,
             "malformed": self.malformed,
             "receive_errors": self.receive_errors,

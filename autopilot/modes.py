@@ -115,6 +115,8 @@ class ServoReport:
     timed_out: bool = False
     #: It has reported at least once since start.
     ever_reported: bool = False
+    #: It announced a planned shutdown: its silence is no fault.
+    stopped: bool = False
 
     @property
     def fault(self) -> str | None:
@@ -123,7 +125,7 @@ class ServoReport:
             return "jammed"
         if self.timed_out:
             return "in command-timeout failsafe"
-        if self.ever_reported and not self.reporting:
+        if self.ever_reported and not self.reporting and not self.stopped:
             return "not reporting"
         return None
 

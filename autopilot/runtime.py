@@ -113,6 +113,7 @@ from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import RealTimeScheduler, TriggeredScheduler
 from hil.config import from_mapping, load_toml
 from hil.mavlink import MavEndpoint, UdpLinkConfig
+from hil.secoc import load_key
 from hil.sensor_link import SensorDecoder, SensorSample
 from hil.tlog import TlogWriter, wall_clock_usec
 
@@ -202,6 +203,8 @@ class AutopilotProcessConfig:
     status frames before a lockstep tick. ``param_file``: a MAVProxy-style parameter
     file (``NAME VALUE`` lines) applied at start, after the configuration: the way
     to set the parameters that have no configuration field (FS_GCS_ENABLE...).
+    ``can_key_file``: the SecOC key of the vehicle CAN (hil.secoc, a file of mode
+    0600; None: E2E protection only, as on a bus without SecOC).
     Log paths: None = not written.
     """
 
@@ -226,6 +229,7 @@ class AutopilotProcessConfig:
     sensor_tlog: str | None = None
     status_path: str | None = None
     param_file: str | None = None
+    can_key_file: str | None = None
 
     def __post_init__(self) -> None:
         if self.clock not in get_args(ClockKind):
@@ -346,6 +350,7 @@ class AutopilotRuntime:
         self._tlogs: list[TlogWriter] = []
         self._endpoints: list[MavEndpoint] = []
         self._bus: can.BusABC | None = None
+        self._can_key = None if cfg.can_key_file is None else load_key(cfg.can_key_file)
         try:
             self.sensor_endpoint = self._endpoint(cfg.sensor_link, cfg.sensor_tlog)
             self.gcs_endpoint = self._endpoint(cfg.gcs_link, cfg.gcs_tlog)
@@ -353,7 +358,7 @@ class AutopilotRuntime:
         except BaseException:
             self.close()
             raise
-        self.can = VehicleCan(self._bus)
+        self.can = VehicleCan(self._bus, self._can_key)
         self.decoder = SensorDecoder()
         self.gcs = GcsLink(self.gcs_endpoint, self, cfg.gcs, on_gcs_failsafe=self._on_gcs_failsafe)
         if cfg.param_file is not None:
@@ -539,7 +544,7 @@ class AutopilotRuntime:
 
     def _sync(self) -> None:
         """Apply the machine's decisions to the core: events, engagement, depth targets."""
-        for severity, text in self.modes.pop_events():
+        for severity, text in (*self.modes.pop_events(), *self.can.pop_events()):
             self._event(severity, text)
         if self.modes.controlling and not self._engaged:
             # Engaging: the controller has not been flying, so start it afresh (integrators,
@@ -582,7 +587,8 @@ class AutopilotRuntime:
         self._now_s = now_s
         self._install_pending()
         self._note_sample(sample)
-        self.modes.tick(self._snapshot())
+        if not self.can.vehicle_stopped:  # a planned shutdown: its silences are no failsafe
+            self.modes.tick(self._snapshot())
         self._sync()
         controlling = self.modes.controlling
         planes = np.zeros(2)

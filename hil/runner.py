@@ -45,6 +45,7 @@ from hil.can_transport import BusRecorder, CanConfig, CanHub
 from hil.mavlink import MavEndpoint, mavlink
 from hil.net import free_port
 from hil.scenario import GcsAction, Scenario
+from hil.secoc import write_key_file
 from hil.sensor_link import decode_truth
 from hil.tlog import read_tlog
 from hil.units import ft_to_m
@@ -59,6 +60,8 @@ GCS_TLOG = "gcs.tlog"
 SENSOR_TLOG = "sensors.tlog"
 TRUTH_TLOG = "truth.tlog"
 CAN_LOG = "can.log"
+#: The run's SecOC key for the vehicle CAN (mode 0600; docs/can_security.md).
+CAN_KEY = "can.key"
 SUMMARY = "summary.json"
 
 
@@ -263,6 +266,7 @@ def hil_session(
     out_dir.mkdir(parents=True, exist_ok=True)
     clock = "realtime" if realtime else "lockstep"
     sensor_port = free_port()
+    can_key = str(write_key_file(out_dir / CAN_KEY))  # a new key per run: fresh FVs from 0
     started: list[ManagedProcess] = []
     exit_codes: dict[str, int] = {}
     with contextlib.ExitStack() as stack:
@@ -284,6 +288,7 @@ def hil_session(
             gcs_link={"role": "udpout", "host": "127.0.0.1", "port": gcs.port},
             gcs_tlog=str(out_dir / GCS_TLOG),
             status_path=str(out_dir / "autopilot_status.json"),
+            can_key_file=can_key,
         )
         plant_table = {
             "plant": scenario.plant_table(),
@@ -295,6 +300,7 @@ def hil_session(
             "truth_tlog": str(out_dir / TRUTH_TLOG),
             "sensor_tlog": str(out_dir / SENSOR_TLOG),
             "status_path": str(out_dir / "plant_status.json"),
+            "can_key_file": can_key,
         }
         _write_toml(out_dir / "autopilot.toml", autopilot_table)
         _write_toml(out_dir / "plant.toml", plant_table)

@@ -75,6 +75,7 @@ from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import ClockError, LockstepClock, RealTimeScheduler
 from hil.config import ConfigError, from_mapping
 from hil.mavlink import MavEndpoint, UdpLinkConfig, mavlink
+from hil.secoc import load_key
 from hil.sensor_link import encode_sensors, encode_truth
 from hil.tlog import TlogWriter, wall_clock_usec
 from plant_sim.events import EventTransition, faults_from_toml
@@ -123,7 +124,8 @@ class PlantProcessConfig:
     1 / rate_hz must be whole microseconds. ``duration_s``: simulation time to
     run, s (None: until stopped). ``lockstep_timeout_s``: wall time a lockstep
     tick waits for its PLANE_CMD, s. ``truth_tlog``, ``sensor_tlog``,
-    ``status_path``: files to write (None: not written).
+    ``status_path``: files to write (None: not written). ``can_key_file``: the
+    SecOC key of the vehicle CAN (hil.secoc; None: E2E protection only).
     """
 
     plant: PlantConfig = field(default_factory=PlantConfig)
@@ -137,6 +139,7 @@ class PlantProcessConfig:
     sensor_tlog: str | None = None
     status_path: str | None = None
     nodes: NodeBankConfig = field(default_factory=NodeBankConfig)
+    can_key_file: str | None = None
 
     def __post_init__(self) -> None:
         if self.clock not in get_args(ClockMode):
@@ -346,7 +349,8 @@ class PlantProcess:
         substeps(cfg.period_s, cfg.plant.dt_s)  # Plant.advance rounds to whole steps
         self.sim_clock = LockstepClock(cfg.period_s)
         self.plant = Plant(cfg.plant)
-        self.nodes = NodeBank(self.plant.actuators, cfg.nodes)
+        key = None if cfg.can_key_file is None else load_key(cfg.can_key_file)
+        self.nodes = NodeBank(self.plant.actuators, cfg.nodes, key=key)
         self.counters = PlantCounters()
         self.result: RunResult | None = None
         self._scheduler: RealTimeScheduler | None = None
@@ -514,10 +518,12 @@ class PlantProcess:
     def handle_frame(self, frame: can.Message, t: float) -> bool:
         """Give ``frame`` to the nodes at ``t`` s; True when it answers a lockstep tick."""
         self.counters.can_received += 1
-        self.nodes.handle(frame, t)
+        accepted = self.nodes.handle(frame, t)
         if frame.arbitration_id != PLANE_CMD_ID:
             return False
-        if _answers_tick(frame):
+        # With the CAN key only an authentic command answers: a forged one (right CRC,
+        # wrong MAC) must not step the plant.
+        if accepted if self.nodes.authenticating else _answers_tick(frame):
             self.counters.plane_cmds += 1
             return True
         self.counters.damaged_plane_cmds += 1
@@ -590,6 +596,9 @@ class PlantProcess:
                     "timeouts": s.timeouts,
                     "recoveries": s.recoveries,
                     "in_failsafe": s.in_failsafe,
+                    "awaiting_command": s.awaiting_command,
+                    "intrusions": s.intrusions,
+                    "last_intrusion": s.last_intrusion,
                 }
                 for name, s in bank.nodes.items()
             },
@@ -617,6 +626,8 @@ class PlantProcess:
 
     def close(self, write_status: bool = True) -> None:
         """Close the tlogs and the link, shut the bus down, write the status file; idempotent."""
+        if self._bus is not None:
+            self._announce_stop()
         bus, self._bus = self._bus, None
         try:
             for tlog in (self._truth_tlog, self._sensor_tlog):
@@ -629,6 +640,15 @@ class PlantProcess:
         finally:
             if write_status and self.config.status_path is not None:
                 self.write_status(self.config.status_path)
+
+    def _announce_stop(self) -> None:
+        """The nodes' STOPPED heartbeats, so the autopilot knows the stop is planned; a run
+        that did not end by its duration or a stop request sends none."""
+        result = self.result
+        if result is None or result.outcome not in (Outcome.DURATION, Outcome.STOPPED):
+            return
+        for frame in self.nodes.shutdown_frames(self.sim_clock.now_s):
+            self._send(frame)
 
     def _shutdown(self, bus: can.BusABC) -> None:
         """Shut ``bus`` down; one whose peer is gone (the hub died) cannot: counted, no error."""

@@ -481,8 +481,14 @@ class NodeBank:
             except ValueError as exc:  # from the watchdog: a caller's bug, not bus traffic
                 raise NodeError(f"{node.node}: {exc}") from exc
 
-    def handle(self, frame: can.Message, t: float) -> None:
+    @property
+    def authenticating(self) -> bool:
+        """The nodes check the SecOC MAC (they were given a key)."""
+        return self.bow._validator.authenticating
+
+    def handle(self, frame: can.Message, t: float) -> bool:
         """Dispatch a frame received at ``t`` s to the nodes; unknown IDs are ignored.
+        True when a node took it as a valid command.
 
         An exception raised while a node handles the frame is caught and counted
         (``malformed``); the other nodes still get the frame.
@@ -495,19 +501,20 @@ class NodeBank:
             or (frame.arbitration_id not in self._command_ids)
         ):
             self._ignored += 1
-            return
-        broke = False
+            return False
+        broke = accepted = False
         for node in self.nodes:
             if node.command_id != frame.arbitration_id:
                 continue  # its validator would ignore the frame (the watchdogs were polled above)
             try:
-                node.handle(frame, t)
+                accepted |= node.handle(frame, t)
             except Exception as exc:  # the plant must never die of bus traffic
                 broke = True
                 self._last_error = f"{node.node}: {type(exc).__name__}: {exc}"
                 _log.debug("frame %s broke %s", frame, node.node, exc_info=True)
         if broke:
             self._malformed += 1
+        return accepted
 
     def due_frames(self, t: float) -> list[can.Message]:
         """Every node's status and heartbeat frames due at ``t`` s."""

@@ -102,7 +102,7 @@ def write_can(
         status = enc.encode(
             BOW_STATUS,
             {"MeasuredAngle": k / 10.0, "Ok": 1, "Jammed": 0, "OverLimit": 0,
-             "CmdTimeoutFailsafe": 0, "RejectedFrames": 0},
+             "CmdTimeoutFailsafe": 0, "AwaitingCmd": 0, "BusIntrusion": 0, "RejectedFrames": 0},
         )  # fmt: skip
         if k == bad_crc_status_at:
             status.data[-1] ^= 0xFF

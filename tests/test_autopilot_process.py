@@ -95,12 +95,14 @@ class FakePlant:
                 "Jammed": self.jammed[name],
                 "OverLimit": 0,
                 "CmdTimeoutFailsafe": 0,
+                "AwaitingCmd": 0,
+                "BusIntrusion": 0,
                 "RejectedFrames": 0,
             }
             self.bus.send(self.encoder.encode(name, values))
         if self.k % 5 == 0:
-            values = {"TankContent": 0.0, "PumpRate": 0.0, "Ok": 1, "Stuck": 0}
-            values |= {"CmdTimeoutFailsafe": 0, "RejectedFrames": 0}
+            values = {"TankContent": 0.0, "Ok": 1, "Stuck": 0, "CmdTimeoutFailsafe": 0}
+            values |= {"AwaitingCmd": 0, "BusIntrusion": 0, "RejectedFrames": 0}
             self.bus.send(self.encoder.encode(TRIM_STATUS, values))
         pressure = self.pressure_pa
         if pressure is None:
@@ -660,6 +662,8 @@ def test_garbage_frames_packets_and_values_do_not_break_the_loop(rig: Rig) -> No
             "Jammed": 0,
             "OverLimit": 0,
             "CmdTimeoutFailsafe": 0,
+            "AwaitingCmd": 0,
+            "BusIntrusion": 0,
             "RejectedFrames": 0,
         },
     )
@@ -857,7 +861,8 @@ def test_process_over_the_can_hub_ticks_and_stops_on_sigint(tmp_path: Path) -> N
             encoder = FrameEncoder()
             for name in (BOW_STATUS, STERN_STATUS):
                 values = {"MeasuredAngle": 0.0, "Ok": 1, "Jammed": 0, "OverLimit": 0}
-                values |= {"CmdTimeoutFailsafe": 1, "RejectedFrames": 0}
+                values |= {"CmdTimeoutFailsafe": 0, "AwaitingCmd": 1, "BusIntrusion": 0}
+                values |= {"RejectedFrames": 0}
                 bus.send(encoder.encode(name, values))
             reading = SensorReading(0.0, 150000.0, 0.0, 0.0, None, True, True, True, False)
             for msg in encode_sensors(plant.mav, reading, 0):

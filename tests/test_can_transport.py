@@ -45,6 +45,8 @@ def _status(angle: float) -> dict[str, float]:
         "Jammed": 0,
         "OverLimit": 0,
         "CmdTimeoutFailsafe": 0,
+        "AwaitingCmd": 0,
+        "BusIntrusion": 0,
         "RejectedFrames": 0,
     }
 

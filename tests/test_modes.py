@@ -254,6 +254,14 @@ def test_servo_faults_name_the_plane_and_clear() -> None:
     assert texts(m) == ["Fault detected, isolated: stern plane not reporting"]
 
 
+def test_a_servo_that_announced_its_stop_is_not_a_fault_when_silent() -> None:
+    m = ModeMachine()
+    m.tick(snap(health=Health(True, True, SERVO_OK, SERVO_OK)))
+    stopped = ServoReport(reporting=False, ever_reported=True, stopped=True)
+    m.tick(snap(health=Health(True, True, stopped, stopped)))
+    assert m.pop_events() == [] and m.failsafes == frozenset()
+
+
 def test_a_servo_that_never_reported_is_not_a_fault() -> None:
     m = ModeMachine()
     m.tick(snap(health=Health(True, True, ServoReport(), ServoReport())))

@@ -293,13 +293,14 @@ def test_lockstep_runs_exactly_the_duration(lockstep_run: Run) -> None:
 
 def test_lockstep_status_frames_follow_the_dbc_cycles(lockstep_run: Run) -> None:
     # Sim time 0 .. 1.98 s: one status per 20 ms (100), one trim status per 100 ms (20),
-    # one heartbeat per 1 s (2), all from t = 0.
+    # one heartbeat per 1 s (2), all from t = 0, and at the end the STOPPED heartbeat of the
+    # planned stop.
     frames = lockstep_run.frames
     assert frames[can_db.frame_id(BOW_STATUS)] == 100
     assert frames[can_db.frame_id(STERN_STATUS)] == 100
     assert frames[can_db.frame_id(TRIM_STATUS)] == 20
     for node in ("BOW_SERVO", "STERN_SERVO", "TRIM_PUMP"):
-        assert frames[can_db.frame_id(HEARTBEATS[node])] == 2
+        assert frames[can_db.frame_id(HEARTBEATS[node])] == 2 + 1
 
 
 def test_commanded_planes_show_up_in_the_truth(lockstep_run: Run) -> None:
@@ -326,8 +327,10 @@ def test_status_file_has_the_counters(lockstep_run: Run) -> None:
     assert s["nodes"]["BOW_SERVO"]["accepted"] == 100
     assert s["nodes"]["STERN_SERVO"]["accepted"] == 100
     assert s["nodes"]["BOW_SERVO"]["rejected_total"] == 0
-    # The fake never sends TRIM_CMD: the pump stays in its failsafe.
-    assert s["nodes"]["TRIM_PUMP"]["in_failsafe"] is True
+    # The fake never sends TRIM_CMD: the pump awaits its first command, not in failsafe.
+    assert s["nodes"]["TRIM_PUMP"]["in_failsafe"] is False
+    assert s["nodes"]["TRIM_PUMP"]["awaiting_command"] is True
+    assert s["nodes"]["BOW_SERVO"]["awaiting_command"] is False
     # Ideal sensors: ATTITUDE, ODOMETRY and HIL_SENSOR per tick.
     assert s["sensor_link"]["sent"] == 300
     assert s["can_sent"] == sum(lockstep_run.frames.values())
@@ -356,7 +359,9 @@ def test_garbage_frames_do_not_disturb_the_run(
         "crc": 1,
         "counter_repeat": 0,
         "counter_skip": 0,
-        "mode": 0,
+        "range": 0,
+        "mac": 0,
+        "replay": 0,
     }
     assert s["nodes"]["TRIM_PUMP"]["rejected"]["crc"] == 1
     assert s["frames_ignored"] == 2  # the unknown standard ID and the extended one
