@@ -250,6 +250,11 @@ class ActuatorNode(ABC):
         return self._validator.intrusions
 
     @property
+    def authenticating(self) -> bool:
+        """The node checks the SecOC MAC (it was given a key)."""
+        return self._validator.authenticating
+
+    @property
     def target(self) -> float:
         """What the actuator is driving to (rad or slug)."""
         if self._mode is CommandMode.POSITION:
@@ -484,7 +489,7 @@ class NodeBank:
     @property
     def authenticating(self) -> bool:
         """The nodes check the SecOC MAC (they were given a key)."""
-        return self.bow._validator.authenticating
+        return self.bow.authenticating
 
     def handle(self, frame: can.Message, t: float) -> bool:
         """Dispatch a frame received at ``t`` s to the nodes; unknown IDs are ignored.
