@@ -117,6 +117,7 @@ from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import REALTIME_NICE, RealTimeScheduler, TriggeredScheduler, raise_priority
 from hil.config import from_mapping, load_toml
 from hil.mavlink import MavEndpoint, UdpLinkConfig
+from hil.secoc import load_key
 from hil.sensor_link import SensorDecoder, SensorSample
 from hil.tlog import TlogWriter, wall_clock_usec
 
@@ -213,6 +214,8 @@ class AutopilotProcessConfig:
     upload and clear); None keeps it in memory only. ``mission_protocol``: its
     limits and timing. AUTO flies the uploaded mission when one is stored, else
     ``mission`` (``autopilot.modes``; docs/missions.md).
+    ``can_key_file``: the SecOC key of the vehicle CAN (hil.secoc, a file of mode
+    0600; None: E2E protection only, as on a bus without SecOC).
     Log paths: None = not written.
     """
 
@@ -240,6 +243,7 @@ class AutopilotProcessConfig:
     param_file: str | None = None
     mission_file: str | None = None
     mission_protocol: MissionProtocolConfig = field(default_factory=MissionProtocolConfig)
+    can_key_file: str | None = None
 
     def __post_init__(self) -> None:
         if self.clock not in get_args(ClockKind):
@@ -364,6 +368,7 @@ class AutopilotRuntime:
         self._tlogs: list[TlogWriter] = []
         self._endpoints: list[MavEndpoint] = []
         self._bus: can.BusABC | None = None
+        self._can_key = None if cfg.can_key_file is None else load_key(cfg.can_key_file)
         try:
             self.sensor_endpoint = self._endpoint(cfg.sensor_link, cfg.sensor_tlog)
             self.gcs_endpoint = self._endpoint(cfg.gcs_link, cfg.gcs_tlog)
@@ -371,7 +376,7 @@ class AutopilotRuntime:
         except BaseException:
             self.close()
             raise
-        self.can = VehicleCan(self._bus)
+        self.can = VehicleCan(self._bus, self._can_key)
         self.decoder = SensorDecoder()
         missions = MissionProtocol(self.gcs_endpoint.mav, self, cfg.mission_protocol)
         self.gcs = GcsLink(
@@ -617,7 +622,7 @@ class AutopilotRuntime:
 
     def _sync(self) -> None:
         """Apply the machine's decisions to the core: events, engagement, depth targets."""
-        for severity, text in self.modes.pop_events():
+        for severity, text in (*self.modes.pop_events(), *self.can.pop_events()):
             self._event(severity, text)
         if self.modes.controlling and not self._engaged:
             # Engaging: the controller has not been flying, so start it afresh (integrators,
@@ -660,7 +665,8 @@ class AutopilotRuntime:
         self._now_s = now_s
         self._install_pending()
         self._note_sample(sample)
-        self.modes.tick(self._snapshot())
+        if not self.can.vehicle_stopped:  # a planned shutdown: its silences are no failsafe
+            self.modes.tick(self._snapshot())
         self._sync()
         controlling = self.modes.controlling
         planes = np.zeros(2)
