@@ -48,9 +48,10 @@ MODE_ALT_HOLD: int = mavlink.SUB_MODE_ALT_HOLD
 MODE_SURFACE: int = mavlink.SUB_MODE_SURFACE
 MODE_MANUAL: int = mavlink.SUB_MODE_MANUAL
 MODE_AUTO: int = mavlink.SUB_MODE_AUTO
-#: The modes this vehicle implements: planes neutral, depth hold, surface, mission.
+#: The modes this vehicle implements: pilot planes, pitch hold, depth hold, surface, mission.
 SUPPORTED_MODES: Mapping[int, str] = {
     MODE_MANUAL: "MANUAL",
+    MODE_STABILIZE: "STABILIZE",
     MODE_ALT_HOLD: "ALT_HOLD",
     MODE_SURFACE: "SURFACE",
     MODE_AUTO: "AUTO",
@@ -72,6 +73,9 @@ PWM_MID_US = 1500
 PWM_HALF_SPAN_US = 400
 
 STATUSTEXT_LEN = 50
+#: A depth target deeper (or an altitude higher) than this is no place in the sea: the
+#: deepest sounding is about 10 935 m. Such values are refused whatever the envelope.
+PHYSICAL_DEPTH_LIMIT_M = 11_000.0
 NAMED_VALUE_NAME_LEN = 10
 _UINT16_MAX = 65535
 _RESULT_NAMES: Mapping[int, str] = {k: v.name for k, v in mavlink.enums["MAV_RESULT"].items()}
@@ -106,23 +110,37 @@ class SensorState:
 
 @dataclass(frozen=True)
 class VehicleSensors:
-    """The sensors SYS_STATUS reports, with the MAV_SYS_STATUS bits each one maps to."""
+    """The sensors SYS_STATUS reports, with the MAV_SYS_STATUS bits each one maps to.
+
+    ``prearm_ok``: the arming checks pass now (PREARM_CHECK, always present and
+    enabled, as ArduPilot reports it; MAVSDK's "armable" is its health bit).
+    """
 
     depth: SensorState = SensorState()  # ABSOLUTE_PRESSURE (the external depth sensor)
     attitude: SensorState = SensorState()  # 3D_GYRO + AHRS
     servos: SensorState = SensorState()  # MOTOR_OUTPUTS (the plane servos)
+    prearm_ok: bool = False
 
     def sys_status_bits(self) -> tuple[int, int, int]:
-        """(present, enabled, health) bitmasks; health only for present sensors."""
+        """(present, enabled, health) bitmasks.
+
+        Present and enabled name only what the vehicle has (no GPS, compass,
+        battery or fence). Health is set for the present sensors that are
+        healthy, and, as ArduPilot does, for the geofence when no fence is
+        breached (there is none): ground stations read a clear GEOFENCE health
+        bit as a breach (MAVProxy says "fence breach").
+        """
+        prearm = SensorState(healthy=self.prearm_ok)
         bits = (
             (self.depth, mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE),
             (self.attitude, mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_AHRS),
             (self.servos, mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS),
+            (prearm, mavlink.MAV_SYS_STATUS_PREARM_CHECK),
         )
         present = sum(b for s, b in bits if s.present)
         enabled = sum(b for s, b in bits if s.present and s.enabled)
         health = sum(b for s, b in bits if s.present and s.healthy)
-        return present, enabled, health
+        return present, enabled, health | mavlink.MAV_SYS_STATUS_GEOFENCE
 
 
 @dataclass(frozen=True)
@@ -217,6 +235,10 @@ class GcsVehicle(Protocol):
         """Events since the last call as (MAV_SEVERITY, text), sent as STATUSTEXT."""
         ...
 
+    def manual_control(self, x: int, z: int, s: int, enabled_extensions: int) -> None:
+        """The pilot's joystick (MANUAL_CONTROL's axes, ArduSub's ranges), from SYSID_MYGCS."""
+        ...
+
 
 class Endpoint(Protocol):
     """The transport (``hil.mavlink.MavEndpoint`` satisfies it)."""
@@ -240,8 +262,14 @@ class GcsConfig:
     attitude_hz: float = 10.0
     global_position_hz: float = 5.0
     vfr_hud_hz: float = 4.0
+    scaled_pressure_hz: float = 2.0
     scaled_pressure2_hz: float = 2.0
     sys_status_hz: float = 1.0
+    system_time_hz: float = 1.0
+    #: Off by default, as ArduPilot streams it only when asked (MAV_CMD_REQUEST_MESSAGE).
+    home_position_hz: float = 0.0
+    #: The vehicle has no battery: settable as in ArduSub, but nothing is ever sent.
+    battery_status_hz: float = 0.0
     servo_output_hz: float = 4.0
     nav_controller_hz: float = 2.0
     #: Total NAMED_VALUE_FLOAT rate, shared round-robin by the named values.
@@ -254,6 +282,8 @@ class GcsConfig:
     max_rx_per_service: int = 100
     #: AUTOPILOT_VERSION.flight_sw_version (major, minor, patch).
     flight_sw_version: tuple[int, int, int] = (0, 1, 0)
+    #: Obey MAVLink 1 frames; off, they are dropped and counted (``LinkStats.mavlink1_refused``).
+    accept_mavlink1: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -261,8 +291,12 @@ class GcsConfig:
             "attitude_hz",
             "global_position_hz",
             "vfr_hud_hz",
+            "scaled_pressure_hz",
             "scaled_pressure2_hz",
             "sys_status_hz",
+            "system_time_hz",
+            "home_position_hz",
+            "battery_status_hz",
             "servo_output_hz",
             "nav_controller_hz",
             "named_value_hz",
@@ -284,8 +318,12 @@ class GcsConfig:
             mavlink.MAVLINK_MSG_ID_ATTITUDE: self.attitude_hz,
             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_hz,
             mavlink.MAVLINK_MSG_ID_VFR_HUD: self.vfr_hud_hz,
+            mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: self.scaled_pressure_hz,
             mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE2: self.scaled_pressure2_hz,
             mavlink.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status_hz,
+            mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: self.system_time_hz,
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: self.home_position_hz,
+            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: self.battery_status_hz,
             mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self.servo_output_hz,
             mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: self.nav_controller_hz,
             mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: self.named_value_hz,
@@ -311,7 +349,9 @@ class LinkStats:
     #: COMMAND_ACKs sent, by MAV_RESULT.
     commands: Mapping[int, int]
     #: Packets missing from each (system, component)'s MAVLink sequence.
-    seq_gaps: Mapping[tuple[int, int], int]
+    seq_gaps: Mapping[tuple[int, int], int] = field(default_factory=dict)
+    #: MAVLink 1 frames dropped (GcsConfig.accept_mavlink1 off).
+    mavlink1_refused: int = 0
 
 
 # -- telemetry messages (pure: encoder + snapshot -> message) -------------------------------
@@ -357,24 +397,51 @@ def vfr_hud_msg(mav: Any, s: VehicleStatus) -> Message:
     )
 
 
-def scaled_pressure2_msg(mav: Any, s: VehicleStatus) -> Message | None:
+def _pressure_fields(s: VehicleStatus) -> tuple[int, float, float, int] | None:
+    """(time_boot_ms, press_abs hPa, press_diff hPa, temperature cdegC) of the depth sensor."""
     if s.pressure_pa is None:
         return None
-    return mav.scaled_pressure2_encode(
-        s.time_boot_ms, s.pressure_pa / PA_PER_HPA, 0.0, round(s.water_temperature_c * 100.0)
+    return (s.time_boot_ms, s.pressure_pa / PA_PER_HPA, 0.0, round(s.water_temperature_c * 100.0))
+
+
+def scaled_pressure_msg(mav: Any, s: VehicleStatus) -> Message | None:
+    """The vehicle's one barometer, the water-pressure depth sensor, as ArduSub's instance 0
+    (an ArduSub with a single water sensor reports it here)."""
+    fields = _pressure_fields(s)
+    return None if fields is None else mav.scaled_pressure_encode(*fields)
+
+
+def scaled_pressure2_msg(mav: Any, s: VehicleStatus) -> Message | None:
+    """The same depth sensor where a BlueROV2's ArduSub reports its external sensor (Bar30),
+    which ground stations written for it read the depth from."""
+    fields = _pressure_fields(s)
+    return None if fields is None else mav.scaled_pressure2_encode(*fields)
+
+
+def system_time_msg(mav: Any, s: VehicleStatus, unix_usec: int) -> Message:
+    """SYSTEM_TIME: Unix time in us (0 while no clock source is known, as ArduPilot's RTC)."""
+    return mav.system_time_encode(unix_usec, s.time_boot_ms & 0xFFFFFFFF)
+
+
+def home_position_msg(mav: Any, s: VehicleStatus) -> Message:
+    """HOME_POSITION: the dive point at the surface (lat = lon = 0 as in GLOBAL_POSITION_INT,
+    0 m above mean sea level, the origin of the local frame), level, heading north."""
+    return mav.home_position_encode(
+        0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, s.time_boot_ms * 1000
     )
 
 
 def sys_status_msg(mav: Any, s: VehicleStatus, drop_rate_cpct: int, errors: int) -> Message:
     present, enabled, health = s.sensors.sys_status_bits()
     load_dpct = max(0, min(1000, round(s.load_pct * 10.0)))
-    # Battery unknown: voltage UINT16_MAX, current -1, remaining -1.
+    # No battery, in ArduPilot's encoding with no battery monitor: no BATTERY bit, 0 mV,
+    # current -1 (not measured), remaining -1 (unknown).
     return mav.sys_status_encode(
         present,
         enabled,
         health,
         load_dpct,
-        _UINT16_MAX,
+        0,
         -1,
         -1,
         drop_rate_cpct,
@@ -490,6 +557,75 @@ _CAPABILITIES = (
 
 GcsFailsafeCallback = Callable[[bool, int], None]
 
+#: The link's own parameters, registered after the vehicle's by every GcsLink.
+GCS_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec(
+        "FS_GCS_ENABLE",
+        FS_GCS_DISARM,
+        0,
+        4,
+        kind="enum",
+        description="Action when the GCS heartbeat is lost (ArduSub's values)",
+        choices={
+            FS_GCS_DISABLED: "Disabled",
+            FS_GCS_WARN_ONLY: "Warn only",
+            FS_GCS_DISARM: "Disarm",
+            FS_GCS_DEPTH_HOLD: "Enter depth hold mode",
+            FS_GCS_SURFACE: "Enter surface mode",
+        },
+    ),
+    ParamSpec(
+        "FS_GCS_TIMEOUT",
+        5.0,
+        1.0,
+        120.0,
+        unit="s",
+        description="GCS heartbeat silence before the GCS failsafe",
+    ),
+    ParamSpec(
+        "SYSID_MYGCS",
+        255,
+        1,
+        255,
+        kind="int",
+        description="MAVLink system id of the ground station the failsafe watches "
+        "and the pilot input is taken from",
+    ),
+)
+
+#: Earliest plausible Unix time (us) for the clock, 2015-01-01 (MAVLink signing's epoch).
+_UNIX_2015_US = 1_420_070_400_000_000
+#: PARAM_SET types an integer parameter accepts, with their value ranges; REAL32 too,
+#: as clients with no cached type send it (the value must still be integral).
+_INT_PARAM_TYPES: Mapping[int, tuple[int, int]] = {
+    mavlink.MAV_PARAM_TYPE_UINT8: (0, 2**8 - 1),
+    mavlink.MAV_PARAM_TYPE_INT8: (-(2**7), 2**7 - 1),
+    mavlink.MAV_PARAM_TYPE_UINT16: (0, 2**16 - 1),
+    mavlink.MAV_PARAM_TYPE_INT16: (-(2**15), 2**15 - 1),
+    mavlink.MAV_PARAM_TYPE_UINT32: (0, 2**32 - 1),
+    mavlink.MAV_PARAM_TYPE_INT32: (-(2**31), 2**31 - 1),
+}
+
+
+def param_type_refusal(spec: ParamSpec, param_type: int, value: float) -> str | None:
+    """Why a PARAM_SET of ``spec`` with ``param_type`` is refused, or None.
+
+    A float parameter takes REAL32 only; an integer one an integer type whose
+    range holds the value, or REAL32. Anything else (REAL64, INT64, an unknown
+    number) is refused: the float32 on the wire cannot carry it as meant.
+    """
+    name = mavlink.enums["MAV_PARAM_TYPE"].get(param_type)
+    label = name.name.removeprefix("MAV_PARAM_TYPE_") if name is not None else str(param_type)
+    if param_type == mavlink.MAV_PARAM_TYPE_REAL32:
+        return None
+    if spec.is_integer and param_type in _INT_PARAM_TYPES:
+        lo, hi = _INT_PARAM_TYPES[param_type]
+        if math.isfinite(value) and lo <= value <= hi:
+            return None
+        return f"{value:g} does not fit type {label}"
+    want = "an integer type or REAL32" if spec.is_integer else "REAL32"
+    return f"type {label} (needs {want})"
+
 
 class GcsLink:
     """One ground-station link of the vehicle; call ``service(now_s)`` every loop tick.
@@ -508,6 +644,7 @@ class GcsLink:
         vehicle: GcsVehicle,
         config: GcsConfig | None = None,
         on_gcs_failsafe: GcsFailsafeCallback | None = None,
+        unix_clock: Callable[[], float] | None = None,
     ) -> None:
         self._ep = endpoint
         self._vehicle = vehicle
@@ -529,10 +666,17 @@ class GcsLink:
             mavlink.MAVLINK_MSG_ID_ATTITUDE: lambda s: attitude_msg(mav, s),
             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: lambda s: global_position_msg(mav, s),
             mavlink.MAVLINK_MSG_ID_VFR_HUD: lambda s: vfr_hud_msg(mav, s),
+            mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: lambda s: scaled_pressure_msg(mav, s),
             mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE2: lambda s: scaled_pressure2_msg(mav, s),
             mavlink.MAVLINK_MSG_ID_SYS_STATUS: lambda s: sys_status_msg(
                 mav, s, self._drop_rate_cpct(), self._ep.bad_packets
             ),
+            mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: lambda s: system_time_msg(
+                mav, s, self.unix_time_usec()
+            ),
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: lambda s: home_position_msg(mav, s),
+            # No battery: ArduSub with no battery monitor sends no BATTERY_STATUS.
+            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: lambda s: None,
             mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: lambda s: servo_output_msg(mav, s),
             mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: lambda s: nav_controller_msg(mav, s),
             mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: self._next_named_value,
@@ -549,6 +693,8 @@ class GcsLink:
             "PARAM_SET": self._on_param_set,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "SYSTEM_TIME": self._on_system_time,
+            "MANUAL_CONTROL": self._on_manual_control,
         }
         self._commands: dict[int, Callable[[tuple[float, ...]], tuple[CommandResult, list]]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
@@ -557,6 +703,7 @@ class GcsLink:
             mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_interval,
             mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
+            mavlink.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
         }
 
         self._now_s = 0.0
@@ -571,51 +718,23 @@ class GcsLink:
         self._unhandled: Counter[str] = Counter()
         self._acks: Counter[int] = Counter()
         self._seq_gaps: Counter[tuple[int, int]] = Counter()
+        self._mavlink1_refused = 0
+        #: Message ids whose denial was already reported as STATUSTEXT (once per id).
+        self._denial_reported: set[tuple[int, int]] = set()
+        #: Unix time (us) minus the link's clock (us); None until a clock source is known.
+        self._unix_clock = unix_clock
+        self._unix_offset_us: int | None = None
 
     def _register_params(self) -> None:
-        fs_choices = {
-            FS_GCS_DISABLED: "Disabled",
-            FS_GCS_WARN_ONLY: "Warn only",
-            FS_GCS_DISARM: "Disarm",
-            FS_GCS_DEPTH_HOLD: "Enter depth hold mode",
-            FS_GCS_SURFACE: "Enter surface mode",
-        }
-        self._params.register(
-            ParamSpec(
-                "FS_GCS_ENABLE",
-                FS_GCS_DISARM,
-                0,
-                4,
-                kind="enum",
-                description="Action when the GCS heartbeat is lost (ArduSub's values)",
-                choices=fs_choices,
-            )
-        )
-        self._params.register(
-            ParamSpec(
-                "FS_GCS_TIMEOUT",
-                5.0,
-                1.0,
-                120.0,
-                unit="s",
-                description="GCS heartbeat silence before the GCS failsafe",
-            )
-        )
-        self._params.register(
-            ParamSpec(
-                "SYSID_MYGCS",
-                255,
-                1,
-                255,
-                kind="int",
-                description="MAVLink system id of the ground station the failsafe watches",
-            )
-        )
+        for spec in GCS_PARAMS:
+            self._params.register(spec)
 
     # -- public -----------------------------------------------------------------------------
     def service(self, now_s: float) -> None:
         """Handle what arrived (without blocking), then send what is due at ``now_s`` (s)."""
         self._now_s = now_s
+        if self._unix_offset_us is None and self._unix_clock is not None:
+            self._set_unix_time(round(self._unix_clock() * 1e6))
         for _ in range(self._config.max_rx_per_service):
             msg = self._ep.recv(0.0)
             if msg is None:
@@ -635,6 +754,13 @@ class GcsLink:
         last = self._last_gcs_heartbeat_s
         return last is not None and now_s - last > self._params.get("FS_GCS_TIMEOUT")
 
+    def unix_time_usec(self) -> int:
+        """Unix time now (us): the host clock or a ground station's SYSTEM_TIME; 0 with
+        neither (ArduPilot's SYSTEM_TIME with no clock source)."""
+        if self._unix_offset_us is None:
+            return 0
+        return max(0, round(self._now_s * 1e6) + self._unix_offset_us)
+
     def stream_interval_s(self, msg_id: int) -> float | None:
         """The current interval of a stream (None: off)."""
         return self._streams[msg_id].interval_s
@@ -650,6 +776,7 @@ class GcsLink:
             unhandled=dict(self._unhandled),
             commands=dict(self._acks),
             seq_gaps=dict(self._seq_gaps),
+            mavlink1_refused=self._mavlink1_refused,
         )
 
     # -- sending ------------------------------------------------------------------------------
@@ -721,6 +848,9 @@ class GcsLink:
     # -- receiving ----------------------------------------------------------------------------
     def _handle(self, msg: Message) -> None:
         self._received += 1
+        if not self._config.accept_mavlink1 and _is_mavlink1(msg):
+            self._mavlink1_refused += 1
+            return
         try:
             self._track_seq(msg)
             handler = self._handlers.get(msg.get_type())
@@ -788,23 +918,29 @@ class GcsLink:
             except Exception:
                 log.exception("command %d failed", msg.command)
                 result = CommandResult.refused("internal error", mavlink.MAV_RESULT_FAILED)
-        assert result.result is not None
-        self._acks[result.result] += 1
-        self._send(
-            self._mav.command_ack_encode(
-                msg.command,
-                result.result,
-                0,
-                0,
-                msg.get_srcSystem(),
-                msg.get_srcComponent(),
-            )
-        )
+        self._ack(msg, msg.command, result)
         for reply in replies:
             self._send(reply)
         if not result.accepted and result.reason:
             name = mavlink.enums["MAV_CMD"][msg.command].name.removeprefix("MAV_CMD_")
             self._send_text(mavlink.MAV_SEVERITY_WARNING, f"{name}: {result.reason}")
+
+    def _ack(self, msg: Message, command: int, result: CommandResult) -> None:
+        assert result.result is not None
+        self._acks[result.result] += 1
+        self._send(
+            self._mav.command_ack_encode(
+                command, result.result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    def _deny_message(self, command: int, msg_id: int, why: str) -> CommandResult:
+        """A request about message ``msg_id`` denied: the ACK says it each time, a
+        STATUSTEXT only the first time (MAVSDK repeats some requests twice a second)."""
+        key = (command, msg_id)
+        reason = "" if key in self._denial_reported else f"message {msg_id} {why}"
+        self._denial_reported.add(key)
+        return CommandResult.refused(reason)
 
     def _cmd_arm(self, p: tuple[float, ...]) -> tuple[CommandResult, list]:
         if p[0] not in (0.0, 1.0):
@@ -813,16 +949,33 @@ class GcsLink:
 
     def _cmd_set_mode(self, p: tuple[float, ...]) -> tuple[CommandResult, list]:
         base, mode = _as_int(p[0]), _as_int(p[1])
-        if base is None or not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return CommandResult.refused("param1 must have MAV_MODE_FLAG_CUSTOM_MODE_ENABLED"), []
+        if base is None:
+            return CommandResult.refused(f"param1 {p[0]} is not a base mode"), []
         if mode is None or mode < 0:
             return CommandResult.refused(f"param2 {p[1]} is not a mode number"), []
-        return self._vehicle.set_mode(mode), []
+        return self._set_mode(base, mode), []
+
+    def _set_mode(self, base_mode: int, custom_mode: int) -> CommandResult:
+        """A mode change, answered as ArduPilot answers it: UNSUPPORTED without the
+        custom-mode flag, FAILED when the vehicle refuses the mode."""
+        if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return CommandResult.refused(
+                "base mode needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED", mavlink.MAV_RESULT_UNSUPPORTED
+            )
+        result = self._vehicle.set_mode(custom_mode)
+        if result.accepted:
+            return result
+        return CommandResult.refused(
+            f"{mode_name(custom_mode)}: {result.reason}", mavlink.MAV_RESULT_FAILED
+        )
 
     def _cmd_set_interval(self, p: tuple[float, ...]) -> tuple[CommandResult, list]:
         msg_id, interval_us = _as_int(p[0]), p[1]
+        if msg_id is None:
+            return CommandResult.refused(f"param1 {p[0]} is not a message id"), []
         if msg_id not in self._streams:
-            return CommandResult.refused(f"message {p[0]} is not streamed"), []
+            cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+            return self._deny_message(cmd, msg_id, "is not sent"), []
         stream = self._streams[msg_id]
         if interval_us == -1.0:
             stream.interval_s = None
@@ -853,29 +1006,46 @@ class GcsLink:
         msg_id = _as_int(p[0])
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return CommandResult.ok(), [self._autopilot_version_msg()]
+        if msg_id is None:
+            return CommandResult.refused(f"param1 {p[0]} is not a message id"), []
         if msg_id not in self._builders:
-            return CommandResult.refused(f"message {p[0]} cannot be requested"), []
+            cmd = mavlink.MAV_CMD_REQUEST_MESSAGE
+            return self._deny_message(cmd, msg_id, "cannot be requested"), []
         msg = self._builders[msg_id](self._vehicle.status())
-        if msg is None:
+        if msg is None and msg_id != mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
             return CommandResult.refused("no data", mavlink.MAV_RESULT_FAILED), []
-        return CommandResult.ok(), [msg]
+        # No battery: accepted with nothing sent, as ArduSub with no battery monitor does.
+        return CommandResult.ok(), [] if msg is None else [msg]
 
     def _cmd_capabilities(self, _p: tuple[float, ...]) -> tuple[CommandResult, list]:
         return CommandResult.ok(), [self._autopilot_version_msg()]
 
+    def _cmd_get_home_position(self, _p: tuple[float, ...]) -> tuple[CommandResult, list]:
+        return CommandResult.ok(), [home_position_msg(self._mav, self._vehicle.status())]
+
     def _on_set_mode(self, msg: Message) -> None:
-        # SET_MODE has no ACK: the next HEARTBEAT shows the mode, a refusal goes out as text.
+        # Acknowledged as ArduPilot does: a COMMAND_ACK whose command is SET_MODE's id, 11.
         if not self._for_us(msg.target_system):
             return
-        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self._send_text(mavlink.MAV_SEVERITY_WARNING, "SET_MODE needs the custom mode flag")
-            return
-        result = self._vehicle.set_mode(msg.custom_mode)
+        result = self._set_mode(msg.base_mode, msg.custom_mode)
+        self._ack(msg, mavlink.MAVLINK_MSG_ID_SET_MODE, result)
         if not result.accepted:
-            self._send_text(
-                mavlink.MAV_SEVERITY_WARNING,
-                f"Mode {mode_name(msg.custom_mode)} refused: {result.reason}",
-            )
+            self._send_text(mavlink.MAV_SEVERITY_WARNING, f"SET_MODE: {result.reason}")
+
+    def _on_manual_control(self, msg: Message) -> None:
+        # As ArduSub: addressed to this vehicle, and only from the ground station it follows.
+        if msg.target != self._sysid or msg.get_srcSystem() != self._params.get("SYSID_MYGCS"):
+            self._not_for_us += 1
+            return
+        self._vehicle.manual_control(msg.x, msg.z, msg.s, msg.enabled_extensions)
+
+    def _on_system_time(self, msg: Message) -> None:
+        # A ground station's clock sets the vehicle's (ArduPilot's RTC takes it, 0 ignored).
+        if msg.time_unix_usec >= _UNIX_2015_US:
+            self._set_unix_time(msg.time_unix_usec)
+
+    def _set_unix_time(self, unix_usec: int) -> None:
+        self._unix_offset_us = unix_usec - round(self._now_s * 1e6)
 
     # depth targets
     def _on_target_global(self, msg: Message) -> None:
@@ -905,6 +1075,9 @@ class GcsLink:
     def _set_depth(self, depth_m: float) -> None:
         if not math.isfinite(depth_m):
             self._refuse_target(f"depth {depth_m} m is not finite")
+            return
+        if abs(depth_m) > PHYSICAL_DEPTH_LIMIT_M:
+            self._refuse_target(f"depth {depth_m:.3g} m is not a depth in the sea")
             return
         result = self._vehicle.set_depth_target(m_to_ft(depth_m))
         if not result.accepted:
@@ -941,6 +1114,12 @@ class GcsLink:
             self._send_text(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
             return
         spec = self._params.spec(name)
+        refusal = param_type_refusal(spec, msg.param_type, msg.param_value)
+        if refusal is not None:
+            # Answered as ArduPilot answers a denied write: the value in force, and a text.
+            self._send(self._param_value_msg(self._params.index_of(name)))
+            self._send_text(mavlink.MAV_SEVERITY_WARNING, f"Param write denied ({name}): {refusal}")
+            return
         result = self._params.set(name, _from_float32(spec, msg.param_value))
         self._send(self._param_value_msg(self._params.index_of(name)))
         if not result.accepted:
@@ -968,6 +1147,12 @@ class GcsLink:
                     msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
                 )
             )
+
+
+def _is_mavlink1(msg: Message) -> bool:
+    """The message came in a MAVLink 1 frame (start marker 0xFE)."""
+    buf = msg.get_msgbuf()
+    return bool(buf) and buf[0] == mavlink.PROTOCOL_MARKER_V1
 
 
 def _from_float32(spec: ParamSpec, value: float) -> float:

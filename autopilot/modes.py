@@ -9,9 +9,14 @@ and applies what it decides: whether the control core flies the planes
 
 Modes (ArduSub's numbers, so ground stations name them):
 
-- MANUAL: planes neutral (0 rad), tank held; the core does not fly the boat.
+- MANUAL: the pilot's sticks (MANUAL_CONTROL, ``autopilot.pilot_input``) straight
+  onto the planes, neutral (0 rad) with no pilot input; tank held; the core does not
+  fly the boat.
+- STABILIZE: the autopilot holds the pitch level, the pilot commands heave (ArduSub's
+  manual throttle with the attitude held); needs a healthy attitude sensor.
 - ALT_HOLD: depth hold; the target is the depth at engagement (entering the mode
-  armed, or arming in it), then whatever the ground station sends.
+  armed, or arming in it), then whatever the ground station sends; the pilot's
+  heave stick moves it (the runtime), centred sticks hold.
 - SURFACE: depth target 0 ft.
 - AUTO: a mission of timed depth targets (time_s on the autopilot clock,
   depth_ft), each handed to the guidance at its time. Entering AUTO late takes the
@@ -37,6 +42,14 @@ as ArduSub reports it):
 - a servo jammed, in its command-timeout failsafe, or no longer reporting after
   having reported: an event naming the plane (fault detected and isolated), and
   another when it clears.
+- pilot input (ArduSub's FS_PILOT_INPUT, FS_PILOT_TIMEOUT): no MANUAL_CONTROL for
+  the timeout: "Lost manual control" (CRITICAL), the sticks read neutral, and with
+  ``disarm`` the vehicle disarms; it clears when input comes back. Unlike ArduSub,
+  which counts from boot, it watches only after a first MANUAL_CONTROL, so a vehicle
+  flown without a joystick (missions, scripted depth targets) never trips it.
+- max depth (FS_DEPTH_ENABLE, FS_DEPTH_MAX): the depth estimate deeper than the
+  maximum: a CRITICAL event and the action: warn only, disarm, or (the default)
+  SURFACE; acted on only while armed. It clears 1 ft shallower than the maximum.
 """
 
 from __future__ import annotations
@@ -46,7 +59,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from itertools import pairwise
 from types import MappingProxyType
-from typing import Final
+from typing import Final, Literal, get_args
 
 from autopilot.gcs_link import (
     FS_GCS_DEPTH_HOLD,
@@ -54,6 +67,7 @@ from autopilot.gcs_link import (
     FS_GCS_SURFACE,
     MODE_ALT_HOLD,
     MODE_MANUAL,
+    MODE_STABILIZE,
     MODE_SURFACE,
     CommandResult,
     mode_name,
@@ -65,6 +79,7 @@ MODE_AUTO: Final[int] = mavlink.SUB_MODE_AUTO
 MODES: Final[Mapping[int, str]] = MappingProxyType(
     {
         MODE_MANUAL: "MANUAL",
+        MODE_STABILIZE: "STABILIZE",
         MODE_ALT_HOLD: "ALT_HOLD",
         MODE_SURFACE: "SURFACE",
         MODE_AUTO: "AUTO",
@@ -72,6 +87,8 @@ MODES: Final[Mapping[int, str]] = MappingProxyType(
 )
 #: Modes in which the control core flies the planes to a depth target (when armed).
 DEPTH_MODES: Final = frozenset({MODE_ALT_HOLD, MODE_SURFACE, MODE_AUTO})
+#: Modes in which the pilot's sticks fly the planes (when armed).
+PILOT_MODES: Final = frozenset({MODE_MANUAL, MODE_STABILIZE})
 
 INFO: Final[int] = mavlink.MAV_SEVERITY_INFO
 WARNING: Final[int] = mavlink.MAV_SEVERITY_WARNING
@@ -79,6 +96,13 @@ CRITICAL: Final[int] = mavlink.MAV_SEVERITY_CRITICAL
 
 FAILSAFE_DEPTH: Final = "depth"
 FAILSAFE_GCS: Final = "gcs"
+FAILSAFE_PILOT: Final = "pilot_input"
+FAILSAFE_MAX_DEPTH: Final = "max_depth"
+#: How much shallower than FS_DEPTH_MAX the max-depth failsafe clears, ft.
+MAX_DEPTH_CLEAR_FT: Final = 1.0
+
+PilotAction = Literal["disabled", "warn", "disarm"]
+MaxDepthAction = Literal["disabled", "warn", "disarm", "surface"]
 PLANES: Final = ("bow", "stern")
 
 #: Slack on a mission item's time, s: a clock computed as k * dt lands on it up to rounding.
@@ -102,6 +126,27 @@ class MissionItem:
                 f"mission depth_ft must be finite and >= 0 ft (at or below the surface), "
                 f"got {self.depth_ft!r}"
             )
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    """The pilot-input and max-depth failsafes (FS_PILOT_INPUT and FS_PILOT_TIMEOUT with
+    ArduSub's defaults, warn after 3 s; FS_DEPTH_ENABLE and FS_DEPTH_MAX, ft)."""
+
+    pilot_input: PilotAction = "warn"
+    pilot_timeout_s: float = 3.0
+    max_depth: MaxDepthAction = "surface"
+    max_depth_ft: float = 330.0
+
+    def __post_init__(self) -> None:
+        if self.pilot_input not in get_args(PilotAction):
+            raise ValueError(f"pilot_input must be one of {get_args(PilotAction)}")
+        if self.max_depth not in get_args(MaxDepthAction):
+            raise ValueError(f"max_depth must be one of {get_args(MaxDepthAction)}")
+        if not (math.isfinite(self.pilot_timeout_s) and self.pilot_timeout_s > 0.0):
+            raise ValueError(f"pilot_timeout_s must be positive, got {self.pilot_timeout_s!r}")
+        if not (math.isfinite(self.max_depth_ft) and self.max_depth_ft > 0.0):
+            raise ValueError(f"max_depth_ft must be positive, got {self.max_depth_ft!r}")
 
 
 @dataclass(frozen=True)
@@ -148,6 +193,8 @@ class Snapshot:
     now_s: float
     depth_ft: float
     health: Health
+    #: Time since the last MANUAL_CONTROL, s (None: none yet).
+    pilot_age_s: float | None = None
 
 
 def arming_failures(health: Health) -> list[str]:
@@ -179,6 +226,7 @@ class ModeMachine:
         mission: Iterable[MissionItem] = (),
         initial_mode: int = MODE_MANUAL,
         auto_arm: bool = False,
+        failsafes: FailsafeConfig | None = None,
     ) -> None:
         self.mission: tuple[MissionItem, ...] = tuple(mission)
         times = [item.time_s for item in self.mission]
@@ -191,6 +239,7 @@ class ModeMachine:
             )
         self.mode = initial_mode
         self.armed = False
+        self.failsafes_config = failsafes or FailsafeConfig()
         #: Arm at the first tick whose arming checks pass (scenario runs).
         self.auto_arm_pending = auto_arm
         self._failsafes: set[str] = set()
@@ -206,8 +255,19 @@ class ModeMachine:
         return self.armed and self.mode in DEPTH_MODES
 
     @property
+    def pilot_flies(self) -> bool:
+        """The pilot's sticks fly the planes: armed in MANUAL or STABILIZE."""
+        return self.armed and self.mode in PILOT_MODES
+
+    @property
+    def pilot_lost(self) -> bool:
+        """The pilot-input failsafe is active (the sticks read neutral)."""
+        return FAILSAFE_PILOT in self._failsafes
+
+    @property
     def failsafes(self) -> frozenset[str]:
-        """Active failsafes: "depth", "gcs", "bow_servo", "stern_servo"."""
+        """Active failsafes: "depth", "gcs", "pilot_input", "max_depth", "bow_servo",
+        "stern_servo"."""
         servo = {f"{p}_servo" for p, fault in self._servo_faults.items() if fault is not None}
         return frozenset(self._failsafes | servo)
 
@@ -256,6 +316,8 @@ class ModeMachine:
             return CommandResult.ok()
         if mode in DEPTH_MODES and not snap.health.depth_ok:
             return CommandResult.refused(f"{MODES[mode]} needs a healthy depth sensor")
+        if mode == MODE_STABILIZE and not snap.health.attitude_ok:
+            return CommandResult.refused("STABILIZE needs a healthy attitude sensor")
         if mode == MODE_AUTO and not self.mission:
             return CommandResult.refused("AUTO needs a mission (none configured)")
         self._enter(mode, snap, f"Mode {MODES[mode]}")
@@ -299,6 +361,8 @@ class ModeMachine:
             self._engage(snap)
         self._check_depth(snap)
         self._check_servos(snap.health)
+        self._check_pilot_input(snap)
+        self._check_max_depth(snap)
         if self.controlling and self.mode == MODE_AUTO:
             self._advance_mission(snap.now_s)
 
@@ -363,3 +427,38 @@ class ModeMachine:
                 self._event(INFO, f"{plane.capitalize()} plane fault cleared")
             else:
                 self._event(CRITICAL, f"Fault detected, isolated: {plane} plane {fault}")
+
+    def _check_pilot_input(self, snap: Snapshot) -> None:
+        cfg = self.failsafes_config
+        age = snap.pilot_age_s
+        if cfg.pilot_input == "disabled" or age is None or age <= cfg.pilot_timeout_s:
+            self._failsafes.discard(FAILSAFE_PILOT)
+            return
+        if FAILSAFE_PILOT in self._failsafes:
+            return  # act once per loss, as ArduSub
+        self._failsafes.add(FAILSAFE_PILOT)
+        self._event(CRITICAL, "Lost manual control")
+        if cfg.pilot_input == "disarm" and self.armed:
+            self._disarm("Pilot input failsafe: disarmed")
+
+    def _check_max_depth(self, snap: Snapshot) -> None:
+        cfg = self.failsafes_config
+        if FAILSAFE_MAX_DEPTH in self._failsafes:
+            if cfg.max_depth == "disabled" or snap.depth_ft < cfg.max_depth_ft - MAX_DEPTH_CLEAR_FT:
+                self._failsafes.discard(FAILSAFE_MAX_DEPTH)
+                self._event(INFO, "Max depth failsafe cleared")
+            return
+        if cfg.max_depth == "disabled" or not snap.health.depth_ok:
+            return
+        if snap.depth_ft <= cfg.max_depth_ft:
+            return
+        self._failsafes.add(FAILSAFE_MAX_DEPTH)
+        self._event(
+            CRITICAL, f"Max depth failsafe: {snap.depth_ft:.1f} ft > {cfg.max_depth_ft:g} ft"
+        )
+        if not self.armed:
+            return
+        if cfg.max_depth == "disarm":
+            self._disarm("Max depth failsafe: disarmed")
+        elif cfg.max_depth == "surface" and self.mode != MODE_SURFACE:
+            self._enter(MODE_SURFACE, snap, "Max depth failsafe: mode SURFACE", CRITICAL)

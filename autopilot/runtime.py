@@ -99,15 +99,28 @@ from autopilot.gcs_link import (
 from autopilot.guidance import DepthEnvelopeError
 from autopilot.modes import (
     INFO,
+    MODE_ALT_HOLD,
     MODE_MANUAL,
+    MODE_STABILIZE,
     MODES,
     WARNING,
+    FailsafeConfig,
     Health,
     MissionItem,
     ModeMachine,
     Snapshot,
+    arming_failures,
 )
 from autopilot.params import ParameterError, ParameterRegistry
+from autopilot.pilot_input import (
+    NEUTRAL,
+    PilotInputConfig,
+    Sticks,
+    climb_lead_ft,
+    manual_planes,
+    pitch_hold,
+    sticks_from_manual_control,
+)
 from autopilot.tunables import TUNABLES, Tunable, replace_path
 from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import RealTimeScheduler, TriggeredScheduler
@@ -221,6 +234,8 @@ class AutopilotProcessConfig:
     auto_arm: bool = False
     initial_mode: int = MODE_MANUAL
     timeouts: SensorTimeouts = field(default_factory=SensorTimeouts)
+    pilot: PilotInputConfig = field(default_factory=PilotInputConfig)
+    failsafes: FailsafeConfig = field(default_factory=FailsafeConfig)
     lockstep_status_wait_s: float = 1.0
     gcs_tlog: str | None = None
     sensor_tlog: str | None = None
@@ -314,9 +329,14 @@ class AutopilotRuntime:
         #: The configuration as the parameters have set it (LOOP_RATE: the next start's).
         self.settings = cfg
         self.core = DepthAutopilot(cfg.core)
-        self.modes = ModeMachine(cfg.mission, cfg.initial_mode, cfg.auto_arm)
+        self.modes = ModeMachine(cfg.mission, cfg.initial_mode, cfg.auto_arm, cfg.failsafes)
         self.params = ParameterRegistry()
         self._timeouts = cfg.timeouts
+        #: The last MANUAL_CONTROL's (x, z, s, enabled_extensions) and when it came (s).
+        self._pilot_axes: tuple[int, int, int, int] | None = None
+        self._pilot_s: float | None = None
+        #: ALT_HOLD: the pilot's heave stick was deflected at the last tick.
+        self._pilot_climbing = False
         self._pending: CoreParts | None = None
         self._events: list[tuple[int, str]] = []
         self._register_tunables()
@@ -355,7 +375,15 @@ class AutopilotRuntime:
             raise
         self.can = VehicleCan(self._bus)
         self.decoder = SensorDecoder()
-        self.gcs = GcsLink(self.gcs_endpoint, self, cfg.gcs, on_gcs_failsafe=self._on_gcs_failsafe)
+        # SYSTEM_TIME: the host's clock in real time; in lockstep none (a ground station's
+        # SYSTEM_TIME sets it), so the logs of two runs stay identical.
+        self.gcs = GcsLink(
+            self.gcs_endpoint,
+            self,
+            cfg.gcs,
+            on_gcs_failsafe=self._on_gcs_failsafe,
+            unix_clock=time.time if cfg.clock == "realtime" else None,
+        )
         if cfg.param_file is not None:
             self._load_param_file(cfg.param_file)
 
@@ -423,6 +451,8 @@ class AutopilotRuntime:
             return
         parts, self._pending = self._pending, None
         self._timeouts = self.settings.timeouts
+        self.modes.failsafes_config = self.settings.failsafes
+        self._warn_if_deeper_than_envelope(parts)
         if parts.controller is not None:
             self._set_fault_flag(False)
         self.core.install(parts)
@@ -447,11 +477,21 @@ class AutopilotRuntime:
             return allowed
         try:
             accepted = self.core.set_depth_target(depth_ft)
-        except (DepthEnvelopeError, ValueError) as exc:
+        except DepthEnvelopeError:
+            c = self.core.guidance.config
+            # Short: it ends a STATUSTEXT that should fit one 50-character message.
+            return CommandResult.refused(f"envelope {c.min_depth_ft:g}..{c.max_depth_ft:g} ft")
+        except ValueError as exc:
             return CommandResult.refused(str(exc))
         note = " (clipped to the envelope)" if self.core.guidance.target_clipped else ""
-        self._event(INFO, f"Depth target {accepted:.1f} ft{note}")
+        # A clipped target is not the one asked for: a warning, as a refusal would be.
+        self._event(WARNING if note else INFO, f"Depth target {accepted:.1f} ft{note}")
         return CommandResult.ok()
+
+    def manual_control(self, x: int, z: int, s: int, enabled_extensions: int) -> None:
+        """The pilot's MANUAL_CONTROL axes (``autopilot.pilot_input`` maps them)."""
+        self._pilot_axes = (x, z, s, enabled_extensions)
+        self._pilot_s = self._now_s
 
     def pop_events(self) -> list[tuple[int, str]]:
         events, self._events = self._events, []
@@ -490,6 +530,7 @@ class AutopilotRuntime:
                 depth=SensorState(healthy=health.depth_ok),
                 attitude=SensorState(healthy=health.attitude_ok),
                 servos=SensorState(healthy=servos_ok),
+                prearm_ok=not arming_failures(health),
             ),
             load_pct=self._load_pct(),
             named_values=named,
@@ -516,7 +557,59 @@ class AutopilotRuntime:
         )
 
     def _snapshot(self) -> Snapshot:
-        return Snapshot(self._now_s, float(self._x_hat()[vehicle.H]), self._health())
+        age = None if self._pilot_s is None else self._now_s - self._pilot_s
+        return Snapshot(self._now_s, float(self._x_hat()[vehicle.H]), self._health(), age)
+
+    def _sticks(self) -> Sticks:
+        """The pilot's demands now: neutral with no input, stale input (older than
+        FS_PILOT_TIMEOUT, as ArduPilot's RC overrides expire) or the failsafe active."""
+        age = None if self._pilot_s is None else self._now_s - self._pilot_s
+        if self._pilot_axes is None or age is None or self.modes.pilot_lost:
+            return NEUTRAL
+        if age > self.settings.failsafes.pilot_timeout_s:
+            return NEUTRAL
+        return sticks_from_manual_control(*self._pilot_axes, self.settings.pilot)
+
+    def _pilot_planes(self, sticks: Sticks) -> np.ndarray:
+        """MANUAL: the sticks on the planes; STABILIZE: heave from the pilot, pitch held."""
+        if self.modes.mode == MODE_STABILIZE:
+            x = self._x_hat()
+            return pitch_hold(
+                sticks, float(x[vehicle.THETA]), float(x[vehicle.Q]), self.settings.pilot
+            )
+        return manual_planes(sticks)
+
+    def _pilot_climb(self, sticks: Sticks) -> None:
+        """ALT_HOLD: a deflected heave stick moves the depth target at a rate up to
+        GUID_SPD_MAX (full stick), leading the reference by the distance the guidance's
+        braking law needs at that rate; when the stick is centred the target becomes
+        where the reference can stop from its present rate, and is held. The target
+        stays inside the envelope."""
+        climbing = sticks.heave != 0.0
+        if not (climbing or self._pilot_climbing):
+            return
+        self._pilot_climbing = climbing
+        guidance = self.core.guidance
+        c = guidance.config
+        ref = guidance.reference()
+        # Stick up: shallower. Released: the reference's own rate, to stop from it.
+        rate = -sticks.heave * c.max_speed_ft_s if climbing else float(ref.x_d[vehicle.W])
+        lead = climb_lead_ft(rate, c.max_accel_ft_s2, c.braking_fraction, c.approach_gain_per_s)
+        target = float(ref.x_d[vehicle.H]) + math.copysign(lead, rate)
+        guidance.set_target(min(max(target, c.min_depth_ft), c.max_depth_ft))
+
+    def _warn_if_deeper_than_envelope(self, parts: CoreParts) -> None:
+        """A new envelope whose deepest point is above the boat: say so, and (the new
+        limits move the target into the envelope) say what the vehicle does about it."""
+        if not parts.guidance:
+            return
+        max_ft = parts.config.guidance.max_depth_ft
+        depth = float(self._x_hat()[vehicle.H])
+        if depth <= max_ft:
+            return
+        # Short enough for one STATUSTEXT.
+        action = "ascending" if self.modes.controlling else f"{MODES[self.modes.mode]}, not acting"
+        self._event(WARNING, f"GUID_DEPTH_MAX {max_ft:g} ft above boat: {action}")
 
     def _measured(self) -> tuple[float | None, float | None, float | None]:
         return self.can.measured(self._now_s, self._timeouts.servo_s, self._timeouts.pump_s)
@@ -586,6 +679,9 @@ class AutopilotRuntime:
         self._sync()
         controlling = self.modes.controlling
         planes = np.zeros(2)
+        sticks = self._sticks()
+        if controlling and self.modes.mode == MODE_ALT_HOLD:
+            self._pilot_climb(sticks)
         try:
             out = self.core.tick(sample, self._applied())
         except Exception:
@@ -596,6 +692,8 @@ class AutopilotRuntime:
             self._output = out
             if controlling:
                 planes = out.planes_rad
+            elif self.modes.pilot_flies:
+                planes = self._pilot_planes(sticks)
             self._set_fault_flag(controlling and out.telemetry.get("fault", 0.0) >= 0.5)
         self.can.send_commands(now_s, planes, self.core.trim.command, controlling)
         # PLANE_CMD is out: what follows is off the path from sample to command.

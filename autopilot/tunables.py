@@ -96,9 +96,8 @@ class Tunable:
 
 
 def _enum(name: str, path: tuple[PathPart, ...], labels: tuple[str, ...], what: str) -> Tunable:
-    return Tunable(
-        name, path, 0, len(labels) - 1, description=f"{what}: {', '.join(labels)}", labels=labels
-    )
+    # The labels are the parameter's choices: its values are documented with them.
+    return Tunable(name, path, 0, len(labels) - 1, description=what, labels=labels)
 
 
 def _channels(
@@ -126,6 +125,7 @@ _GUID: Final = ("core", "guidance")
 _TRIM: Final = ("core", "trim")
 _EST: Final = ("core", "estimator")
 _TMO: Final = ("timeouts",)
+_FS: Final = ("failsafes",)
 
 #: Every tunable, in registration (index) order. Names <= 16 characters, ArduPilot style.
 TUNABLES: Final[tuple[Tunable, ...]] = (
@@ -421,4 +421,59 @@ TUNABLES: Final[tuple[Tunable, ...]] = (
     Tunable("FS_ATT_TMO", (*_TMO, "attitude_s"), 0.02, 10.0, "s", "Attitude silence: unhealthy"),
     Tunable("FS_SERVO_TMO", (*_TMO, "servo_s"), 0.02, 5.0, "s", "Servo status silence: unhealthy"),
     Tunable("FS_PUMP_TMO", (*_TMO, "pump_s"), 0.1, 10.0, "s", "Pump status silence: unhealthy"),
+    # Pilot input (MANUAL_CONTROL, autopilot.pilot_input) and STABILIZE's pitch hold.
+    Tunable(
+        "JS_DEADZONE",
+        ("pilot", "deadzone"),
+        0.0,
+        0.5,
+        "",
+        "Stick deadband around neutral, fraction of full stick",
+    ),
+    Tunable("JS_EXPO", ("pilot", "expo"), 0.0, 1.0, "", "Stick expo: 0 linear, 1 cubic"),
+    Tunable(
+        "STAB_PIT_HZ",
+        ("pilot", "pitch_hold_hz"),
+        0.001,
+        1.0,
+        "Hz",
+        "STABILIZE pitch hold: natural frequency",
+    ),
+    Tunable(
+        "STAB_PIT_ZETA",
+        ("pilot", "pitch_hold_damping"),
+        0.1,
+        5.0,
+        "",
+        "STABILIZE pitch hold: damping ratio",
+    ),
+    # Failsafes of autopilot.modes (ArduSub's names and values for the pilot input).
+    _enum(
+        "FS_PILOT_INPUT",
+        (*_FS, "pilot_input"),
+        ("disabled", "warn", "disarm"),
+        "No MANUAL_CONTROL for FS_PILOT_TIMEOUT (after a first one)",
+    ),
+    Tunable(
+        "FS_PILOT_TIMEOUT",
+        (*_FS, "pilot_timeout_s"),
+        0.1,
+        3.0,
+        "s",
+        "Pilot input silence before the pilot-input failsafe",
+    ),
+    _enum(
+        "FS_DEPTH_ENABLE",
+        (*_FS, "max_depth"),
+        ("disabled", "warn", "disarm", "surface"),
+        "Deeper than FS_DEPTH_MAX",
+    ),
+    Tunable(
+        "FS_DEPTH_MAX",
+        (*_FS, "max_depth_ft"),
+        1.0,
+        1000.0,
+        "ft",
+        "Depth of the max-depth failsafe",
+    ),
 )

@@ -80,6 +80,7 @@ class FakePlant:
         self.k = 0
         self.depth_ft = DEPTH_FT
         self.pressure_pa: float | None = None  # overrides the depth's pressure when set
+        self.pitch_rad = 0.0
         self.planes_rad = [0.0, 0.0]
         self.jammed = {BOW_STATUS: 0, STERN_STATUS: 0}
 
@@ -105,7 +106,9 @@ class FakePlant:
         pressure = self.pressure_pa
         if pressure is None:
             pressure = depth_to_pressure_pa(self.depth_ft, 1025.0)
-        reading = SensorReading(self.t, pressure, 0.0, 0.0, None, True, True, True, False)
+        reading = SensorReading(
+            self.t, pressure, self.pitch_rad, 0.0, None, True, True, True, False
+        )
         for msg in encode_sensors(self.link.mav, reading, round(self.t * 1e6)):
             assert self.link.send(msg)
 

@@ -59,6 +59,7 @@ class FakeVehicle:
     events: list[tuple[int, str]] = field(default_factory=list)
     named: dict[str, float] = field(default_factory=lambda: {"s_0": 0.5, "d_hat_0": -0.01})
     fail_targets: bool = False
+    sticks: list[tuple[int, int, int, int]] = field(default_factory=list)
     t0: float = field(default_factory=time.monotonic)
 
     def status(self) -> VehicleStatus:
@@ -101,6 +102,9 @@ class FakeVehicle:
     def pop_events(self) -> list[tuple[int, str]]:
         events, self.events = self.events, []
         return events
+
+    def manual_control(self, x: int, z: int, s: int, enabled_extensions: int) -> None:
+        self.sticks.append((x, z, s, enabled_extensions))
 
 
 def _registry() -> ParameterRegistry:
@@ -325,11 +329,12 @@ def test_do_set_mode_alt_hold(h: Harness) -> None:
     assert h.ack(mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
     hb = h.wait("HEARTBEAT", lambda m: m.custom_mode == MODE_ALT_HOLD, timeout_s=3.0)
     assert mavutil.mode_string_v10(hb) == "ALT_HOLD"
-    # Without the custom-mode flag, or a mode the vehicle lacks: denied, mode unchanged.
+    # As ArduPilot answers: without the custom-mode flag UNSUPPORTED, a mode the vehicle
+    # refuses FAILED; the mode is unchanged.
     h.command(mavlink.MAV_CMD_DO_SET_MODE, 0.0, MODE_STABILIZE)
-    assert h.ack(mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_DENIED
+    assert h.ack(mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_UNSUPPORTED
     h.command(mavlink.MAV_CMD_DO_SET_MODE, custom, mavlink.SUB_MODE_POSHOLD)
-    assert h.ack(mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_DENIED
+    assert h.ack(mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_FAILED
     assert h.vehicle.mode == MODE_ALT_HOLD
 
 
@@ -341,12 +346,19 @@ def test_command_int_sets_mode(h: Harness) -> None:
     assert h.vehicle.mode == mavlink.SUB_MODE_SURFACE
 
 
-def test_set_mode_message(h: Harness) -> None:
+def test_set_mode_message_is_acknowledged_as_command_11(h: Harness) -> None:
+    set_mode = mavlink.MAVLINK_MSG_ID_SET_MODE
+    assert set_mode == 11
     h.gcs.mav.set_mode_send(VEHICLE_SYS, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_ALT_HOLD)
+    assert h.ack(set_mode) == mavlink.MAV_RESULT_ACCEPTED
     h.wait("HEARTBEAT", lambda m: m.custom_mode == MODE_ALT_HOLD, timeout_s=3.0)
     h.gcs.mav.set_mode_send(VEHICLE_SYS, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 16)
-    text = h.wait("STATUSTEXT", lambda m: "refused" in m.text).text
+    assert h.ack(set_mode) == mavlink.MAV_RESULT_FAILED
+    text = h.wait("STATUSTEXT", lambda m: "SET_MODE" in m.text).text
     assert "POSHOLD" in text and h.vehicle.mode == MODE_ALT_HOLD
+    h.gcs.mav.set_mode_send(VEHICLE_SYS, 0, MODE_MANUAL)
+    assert h.ack(set_mode) == mavlink.MAV_RESULT_UNSUPPORTED
+    assert h.vehicle.mode == MODE_ALT_HOLD
 
 
 def test_unsupported_and_foreign_commands(h: Harness) -> None:
@@ -649,12 +661,19 @@ def test_sys_status_bits_are_honest() -> None:
     pressure = mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
     gyro_ahrs = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_AHRS
     motors = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    assert st.onboard_control_sensors_present == pressure | gyro_ahrs
-    assert st.onboard_control_sensors_enabled == pressure | gyro_ahrs
-    assert st.onboard_control_sensors_health == gyro_ahrs
-    assert not st.onboard_control_sensors_present & motors
+    prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    fence = mavlink.MAV_SYS_STATUS_GEOFENCE
+    assert st.onboard_control_sensors_present == pressure | gyro_ahrs | prearm
+    assert st.onboard_control_sensors_enabled == pressure | gyro_ahrs | prearm
+    # No fence, never breached (ArduPilot's reading); arming checks failing: not armable.
+    assert st.onboard_control_sensors_health == gyro_ahrs | fence
+    assert not st.onboard_control_sensors_present & (motors | fence)
+    assert not st.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
     assert (st.load, st.drop_rate_comm, st.errors_comm) == (375, 120, 3)
-    assert st.voltage_battery == 65535 and st.battery_remaining == -1
+    # No battery, as ArduPilot with no battery monitor: 0 mV, current and remaining -1.
+    assert (st.voltage_battery, st.current_battery, st.battery_remaining) == (0, -1, -1)
+    armable = _wire(mav, sys_status_msg(mav, _status(sensors=VehicleSensors(prearm_ok=True)), 0, 0))
+    assert armable.onboard_control_sensors_health & prearm
 
 
 def test_vehicle_status_and_command_result_validate() -> None:

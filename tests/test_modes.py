@@ -21,6 +21,7 @@ from autopilot.modes import (
     INFO,
     MODE_AUTO,
     WARNING,
+    FailsafeConfig,
     Health,
     MissionItem,
     ModeMachine,
@@ -159,8 +160,8 @@ def test_depth_modes_need_the_depth_sensor() -> None:
 
 def test_unsupported_and_impossible_modes_are_refused_by_name() -> None:
     m = ModeMachine()
-    stabilize = m.set_mode(MODE_STABILIZE, snap())
-    assert not stabilize.accepted and "STABILIZE not supported" in stabilize.reason
+    acro = m.set_mode(mavlink.SUB_MODE_ACRO, snap())
+    assert not acro.accepted and "ACRO not supported" in acro.reason
     auto = m.set_mode(MODE_AUTO, snap())
     assert not auto.accepted and "mission" in auto.reason
     assert m.mode == MODE_MANUAL
@@ -176,8 +177,8 @@ def test_mode_changes_are_events_and_allowed_disarmed() -> None:
 
 
 def test_bad_initial_mode_is_refused() -> None:
-    with pytest.raises(ValueError, match="initial mode 0"):
-        ModeMachine(initial_mode=MODE_STABILIZE)
+    with pytest.raises(ValueError, match="initial mode 1"):
+        ModeMachine(initial_mode=mavlink.SUB_MODE_ACRO)
 
 
 # -- failsafes -------------------------------------------------------------------------------
@@ -348,3 +349,69 @@ def test_auto_always_flies_the_latest_due_item(times: list[int], entry: int) -> 
         current = current if target is None else target
         due = [item.depth_ft for item in mission if item.time_s <= k * 0.02 + 1e-9]
         assert current == (due[-1] if due else 0.5)
+
+
+# -- STABILIZE, pilot input and max depth -----------------------------------------------------
+def test_stabilize_needs_attitude_and_is_flown_by_the_pilot() -> None:
+    m = ModeMachine()
+    no_attitude = Health(depth_ok=True, attitude_ok=False, bow=SERVO_OK, stern=SERVO_OK)
+    result = m.set_mode(MODE_STABILIZE, snap(health=no_attitude))
+    assert not result.accepted and "attitude" in result.reason
+    assert m.set_mode(MODE_STABILIZE, snap()).accepted
+    assert not m.pilot_flies  # disarmed
+    assert m.arm(True, False, snap()).accepted
+    assert m.pilot_flies and not m.controlling and m.take_target() is None
+    # No depth sensor needed: losing it in STABILIZE keeps the mode.
+    m.tick(snap(health=NO_DEPTH))
+    assert m.mode == MODE_STABILIZE
+
+
+def _pilot(now_s: float, age_s: float | None, depth_ft: float = 30.0) -> Snapshot:
+    return Snapshot(now_s, depth_ft, HEALTHY, age_s)
+
+
+def test_pilot_input_failsafe_as_ardusub() -> None:
+    m = armed_in(MODE_MANUAL)
+    texts(m)
+    m.tick(_pilot(100.0, None))  # never had pilot input: nothing
+    assert not m.pilot_lost
+    m.tick(_pilot(100.0, 2.9))
+    assert not m.pilot_lost
+    m.tick(_pilot(100.0, 3.1))
+    assert m.pilot_lost and texts(m) == ["Lost manual control"]
+    assert m.system_state == mavlink.MAV_STATE_CRITICAL and m.armed  # warn only
+    m.tick(_pilot(100.0, 4.0))
+    assert texts(m) == []  # once per loss
+    m.tick(_pilot(100.0, 0.0))
+    assert not m.pilot_lost
+    m.failsafes_config = FailsafeConfig(pilot_input="disarm")
+    m.tick(_pilot(100.0, 3.5))
+    assert not m.armed and texts(m) == ["Lost manual control", "Pilot input failsafe: disarmed"]
+    m.failsafes_config = FailsafeConfig(pilot_input="disabled")
+    m.tick(_pilot(100.0, 60.0))
+    assert not m.pilot_lost
+
+
+def test_max_depth_failsafe_surfaces_warns_or_disarms() -> None:
+    m = armed_in(MODE_ALT_HOLD)
+    m.failsafes_config = FailsafeConfig(max_depth_ft=50.0)
+    texts(m)
+    m.tick(snap(depth_ft=49.0))
+    assert "max_depth" not in m.failsafes
+    m.tick(snap(depth_ft=51.0))
+    assert m.mode == MODE_SURFACE and m.take_target() == 0.0
+    assert texts(m) == ["Max depth failsafe: 51.0 ft > 50 ft", "Max depth failsafe: mode SURFACE"]
+    m.tick(snap(depth_ft=49.5))  # within the 1 ft hysteresis: still active
+    assert "max_depth" in m.failsafes
+    m.tick(snap(depth_ft=48.9))
+    assert "max_depth" not in m.failsafes and texts(m) == ["Max depth failsafe cleared"]
+    warn = armed_in(MODE_ALT_HOLD)
+    warn.failsafes_config = FailsafeConfig(max_depth="warn", max_depth_ft=10.0)
+    warn.tick(snap())
+    assert warn.mode == MODE_ALT_HOLD and warn.armed and "max_depth" in warn.failsafes
+    disarm = armed_in(MODE_ALT_HOLD)
+    disarm.failsafes_config = FailsafeConfig(max_depth="disarm", max_depth_ft=10.0)
+    disarm.tick(snap())
+    assert not disarm.armed
+    with pytest.raises(ValueError):
+        FailsafeConfig(max_depth="explode")  # type: ignore[arg-type]
