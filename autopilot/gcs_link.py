@@ -965,9 +965,7 @@ class GcsLink:
         result = self._vehicle.set_mode(custom_mode)
         if result.accepted:
             return result
-        return CommandResult.refused(
-            f"{mode_name(custom_mode)}: {result.reason}", mavlink.MAV_RESULT_FAILED
-        )
+        return CommandResult.refused(result.reason, mavlink.MAV_RESULT_FAILED)
 
     def _cmd_set_interval(self, p: tuple[float, ...]) -> tuple[CommandResult, list]:
         msg_id, interval_us = _as_int(p[0]), p[1]

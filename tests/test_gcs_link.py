@@ -355,7 +355,7 @@ def test_set_mode_message_is_acknowledged_as_command_11(h: Harness) -> None:
     h.gcs.mav.set_mode_send(VEHICLE_SYS, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 16)
     assert h.ack(set_mode) == mavlink.MAV_RESULT_FAILED
     text = h.wait("STATUSTEXT", lambda m: "SET_MODE" in m.text).text
-    assert "POSHOLD" in text and h.vehicle.mode == MODE_ALT_HOLD
+    assert "mode 16 not supported" in text and h.vehicle.mode == MODE_ALT_HOLD
     h.gcs.mav.set_mode_send(VEHICLE_SYS, 0, MODE_MANUAL)
     assert h.ack(set_mode) == mavlink.MAV_RESULT_UNSUPPORTED
     assert h.vehicle.mode == MODE_ALT_HOLD
