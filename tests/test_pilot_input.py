@@ -19,6 +19,7 @@ from autopilot.pilot_input import (
     Sticks,
     climb_lead_ft,
     manual_planes,
+    pitch_hold,
     plane_mix,
     shape,
     sticks_from_manual_control,
@@ -78,3 +79,15 @@ def test_config_is_validated() -> None:
     for bad in ({"deadzone": 1.0}, {"expo": -0.1}, {"pitch_hold_hz": 0.0}, {"expo": math.nan}):
         with pytest.raises(ValueError):
             PilotInputConfig(**bad)
+
+
+def test_pitch_hold_levels_the_design_model() -> None:
+    """STABILIZE on (2.4) from 2 deg nose up, no pilot input: level within 0.05 deg in
+    60 s, and the planes never beyond their limit."""
+    a, b = vehicle.A_THESIS, vehicle.B_THESIS[:, :2]
+    x, dt, config = np.array([0.0, 0.0, math.radians(2.0)]), 0.02, PilotInputConfig()
+    for _ in range(round(60.0 / dt)):
+        u = pitch_hold(Sticks(), float(x[2]), float(x[1]), config)
+        assert np.all(np.abs(u) <= vehicle.PLANE_LIMIT_RAD)
+        x = x + dt * (a @ x + b @ u)
+    assert abs(math.degrees(x[2])) < 0.05
