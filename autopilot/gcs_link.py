@@ -934,13 +934,15 @@ class GcsLink:
             )
         )
 
-    def _deny_message(self, command: int, msg_id: int, why: str) -> CommandResult:
+    def _deny_message(
+        self, command: int, msg_id: int, why: str, result: int = mavlink.MAV_RESULT_DENIED
+    ) -> CommandResult:
         """A request about message ``msg_id`` denied: the ACK says it each time, a
         STATUSTEXT only the first time (MAVSDK repeats some requests twice a second)."""
         key = (command, msg_id)
         reason = "" if key in self._denial_reported else f"message {msg_id} {why}"
         self._denial_reported.add(key)
-        return CommandResult.refused(reason)
+        return CommandResult.refused(reason, result)
 
     def _cmd_arm(self, p: tuple[float, ...]) -> tuple[CommandResult, list]:
         if p[0] not in (0.0, 1.0):
@@ -1011,7 +1013,8 @@ class GcsLink:
             return self._deny_message(cmd, msg_id, "cannot be requested"), []
         msg = self._builders[msg_id](self._vehicle.status())
         if msg is None and msg_id != mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
-            return CommandResult.refused("no data", mavlink.MAV_RESULT_FAILED), []
+            cmd, failed = mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_FAILED
+            return self._deny_message(cmd, msg_id, "has no data yet", failed), []
         # No battery: accepted with nothing sent, as ArduSub with no battery monitor does.
         return CommandResult.ok(), [] if msg is None else [msg]
 
