@@ -60,7 +60,9 @@ Clocks (``AutopilotProcessConfig.clock``):
 
 Per tick: parameter changes are installed, the sample's freshness is noted, the
 mode machine ticks (auto-arm, failsafes, mission), its decisions are applied,
-the core ticks with the servos' measured angles and tank content, then TRIM_CMD
+the pilot's sticks (MANUAL_CONTROL, ``autopilot.pilot_input``) move ALT_HOLD's
+target, the core ticks with the servos' measured angles and tank content (in MANUAL and
+STABILIZE the planes are the pilot's, through the plane mix), then TRIM_CMD
 (when due), PLANE_CMD and the heartbeat go out; only then, off the path from
 sample to command, the tick's bookkeeping and the GCS link's servicing (once a
 tick, in every clock).
@@ -556,14 +558,18 @@ class AutopilotRuntime:
             stern=self.can.servo_report("stern", now, tmo.servo_s),
         )
 
+    def _pilot_age_s(self) -> float | None:
+        """Time since the last MANUAL_CONTROL, s (None: none yet)."""
+        return None if self._pilot_s is None else self._now_s - self._pilot_s
+
     def _snapshot(self) -> Snapshot:
-        age = None if self._pilot_s is None else self._now_s - self._pilot_s
-        return Snapshot(self._now_s, float(self._x_hat()[vehicle.H]), self._health(), age)
+        depth = float(self._x_hat()[vehicle.H])
+        return Snapshot(self._now_s, depth, self._health(), self._pilot_age_s())
 
     def _sticks(self) -> Sticks:
         """The pilot's demands now: neutral with no input, stale input (older than
         FS_PILOT_TIMEOUT, as ArduPilot's RC overrides expire) or the failsafe active."""
-        age = None if self._pilot_s is None else self._now_s - self._pilot_s
+        age = self._pilot_age_s()
         if self._pilot_axes is None or age is None or self.modes.pilot_lost:
             return NEUTRAL
         if age > self.settings.failsafes.pilot_timeout_s:
@@ -682,6 +688,8 @@ class AutopilotRuntime:
         sticks = self._sticks()
         if controlling and self.modes.mode == MODE_ALT_HOLD:
             self._pilot_climb(sticks)
+        else:
+            self._pilot_climbing = False
         try:
             out = self.core.tick(sample, self._applied())
         except Exception:
