@@ -21,6 +21,7 @@ import can
 
 from autopilot.runtime import AutopilotProcessConfig, AutopilotRuntime, load_config
 from hil.can_transport import CanTransportError, add_can_arguments, can_config_from_args
+from hil.lifecycle import die_with_parent
 from hil.mavlink import LinkConfigError
 
 log = logging.getLogger("autopilot")
@@ -86,6 +87,7 @@ def apply_overrides(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    die_with_parent()
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         stream=sys.stderr, level=args.log_level, format="autopilot %(levelname)s: %(message)s"

@@ -112,6 +112,7 @@ from autopilot.tunables import TUNABLES, Tunable, replace_path
 from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import RealTimeScheduler, TriggeredScheduler
 from hil.config import from_mapping, load_toml
+from hil.gcs_endpoints import EndpointGroup, open_endpoint, parse_urls
 from hil.mavlink import MavEndpoint, UdpLinkConfig
 from hil.sensor_link import SensorDecoder, SensorSample
 from hil.tlog import TlogWriter, wall_clock_usec
@@ -217,6 +218,8 @@ class AutopilotProcessConfig:
         default_factory=lambda: UdpLinkConfig(role="udpout", port=GCS_PORT)
     )
     gcs: GcsConfig = field(default_factory=GcsConfig)
+    #: More ground-station endpoints beside ``gcs_link``, as URLs (hil.gcs_endpoints).
+    gcs_extra: tuple[str, ...] = ()
     mission: tuple[MissionItem, ...] = ()
     auto_arm: bool = False
     initial_mode: int = MODE_MANUAL
@@ -248,6 +251,7 @@ class AutopilotProcessConfig:
                 f"lockstep_status_wait_s must be positive, got {self.lockstep_status_wait_s!r}"
             )
         ModeMachine(self.mission, self.initial_mode)  # validates the mission and the mode
+        parse_urls(self.gcs_extra)
 
 
 def config_from_mapping(data: Mapping[str, Any]) -> AutopilotProcessConfig:
@@ -349,13 +353,14 @@ class AutopilotRuntime:
         try:
             self.sensor_endpoint = self._endpoint(cfg.sensor_link, cfg.sensor_tlog)
             self.gcs_endpoint = self._endpoint(cfg.gcs_link, cfg.gcs_tlog)
+            gcs_endpoint = self._gcs_endpoints(cfg)
             self._bus = open_bus(cfg.can)
         except BaseException:
             self.close()
             raise
         self.can = VehicleCan(self._bus)
         self.decoder = SensorDecoder()
-        self.gcs = GcsLink(self.gcs_endpoint, self, cfg.gcs, on_gcs_failsafe=self._on_gcs_failsafe)
+        self.gcs = GcsLink(gcs_endpoint, self, cfg.gcs, on_gcs_failsafe=self._on_gcs_failsafe)
         if cfg.param_file is not None:
             self._load_param_file(cfg.param_file)
 
@@ -369,6 +374,18 @@ class AutopilotRuntime:
         endpoint = MavEndpoint.from_config(link, tlog)
         self._endpoints.append(endpoint)
         return endpoint
+
+    def _gcs_endpoints(self, cfg: AutopilotProcessConfig) -> MavEndpoint | EndpointGroup:
+        """``gcs_link``, with the ``gcs_extra`` endpoints as one group when there are any
+        (the gcs_tlog holds the ``gcs_link`` endpoint's traffic)."""
+        if not cfg.gcs_extra:
+            return self.gcs_endpoint
+        link = cfg.gcs_link
+        extra = []
+        for url in parse_urls(cfg.gcs_extra):
+            extra.append(open_endpoint(url, link.source_system, link.source_component))
+            self._endpoints.append(extra[-1])
+        return EndpointGroup([self.gcs_endpoint, *extra])
 
     def _now_usec(self) -> int:
         return round(self._now_s * US_PER_S)
@@ -720,6 +737,7 @@ class AutopilotRuntime:
         return {
             "sensor_port": self.sensor_endpoint.port,
             "gcs": f"{gcs.host}:{self.gcs_endpoint.port}",
+            "gcs_extra": list(self.config.gcs_extra),
             "clock": self.config.clock,
             "realtime_trigger": self.config.realtime_trigger,
             "rate_hz": self.core.config.rate_hz,

@@ -44,6 +44,7 @@ import can
 from can_remote import DEFAULT_PORT
 
 from hil import udp_can
+from hil.lifecycle import child_env
 from hil.net import LOOPBACK, free_port, is_loopback, url_port
 
 #: The hub only ever listens on the loopback interface.
@@ -307,7 +308,11 @@ class CanHub:
         command = [sys.executable, "-m", "hil.udp_can", "--host", HUB_HOST]
         command += ["--port", str(self._requested_port or 0)]
         self._proc = proc = subprocess.Popen(
-            command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._output
+            command,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=self._output,
+            env=child_env(),  # it ends by itself if this process dies (hil.lifecycle)
         )
         assert proc.stdout is not None
         deadline = time.monotonic() + self.start_timeout_s

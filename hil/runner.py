@@ -42,8 +42,12 @@ from autopilot import vehicle
 from autopilot.core import AutopilotConfig
 from autopilot.guidance import DepthTargetFilter
 from hil.can_transport import BusRecorder, CanConfig, CanHub
+from hil.config import ConfigError
+from hil.gcs_endpoints import EndpointUrl, check_free
+from hil.lifecycle import DirLock, Interrupted, PortLock, child_env, prepare_out_dir, shutdown_block
 from hil.mavlink import MavEndpoint, mavlink
 from hil.net import free_port
+from hil.progress import Progress
 from hil.scenario import GcsAction, Scenario
 from hil.sensor_link import decode_truth
 from hil.tlog import read_tlog
@@ -92,6 +96,7 @@ class ManagedProcess:
             stdin=subprocess.DEVNULL,
             text=True,
             start_new_session=True,  # the runner decides the order things stop in
+            env=child_env(),  # it ends by itself if the runner dies (hil.lifecycle)
         )
         self.ready: dict[str, Any] | None = None
         self._ready_event = threading.Event()
@@ -214,10 +219,12 @@ class GroundStation:
 class RunOutcome:
     summary: dict[str, Any]
     exit_codes: dict[str, int] = field(default_factory=dict)
+    #: The stop signal that ended the run early, if one did.
+    interrupted: int | None = None
 
     @property
     def ok(self) -> bool:
-        return all(code == 0 for code in self.exit_codes.values())
+        return self.interrupted is None and all(code == 0 for code in self.exit_codes.values())
 
 
 def _write_toml(path: Path, table: dict[str, Any]) -> None:
@@ -246,6 +253,40 @@ class HilSession:
         return self.plant.proc.poll() is None and self.autopilot.proc.poll() is None
 
 
+#: The autopilot settings the runner sets itself, and where a user sets them instead.
+RUNNER_OWNED_AUTOPILOT: dict[str, str] = {
+    "clock": "hil run --realtime or hil sitl choose the clock",
+    "can": "use --can or --can-interface/--can-channel",
+    "sensor_link": "the runner joins the plant to the autopilot on a free port",
+    "gcs_link": "the runner's own ground station uses it; add ground stations with --gcs URL "
+    "or [autopilot] gcs_extra",
+    "gcs_tlog": "the run writes gcs.tlog into --out",
+    "status_path": "the run writes autopilot_status.json into --out",
+}
+
+
+def check_runner_settings(scenario: Scenario) -> None:
+    """Refuse (ConfigError, one line naming the key) a scenario value for a process
+    setting the runner sets itself, rather than replace it without a word."""
+    where = scenario.source or scenario.name
+    for key, hint in RUNNER_OWNED_AUTOPILOT.items():
+        if key in scenario.autopilot:
+            raise ConfigError(f"{where}: [autopilot] {key} is set by the runner ({hint})")
+    rate = scenario.autopilot.get("core", {}).get("rate_hz")
+    if rate is not None and rate != scenario.run.rate_hz:
+        raise ConfigError(
+            f"{where}: [autopilot.core] rate_hz = {rate} differs from [run] rate_hz = "
+            f"{scenario.run.rate_hz}, which both processes run at (set it in [run])"
+        )
+    for table in ("sensors", "sea"):
+        sub = scenario.plant.get(table)
+        if isinstance(sub, dict) and sub.get("seed", scenario.run.seed) != scenario.run.seed:
+            raise ConfigError(
+                f"{where}: [plant.{table}] seed = {sub['seed']} differs from [run] seed = "
+                f"{scenario.run.seed}, which seeds the sea and the sensors (set it in [run])"
+            )
+
+
 @contextlib.contextmanager
 def hil_session(
     scenario: Scenario,
@@ -255,17 +296,35 @@ def hil_session(
     can: CanConfig | None = None,
     python: str = sys.executable,
     tap: Tap | None = None,
+    gcs_urls: tuple[EndpointUrl, ...] = (),
+    until_stopped: bool = False,
+    exit_codes: dict[str, int] | None = None,
 ) -> Iterator[HilSession]:
     """Start the bus (unless ``can`` names one), its recorder, the autopilot and the plant
     simulator for ``scenario``; on exit stop them (plant first) and record exit codes.
     ``tap`` joins the bus before the processes start and is closed after they stopped
-    (before the bus goes away), even when starting fails."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    (before the bus goes away), even when starting fails. ``gcs_urls``: more ground
+    stations the autopilot serves (real time only; each held for this run host-wide);
+    ``until_stopped``: the plant runs past the scenario's duration until it is stopped;
+    ``exit_codes`` (if given) is filled with the processes' exit codes as they stop.
+
+    ``out_dir`` is locked for the run (another live run into it is refused), and a
+    scenario value for a setting the runner owns is refused (``check_runner_settings``)."""
+    check_runner_settings(scenario)
+    if gcs_urls and not realtime:
+        raise ConfigError("--gcs needs --realtime: in lockstep the vehicle outruns the clock")
+    prepare_out_dir(out_dir)
     clock = "realtime" if realtime else "lockstep"
     sensor_port = free_port()
     started: list[ManagedProcess] = []
-    exit_codes: dict[str, int] = {}
+    exit_codes = {} if exit_codes is None else exit_codes
     with contextlib.ExitStack() as stack:
+        # Closed last: from the processes' stop on, the whole shutdown is one block.
+        shutdown = stack.enter_context(contextlib.ExitStack())
+        stack.enter_context(DirLock(out_dir))
+        for url in gcs_urls:
+            stack.enter_context(PortLock(str(url)))
+            check_free(url)
         if can is None:
             can = stack.enter_context(CanHub()).config
         recorder = BusRecorder(can, out_dir / CAN_LOG)
@@ -285,10 +344,13 @@ def hil_session(
             gcs_tlog=str(out_dir / GCS_TLOG),
             status_path=str(out_dir / "autopilot_status.json"),
         )
+        if gcs_urls:
+            extra = [*scenario.autopilot.get("gcs_extra", ()), *map(str, gcs_urls)]
+            autopilot_table["gcs_extra"] = extra
         plant_table = {
             "plant": scenario.plant_table(),
             "rate_hz": scenario.run.rate_hz,
-            "duration_s": scenario.run.duration_s,
+            "duration_s": None if until_stopped else scenario.run.duration_s,
             "clock": clock,
             "can": asdict(can),
             "sensor_link": {"role": "udpout", "host": "127.0.0.1", "port": sensor_port},
@@ -316,9 +378,22 @@ def hil_session(
             plant.wait_ready()
             yield HilSession(gcs=gcs, autopilot=autopilot, plant=plant, exit_codes=exit_codes)
         finally:
-            # Normal end, Ctrl-C or an error: stop what runs, plant first.
+            # Normal end, a stop signal or an error: stop what runs, plant first, and let
+            # no further signal cut that short (the context's own closing too).
+            shutdown.enter_context(shutdown_block())
             for p in sorted(started, key=lambda p: p.name != "plant_sim"):
                 exit_codes[p.name] = p.stop()
+
+
+class _Listeners:
+    """What hears the runner's ground station: the live tap and the progress display."""
+
+    def __init__(self, tap: Tap | None, progress: Progress | None) -> None:
+        self._targets = [t for t in (tap, progress) if t is not None]
+
+    def on_mavlink(self, msg: Any) -> None:
+        for target in self._targets:
+            target.on_mavlink(msg)
 
 
 def run_scenario(
@@ -329,23 +404,61 @@ def run_scenario(
     can: CanConfig | None = None,
     python: str = sys.executable,
     tap: Tap | None = None,
+    gcs_urls: tuple[EndpointUrl, ...] = (),
+    until_stopped: bool = False,
+    progress: Progress | None = None,
 ) -> RunOutcome:
     """Carry out ``scenario``; logs and summary.json go to ``out_dir``; ``tap`` (if any)
-    sees the run live and is closed at its end."""
+    sees the run live and is closed at its end; ``progress`` (if any) is kept up to date.
+
+    A stop signal (``hil.lifecycle.Interrupted``) ends the run early: the processes stop,
+    the logs close, and summary.json holds the metrics so far with ``interrupted`` set."""
     sent: list[dict[str, Any]] = []
-    with hil_session(
-        scenario, out_dir, realtime=realtime, can=can, python=python, tap=tap
-    ) as session:
-        station = GroundStation(session.gcs, scenario.gcs, tap)
-        while session.running():
-            station.service()
-            if tap is not None:
-                tap.poll_truth(out_dir / TRUTH_TLOG)
-        sent = station.sent
-        exit_codes = session.exit_codes
-    summary = summarize(scenario, out_dir, exit_codes, sent)
-    (out_dir / SUMMARY).write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
-    return RunOutcome(summary=summary, exit_codes=exit_codes)
+    exit_codes: dict[str, int] = {}
+    interrupted: Interrupted | None = None
+    station: GroundStation | None = None
+    try:
+        with hil_session(
+            scenario,
+            out_dir,
+            realtime=realtime,
+            can=can,
+            python=python,
+            tap=tap,
+            gcs_urls=gcs_urls,
+            until_stopped=until_stopped,
+            exit_codes=exit_codes,
+        ) as session:
+            listeners = _Listeners(tap, progress)
+            station = GroundStation(session.gcs, scenario.gcs, listeners)  # type: ignore[arg-type]
+            while session.running():
+                station.service()
+                if tap is not None:
+                    tap.poll_truth(out_dir / TRUTH_TLOG)
+                if progress is not None:
+                    progress.update()
+    except Interrupted as exc:
+        interrupted = exc
+    finally:
+        if progress is not None:
+            progress.close()
+    with shutdown_block():
+        if station is not None:
+            sent = station.sent
+        summary = summarize(scenario, out_dir, exit_codes, sent)
+        if interrupted is not None:
+            summary["interrupted"] = {
+                "signal": signal.Signals(interrupted.signum).name,
+                "vehicle_time_s": station.vehicle_time_s if station is not None else 0.0,
+            }
+            if not until_stopped:
+                summary["ok"] = False  # the scenario did not run to its end
+        (out_dir / SUMMARY).write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+    return RunOutcome(
+        summary=summary,
+        exit_codes=exit_codes,
+        interrupted=None if interrupted is None else interrupted.signum,
+    )
 
 
 def _json_default(v: Any) -> Any:

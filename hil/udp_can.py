@@ -76,6 +76,7 @@ from urllib.parse import urlsplit
 
 import can
 
+from hil.lifecycle import die_with_parent
 from hil.net import LOOPBACK, MAX_UDP_PAYLOAD, url_port
 
 #: The hub's port unless told otherwise (python-can-remote's default is 54701, TCP).
@@ -682,6 +683,7 @@ def main(argv: list[str] | None = None) -> int:
         help=f"UDP port (0: any free; default {DEFAULT_PORT})",
     )
     args = parser.parse_args(argv)
+    die_with_parent()
     try:
         hub = UdpCanHub(args.host, args.port)
     except ValueError as exc:

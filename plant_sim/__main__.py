@@ -21,6 +21,7 @@ from typing import Any, Final
 
 from hil.can_transport import add_can_arguments, can_config_from_args
 from hil.config import load_toml
+from hil.lifecycle import die_with_parent
 from plant_sim.runtime import (
     Outcome,
     PlantProcess,
@@ -97,6 +98,7 @@ def _run(process: PlantProcess, stop: threading.Event) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    die_with_parent()
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         stream=sys.stderr, level=logging.INFO, format="plant_sim %(levelname)s: %(message)s"

@@ -1,0 +1,223 @@
+"""``python -m hil sitl`` flown by two scripted pymavlink ground stations on real sockets:
+one on a udpin endpoint arms, selects depth hold, tunes the guidance and sends a depth
+target, and sees the depth converge; the other, on a udpout endpoint, sees the same
+vehicle at the same time. A second run into the same --out is refused while it flies,
+and SIGTERM stops it in order (summary marked interrupted, no process left)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hil.mavlink import MavEndpoint, mavlink
+from hil.net import free_port
+from hil.units import M_PER_FT
+from tests.processes import REPO, alive, kill_all, start_runner, wait_children, wait_for
+
+WALL_TIMEOUT_S = 60.0
+START_DEPTH_FT = 10.0
+#: A step the slow hull (GUID_SPD_MAX 0.25 ft/s by default) makes in some 20 s of real time.
+TARGET_FT = 11.0
+#: Calm water and ideal sensors: the quickest settling; no mode or arming keys, so the
+#: vehicle starts as hil sitl starts it by default.
+SCENARIO = f"""
+name = "sitl_test"
+[run]
+rate_hz = 50.0
+pretrim = true
+[plant]
+initial_depth_ft = {START_DEPTH_FT}
+sensors = "ideal"
+[plant.sea]
+sea_state = 0
+[autopilot.core.control]
+kind = "approach2"
+[autopilot.core.estimator]
+kind = "pass_through"
+[autopilot.core.trim]
+mode = "a_priori"
+sea_state = 0
+"""
+#: Z only: every ignore bit of SET_POSITION_TARGET_GLOBAL_INT's type_mask but Z's.
+Z_ONLY = 0b0000_1101_1111_1011
+
+
+def _recv_until(gcs: MavEndpoint, kind: str, cond: Callable[[Any], bool], others: Any) -> Any:
+    """The first ``kind`` message on ``gcs`` that satisfies ``cond``; every message of the
+    other station (``others``: endpoint and its list) is read into that list meanwhile."""
+    deadline = time.monotonic() + WALL_TIMEOUT_S
+    while time.monotonic() < deadline:
+        other, seen = others
+        seen.extend(other.recv_all(0.0))
+        msg = gcs.recv(0.1)
+        if msg is not None and msg.get_type() == kind and cond(msg):
+            return msg
+    raise AssertionError(f"no {kind} within {WALL_TIMEOUT_S} s")
+
+
+def _heartbeat(gcs: MavEndpoint) -> None:
+    gcs.send(gcs.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+
+
+def _command(gcs: MavEndpoint, vehicle: tuple[int, int], command: int, *params: float) -> None:
+    padded = [*params, *[0.0] * (7 - len(params))]
+    gcs.send(gcs.mav.command_long_encode(*vehicle, command, 0, *padded))
+
+
+def _depth_ft(msg: Any) -> float:
+    return -msg.relative_alt / 1000.0 / M_PER_FT
+
+
+def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
+    udpin_port, udpout_port = free_port(), free_port()
+    out = tmp_path / "run"
+    # B listens before the vehicle starts sending to it.
+    station_b = MavEndpoint("udpin", "127.0.0.1", udpout_port, 254, 190)
+    station_a = MavEndpoint("udpout", "127.0.0.1", udpin_port, 255, 190)
+    seen_b: list[Any] = []
+    scenario = tmp_path / "sitl_test.toml"
+    scenario.write_text(SCENARIO)
+    runner = start_runner(
+        [
+            "sitl",
+            str(scenario),
+            "--gcs",
+            f"udpin:127.0.0.1:{udpin_port}",
+            "--gcs",
+            f"udpout:127.0.0.1:{udpout_port}",
+            "--out",
+            str(out),
+        ],
+        tmp_path,
+    )
+    pids: dict[str, int] = {}
+    try:
+        pids = wait_children(runner)
+        # A udpin endpoint answers who spoke first: heartbeats until the vehicle answers.
+        deadline = time.monotonic() + WALL_TIMEOUT_S
+        hb = None
+        while hb is None and time.monotonic() < deadline:
+            _heartbeat(station_a)
+            msg = station_a.recv(0.5)
+            if msg is not None and msg.get_type() == "HEARTBEAT":
+                hb = msg
+        assert hb is not None, "no vehicle heartbeat on the udpin endpoint"
+        assert hb.type == mavlink.MAV_TYPE_SUBMARINE
+        # Disarmed in MANUAL, as ArduSub's SITL starts.
+        assert hb.custom_mode == mavlink.SUB_MODE_MANUAL
+        assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        vehicle = (hb.get_srcSystem(), hb.get_srcComponent())
+        others = (station_b, seen_b)
+
+        # Parameters: a quicker guidance, echoed.
+        for name, value in ((b"GUID_ACC_MAX", 0.1), (b"GUID_SPD_MAX", 1.0)):
+            station_a.send(
+                station_a.mav.param_set_encode(*vehicle, name, value, mavlink.MAV_PARAM_TYPE_REAL32)
+            )
+            echo = _recv_until(
+                station_a, "PARAM_VALUE", lambda m, n=name: m.param_id == n.decode(), others
+            )
+            assert echo.param_value == pytest.approx(value, rel=1e-6)
+
+        # Arming is refused until the plant's sensors and servos report: retry, as a pilot does.
+        deadline = time.monotonic() + WALL_TIMEOUT_S
+        while True:
+            _heartbeat(station_a)
+            _command(station_a, vehicle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            ack = _recv_until(
+                station_a,
+                "COMMAND_ACK",
+                lambda m: m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                others,
+            )
+            if ack.result == mavlink.MAV_RESULT_ACCEPTED or time.monotonic() > deadline:
+                break
+            time.sleep(0.5)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        _command(
+            station_a,
+            vehicle,
+            mavlink.MAV_CMD_DO_SET_MODE,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            mavlink.SUB_MODE_ALT_HOLD,
+        )
+        ack = _recv_until(
+            station_a, "COMMAND_ACK", lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE, others
+        )
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        station_a.send(
+            station_a.mav.set_position_target_global_int_encode(
+                0, *vehicle, mavlink.MAV_FRAME_GLOBAL_INT, Z_ONLY,
+                0, 0, -TARGET_FT * M_PER_FT, 0, 0, 0, 0, 0, 0, 0, 0,
+            )
+        )  # fmt: skip
+
+        # The same --out while this run flies: refused in one line, nothing started. Its
+        # start-up overlaps the dive; both stations keep reading (a full socket buffer
+        # would drop the replies).
+        second = subprocess.Popen(
+            [sys.executable, "-m", "hil", "run", "scenarios/calm_hold.toml", "--out", str(out)],
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+
+        def converged(m: Any) -> bool:
+            _heartbeat(station_a)  # keeps the GCS failsafe quiet
+            return abs(_depth_ft(m) - TARGET_FT) < 0.25
+
+        reached = _recv_until(station_a, "GLOBAL_POSITION_INT", converged, others)
+        seen_b.extend(station_b.recv_all(0.5))
+
+        # B saw the same vehicle: its heartbeats armed in ALT_HOLD, and the dive itself.
+        beats = [m for m in seen_b if m.get_type() == "HEARTBEAT"]
+        assert {(m.get_srcSystem(), m.get_srcComponent()) for m in beats} == {vehicle}
+        assert any(
+            m.custom_mode == mavlink.SUB_MODE_ALT_HOLD
+            and m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            for m in beats
+        )
+        depths_b = {
+            m.time_boot_ms: _depth_ft(m) for m in seen_b if m.get_type() == "GLOBAL_POSITION_INT"
+        }
+        assert min(depths_b.values()) < START_DEPTH_FT + 0.1
+        assert max(depths_b.values()) > TARGET_FT - 0.25
+        # The vehicle's one telemetry: where both have a sample of the same instant, it agrees.
+        assert depths_b.get(reached.time_boot_ms, _depth_ft(reached)) == _depth_ft(reached)
+
+        while second.poll() is None:
+            seen_b.extend(station_b.recv_all(0.1))
+        assert second.stderr is not None
+        refusal = second.stderr.read()
+        assert second.returncode == 1
+        assert refusal.strip().count("\n") == 0
+        assert f"{out} is in use by a live run (pid {runner.pid})" in refusal
+
+        runner.send_signal(signal.SIGTERM)
+        assert runner.wait(60) == 128 + signal.SIGTERM
+        for name, pid in pids.items():
+            assert not alive(pid), f"{name} (pid {pid}) outlived the runner"
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["interrupted"]["signal"] == "SIGTERM"
+        assert summary["exit_codes"] == {"plant_sim": 0, "autopilot": 0}
+        # The metrics so far (the plant stops first: the autopilot then reports its loss).
+        assert summary["ticks"] > 0 and "rms_depth_error_ft" in summary
+        assert summary["autopilot_status"]["ticks"] > 0
+        assert (out / "gcs.tlog").stat().st_size > 0
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+            runner.wait()
+        kill_all(list(pids.values()))
+        wait_for(lambda: not any(alive(p) for p in pids.values()), 5.0, "clean-up")
+        station_a.close()
+        station_b.close()
