@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint clean
+.PHONY: demo sitl test lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,6 +15,12 @@ $(STAMP): pyproject.toml
 # The main job: the sea state 6 dive over CAN and MAVLink, lockstep, embedded defaults.
 demo: $(STAMP)
 	$(PY) -m hil run scenarios/ss6_dive.toml --out out/ss6_dive
+
+# Fly the vehicle from a ground station (QGroundControl, MAVProxy on udp 127.0.0.1:14550) in
+# real time until Ctrl-C; e.g. make sitl SITL_ARGS="scenarios/ss6_bow_jam.toml --gcs tcpin:127.0.0.1:5760"
+SITL_ARGS ?=
+sitl: $(STAMP)
+	$(PY) -m hil sitl $(SITL_ARGS)
 
 test: $(STAMP)
 	$(PY) -m ruff check .

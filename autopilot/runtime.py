@@ -112,7 +112,7 @@ from autopilot.tunables import TUNABLES, Tunable, replace_path
 from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import RealTimeScheduler, TriggeredScheduler
 from hil.config import from_mapping, load_toml
-from hil.gcs_endpoints import EndpointGroup, open_endpoint, parse_urls
+from hil.gcs_endpoints import EndpointGroup, EndpointUrl, check_free, open_endpoint, parse_urls
 from hil.mavlink import MavEndpoint, UdpLinkConfig
 from hil.sensor_link import SensorDecoder, SensorSample
 from hil.tlog import TlogWriter, wall_clock_usec
@@ -371,6 +371,9 @@ class AutopilotRuntime:
             clock = self._now_usec if self.config.clock == "lockstep" else wall_clock_usec
             tlog = TlogWriter(tlog_path, clock_usec=clock)
             self._tlogs.append(tlog)
+        if link.role == "udpin" and link.port:
+            # pymavlink binds with SO_REUSEADDR: a port in use would be shared, not refused.
+            check_free(EndpointUrl("udpin", link.host, link.port))
         endpoint = MavEndpoint.from_config(link, tlog)
         self._endpoints.append(endpoint)
         return endpoint

@@ -89,7 +89,7 @@ def parse_urls(texts: Sequence[str]) -> tuple[EndpointUrl, ...]:
 
 def _bind_error(url: EndpointUrl, exc: OSError) -> LinkConfigError:
     reason = "is in use" if exc.errno == errno.EADDRINUSE else f"cannot be bound: {exc.strerror}"
-    return LinkConfigError(f"ground-station endpoint {url}: port {url.port} {reason}")
+    return LinkConfigError(f"{url}: port {url.port} {reason}")
 
 
 def check_free(url: EndpointUrl) -> None:

@@ -214,7 +214,7 @@ class PortLock(_Flock):
     def __init__(self, name: str) -> None:
         folder = Path(tempfile.gettempdir()) / f"subsmc-hil-{os.getuid()}"
         folder.mkdir(mode=0o700, exist_ok=True)
-        super().__init__(folder / (name.replace(":", "_") + ".lock"), name)
+        super().__init__(folder / (name.replace(":", "_") + ".lock"), f"ground station {name}")
 
 
 def prepare_out_dir(out_dir: Path) -> None:

@@ -43,7 +43,7 @@ from autopilot.core import AutopilotConfig
 from autopilot.guidance import DepthTargetFilter
 from hil.can_transport import BusRecorder, CanConfig, CanHub
 from hil.config import ConfigError
-from hil.gcs_endpoints import EndpointUrl, check_free
+from hil.gcs_endpoints import EndpointUrl, check_free, parse_urls
 from hil.lifecycle import DirLock, Interrupted, PortLock, child_env, prepare_out_dir, shutdown_block
 from hil.mavlink import MavEndpoint, mavlink
 from hil.net import free_port
@@ -304,13 +304,17 @@ def hil_session(
     simulator for ``scenario``; on exit stop them (plant first) and record exit codes.
     ``tap`` joins the bus before the processes start and is closed after they stopped
     (before the bus goes away), even when starting fails. ``gcs_urls``: more ground
-    stations the autopilot serves (real time only; each held for this run host-wide);
+    stations the autopilot serves, after the scenario's ``[autopilot] gcs_extra`` (real
+    time only; each held for this run host-wide);
     ``until_stopped``: the plant runs past the scenario's duration until it is stopped;
     ``exit_codes`` (if given) is filled with the processes' exit codes as they stop.
 
     ``out_dir`` is locked for the run (another live run into it is refused), and a
     scenario value for a setting the runner owns is refused (``check_runner_settings``)."""
     check_runner_settings(scenario)
+    # The scenario's own extra ground stations are held and checked as --gcs ones are.
+    gcs_urls = (*parse_urls(scenario.autopilot.get("gcs_extra", ())), *gcs_urls)
+    parse_urls([str(u) for u in gcs_urls])  # no port twice
     if gcs_urls and not realtime:
         raise ConfigError("--gcs needs --realtime: in lockstep the vehicle outruns the clock")
     prepare_out_dir(out_dir)
@@ -345,8 +349,7 @@ def hil_session(
             status_path=str(out_dir / "autopilot_status.json"),
         )
         if gcs_urls:
-            extra = [*scenario.autopilot.get("gcs_extra", ()), *map(str, gcs_urls)]
-            autopilot_table["gcs_extra"] = extra
+            autopilot_table["gcs_extra"] = [str(u) for u in gcs_urls]
         plant_table = {
             "plant": scenario.plant_table(),
             "rate_hz": scenario.run.rate_hz,
