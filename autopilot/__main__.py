@@ -3,7 +3,8 @@
 Prints one ``READY {json}`` line on stdout once its sockets are bound and the CAN
 bus is joined (``sensor_port`` is the port really bound, so ``--sensor-port 0``
 works); everything else goes to stderr. SIGINT and SIGTERM stop it cleanly
-(exit 0); a configuration error exits 2, a failure to start or a fatal error
+(exit 0), and so does the death of the runner that started it (``hil.lifecycle``);
+a configuration error exits 2, a failure to start or a fatal error
 in the loop exits 1, each with a one-line reason on stderr.
 """
 

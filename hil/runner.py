@@ -18,7 +18,10 @@
 6. computes the run's metrics from the truth log (the names tools.reproduce
    uses), writes summary.json, prints it, and exits non-zero if a process failed.
 
-Ctrl-C stops everything in order with the logs complete.
+SIGINT (Ctrl-C), SIGTERM and SIGHUP (``hil.lifecycle.StopSignals``, installed by
+``hil.__main__``) stop everything in order with the logs complete and summary.json
+marked ``interrupted``; the children end by themselves if the runner dies
+(``hil.lifecycle.die_with_parent``). The output directory is locked for the run.
 """
 
 from __future__ import annotations

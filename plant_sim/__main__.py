@@ -2,7 +2,8 @@
 
 Prints one line ``READY {json}`` on stdout once its CAN bus and sensor link
 are open; logs go to stderr. SIGINT and SIGTERM end the run cleanly (tlogs and
-status file complete, exit 0). Exit codes: 0 the run ended (duration or
+status file complete, exit 0), as does the death of the runner that started it
+(``hil.lifecycle``). Exit codes: 0 the run ended (duration or
 stop), 1 a fatal error (one-line reason on stderr), 2 bad command line,
 3 the autopilot did not answer a lockstep tick in time.
 """

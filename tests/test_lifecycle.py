@@ -203,6 +203,17 @@ def test_a_setting_the_runner_owns_is_refused_by_name(
     assert not (tmp_path / "out").exists()  # refused before anything started
 
 
+def test_a_ground_station_endpoint_of_a_live_run_is_refused_by_name(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # As another hil sitl on this host holds the default endpoint: never two vehicles there.
+    with PortLock("udpout:127.0.0.1:14550"):
+        assert main(["sitl", "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "ground station udpout:127.0.0.1:14550 is in use by a live run" in err
+
+
 def test_gcs_needs_the_realtime_clock(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["run", str(REPO / "scenarios/calm_hold.toml"), "--out", str(tmp_path / "o")]
     assert main([*argv, "--gcs", "udpout:127.0.0.1:14551"]) == 1
