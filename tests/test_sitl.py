@@ -176,7 +176,15 @@ def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
             return abs(_depth_ft(m) - TARGET_FT) < 0.25
 
         reached = _recv_until(station_a, "GLOBAL_POSITION_INT", converged, others)
-        seen_b.extend(station_b.recv_all(0.5))
+
+        def b_has_it() -> bool:
+            seen_b.extend(station_b.recv_all(0.1))
+            return any(
+                m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms == reached.time_boot_ms
+                for m in seen_b
+            )
+
+        wait_for(b_has_it, 10.0, "the second station to see the same sample")
 
         # B saw the same vehicle: its heartbeats armed in ALT_HOLD, and the dive itself.
         beats = [m for m in seen_b if m.get_type() == "HEARTBEAT"]
@@ -189,10 +197,10 @@ def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
         depths_b = {
             m.time_boot_ms: _depth_ft(m) for m in seen_b if m.get_type() == "GLOBAL_POSITION_INT"
         }
-        assert min(depths_b.values()) < START_DEPTH_FT + 0.1
+        assert any(abs(d - START_DEPTH_FT) < 0.1 for d in depths_b.values())  # the start
         assert max(depths_b.values()) > TARGET_FT - 0.25
-        # The vehicle's one telemetry: where both have a sample of the same instant, it agrees.
-        assert depths_b.get(reached.time_boot_ms, _depth_ft(reached)) == _depth_ft(reached)
+        # The vehicle's one telemetry: the sample A saw converge, B has too, the same.
+        assert depths_b[reached.time_boot_ms] == _depth_ft(reached)
 
         while second.poll() is None:
             seen_b.extend(station_b.recv_all(0.1))
