@@ -3,7 +3,8 @@
 Prints one ``READY {json}`` line on stdout once its sockets are bound and the CAN
 bus is joined (``sensor_port`` is the port really bound, so ``--sensor-port 0``
 works); everything else goes to stderr. SIGINT and SIGTERM stop it cleanly
-(exit 0); a configuration error exits 2, a failure to start or a fatal error
+(exit 0), and so does the death of the runner that started it (``hil.lifecycle``);
+a configuration error exits 2, a failure to start or a fatal error
 in the loop exits 1, each with a one-line reason on stderr.
 """
 
@@ -21,6 +22,7 @@ import can
 
 from autopilot.runtime import AutopilotProcessConfig, AutopilotRuntime, load_config
 from hil.can_transport import CanTransportError, add_can_arguments, can_config_from_args
+from hil.lifecycle import die_with_parent
 from hil.mavlink import LinkConfigError
 
 log = logging.getLogger("autopilot")
@@ -86,6 +88,7 @@ def apply_overrides(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    die_with_parent()
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         stream=sys.stderr, level=args.log_level, format="autopilot %(levelname)s: %(message)s"

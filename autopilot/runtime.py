@@ -131,6 +131,7 @@ from autopilot.tunables import TUNABLES, Tunable, replace_path
 from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import REALTIME_NICE, RealTimeScheduler, TriggeredScheduler, raise_priority
 from hil.config import from_mapping, load_toml
+from hil.gcs_endpoints import EndpointGroup, EndpointUrl, check_free, open_endpoint, parse_urls
 from hil.mavlink import MavEndpoint, UdpLinkConfig
 from hil.secoc import load_key
 from hil.sensor_link import SensorDecoder, SensorSample
@@ -247,6 +248,8 @@ class AutopilotProcessConfig:
         default_factory=lambda: UdpLinkConfig(role="udpout", port=GCS_PORT)
     )
     gcs: GcsConfig = field(default_factory=GcsConfig)
+    #: More ground-station endpoints beside ``gcs_link``, as URLs (hil.gcs_endpoints).
+    gcs_extra: tuple[str, ...] = ()
     mission: tuple[MissionItem, ...] = ()
     auto_arm: bool = False
     initial_mode: int = MODE_MANUAL
@@ -283,6 +286,7 @@ class AutopilotProcessConfig:
                 f"lockstep_status_wait_s must be positive, got {self.lockstep_status_wait_s!r}"
             )
         ModeMachine(self.mission, self.initial_mode)  # validates the mission and the mode
+        parse_urls(self.gcs_extra)
 
 
 def config_from_mapping(data: Mapping[str, Any]) -> AutopilotProcessConfig:
@@ -394,6 +398,12 @@ class AutopilotRuntime:
         try:
             self.sensor_endpoint = self._endpoint(cfg.sensor_link, cfg.sensor_tlog)
             self.gcs_endpoint = self._endpoint(cfg.gcs_link, cfg.gcs_tlog)
+            gcs_endpoint = self._gcs_endpoints(cfg)
+            self._gcs_fds = (
+                gcs_endpoint.filenos()
+                if isinstance(gcs_endpoint, EndpointGroup)
+                else [gcs_endpoint.fileno()]
+            )
             self._bus = open_bus(cfg.can)
         except BaseException:
             self.close()
@@ -404,7 +414,7 @@ class AutopilotRuntime:
         # SYSTEM_TIME: the host's clock in real time; in lockstep none (a ground station's
         # SYSTEM_TIME sets it), so the logs of two runs stay identical.
         self.gcs = GcsLink(
-            self.gcs_endpoint,
+            gcs_endpoint,
             self,
             cfg.gcs,
             on_gcs_failsafe=self._on_gcs_failsafe,
@@ -422,9 +432,24 @@ class AutopilotRuntime:
             clock = self._now_usec if self.config.clock == "lockstep" else wall_clock_usec
             tlog = TlogWriter(tlog_path, clock_usec=clock)
             self._tlogs.append(tlog)
+        if link.role == "udpin" and link.port:
+            # pymavlink binds with SO_REUSEADDR: a port in use would be shared, not refused.
+            check_free(EndpointUrl("udpin", link.host, link.port))
         endpoint = MavEndpoint.from_config(link, tlog)
         self._endpoints.append(endpoint)
         return endpoint
+
+    def _gcs_endpoints(self, cfg: AutopilotProcessConfig) -> MavEndpoint | EndpointGroup:
+        """``gcs_link``, with the ``gcs_extra`` endpoints as one group when there are any
+        (the gcs_tlog holds the ``gcs_link`` endpoint's traffic)."""
+        if not cfg.gcs_extra:
+            return self.gcs_endpoint
+        link = cfg.gcs_link
+        extra = []
+        for url in parse_urls(cfg.gcs_extra):
+            extra.append(open_endpoint(url, link.source_system, link.source_component))
+            self._endpoints.append(extra[-1])
+        return EndpointGroup([self.gcs_endpoint, *extra])
 
     def _now_usec(self) -> int:
         return round(self._now_s * US_PER_S)
@@ -820,7 +845,8 @@ class AutopilotRuntime:
         tick in every run."""
         deadline = time.monotonic() + timeout_s
         self.gcs.receive(self._now_s)
-        waiting_on = [self.sensor_endpoint.fileno(), self.gcs_endpoint.fileno()]
+        gcs_fds = self._gcs_fds
+        waiting_on = [self.sensor_endpoint.fileno(), *gcs_fds]
         while True:
             while (msg := self.sensor_endpoint.recv(0.0)) is not None:
                 sample = self.decoder.feed(msg)
@@ -843,7 +869,7 @@ class AutopilotRuntime:
             if remaining <= 0.0:
                 break
             readable, _, _ = select.select(waiting_on, [], [], remaining)
-            if self.gcs_endpoint.fileno() in readable:
+            if any(fd in readable for fd in gcs_fds):
                 self.gcs.receive(self._now_s)
         self.can.drain(self._now_s)
         self.gcs.service(self._now_s)
@@ -933,6 +959,7 @@ class AutopilotRuntime:
         return {
             "sensor_port": self.sensor_endpoint.port,
             "gcs": f"{gcs.host}:{self.gcs_endpoint.port}",
+            "gcs_extra": list(self.config.gcs_extra),
             "clock": self.config.clock,
             "realtime_trigger": self.config.realtime_trigger,
             "rate_hz": self.core.config.rate_hz,

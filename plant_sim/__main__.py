@@ -2,7 +2,8 @@
 
 Prints one line ``READY {json}`` on stdout once its CAN bus and sensor link
 are open; logs go to stderr. SIGINT and SIGTERM end the run cleanly (tlogs and
-status file complete, exit 0). Exit codes: 0 the run ended (duration or
+status file complete, exit 0), as does the death of the runner that started it
+(``hil.lifecycle``). Exit codes: 0 the run ended (duration or
 stop), 1 a fatal error (one-line reason on stderr), 2 bad command line,
 3 the autopilot did not answer a lockstep tick in time.
 """
@@ -21,6 +22,7 @@ from typing import Any, Final
 
 from hil.can_transport import add_can_arguments, can_config_from_args
 from hil.config import load_toml
+from hil.lifecycle import die_with_parent
 from plant_sim.runtime import (
     Outcome,
     PlantProcess,
@@ -97,6 +99,7 @@ def _run(process: PlantProcess, stop: threading.Event) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    die_with_parent()
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         stream=sys.stderr, level=logging.INFO, format="plant_sim %(levelname)s: %(message)s"

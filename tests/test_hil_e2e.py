@@ -28,7 +28,8 @@ def scenario() -> Scenario:
 
     full = load_scenario(REPO / "scenarios" / "ss1_dive.toml")
     run = dataclasses.replace(full.run, duration_s=DURATION_S, settle_s=SETTLE_S)
-    return dataclasses.replace(full, run=run)
+    # The scenario's [expect] bounds are for its full length and window, not this cut.
+    return dataclasses.replace(full, run=run, expect=())
 
 
 @pytest.fixture(scope="module")
