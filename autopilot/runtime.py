@@ -128,8 +128,12 @@ GCS_PORT: Final = 14550
 
 #: Tick durations kept for the load and timing statistics.
 _TICK_HISTORY: Final = 10_000
-#: Sensor-link messages read per wait at most, so a flood cannot stall the real-time loop.
+#: Sensor-link messages read per wait at most, and the time reading them may take once the
+#: first has come (s), so a flood cannot stall the real-time loop.
 _MAX_SENSOR_READS: Final = 256
+_SENSOR_READ_BUDGET_S: Final = 4e-3
+#: MAVLink packets refused by signing are announced at most this often (autopilot clock, s).
+REFUSAL_NOTICE_S: Final = 10.0
 #: The SensorSample values a real-time tick folds (the latest fresh one of each).
 _SAMPLE_VALUES: Final = ("pressure_pa", "pitch_rad", "pitch_rate_rad_s", "heave_velocity_ft_s")
 #: Core telemetry -> NAMED_VALUE_FLOAT name (<= 10 characters), internal units.
@@ -276,6 +280,18 @@ def _finite_or_none(value: Any) -> Any:
     return value
 
 
+def _endpoint_counts(endpoint: MavEndpoint) -> dict[str, int]:
+    """A MAVLink endpoint's counts of what it dropped or refused, for the status file."""
+    return {
+        "bad_packets": endpoint.bad_packets,
+        "oversized": endpoint.oversized,
+        "dropped": endpoint.dropped,
+        "unsigned_refused": endpoint.unsigned_refused,
+        "bad_signature": endpoint.bad_signature,
+        "unsendable": endpoint.unsendable,
+    }
+
+
 class _TickDurations:
     """The last ``size`` tick durations (ns) with their sum kept as they come and go
     (integers: exact), so the load a status message reports costs O(1), not O(size)."""
@@ -322,7 +338,6 @@ class AutopilotRuntime:
         self._register_tunables()
 
         self._now_s = 0.0
-        self._last_sample_usec: int | None = None
         self._output: AutopilotOutput | None = None
         self._depth_hat = 0.0
         self._depth_started = False
@@ -340,8 +355,10 @@ class AutopilotRuntime:
         self._folded: dict[str, float | None] = dict.fromkeys(_SAMPLE_VALUES)
         self.ticks = 0
         self.tick_errors = 0
-        self.stale_samples = 0
         self.sample_timeouts = 0
+        #: Signing refusals already announced, per link, and when the last notice went out.
+        self._refusals_noted: dict[str, int] = {}
+        self._refusal_notice_s = -math.inf
 
         self._tlogs: list[TlogWriter] = []
         self._endpoints: list[MavEndpoint] = []
@@ -602,7 +619,26 @@ class AutopilotRuntime:
         self._tick_durations.add(time.perf_counter_ns() - started)
         self._planes_sent = np.asarray(planes, dtype=float)
         self.ticks += 1
+        self._note_refusals(now_s)
         self.gcs.service(now_s)
+
+    def _note_refusals(self, now_s: float) -> None:
+        """Announce packets refused by MAVLink signing since the last notice, at most every
+        REFUSAL_NOTICE_S (so a flood of forgeries is one STATUSTEXT, not one each)."""
+        if now_s - self._refusal_notice_s < REFUSAL_NOTICE_S:
+            return
+        news = []
+        for name, endpoint in (
+            ("sensor", self.sensor_endpoint),
+            ("ground-station", self.gcs_endpoint),
+        ):
+            new = endpoint.refused - self._refusals_noted.get(name, 0)
+            if new > 0:
+                self._refusals_noted[name] = endpoint.refused
+                news.append(f"{new} on the {name} link")
+        if news:
+            self._refusal_notice_s = now_s
+            self._event(WARNING, "Unsigned/badly signed MAVLink refused: " + ", ".join(news))
 
     def _set_fault_flag(self, fault: bool) -> None:
         """The controller's disturbance/fault flag as the ground station hears of it: a
@@ -626,10 +662,6 @@ class AutopilotRuntime:
             sample = self.decoder.feed(msg)
             if sample is None:
                 continue
-            if self._last_sample_usec is not None and sample.time_usec <= self._last_sample_usec:
-                self.stale_samples += 1
-                continue
-            self._last_sample_usec = sample.time_usec
             self.can.await_status(
                 sample.time_usec, self.config.lockstep_status_wait_s, sample.time_s
             )
@@ -642,13 +674,17 @@ class AutopilotRuntime:
 
     def _receive_samples(self, timeout_s: float) -> int:
         """Real time: read the sensor link, waiting at most ``timeout_s`` s for a first
-        message, then what else is queued, folding each sample's fresh values into the
-        next tick's; the number of samples (HIL_SENSORs) read."""
+        message, then what else is queued (for at most _SENSOR_READ_BUDGET_S), folding
+        each sample's fresh values into the next tick's; the number of samples
+        (HIL_SENSORs) read."""
         samples = 0
+        budget_end = math.inf
         for _ in range(_MAX_SENSOR_READS):
             msg = self.sensor_endpoint.recv(timeout_s)
             if msg is None:
                 break
+            if budget_end == math.inf:
+                budget_end = time.monotonic() + _SENSOR_READ_BUDGET_S
             timeout_s = 0.0
             sample = self.decoder.feed(msg)
             if sample is not None:
@@ -657,6 +693,8 @@ class AutopilotRuntime:
                     value = getattr(sample, key)
                     if value is not None:
                         self._folded[key] = value
+            if time.monotonic() > budget_end:
+                break
         return samples
 
     def _realtime_tick(self, now_s: float) -> None:
@@ -744,6 +782,7 @@ class AutopilotRuntime:
             timing.update(dataclasses.asdict(self._scheduler.stats()))
         link = dataclasses.asdict(self.gcs.stats())
         link["seq_gaps"] = {f"{s}/{c}": n for (s, c), n in self.gcs.stats().seq_gaps.items()}
+        link.update(_endpoint_counts(self.gcs_endpoint))
         report = {
             "clock": self.config.clock,
             "rate_hz": self.core.config.rate_hz,
@@ -759,9 +798,9 @@ class AutopilotRuntime:
                 "samples": self.decoder.samples,
                 "rejected": dict(self.decoder.rejected),
                 "orphaned": self.decoder.orphaned,
-                "bad_packets": self.sensor_endpoint.bad_packets,
-                "stale_samples": self.stale_samples,
+                "resyncs": self.decoder.resyncs,
                 "sample_timeouts": self.sample_timeouts,
+                **_endpoint_counts(self.sensor_endpoint),
             },
             "gcs_link": link,
         }

@@ -23,18 +23,57 @@ dialect module) and ``mavutil`` from here, never from pymavlink directly.
   and are dropped rather than allowed to swallow the start of the next.
   Damaged data (bad prefix, CRC, length) and messages outside the dialect are
   counted in ``bad_packets`` and never raised or returned.
-- Every packet sent or received (not the damaged ones) goes to the ``tlog``.
+- Input budget (every process on the machine is untrusted input): the socket is
+  drained with cheap bounded reads (at most ``_FILL_READS`` datagrams and
+  ``_FILL_BUDGET_S`` per fill) into one queue per source address. A datagram
+  longer than ``max_datagram`` (read with MSG_TRUNC into a bounded buffer, so a
+  60 kB datagram costs a 2 kB copy) is dropped unparsed (``oversized``). The
+  queues are served round robin, the *trusted* sources first (a udpout link's
+  destination, the configured peer; on a signed link, every source that sent an
+  authenticated message; on an unsigned udpin link, the first source that sent a
+  good message), so a flood from one source cannot starve another; an untrusted
+  source's queue holds at most ``_SOURCE_QUEUE`` datagrams and at most
+  ``_MAX_SOURCES`` untrusted sources are queued (the rest: ``dropped``). Parsing for
+  untrusted sources draws on a time budget (a token bucket: ``_PARSE_BURST_S``,
+  refilled at ``_PARSE_SHARE`` of wall time); while it is spent, their datagrams
+  wait in their queues (``recv`` waits for the refill no longer than its
+  timeout). A udpin link answers only sources that sent a good (authenticated,
+  on a signed link) message.
+- Sending never raises for a message that cannot be packed (a field out of its
+  wire type's range): it is dropped, counted in ``unsendable`` and logged.
+- Signing (``signing_key_file``): MAVLink 2 signing as the standard specifies,
+  with pymavlink's implementation (``setup_signing``). The key file holds a
+  passphrase whose SHA-256 is the 32-byte key (MAVProxy's ``signing setup`` /
+  ``signing key`` derivation); it must not be readable by group or others. Every
+  outgoing packet is signed; every incoming packet that is unsigned (MAVLink 1
+  included) or badly signed (wrong key, replayed or old timestamp) is refused and
+  counted (``unsigned_refused``, ``bad_signature``). The signature is checked
+  before the replay timestamp is recorded (pymavlink records it first, so one
+  forged packet with a far-future timestamp would lock the genuine sender out).
+  The key itself is never logged, printed or put in a configuration echo.
+- Every packet sent or received (not the damaged ones) goes to the ``tlog``;
+  on a signed link the log holds the packets *unsigned* (flag cleared, signature
+  block dropped, CRC recomputed): a log never carries a signature, and lockstep
+  logs stay byte-identical between runs although each run has its own key and
+  the signing timestamps follow the wall clock.
 """
 
 from __future__ import annotations
 
 import collections
+import hashlib
+import logging
 import math
 import os
+import secrets
 import select
+import socket
+import stat
+import struct
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Final, Literal, get_args
 
 DIALECT: Final = "ardupilotmega"
@@ -44,7 +83,7 @@ os.environ["MAVLINK_DIALECT"] = DIALECT
 # Only after the environment above is set.
 from pymavlink import mavutil  # noqa: E402
 
-from hil.net import MAX_UDP_PAYLOAD, is_loopback  # noqa: E402
+from hil.net import LOOPBACK, MAX_UDP_PAYLOAD, is_loopback  # noqa: E402
 
 # Explicitly, in case pymavlink was imported before this module set the environment.
 mavutil.set_dialect(DIALECT)
@@ -57,23 +96,43 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DIALECT",
+    "MAX_PACKET_BYTES",
     "LinkConfigError",
     "MavEndpoint",
     "NonLoopbackHostError",
     "Role",
     "UdpLinkConfig",
+    "load_signing_key",
     "mavlink",
     "mavutil",
+    "unsigned_packet",
+    "write_signing_key",
 ]
+
+log = logging.getLogger(__name__)
 
 Role = Literal["udpin", "udpout"]
 Address = tuple[str, int]
 
-#: After the deadline, datagrams already queued are still read, at most this many
-#: per call, so a flood of damaged datagrams cannot keep ``recv`` from returning.
-_LATE_READS: Final = 64
 #: ``send_all``'s datagram size limit (``hil.net.MAX_UDP_PAYLOAD``).
 MAX_DATAGRAM_BYTES: Final = MAX_UDP_PAYLOAD
+#: The longest MAVLink 2 packet: 10 header + 255 payload + 2 CRC + 13 signature bytes.
+MAX_PACKET_BYTES: Final = 280
+#: Datagrams read from the socket per fill at most, and the time a fill may take, s.
+_FILL_READS: Final = 1024
+_FILL_BUDGET_S: Final = 2e-3
+#: Datagrams queued per untrusted source at most, and untrusted sources queued at most
+#: (a trusted source's queue is parsed before the socket is read again).
+_SOURCE_QUEUE: Final = 256
+_MAX_SOURCES: Final = 16
+#: Parse time for untrusted sources: the bucket's size (s) and refill (s per s of wall time).
+_PARSE_BURST_S: Final = 3e-3
+_PARSE_SHARE: Final = 0.05
+#: The socket's receive buffer asked for (the kernel caps it at net.core.rmem_max).
+_RCVBUF_BYTES: Final = 1 << 20
+_SIGNED: Final = mavlink.MAVLINK_IFLAG_SIGNED
+_SIGNATURE_LEN: Final = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+_V2_HEADER_LEN: Final = 10
 
 
 class LinkConfigError(ValueError):
@@ -102,6 +161,87 @@ def _check_id(name: str, value: int) -> None:
         raise LinkConfigError(f"{name} must be an integer in 1..255, got {value!r}")
 
 
+def _check_link_id(value: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 255:
+        raise LinkConfigError(f"signing_link_id must be an integer in 0..255, got {value!r}")
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """The 32-byte MAVLink 2 signing key of the key file ``path``: SHA-256 of its first
+    line, the passphrase (MAVProxy's derivation). The file must not be readable by group
+    or others; errors name the file, never its content."""
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = type(exc).__name__
+        raise LinkConfigError(f"signing key file {p}: cannot read it ({reason})") from None
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise LinkConfigError(
+            f"signing key file {p}: readable by group or others (mode {stat.S_IMODE(mode):o}); "
+            "chmod 600 it"
+        )
+    lines = text.splitlines()
+    passphrase = lines[0].strip() if lines else ""
+    if not passphrase:
+        raise LinkConfigError(f"signing key file {p}: empty (its first line is the passphrase)")
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+def write_signing_key(path: str | Path) -> Path:
+    """Write a new random passphrase (32 random bytes as hex) to the key file ``path``,
+    readable by its owner only (created 0600: never readable by others, even briefly)."""
+    p = Path(path)
+    p.unlink(missing_ok=True)
+    fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(secrets.token_hex(32) + "\n")
+    return p
+
+
+def unsigned_packet(buf: bytes | bytearray) -> bytes:
+    """A MAVLink 2 packet as it would have been sent unsigned: the signed flag cleared,
+    the signature block dropped and the CRC recomputed; any other packet unchanged."""
+    if len(buf) < _V2_HEADER_LEN + 2 + _SIGNATURE_LEN or buf[0] != mavlink.PROTOCOL_MARKER_V2:
+        return bytes(buf)
+    if not buf[2] & _SIGNED:
+        return bytes(buf)
+    msg_id = buf[7] | (buf[8] << 8) | (buf[9] << 16)
+    msg_type = mavlink.mavlink_map.get(msg_id)
+    if msg_type is None:
+        return bytes(buf)
+    body = bytearray(buf[: -(_SIGNATURE_LEN + 2)])
+    body[2] &= ~_SIGNED & 0xFF
+    crc = mavlink.x25crc(body[1:])
+    crc.accumulate(struct.pack("B", msg_type.crc_extra))
+    return bytes(body) + struct.pack("<H", crc.crc)
+
+
+def _check_signature(
+    mav: mavlink.MAVLink, msgbuf: bytearray, src_system: int, src_component: int
+) -> bool:
+    """pymavlink's ``MAVLink.check_signature`` with the signature checked *before* the
+    stream's replay timestamp is recorded (and the same rules otherwise: a known stream's
+    timestamp must increase; a new stream's may be at most 60 s behind ours)."""
+    signing = mav.signing
+    key = signing.secret_key
+    if key is None or len(msgbuf) < _SIGNATURE_LEN:
+        return False
+    if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+        return False
+    timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+    stream = (msgbuf[-13], src_system, src_component)
+    last = signing.stream_timestamps.get(stream)
+    if last is not None and timestamp <= last:
+        return False
+    if last is None and timestamp + 6_000_000 < signing.timestamp:
+        return False
+    signing.stream_timestamps[stream] = timestamp
+    signing.timestamp = max(signing.timestamp, timestamp)
+    return True
+
+
 def _check_timeout(timeout_s: float) -> None:
     if not (math.isfinite(timeout_s) and timeout_s >= 0.0):
         raise ValueError(f"timeout_s must be finite and non-negative, got {timeout_s!r}")
@@ -118,6 +258,12 @@ class UdpLinkConfig:
     source_system: int = 1
     source_component: int = 1
     allow_remote: bool = False
+    #: Datagrams longer than this (bytes) are dropped unparsed: MAX_PACKET_BYTES..65507.
+    max_datagram: int = MAX_UDP_PAYLOAD
+    #: MAVLink 2 signing: the key file (see ``load_signing_key``); None: unsigned.
+    signing_key_file: str | None = None
+    #: The signature's link id (0..255), this link's own.
+    signing_link_id: int = 0
 
     def __post_init__(self) -> None:
         if self.role not in get_args(Role):
@@ -130,6 +276,16 @@ class UdpLinkConfig:
         _check_host(self.host, self.allow_remote)
         _check_id("source_system", self.source_system)
         _check_id("source_component", self.source_component)
+        datagram = self.max_datagram
+        if isinstance(datagram, bool) or not isinstance(datagram, int):
+            raise LinkConfigError(f"max_datagram must be an integer, got {datagram!r}")
+        if not MAX_PACKET_BYTES <= datagram <= 65507:
+            raise LinkConfigError(
+                f"max_datagram must be in {MAX_PACKET_BYTES}..65507 bytes, got {datagram}"
+            )
+        if self.signing_key_file is not None and not isinstance(self.signing_key_file, str):
+            raise LinkConfigError(f"signing_key_file must be a path, got {self.signing_key_file!r}")
+        _check_link_id(self.signing_link_id)
 
 
 class _Packets:
@@ -156,6 +312,54 @@ class _Packets:
             yield b"".join(batch)
 
 
+class _Inbox:
+    """Datagrams read but not parsed yet, one queue per source, served round robin with the
+    trusted sources first (module docstring: input budget)."""
+
+    def __init__(self) -> None:
+        self._queues: dict[Address, collections.deque[bytes]] = {}
+        self._order: collections.deque[Address] = collections.deque()
+        self.trusted: set[Address] = set()
+
+    def __bool__(self) -> bool:
+        return bool(self._order)
+
+    def put(self, source: Address, data: bytes) -> bool:
+        """Queue ``data``; False (dropped) when an untrusted source's queue, or the room
+        for untrusted sources, is full."""
+        trusted = source in self.trusted
+        queue = self._queues.get(source)
+        if queue is None:
+            if not trusted and len(self._queues) >= _MAX_SOURCES:
+                return False
+            queue = self._queues[source] = collections.deque()
+            self._order.append(source)
+        if not trusted and len(queue) >= _SOURCE_QUEUE:
+            return False
+        queue.append(data)
+        return True
+
+    def take(self, untrusted: bool) -> tuple[Address, bytes] | None:
+        """The next datagram: a trusted source's first, else (``untrusted``) the next
+        source's in turn."""
+        for source in self._order:
+            if source in self.trusted:
+                return source, self._pop(source)
+        if not untrusted or not self._order:
+            return None
+        source = self._order[0]
+        self._order.rotate(-1)
+        return source, self._pop(source)
+
+    def _pop(self, source: Address) -> bytes:
+        queue = self._queues[source]
+        data = queue.popleft()
+        if not queue:
+            del self._queues[source]
+            self._order.remove(source)
+        return data
+
+
 class MavEndpoint:
     """A MAVLink 2 UDP endpoint (see the module docstring for the semantics)."""
 
@@ -169,6 +373,9 @@ class MavEndpoint:
         tlog: TlogWriter | None = None,
         *,
         allow_remote: bool = False,
+        max_datagram: int = MAX_UDP_PAYLOAD,
+        signing_key_file: str | None = None,
+        signing_link_id: int = 0,
     ) -> None:
         self.config = UdpLinkConfig(
             role=role,
@@ -177,7 +384,11 @@ class MavEndpoint:
             source_system=source_system,
             source_component=source_component,
             allow_remote=allow_remote,
+            max_datagram=max_datagram,
+            signing_key_file=signing_key_file,
+            signing_link_id=signing_link_id,
         )
+        key = None if signing_key_file is None else load_signing_key(signing_key_file)
         self._tlog = tlog
         try:
             self._conn = mavutil.mavlink_connection(
@@ -188,12 +399,44 @@ class MavEndpoint:
             )
         except OSError as exc:
             raise LinkConfigError(f"cannot open {role} {host}:{port}: {exc}") from exc
-        self._sock = self._conn.port
+        self._sock: socket.socket = self._conn.port
+        try:
+            if role == "udpout":
+                # pymavlink's udpout never binds: the kernel would bind 0.0.0.0 at the first send.
+                self._sock.bind((host if is_loopback(host) else "0.0.0.0", 0))
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
+        except OSError as exc:
+            self._conn.close()
+            raise LinkConfigError(f"cannot bind {role} {host}:{port}: {exc}") from exc
+        self._signed = key is not None
+        if key is not None:
+            self._conn.setup_signing(
+                key, sign_outgoing=True, allow_unsigned_callback=None, link_id=signing_link_id
+            )
+            mav = self._conn.mav
+            mav.check_signature = lambda buf, system, component: _check_signature(
+                mav, buf, system, component
+            )
+        self._buffer = bytearray(max_datagram + 1)
+        self._inbox = _Inbox()
+        if role == "udpout":
+            self._inbox.trusted.add((host if host != "localhost" else LOOPBACK, port))
+        self._parse_tokens_s = _PARSE_BURST_S
+        self._parse_refilled = time.monotonic()
         self._pending: collections.deque[mavlink.MAVLink_message] = collections.deque()
         self._closed = False
         #: Damaged datagrams/packets and messages outside the dialect, dropped.
         self.bad_packets = 0
         self.last_bad_reason: str | None = None
+        #: Datagrams longer than ``max_datagram``, dropped unparsed.
+        self.oversized = 0
+        #: Datagrams dropped unparsed by the input budget (their source's queue was full).
+        self.dropped = 0
+        #: Signed links: packets refused as unsigned (MAVLink 1 included) / badly signed.
+        self.unsigned_refused = 0
+        self.bad_signature = 0
+        #: Messages that could not be packed (a field out of range), not sent.
+        self.unsendable = 0
         self.received = 0
         self.sent = 0
         #: When ``send_all`` last handed a batch to the socket (``time.time()``, s).
@@ -209,6 +452,9 @@ class MavEndpoint:
             config.source_component,
             tlog,
             allow_remote=config.allow_remote,
+            max_datagram=config.max_datagram,
+            signing_key_file=config.signing_key_file,
+            signing_link_id=config.signing_link_id,
         )
 
     # -- properties -------------------------------------------------------------
@@ -219,8 +465,18 @@ class MavEndpoint:
 
     @property
     def connection(self) -> mavutil.mavudp:
-        """The pymavlink connection, for what this wrapper does not cover (signing)."""
+        """The pymavlink connection, for what this wrapper does not cover."""
         return self._conn
+
+    @property
+    def signed(self) -> bool:
+        """Signing is on: outgoing packets are signed, unsigned ones refused."""
+        return self._signed
+
+    @property
+    def refused(self) -> int:
+        """Packets refused by signing (unsigned plus badly signed)."""
+        return self.unsigned_refused + self.bad_signature
 
     @property
     def port(self) -> int:
@@ -228,6 +484,12 @@ class MavEndpoint:
         if self.config.role == "udpin":
             return int(self._sock.getsockname()[1])
         return self.config.port
+
+    @property
+    def local_address(self) -> Address:
+        """The address the socket is bound to."""
+        host, port = self._sock.getsockname()[:2]
+        return str(host), int(port)
 
     @property
     def peers(self) -> tuple[Address, ...]:
@@ -249,7 +511,7 @@ class MavEndpoint:
         """Pack ``msg`` with this endpoint's ids and sequence and send it.
 
         Returns False (nothing sent, nothing logged) for a udpin endpoint that
-        has not yet heard from any peer.
+        has not yet heard from any peer, or a message that cannot be packed.
         """
         return self.send_all([msg]) == 1
 
@@ -258,8 +520,10 @@ class MavEndpoint:
         datagrams as fit ``MAX_DATAGRAM_BYTES`` (MAVLink over UDP may carry several
         packets per datagram; receivers parse them in order): the peer wakes once per
         tick, not once per message. Logged as one tlog batch (one write, at most one
-        flush). Returns how many were sent (0 if no peer yet); ``sent_at_s`` is when the
-        first datagram went to the socket (wall clock, s)."""
+        flush). A message that cannot be packed (a field out of its wire range) is
+        skipped, counted in ``unsendable`` and logged. Returns how many were sent (0 if
+        no peer yet); ``sent_at_s`` is when the first datagram went to the socket (wall
+        clock, s)."""
         self._check_open()
         if not self.peers:
             return 0
@@ -268,7 +532,12 @@ class MavEndpoint:
         sent = []
         try:
             for msg in messages:
-                mav.send(msg)
+                try:
+                    mav.send(msg)
+                except (struct.error, ValueError, OverflowError, TypeError) as exc:
+                    self.unsendable += 1
+                    log.warning("cannot pack %s: %s", msg.get_type(), exc)
+                    continue
                 sent.append(msg)
         finally:
             mav.file = real_file
@@ -277,25 +546,35 @@ class MavEndpoint:
             self._conn.write(datagram)
         self.sent += len(sent)
         if self._tlog is not None and sent:
-            self._tlog.write_records(sent, None)
+            self._tlog.write_records([self._logged(m) for m in sent], None)
         return len(sent)
 
     def recv(self, timeout_s: float) -> mavlink.MAVLink_message | None:
-        """The next good message, waiting at most ``timeout_s`` s; None if none came."""
+        """The next good message, waiting at most ``timeout_s`` s; None if none came.
+
+        Once the time is up, what is queued is still parsed within the input budget and
+        the socket is drained once more (bounded reads), so ``recv(0.0)`` returns at
+        once with what is there."""
         _check_timeout(timeout_s)
         self._check_open()
         deadline = time.monotonic() + timeout_s
-        late_reads = 0
+        drained_late = False
         while not self._pending:
+            if (datagram := self._next_datagram()) is not None:
+                self._parse(*datagram)
+                continue
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
-                if late_reads >= _LATE_READS:
+                if drained_late:
                     return None
-                late_reads += 1
-            readable, _, _ = select.select([self._sock], [], [], max(remaining, 0.0))
-            if not readable:
+                drained_late = True
+            # Datagrams left queued are waiting for parse budget: wait no longer than that.
+            starved = bool(self._inbox)
+            wait_s = max(remaining, 0.0)
+            if starved:
+                wait_s = min(wait_s, -self._parse_tokens_s / _PARSE_SHARE)
+            if not self._fill(wait_s) and not starved:
                 return None
-            self._read_datagram()
         return self._pending.popleft()
 
     def recv_all(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
@@ -328,25 +607,95 @@ class MavEndpoint:
         self.bad_packets += 1
         self.last_bad_reason = reason
 
-    def _read_datagram(self) -> None:
-        # mavudp.recv reads one datagram and records its sender as a peer.
-        data = self._conn.recv()
-        if not data:
-            return
+    def _logged(self, msg: mavlink.MAVLink_message) -> bytes | mavlink.MAVLink_message:
+        return unsigned_packet(msg.get_msgbuf()) if self._signed else msg
+
+    def _fill(self, timeout_s: float) -> bool:
+        """Wait at most ``timeout_s`` s for the socket, then drain it into the inbox with
+        bounded reads; False if nothing came."""
+        readable, _, _ = select.select([self._sock], [], [], timeout_s)
+        if not readable:
+            return False
+        started = time.monotonic()
+        buffer, limit, inbox = self._buffer, self.config.max_datagram, self._inbox
+        for _ in range(_FILL_READS):
+            try:
+                size, source = self._sock.recvfrom_into(
+                    buffer, len(buffer), socket.MSG_TRUNC | socket.MSG_DONTWAIT
+                )
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # e.g. ICMP port unreachable reported on a udpout socket
+                self._bad(f"socket error: {exc}")
+                break
+            if size > limit:
+                self.oversized += 1
+            elif size and not inbox.put(source[:2], bytes(buffer[:size])):
+                self.dropped += 1
+            if time.monotonic() - started > _FILL_BUDGET_S:
+                break
+        return True
+
+    def _next_datagram(self) -> tuple[Address, bytes] | None:
+        """The next datagram to parse within the budget: trusted sources' always,
+        untrusted ones' while the parse-time bucket has tokens (else they stay queued)."""
+        if not self._inbox:
+            return None
+        now = time.monotonic()
+        self._parse_tokens_s = min(
+            _PARSE_BURST_S, self._parse_tokens_s + (now - self._parse_refilled) * _PARSE_SHARE
+        )
+        self._parse_refilled = now
+        return self._inbox.take(untrusted=self._parse_tokens_s > 0.0)
+
+    def _parse(self, source: Address, data: bytes) -> None:
+        started = time.monotonic()
+        trusted = source in self._inbox.trusted
         parser = self._conn.mav
-        for msg in parser.parse_buffer(data) or ():
+        try:
+            messages = parser.parse_buffer(data) or ()
+        except Exception as exc:  # whatever the bytes, the loop goes on
+            messages = ()
+            self._bad(f"parser error: {type(exc).__name__}: {exc}")
+        good = False
+        for msg in messages:
             if msg.get_type() == "BAD_DATA":
-                self._bad(str(msg.reason))
+                self._bad_data(msg)
             elif msg.get_msgId() < 0:
                 self._bad(f"message outside the {DIALECT} dialect: {msg.get_type()}")
             else:
+                good = True
                 self._conn.post_message(msg)
                 self.received += 1
                 if self._tlog is not None:
-                    self._tlog.write(msg)
+                    self._tlog.write(self._logged(msg))
                 self._pending.append(msg)
         if parser.buf_len() > 0:
             self._bad(f"{parser.buf_len()} bytes of an incomplete packet at the end of a datagram")
             parser.buf = bytearray()
             parser.buf_index = 0
             parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+        if good:
+            self._heard(source)
+        if not trusted:
+            self._parse_tokens_s -= time.monotonic() - started
+
+    def _heard(self, source: Address) -> None:
+        """A source sent a good message: a udpin link answers it; a signed link trusts
+        it, an unsigned udpin link trusts the first such source (its peer)."""
+        if self.config.role == "udpin":
+            self._conn.clients.add(source)
+            self._conn.clients_last_alive[source] = time.time()
+        if self._signed or not self._inbox.trusted:
+            self._inbox.trusted.add(source)
+
+    def _bad_data(self, msg: mavlink.MAVLink_bad_data) -> None:
+        reason = str(msg.reason)
+        if self._signed and reason == "Invalid signature":
+            data = msg.data
+            signed = len(data) > 2 and data[0] == mavlink.PROTOCOL_MARKER_V2 and data[2] & _SIGNED
+            if signed:
+                self.bad_signature += 1
+            else:
+                self.unsigned_refused += 1
+        self._bad(reason)

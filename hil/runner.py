@@ -42,10 +42,10 @@ from autopilot import vehicle
 from autopilot.core import AutopilotConfig
 from autopilot.guidance import DepthTargetFilter
 from hil.can_transport import BusRecorder, CanConfig, CanHub
-from hil.mavlink import MavEndpoint, mavlink
+from hil.mavlink import MavEndpoint, mavlink, write_signing_key
 from hil.net import free_port
 from hil.scenario import GcsAction, Scenario
-from hil.sensor_link import decode_truth
+from hil.sensor_link import MAX_TICK_DATAGRAM, decode_truth
 from hil.tlog import read_tlog
 from hil.units import ft_to_m
 from tools.metrics import depth_run_metrics, wave_band_cutoff_hz
@@ -58,6 +58,8 @@ STOP_TIMEOUT_S = 10.0
 GCS_TLOG = "gcs.tlog"
 SENSOR_TLOG = "sensors.tlog"
 TRUTH_TLOG = "truth.tlog"
+#: The sensor link's signing key file (a new passphrase per run, mode 0600).
+SENSOR_KEY = "sensor_link.key"
 CAN_LOG = "can.log"
 SUMMARY = "summary.json"
 
@@ -275,12 +277,15 @@ def hil_session(
             tap.listen_can(can)
         gcs = MavEndpoint("udpin", "127.0.0.1", 0, source_system=255, source_component=190)
         stack.callback(gcs.close)
+        # The sensor link is signed with a key of this run's own: forged sensor data is refused.
+        key_file = str(write_signing_key(out_dir / SENSOR_KEY))
+        sensor_link = {"host": "127.0.0.1", "port": sensor_port, "signing_key_file": key_file}
 
         autopilot_table = scenario.autopilot_table()
         autopilot_table.update(
             clock=clock,
             can=asdict(can),
-            sensor_link={"role": "udpin", "host": "127.0.0.1", "port": sensor_port},
+            sensor_link={**sensor_link, "role": "udpin", "max_datagram": MAX_TICK_DATAGRAM},
             gcs_link={"role": "udpout", "host": "127.0.0.1", "port": gcs.port},
             gcs_tlog=str(out_dir / GCS_TLOG),
             status_path=str(out_dir / "autopilot_status.json"),
@@ -291,7 +296,7 @@ def hil_session(
             "duration_s": scenario.run.duration_s,
             "clock": clock,
             "can": asdict(can),
-            "sensor_link": {"role": "udpout", "host": "127.0.0.1", "port": sensor_port},
+            "sensor_link": {**sensor_link, "role": "udpout"},
             "truth_tlog": str(out_dir / TRUTH_TLOG),
             "sensor_tlog": str(out_dir / SENSOR_TLOG),
             "status_path": str(out_dir / "plant_status.json"),

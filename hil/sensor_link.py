@@ -20,8 +20,10 @@ A channel that has dropped out (None) is not sent or not flagged; a held
 (not fresh) value is not flagged either. ``SensorDecoder`` turns the messages
 back into one ``SensorSample`` per tick in internal units (pressure stays in Pa:
 the autopilot converts it to depth with its own density parameter), with None
-for every value not fresh this tick, and drops (and counts) values that are
-out of range or not finite.
+for every value not fresh this tick, and drops (and counts) what is not
+plausible (``SensorLimits``): a sample whose time does not move forward by at
+most ``max_step_s``, values out of range or not finite, and values that change
+faster than a real vehicle's can. Nothing received raises.
 
 Ground truth never goes to the autopilot: ``encode_truth`` makes the records of
 the simulator's own truth log, HIL_STATE_QUATERNION (the standard ground-truth
@@ -42,7 +44,7 @@ from typing import TYPE_CHECKING, Final
 import numpy as np
 
 from autopilot.vehicle import BOW, STERN, TANK, THETA, U_THESIS, H, Q, W, depth_rate
-from hil.mavlink import mavlink
+from hil.mavlink import MAX_PACKET_BYTES, mavlink
 from hil.units import (
     CM_PER_M,
     KG_PER_SLUG,
@@ -66,11 +68,19 @@ _INT16_MAX: Final = 2**15 - 1
 _INT32_MAX: Final = 2**31 - 1
 _UINT32_MAX: Final = 2**32 - 1
 
+#: The longest datagram of the link: one tick, ATTITUDE + ODOMETRY + HIL_SENSOR at most
+#: (``MavEndpoint.send_all`` packs a tick into one datagram); longer ones are dropped unread.
+MAX_TICK_DATAGRAM: Final = 3 * MAX_PACKET_BYTES
+
 PRESSURE_BIT: Final = mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE
 PITCH_RATE_BIT: Final = mavlink.HIL_SENSOR_UPDATED_YGYRO
 _NAN4: Final = (math.nan, math.nan, math.nan, math.nan)
 # 21-entry upper-triangle covariances; NaN first element means "unknown".
 _UNKNOWN_COVARIANCE: Final = (math.nan,) + (0.0,) * 20
+
+
+#: The latest sample time whose ms still fit the uint32 ``time_boot_ms`` fields.
+MAX_TIME_USEC: Final = _UINT32_MAX * 1000 + 999
 
 
 def _time_boot_ms(time_usec: int) -> int:
@@ -179,6 +189,39 @@ def _valid_pitch(theta: float) -> bool:
 
 
 CHANNELS: Final = ("pressure", "pitch", "pitch_rate", "heave_velocity")
+#: Consecutive samples, each a plausible step after the one before, that move the decoder
+#: to a timeline that jumped forward (a plant that stalled and resumed).
+RESYNC_SAMPLES: Final = 5
+
+
+@dataclass(frozen=True)
+class SensorLimits:
+    """What a sensor sample may plausibly hold; beyond it a value is rejected and counted.
+
+    Ranges: 0 < pressure <= ``max_pressure_pa`` (1e7 Pa: about 1000 m of sea water);
+    |pitch| <= pi; |pitch rate| <= ``max_pitch_rate_rad_s`` (35 rad/s, a MEMS gyro's
+    2000 deg/s full scale); |heave velocity| <= ``max_heave_ft_s``. Rates of change
+    against the previous value of the channel received: |dp/dt| <=
+    ``max_pressure_rate_pa_s`` (1e6 Pa/s: 100 m/s of depth, far beyond any
+    submarine, while a forged 60 ft step in one 20 ms tick is 9e6 Pa/s) and |dtheta/dt|
+    <= the pitch-rate bound. A value that jumps is rejected and the next one is
+    judged against it, so a genuine step costs one sample and a lone spike two.
+    Time: each sample at most ``max_step_s`` after the last accepted one, strictly
+    later, and within ``MAX_TIME_USEC``; ``RESYNC_SAMPLES`` consecutive plausible
+    samples after a forward jump are accepted as the new timeline.
+    """
+
+    max_pressure_pa: float = 1e7
+    max_pressure_rate_pa_s: float = 1e6
+    max_pitch_rate_rad_s: float = 35.0
+    max_heave_ft_s: float = 100.0
+    max_step_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"SensorLimits.{f.name} must be positive, got {value!r}")
 
 
 class SensorDecoder:
@@ -188,19 +231,28 @@ class SensorDecoder:
     None. An ATTITUDE or ODOMETRY that does not belong to the HIL_SENSOR that
     follows it (its tick's HIL_SENSOR was lost) is dropped and counted in
     ``orphaned``. The pitch rate comes from HIL_SENSOR's ygyro only (ATTITUDE's
-    pitchspeed is for ground stations). Invalid values (pressure not positive,
-    |pitch| > pi, anything not finite, an ODOMETRY velocity not in the body FRD
-    frame) become None and are counted per channel in ``rejected``. Other
-    message types are ignored.
+    pitchspeed is for ground stations). A HIL_SENSOR whose time is not plausible
+    (``SensorLimits``) gives no sample and counts in ``rejected["time"]``
+    (``resyncs``: timelines followed after a jump). Implausible values (out of
+    range, not finite, too fast a change, an ODOMETRY velocity not in the body FRD
+    frame) become None and are counted per channel in ``rejected``. Other message
+    types are ignored.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, limits: SensorLimits | None = None) -> None:
+        self.limits = limits if limits is not None else SensorLimits()
         self.reset()
 
     def reset(self) -> None:
         self._attitude: Message | None = None
         self._odometry: Message | None = None
-        self.rejected: dict[str, int] = dict.fromkeys(CHANNELS, 0)
+        self._last_usec: int | None = None
+        #: A forward jump being followed: (its latest time, how many samples so far).
+        self._jump: tuple[int, int] | None = None
+        #: Per rate-checked channel, the last value received in range and its time (us).
+        self._previous: dict[str, tuple[float, int]] = {}
+        self.rejected: dict[str, int] = dict.fromkeys((*CHANNELS, "time"), 0)
+        self.resyncs = 0
         self.orphaned = 0
         self.samples = 0
 
@@ -229,10 +281,50 @@ class SensorDecoder:
         self.rejected[channel] += 1
         return None
 
-    def _complete(self, sensor: Message) -> SensorSample:
+    def _rate_checked(
+        self, channel: str, value: float | None, time_usec: int, max_rate: float
+    ) -> float | None:
+        """``value`` (already range-checked) unless it changed faster than ``max_rate``
+        per s since the channel's previous value in range."""
+        if value is None:
+            return None
+        previous = self._previous.get(channel)
+        self._previous[channel] = (value, time_usec)
+        if previous is None or previous[1] >= time_usec:
+            return value
+        rate = abs(value - previous[0]) / ((time_usec - previous[1]) / 1e6)
+        return self._checked(channel, value, rate <= max_rate)
+
+    def _time_ok(self, time_usec: int) -> bool:
+        """The sample's time is plausible (``SensorLimits``); counts what is not."""
+        max_step = round(self.limits.max_step_s * 1e6)
+        last = self._last_usec
+        if not 0 <= time_usec <= MAX_TIME_USEC:
+            ok = False
+        elif last is None or 0 < time_usec - last <= max_step:
+            ok = True
+        elif time_usec > last:
+            # A forward jump: followed, and taken once it runs on plausibly for long enough.
+            jump = self._jump
+            count = jump[1] + 1 if jump is not None and 0 < time_usec - jump[0] <= max_step else 1
+            self._jump = (time_usec, count)
+            ok = count >= RESYNC_SAMPLES
+            self.resyncs += ok
+        else:
+            ok = False
+        if ok:
+            self._last_usec = time_usec
+            self._jump = None
+        else:
+            self.rejected["time"] += 1
+        return ok
+
+    def _complete(self, sensor: Message) -> SensorSample | None:
         time_usec = int(sensor.time_usec)
         attitude, odometry = self._attitude, self._odometry
         self._attitude = self._odometry = None
+        if not self._time_ok(time_usec):
+            return None
         if attitude is not None and attitude.time_boot_ms != time_usec // 1000:
             self.orphaned += 1
             attitude = None
@@ -240,18 +332,34 @@ class SensorDecoder:
             self.orphaned += 1
             odometry = None
 
+        limits = self.limits
         pressure = pitch = rate = heave = None
         if sensor.fields_updated & PRESSURE_BIT:
             p = sensor.abs_pressure * PA_PER_HPA
-            pressure = self._checked("pressure", p, _valid_pressure(p))
+            in_range = _valid_pressure(p) and p <= limits.max_pressure_pa
+            pressure = self._rate_checked(
+                "pressure",
+                self._checked("pressure", p, in_range),
+                time_usec,
+                limits.max_pressure_rate_pa_s,
+            )
         if sensor.fields_updated & PITCH_RATE_BIT:
-            rate = self._checked("pitch_rate", sensor.ygyro, math.isfinite(sensor.ygyro))
+            q = sensor.ygyro
+            rate = self._checked(
+                "pitch_rate", q, math.isfinite(q) and abs(q) <= limits.max_pitch_rate_rad_s
+            )
         if attitude is not None:
-            pitch = self._checked("pitch", attitude.pitch, _valid_pitch(attitude.pitch))
+            pitch = self._rate_checked(
+                "pitch",
+                self._checked("pitch", attitude.pitch, _valid_pitch(attitude.pitch)),
+                time_usec,
+                limits.max_pitch_rate_rad_s,
+            )
         if odometry is not None:
             body_frd = odometry.child_frame_id == mavlink.MAV_FRAME_BODY_FRD
             vz = m_to_ft(odometry.vz)
-            heave = self._checked("heave_velocity", vz, body_frd and math.isfinite(vz))
+            plausible = body_frd and math.isfinite(vz) and abs(vz) <= limits.max_heave_ft_s
+            heave = self._checked("heave_velocity", vz, plausible)
         self.samples += 1
         return SensorSample(time_usec, pressure, pitch, rate, heave)
 

@@ -17,6 +17,7 @@ from hil.sensor_link import (
     KG_PER_SLUG,
     N_PER_LBF,
     SensorDecoder,
+    SensorLimits,
     SensorSample,
     decode_truth,
     encode_sensors,
@@ -28,6 +29,11 @@ from plant_sim.sensors import SensorReading, SensorSuite, sensor_preset
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
 
 WAIT_S = 2.0  # deadline for a datagram to cross loopback; not a timing assertion
+#: Random values change faster (and reach further) than a vehicle's: these tests check
+#: the codec, so the plausibility limits are lifted (tested in test_fuzz_sensor_link).
+CODEC_LIMITS = SensorLimits(
+    max_pressure_pa=1e9, max_pressure_rate_pa_s=1e12, max_pitch_rate_rad_s=1e6
+)
 FT = 0.3048
 
 
@@ -123,7 +129,7 @@ def test_readings_cross_udp_and_decode_to_the_input(
         for msg in encode_sensors(simulator.mav, reading, 20_000 * k):
             assert simulator.send(msg)
 
-    decoder = SensorDecoder()
+    decoder = SensorDecoder(CODEC_LIMITS)
     samples: list[SensorSample] = []
     while len(samples) < len(readings) and (msg := autopilot.recv(WAIT_S)) is not None:
         if (sample := decoder.feed(msg)) is not None:
@@ -149,7 +155,7 @@ def test_codec_round_trip_within_float32(
     reading = _reading(
         pressure_pa=pressure, pitch_rad=pitch, pitch_rate_rad_s=rate, heave_velocity_ft_s=heave
     )
-    sample = _decode(encode_sensors(_mav(), reading, time_usec), SensorDecoder())
+    sample = _decode(encode_sensors(_mav(), reading, time_usec), SensorDecoder(CODEC_LIMITS))
     assert sample.time_usec == time_usec
     _assert_matches(sample, reading)
 
