@@ -628,17 +628,15 @@ class AutopilotRuntime:
         if now_s - self._refusal_notice_s < REFUSAL_NOTICE_S:
             return
         news = []
-        for name, endpoint in (
-            ("sensor", self.sensor_endpoint),
-            ("ground-station", self.gcs_endpoint),
-        ):
+        for name, endpoint in (("sensor", self.sensor_endpoint), ("gcs", self.gcs_endpoint)):
             new = endpoint.refused - self._refusals_noted.get(name, 0)
             if new > 0:
                 self._refusals_noted[name] = endpoint.refused
-                news.append(f"{new} on the {name} link")
+                news.append(f"{new} on {name}")
         if news:
+            # Unsigned or badly signed packets, per link (a STATUSTEXT holds 50 characters).
             self._refusal_notice_s = now_s
-            self._event(WARNING, "Unsigned/badly signed MAVLink refused: " + ", ".join(news))
+            self._event(WARNING, "Signing: refused " + ", ".join(news))
 
     def _set_fault_flag(self, fault: bool) -> None:
         """The controller's disturbance/fault flag as the ground station hears of it: a

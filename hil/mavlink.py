@@ -120,7 +120,7 @@ MAX_DATAGRAM_BYTES: Final = MAX_UDP_PAYLOAD
 MAX_PACKET_BYTES: Final = 280
 #: Datagrams read from the socket per fill at most, and the time a fill may take, s.
 _FILL_READS: Final = 1024
-_FILL_BUDGET_S: Final = 2e-3
+_FILL_BUDGET_S: Final = 4e-3
 #: Datagrams queued per untrusted source at most, and untrusted sources queued at most
 #: (a trusted source's queue is parsed before the socket is read again).
 _SOURCE_QUEUE: Final = 256
