@@ -21,7 +21,7 @@ def _tap(args: argparse.Namespace, scenario: Scenario) -> Tap | None:
     """The live rerun tap the options ask for (rerun is imported only then)."""
     if not (args.rerun or args.rerun_connect or args.rerun_save):
         return None
-    from tools.live import LiveSinkError, LiveTap, open_stream
+    from tools.live import LiveSinkError, LiveTap, RerunNotAnsweringError, open_stream
 
     try:
         if args.rerun_save:
@@ -30,6 +30,9 @@ def _tap(args: argparse.Namespace, scenario: Scenario) -> Tap | None:
             rec = open_stream("connect", args.rerun_connect)
         else:
             rec = open_stream("spawn")
+    except RerunNotAnsweringError as exc:
+        print(f"hil: warning: {exc}; running without the live view", file=sys.stderr)
+        return None
     except LiveSinkError as exc:
         raise ConfigError(f"rerun: {exc}") from exc
     return LiveTap(rec, scenario.run.rate_hz)

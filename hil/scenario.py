@@ -140,7 +140,7 @@ def load_scenario(path: str | Path) -> Scenario:
         gcs = tuple(
             from_mapping(GcsAction, a, f"gcs[{i}]") for i, a in enumerate(data.get("gcs", []))
         )
-        return Scenario(
+        scenario = Scenario(
             name=str(data.get("name", p.stem)),
             description=str(data.get("description", "")),
             run=from_mapping(RunSettings, data.get("run", {}), "run"),
@@ -149,8 +149,24 @@ def load_scenario(path: str | Path) -> Scenario:
             gcs=gcs,
             source=p,
         )
+        if scenario.run.pretrim:
+            _check_pretrim(scenario)
+        return scenario
     except (ConfigError, ValueError) as exc:
         raise ConfigError(f"{p}: {exc}") from exc
+
+
+def _check_pretrim(scenario: Scenario) -> None:
+    """The trim's sea state, which ``run.pretrim`` turns into the plant's initial tank
+    content, must be one the a-priori trim knows (else a traceback at the run's start)."""
+    value: Any = None
+    try:
+        value = scenario.autopilot.get("core", {}).get("trim", {}).get("sea_state", 0)
+        a_priori_tank(scenario.trim_sea_state())
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise ConfigError(
+            f"[autopilot.core.trim] sea_state = {value!r} (run.pretrim uses it): {exc}"
+        ) from None
 
 
 def inprocess_spec(scenario: Scenario) -> SimulationSpec:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 import sys
 import threading
 import time
@@ -72,15 +73,39 @@ _V2_HEADER: Final = 10
 _CRC_BYTES: Final = 2
 
 
+#: How long a viewer or server given to ``connect`` has to answer (connect, then its
+#: first HTTP/2 bytes), and how long ``LiveTap.close`` waits for the stream to drain, s.
+ANSWER_TIMEOUT_S: Final = 3.0
+CLOSE_TIMEOUT_S: Final = 10.0
+#: The HTTP/2 client connection preface and an empty SETTINGS frame (RFC 9113 3.4, 6.5):
+#: a gRPC server answers them with its own SETTINGS frame.
+_HTTP2_PREFACE: Final = (
+    b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+)
+
+
 class LiveSinkError(ValueError):
     """A rerun sink that cannot be used (a non-loopback URL, no display to spawn on)."""
 
 
+class RerunNotAnsweringError(LiveSinkError):
+    """The viewer or server at a ``connect`` URL did not answer within ANSWER_TIMEOUT_S."""
+
+
 def check_connect_url(url: str) -> str:
-    """``url`` if it is ``rerun+http://<loopback>:PORT/proxy``; else LiveSinkError."""
+    """``url`` as ``rerun+http://<loopback>:PORT/proxy`` exactly (no user, query, fragment
+    or backslash, which rerun's own parser reads otherwise); else LiveSinkError."""
     parts = urlsplit(url)
     port = url_port(parts)
-    if parts.scheme != "rerun+http" or parts.hostname is None or port is None:
+    exact = (
+        parts.scheme == "rerun+http"
+        and parts.hostname is not None
+        and port is not None
+        and parts.path == "/proxy"
+        and not (parts.query or parts.fragment or parts.username or parts.password)
+        and "\\" not in url
+    )
+    if not exact:
         raise LiveSinkError(f"expected rerun+http://127.0.0.1:PORT/proxy, got {url!r}")
     if not is_loopback(parts.hostname):
         raise LiveSinkError(
@@ -88,6 +113,24 @@ def check_connect_url(url: str) -> str:
             "(127.0.0.1, localhost) are allowed"
         )
     return url
+
+
+def check_answers(url: str, timeout_s: float = ANSWER_TIMEOUT_S) -> None:
+    """RerunNotAnsweringError unless the server at ``url`` (checked) accepts a connection
+    and answers an HTTP/2 preface within ``timeout_s``: rerun's client would otherwise
+    wait for it without end when the run closes the stream."""
+    parts = urlsplit(check_connect_url(url))
+    address = (parts.hostname or "", url_port(parts) or 0)
+    try:
+        with socket.create_connection(address, timeout=timeout_s) as conn:
+            conn.settimeout(timeout_s)
+            conn.sendall(_HTTP2_PREFACE)
+            if not conn.recv(1):
+                raise OSError("it closed the connection")
+    except OSError as exc:
+        raise RerunNotAnsweringError(
+            f"no rerun viewer or server answered at {url} within {timeout_s:g} s ({exc})"
+        ) from None
 
 
 def open_stream(kind: SinkKind, target: str | Path | None = None) -> rr.RecordingStream:
@@ -103,7 +146,12 @@ def open_stream(kind: SinkKind, target: str | Path | None = None) -> rr.Recordin
             raise LiveSinkError(f"a rerun recording must be a .rrd file, got {target!r}")
         rec.save(target, default_blueprint=blueprint())
     elif kind == "connect":
-        rec.connect_grpc(check_connect_url(str(target)), default_blueprint=blueprint())
+        url = str(target)
+        check_answers(url)
+        try:
+            rec.connect_grpc(url, default_blueprint=blueprint())
+        except RuntimeError as exc:  # rerun's own URL parser, after ours
+            raise LiveSinkError(f"rerun cannot connect to {url!r}: {exc}") from None
     elif kind == "spawn":
         if sys.platform.startswith("linux") and not (
             os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
@@ -352,5 +400,18 @@ class LiveTap:
             if self._can_pending:
                 self._flush_can(final=True)
             self._send_scene(final=True)
+        # A viewer that stopped answering would hold the flush (and the run's end) forever.
+        closer = threading.Thread(target=self._drain, daemon=True, name="rerun-close")
+        closer.start()
+        closer.join(CLOSE_TIMEOUT_S)
+        if closer.is_alive():
+            _log.warning(
+                "the rerun stream did not drain within %g s (viewer not answering): "
+                "the rest of the live view is dropped",
+                CLOSE_TIMEOUT_S,
+            )
+            rr.unregister_shutdown()  # rerun's exit hook would wait for it too
+
+    def _drain(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
