@@ -126,8 +126,8 @@ _FILL_BUDGET_S: Final = 4e-3
 _SOURCE_QUEUE: Final = 256
 _MAX_SOURCES: Final = 16
 #: Parse time for untrusted sources: the bucket's size (s) and refill (s per s of wall time).
-_PARSE_BURST_S: Final = 3e-3
-_PARSE_SHARE: Final = 0.05
+_PARSE_BURST_S: Final = 2e-3
+_PARSE_SHARE: Final = 0.02
 #: The socket's receive buffer asked for (the kernel caps it at net.core.rmem_max).
 _RCVBUF_BYTES: Final = 1 << 20
 _SIGNED: Final = mavlink.MAVLINK_IFLAG_SIGNED
@@ -324,9 +324,9 @@ class _Inbox:
     def __bool__(self) -> bool:
         return bool(self._order)
 
-    def put(self, source: Address, data: bytes) -> bool:
-        """Queue ``data``; False (dropped) when an untrusted source's queue, or the room
-        for untrusted sources, is full."""
+    def put(self, source: Address, buffer: bytes | bytearray, size: int | None = None) -> bool:
+        """Queue ``buffer[:size]`` (copied only when queued); False (dropped) when an
+        untrusted source's queue, or the room for untrusted sources, is full."""
         trusted = source in self.trusted
         queue = self._queues.get(source)
         if queue is None:
@@ -336,7 +336,7 @@ class _Inbox:
             self._order.append(source)
         if not trusted and len(queue) >= _SOURCE_QUEUE:
             return False
-        queue.append(data)
+        queue.append(bytes(buffer[:size]))
         return True
 
     def take(self, untrusted: bool) -> tuple[Address, bytes] | None:
@@ -630,7 +630,7 @@ class MavEndpoint:
                 break
             if size > limit:
                 self.oversized += 1
-            elif size and not inbox.put(source[:2], bytes(buffer[:size])):
+            elif size and not inbox.put(source[:2], buffer, size):
                 self.dropped += 1
             if time.monotonic() - started > _FILL_BUDGET_S:
                 break
