@@ -21,8 +21,9 @@ received can stop the loop: bad frames, packets and values are counted
 
 Clocks (``AutopilotProcessConfig.clock``):
 
-- ``lockstep``: each HIL_SENSOR is one tick at its ``time_usec`` (the autopilot
-  clock). Before the tick the runtime waits (bounded by
+- ``lockstep``: each HIL_SENSOR the sensor decoder accepts (strictly later than the
+  last, within a bounded step: ``hil.sensor_link.SensorLimits``) is one tick at its
+  ``time_usec`` (the autopilot clock). Before the tick the runtime waits (bounded by
   ``lockstep_status_wait_s`` of wall time) for the BOW_STATUS and STERN_STATUS
   frames the plant sent by then (floor(t / 20 ms) + 1 of each from t = 0), so a
   run reads the same values every time. A servo that misses the wait is not
