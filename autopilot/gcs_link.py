@@ -597,6 +597,9 @@ GCS_PARAMS: tuple[ParamSpec, ...] = (
 
 #: Earliest plausible Unix time (us) for the clock, 2015-01-01 (MAVLink signing's epoch).
 _UNIX_2015_US = 1_420_070_400_000_000
+#: 2100-01-01: a ground station's clock past it is not believed (SYSTEM_TIME's uint64
+#: must still hold the vehicle's time after it).
+_UNIX_2100_US = 4_102_444_800_000_000
 #: PARAM_SET types an integer parameter accepts, with their value ranges; REAL32 too,
 #: as clients with no cached type send it (the value must still be integral).
 _INT_PARAM_TYPES: Mapping[int, tuple[int, int]] = {
@@ -1067,7 +1070,7 @@ class GcsLink:
 
     def _on_system_time(self, msg: Message) -> None:
         # A ground station's clock sets the vehicle's (ArduPilot's RTC takes it, 0 ignored).
-        if msg.time_unix_usec >= _UNIX_2015_US:
+        if _UNIX_2015_US <= msg.time_unix_usec < _UNIX_2100_US:
             self._set_unix_time(msg.time_unix_usec)
 
     def _set_unix_time(self, unix_usec: int) -> None:

@@ -51,12 +51,12 @@ from hil.config import ConfigError
 from hil.gcs_endpoints import EndpointUrl, check_free, parse_urls
 from hil.gcs_sync import SyncServer
 from hil.lifecycle import DirLock, Interrupted, PortLock, child_env, prepare_out_dir, shutdown_block
-from hil.mavlink import MavEndpoint, mavlink
+from hil.mavlink import MavEndpoint, mavlink, write_signing_key
 from hil.net import free_port
 from hil.progress import Progress
 from hil.scenario import GcsAction, Scenario
 from hil.secoc import write_key_file
-from hil.sensor_link import decode_truth
+from hil.sensor_link import MAX_TICK_DATAGRAM, decode_truth
 from hil.tlog import read_tlog
 from hil.units import ft_to_m
 from hil.verdict import judge
@@ -74,6 +74,8 @@ STOP_TIMEOUT_S = 10.0
 GCS_TLOG = "gcs.tlog"
 SENSOR_TLOG = "sensors.tlog"
 TRUTH_TLOG = "truth.tlog"
+#: The sensor link's signing key file (a new passphrase per run, mode 0600).
+SENSOR_KEY = "sensor_link.key"
 CAN_LOG = "can.log"
 #: The run's SecOC key for the vehicle CAN (mode 0600; docs/can_security.md).
 CAN_KEY = "can.key"
@@ -414,12 +416,15 @@ def hil_session(
         sync = SyncServer() if barrier and not realtime else None
         if sync is not None:
             stack.callback(sync.close)
+        # The sensor link is signed with a key of this run's own: forged sensor data is refused.
+        key_file = str(write_signing_key(out_dir / SENSOR_KEY))
+        sensor_link = {"host": "127.0.0.1", "port": sensor_port, "signing_key_file": key_file}
 
         autopilot_table = scenario.autopilot_table()
         autopilot_table.update(
             clock=clock,
             can=asdict(can),
-            sensor_link={"role": "udpin", "host": "127.0.0.1", "port": sensor_port},
+            sensor_link={**sensor_link, "role": "udpin", "max_datagram": MAX_TICK_DATAGRAM},
             gcs_link={"role": "udpout", "host": "127.0.0.1", "port": gcs.port},
             gcs_tlog=str(out_dir / GCS_TLOG),
             status_path=str(out_dir / "autopilot_status.json"),
@@ -433,7 +438,7 @@ def hil_session(
             "duration_s": None if until_stopped else scenario.run.duration_s,
             "clock": clock,
             "can": asdict(can),
-            "sensor_link": {"role": "udpout", "host": "127.0.0.1", "port": sensor_port},
+            "sensor_link": {**sensor_link, "role": "udpout"},
             "truth_tlog": str(out_dir / TRUTH_TLOG),
             "sensor_tlog": str(out_dir / SENSOR_TLOG),
             "status_path": str(out_dir / "plant_status.json"),
