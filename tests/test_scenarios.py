@@ -16,7 +16,9 @@ from hil.scenario import load_scenario
 from hil.verdict import UNSCRIPTED_COUNTS
 
 REPO = Path(__file__).resolve().parents[1]
-SCENARIOS = sorted((REPO / "scenarios").glob("*.toml"))
+#: sitl.toml is ``hil sitl``'s default: a vehicle for a ground station to fly by hand,
+#: disarmed in MANUAL until someone does, with nothing of its own to expect.
+SCENARIOS = sorted(p for p in (REPO / "scenarios").glob("*.toml") if p.stem != "sitl")
 #: Scenarios up to this simulated length run in the default suite, s.
 SHORT_S = 150.0
 #: What every scenario bounds: the depth and pitch errors and the planes' saturation.
