@@ -406,8 +406,8 @@ def summarize(
                 hf_cutoff_hz=wave_band_cutoff_hz(sea_state_of(scenario), scenario.run.rate_hz),
                 at_surface=np.array([bool(r.at_surface) for r in rows]),
             )
+            summary["settle_s"] = scenario.run.settle_s
             summary.update(metrics)
-            summary["hf_power_ratio"] = metrics["plane_hf_power_ratio"]
             summary["ticks"] = len(rows)
             summary["simulated_s"] = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     for name in ("autopilot_status.json", "plant_status.json"):
@@ -429,9 +429,12 @@ def sea_state_of(scenario: Scenario) -> int:
 def print_summary(summary: dict[str, Any], stream: IO[str] = sys.stdout) -> None:
     keys = [
         "scenario", "ok", "ticks", "simulated_s", "max_depth_error_ft", "rms_depth_error_ft",
-        "mean_depth_offset_ft", "max_pitch_error_deg", "left_surface", "plane_saturation_pct",
-        "plane_tv_deg_per_min", "hf_power_ratio",
+        "mean_depth_offset_ft", "max_pitch_error_deg", "submerged_after_settle",
+        "plane_saturation_pct", "plane_tv_deg_per_min", "hf_power_ratio",
     ]  # fmt: skip
+    if "window_start_s" in summary:
+        window = f"{summary['window_start_s']:.6g}-{summary['window_end_s']:.6g} s"
+        stream.write(f"{'metrics over':>24}: {window} (simulation time)\n")
     for k in keys:
         if k in summary:
             v = summary[k]

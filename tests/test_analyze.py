@@ -144,7 +144,7 @@ def test_tracking_metrics_against_the_gcs_depth_reference(metrics: dict) -> None
     assert metrics["mean_depth_offset_ft"] == pytest.approx(50 / 1000, abs=1e-4)
     assert metrics["max_pitch_error_deg"] == pytest.approx(math.degrees(0.01), rel=1e-3)
     assert metrics["ticks"] == TICKS
-    assert metrics["left_surface"] is True
+    assert metrics["submerged_after_settle"] is True
 
 
 def test_plane_saturation_and_activity(metrics: dict) -> None:

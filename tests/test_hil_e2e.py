@@ -51,7 +51,7 @@ def test_lockstep_dive_meets_its_depth_tolerance(runs: list[Path]) -> None:
     assert summary["ticks"] == DURATION_S * 50
     # The thesis reports < 0.025 ft for approach 2 at sea state 1.
     assert summary["max_depth_error_ft"] < 0.025
-    assert summary["left_surface"] is True
+    assert summary["submerged_after_settle"] is True
     assert summary["plane_saturation_pct"] == 0.0
 
 

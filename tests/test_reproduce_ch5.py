@@ -23,7 +23,7 @@ REQUIRED = (
     "plane_saturation_pct",
     "plane_tv_deg_per_min",
     "hf_power_ratio",
-    "left_surface",
+    "submerged_after_settle",
 )
 
 
@@ -43,13 +43,13 @@ def test_approach2_meets_the_thesis_at_sea_state_1() -> None:
     assert row["case"] == "submarine" and row["sensors"] == "ideal"
     assert row["wave_model"] == "affine"
     assert row["max_depth_error_ft"] < 0.025  # the thesis's number
-    assert row["left_surface"] is True
+    assert row["submerged_after_settle"] is True
     assert row["thesis_max_depth_error_ft"] == 0.025
 
 
 def test_standard_smc_cannot_leave_the_surface_at_sea_state_6() -> None:
     row, _ = run_case(Case("standard_smc", 6, "thesis", 1, duration_s=300.0))
-    assert row["left_surface"] is False
+    assert row["submerged_after_settle"] is False
     assert row["max_depth_error_ft"] > 25.0
     assert "cannot leave the surface" in row["thesis_reported"]
 
@@ -58,7 +58,7 @@ def test_summary_takes_the_worst_seed() -> None:
     rows = [
         {"setting": "thesis", "sea_state": 6, "controller": "approach2", "seed": s,
          "max_depth_error_ft": m, "rms_depth_error_ft": 0.1, "mean_depth_offset_ft": 0.0,
-         "max_pitch_error_deg": p, "left_surface": True, "plane_saturation_pct": 1.0,
+         "max_pitch_error_deg": p, "submerged_after_settle": True, "plane_saturation_pct": 1.0,
          "plane_rate_rms_deg_s": 1.0, "plane_tv_deg_per_min": 1.0, "hf_power_ratio": 0.0,
          "thesis_reported": ""}
         for s, m, p in ((1, 0.5, 0.2), (2, 1.5, 0.4))

@@ -10,7 +10,10 @@ read up to the damage; ``logs`` in the result says where each one stopped.
 Metrics (names as tools.reproduce and hil.runner use them):
 
 - depth and pitch tracking and plane activity: ``tools.metrics.depth_run_metrics``
-  on the truth log after ``settle_s``. The depth reference, in order of
+  on the truth log over the run's window, as hil.runner scored it: from the
+  ``settle_s`` and with the ``hf_cutoff_hz`` of the run's summary.json (``--settle-s``
+  overrides; without a summary, the whole log and the cutoff of the plant.toml's sea
+  state); ``window_source`` says which. The depth reference, in order of
   preference: hil.runner.reference_depth replayed from the run's autopilot.toml
   and the depth targets in summary.json (the guidance exactly as the runner
   scores it); else the vehicle's own ``depth_ref`` NAMED_VALUE_FLOATs held
@@ -164,7 +167,7 @@ def rebuilt_scenario(run: tm.RunLogs, rate_hz: float) -> Scenario:
     autopilot.toml and plant.toml the runner wrote, and the depth targets summary.json
     lists (an empty table for what is missing)."""
     path = run.directory / "autopilot.toml"
-    summary = tm.read_json(run.directory / runner.SUMMARY)
+    summary = run.summary
     actions = tuple(
         GcsAction(float(a["time_s"]), "depth", float(a["value"]))
         for a in summary.get("gcs_actions", [])
@@ -198,7 +201,20 @@ def depth_reference(
     return np.full(t.size, depth0), "initial_depth"
 
 
-def tracking_metrics(run: tm.RunLogs, settle_s: float) -> Metrics:
+def metrics_window(run: tm.RunLogs, settle_s: float | None) -> tuple[float, float | None, str]:
+    """(settle_s, hf cutoff Hz or None for the sea state's, source) of the run's metrics:
+    ``settle_s`` if given, else what the run's summary.json says, else the whole log."""
+    cutoff = run.summary.get("hf_cutoff_hz")
+    cutoff = float(cutoff) if isinstance(cutoff, int | float) and cutoff > 0 else None
+    if settle_s is not None:
+        return settle_s, cutoff, "--settle-s"
+    stored = run.summary.get("settle_s")
+    if isinstance(stored, int | float) and math.isfinite(stored) and stored >= 0:
+        return float(stored), cutoff, runner.SUMMARY
+    return 0.0, cutoff, "whole_log"
+
+
+def tracking_metrics(run: tm.RunLogs, settle_s: float, cutoff_hz: float | None) -> Metrics:
     if not run.truth:
         return {}
     rows = run.truth
@@ -207,6 +223,7 @@ def tracking_metrics(run: tm.RunLogs, settle_s: float) -> Metrics:
     rate = run.rate_hz or (1.0 / float(np.median(np.diff(t))) if t.size > 1 else 1.0)
     scenario = rebuilt_scenario(run, rate)
     ref, source = depth_reference(run, scenario, t, float(depth[0]))
+    cutoff = cutoff_hz or wave_band_cutoff_hz(runner.sea_state_of(scenario), scenario.run.rate_hz)
     out: Metrics = dict(
         depth_run_metrics(
             t,
@@ -216,14 +233,12 @@ def tracking_metrics(run: tm.RunLogs, settle_s: float) -> Metrics:
             np.array([[r.bow_rad, r.stern_rad] for r in rows]),
             settle_s=settle_s,
             plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
-            hf_cutoff_hz=wave_band_cutoff_hz(runner.sea_state_of(scenario), scenario.run.rate_hz),
+            hf_cutoff_hz=cutoff,
             at_surface=np.array([bool(r.at_surface) for r in rows]),
         )
     )
-    out["hf_power_ratio"] = out["plane_hf_power_ratio"]
     out.update(
         depth_reference_source=source,
-        settle_s=settle_s,
         ticks=len(rows),
         simulated_s=float(t[-1] - t[0]),
     )
@@ -231,13 +246,15 @@ def tracking_metrics(run: tm.RunLogs, settle_s: float) -> Metrics:
     return out
 
 
-def can_timing(run: tm.RunLogs) -> Metrics:
-    """Command rate/jitter on the wall clock, and commanded-plane saturation (CAN PLANE_CMD;
-    frames that fail to decode are left out here and counted by ``can_checks``)."""
-    frames = [f for f in run.can_frames if f.arbitration_id == PLANE_CMD_ID]
-    if not frames:
+def can_timing(run: tm.RunLogs, settle_s: float) -> Metrics:
+    """Command rate/jitter on the log's stamps (the whole log), and commanded-plane
+    saturation over the window (CAN PLANE_CMD; frames that fail to decode are left out
+    here and counted by ``can_checks``)."""
+    index = [i for i, f in enumerate(run.can_frames) if f.arbitration_id == PLANE_CMD_ID]
+    if not index:
         return {}
-    out = interval_stats(np.array([f.timestamp for f in frames]), "can_cmd")
+    out = interval_stats(np.array([run.can_frames[i].timestamp for i in index]), "can_cmd")
+    frames = [run.can_frames[i] for i in index if run.can_t[i] >= settle_s]
     commands: list[dict[str, float]] = []
     for frame in frames:
         try:
@@ -253,13 +270,16 @@ def can_timing(run: tm.RunLogs) -> Metrics:
     return out
 
 
-def analyze_run(run: tm.RunLogs, *, settle_s: float = 0.0, grace_s: float = 5.0) -> Metrics:
-    """Every metric of the module docstring, as one flat-ish mapping (JSON-ready)."""
-    if not (math.isfinite(settle_s) and settle_s >= 0.0):
+def analyze_run(run: tm.RunLogs, *, settle_s: float | None = None, grace_s: float = 5.0) -> Metrics:
+    """Every metric of the module docstring, as one flat-ish mapping (JSON-ready).
+    ``settle_s`` None: the run's own (``metrics_window``)."""
+    if settle_s is not None and not (math.isfinite(settle_s) and settle_s >= 0.0):
         raise ValueError(f"settle_s must be a non-negative number of s, got {settle_s!r}")
     out: Metrics = {"run": str(run.directory)}
     out["logs"] = {k: vars(info) for k, info in run.logs.items()}
-    out.update(tracking_metrics(run, settle_s))
+    settle, cutoff, window_source = metrics_window(run, settle_s)
+    out.update(settle_s=settle, window_source=window_source)
+    out.update(tracking_metrics(run, settle, cutoff))
     links = packet_loss([m for _, _, m in run.gcs])
     out["mavlink_links"] = links
     lost = sum(v["lost"] for v in links.values())
@@ -272,7 +292,7 @@ def analyze_run(run: tm.RunLogs, *, settle_s: float = 0.0, grace_s: float = 5.0)
         out.update(fault_metrics(run, grace_s))
     if run.can_frames:
         out.update(can_checks(run.can_frames))
-        out.update(can_timing(run))
+        out.update(can_timing(run, settle))
     return out
 
 
@@ -387,7 +407,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, help="write the metrics as one JSON object here")
     parser.add_argument("--plots", type=Path, help="write report.md and PNG plots here")
     parser.add_argument("--compare", type=Path, nargs="+", default=[], metavar="OTHER_DIR")
-    parser.add_argument("--settle-s", type=float, default=0.0, help="metrics after this time")
+    parser.add_argument(
+        "--settle-s",
+        type=float,
+        default=None,
+        help="metrics after this time (default: the run's, from its summary.json; else 0)",
+    )
     parser.add_argument(
         "--grace-s", type=float, default=5.0, help="false-alarm grace after a fault"
     )

@@ -69,10 +69,19 @@ def reversals_per_min(u: ArrayLike, dt: float, deadband: float = 0.0) -> float:
     return float(flips / ((a.size - 1) * dt) * 60.0)
 
 
+#: Length of the Welch segments of ``hf_power_ratio``, s of signal (256 samples at 10 Hz).
+HF_SEGMENT_S = 25.6
+
+
 def hf_power_ratio(u: ArrayLike, dt: float, cutoff_hz: float) -> float:
     """Share of the (mean-removed) power of ``u`` above ``cutoff_hz``: a chattering measure.
 
-    Welch periodogram with segments of up to 256 samples; 0 for a constant signal.
+    Welch periodogram (Hann window) with segments of ``HF_SEGMENT_S`` of signal (fewer
+    if the signal is shorter); 0 for a constant signal. The segments are a fixed
+    duration, not a fixed number of samples, so that the frequency resolution (and
+    the leakage of the wave band's power across the cutoff) does not depend on the
+    sample rate: with 256 samples, a 50 Hz run had 5.12 s segments, 0.2 Hz bins, and
+    read 0.09 where the same motion at 10 Hz read 0.002.
     """
     a = np.asarray(u, dtype=float)
     if a.size < 16:
@@ -80,7 +89,7 @@ def hf_power_ratio(u: ArrayLike, dt: float, cutoff_hz: float) -> float:
     a = a - np.mean(a)
     if not np.any(a):
         return 0.0
-    f, p = welch(a, fs=1.0 / dt, nperseg=min(256, a.size))
+    f, p = welch(a, fs=1.0 / dt, nperseg=min(round(HF_SEGMENT_S / dt), a.size))
     total = float(np.sum(p))
     return float(np.sum(p[f > cutoff_hz]) / total) if total > 0 else 0.0
 
@@ -152,14 +161,18 @@ def depth_run_metrics(
     hf_cutoff_hz: float,
     at_surface: ArrayLike | None = None,
 ) -> dict[str, float | bool]:
-    """The depth-autopilot metrics of a run, after ``settle_s`` (the dive has settled).
+    """The depth-autopilot metrics of a run over its window: the samples at or after
+    ``settle_s`` (the dive has settled), to the end (docs/metrics.md has every formula).
 
     Depth error = depth - reference (ft, positive: too deep); pitch error = pitch
     (the reference is 0, (5.10)-(5.11)), in deg. Plane metrics per plane
     (``bow_*``, ``stern_*``, ``planes_rad`` columns [bow, stern]) and for both
     (``plane_*``: the larger of the two, or for saturation the share of samples
-    with either plane at its limit). ``left_surface``: the hull stayed deeper than
-    1 ft through the window; ``surfaced_after_settle``: it touched the surface in it.
+    with either plane at its limit). ``submerged_after_settle``: the hull stayed
+    deeper than 1 ft through the window; ``surfaced_after_settle``: it touched the
+    surface in it. ``hf_power_ratio`` is ``plane_hf_power_ratio`` (the chapter-5 table's
+    column). ``window_start_s``, ``window_end_s``: the first and last sample
+    time of the window; ``hf_cutoff_hz``: the cutoff of the ``*_hf_power_ratio``.
     """
     tt = np.asarray(t, dtype=float)
     dt = float(np.median(np.diff(tt))) if tt.size > 1 else float("nan")
@@ -168,14 +181,18 @@ def depth_run_metrics(
     err = (depth - np.asarray(depth_ref_ft, dtype=float))[window]
     pitch = np.degrees(np.asarray(pitch_rad, dtype=float))[window]
     planes = np.asarray(planes_rad, dtype=float)[window]
+    t_win = tt[window]
     out: dict[str, float | bool] = {
+        "window_start_s": float(t_win[0]) if t_win.size else float("nan"),
+        "window_end_s": float(t_win[-1]) if t_win.size else float("nan"),
+        "hf_cutoff_hz": float(hf_cutoff_hz),
         "max_depth_error_ft": max_abs(err),
         "rms_depth_error_ft": rms(err),
         "mean_depth_offset_ft": float(np.mean(err)) if err.size else float("nan"),
         "max_pitch_error_deg": max_abs(pitch),
         "rms_pitch_error_deg": rms(pitch),
-        # Left the surface: below 1 ft of depth through the whole settled window.
-        "left_surface": bool(window.any() and np.all(depth[window] > 1.0)),
+        # Submerged: below 1 ft of depth through the whole settled window.
+        "submerged_after_settle": bool(window.any() and np.all(depth[window] > 1.0)),
     }
     if at_surface is not None:
         out["surfaced_after_settle"] = bool(np.any(np.asarray(at_surface, dtype=bool)[window]))
@@ -193,4 +210,6 @@ def depth_run_metrics(
         out[f"plane_{metric}"] = max(
             a[f"{n}_{metric}"] for a, n in zip(per_plane, ("bow", "stern"), strict=True)
         )
+    # The chapter-5 table's name for it.
+    out["hf_power_ratio"] = out["plane_hf_power_ratio"]
     return out

@@ -352,6 +352,8 @@ class RunLogs:
     rate_hz: float | None = None
     plant: dict[str, Any] = field(default_factory=dict)
     plant_status: dict[str, Any] = field(default_factory=dict)
+    #: The runner's summary.json ({} if there is none).
+    summary: dict[str, Any] = field(default_factory=dict)
     logs: dict[str, LogInfo] = field(default_factory=dict)
 
 
@@ -409,6 +411,7 @@ def load_run(directory: str | Path) -> RunLogs:
     if (path / "plant.toml").is_file():
         run.plant = tomllib.loads((path / "plant.toml").read_text())
     run.plant_status = read_json(path / "plant_status.json")
+    run.summary = read_json(path / "summary.json")
     rate = run.plant.get("rate_hz", run.plant_status.get("rate_hz"))
     run.rate_hz = float(rate) if isinstance(rate, int | float) and rate > 0 else None
     if truth_path is not None:

@@ -137,8 +137,8 @@ def metrics_row(case: Case, rec: RunRecord) -> Row:
         "wave_model": "full" if realistic else "affine",
         "spectrum": "printed",
         "seed": case.seed,
+        "settle_s": SETTLE_S,
         **m,
-        "hf_power_ratio": m["plane_hf_power_ratio"],
     }
     key = (case.controller, case.sea_state)
     row["thesis_reported"] = THESIS_REPORTED.get(key, "")
@@ -227,7 +227,7 @@ def summary_rows(rows: list[Row]) -> list[Row]:
                 "rms_depth_error_ft": float(np.mean([r["rms_depth_error_ft"] for r in rs])),
                 "mean_depth_offset_ft": float(np.mean([r["mean_depth_offset_ft"] for r in rs])),
                 "max_pitch_error_deg": max(r["max_pitch_error_deg"] for r in rs),
-                "left_surface": all(r["left_surface"] for r in rs),
+                "submerged_after_settle": all(r["submerged_after_settle"] for r in rs),
                 "plane_saturation_pct": float(np.mean([r["plane_saturation_pct"] for r in rs])),
                 "plane_rate_rms_deg_s": float(np.mean([r["plane_rate_rms_deg_s"] for r in rs])),
                 "plane_tv_deg_per_min": float(np.mean([r["plane_tv_deg_per_min"] for r in rs])),
