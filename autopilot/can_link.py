@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -88,8 +88,10 @@ class VehicleCan:
     frames are counted, never raised.
     """
 
-    def __init__(self, bus: can.BusABC) -> None:
+    def __init__(self, bus: can.BusABC, stamp_s: Callable[[], float] | None = None) -> None:
         self.bus = bus
+        #: The clock the frames sent are stamped with, s since the epoch (None: the bus's).
+        self._stamp_s = stamp_s
         nodes = (BOW_SERVO, STERN_SERVO, TRIM_PUMP)
         self._validator = FrameValidator(
             [BOW_STATUS, STERN_STATUS, TRIM_STATUS, *(HEARTBEATS[n] for n in nodes)]
@@ -213,7 +215,10 @@ class VehicleCan:
     # -- transmission -------------------------------------------------------------------------
     def _send(self, name: str, values: Mapping[str, float]) -> None:
         try:
-            self.bus.send(self._encoder.encode(name, values))
+            frame = self._encoder.encode(name, values)
+            if self._stamp_s is not None:
+                frame.timestamp = self._stamp_s()
+            self.bus.send(frame)
             self.frames_sent += 1
         except (can.CanError, OSError, ValueError) as exc:
             self.send_errors += 1

@@ -202,7 +202,11 @@ class AutopilotProcessConfig:
     status frames before a lockstep tick. ``param_file``: a MAVProxy-style parameter
     file (``NAME VALUE`` lines) applied at start, after the configuration: the way
     to set the parameters that have no configuration field (FS_GCS_ENABLE...).
-    Log paths: None = not written.
+    Log paths: None = not written. ``log_start_usec``: in lockstep, the logs (tlog
+    records) and the CAN frames sent are stamped with this (us since the Unix epoch:
+    the run's wall-clock start) plus the autopilot clock, so every log of a run has
+    one time base and two runs with the same start give identical files; None: the
+    wall clock when the process starts. Real time stamps with the wall clock.
     """
 
     core: AutopilotConfig = field(default_factory=_default_core)
@@ -226,6 +230,7 @@ class AutopilotProcessConfig:
     sensor_tlog: str | None = None
     status_path: str | None = None
     param_file: str | None = None
+    log_start_usec: int | None = None
 
     def __post_init__(self) -> None:
         if self.clock not in get_args(ClockKind):
@@ -248,6 +253,8 @@ class AutopilotProcessConfig:
                 f"lockstep_status_wait_s must be positive, got {self.lockstep_status_wait_s!r}"
             )
         ModeMachine(self.mission, self.initial_mode)  # validates the mission and the mode
+        if self.log_start_usec is not None and not 0 <= self.log_start_usec < 2**62:
+            raise ValueError(f"log_start_usec must be >= 0 us, got {self.log_start_usec!r}")
 
 
 def config_from_mapping(data: Mapping[str, Any]) -> AutopilotProcessConfig:
@@ -322,6 +329,9 @@ class AutopilotRuntime:
         self._register_tunables()
 
         self._now_s = 0.0
+        self._log_start_usec = (
+            wall_clock_usec() if cfg.log_start_usec is None else cfg.log_start_usec
+        )
         self._last_sample_usec: int | None = None
         self._output: AutopilotOutput | None = None
         self._depth_hat = 0.0
@@ -353,7 +363,8 @@ class AutopilotRuntime:
         except BaseException:
             self.close()
             raise
-        self.can = VehicleCan(self._bus)
+        lockstep = cfg.clock == "lockstep"
+        self.can = VehicleCan(self._bus, self._log_stamp_s if lockstep else None)
         self.decoder = SensorDecoder()
         self.gcs = GcsLink(self.gcs_endpoint, self, cfg.gcs, on_gcs_failsafe=self._on_gcs_failsafe)
         if cfg.param_file is not None:
@@ -362,16 +373,20 @@ class AutopilotRuntime:
     def _endpoint(self, link: UdpLinkConfig, tlog_path: str | None) -> MavEndpoint:
         tlog = None
         if tlog_path is not None:
-            # Lockstep logs carry the simulation clock, so two runs give identical files.
-            clock = self._now_usec if self.config.clock == "lockstep" else wall_clock_usec
+            # Lockstep logs: the run's start plus the simulation clock (one time base for
+            # every log of the run, and two runs with one start give identical files).
+            clock = self._log_usec if self.config.clock == "lockstep" else wall_clock_usec
             tlog = TlogWriter(tlog_path, clock_usec=clock)
             self._tlogs.append(tlog)
         endpoint = MavEndpoint.from_config(link, tlog)
         self._endpoints.append(endpoint)
         return endpoint
 
-    def _now_usec(self) -> int:
-        return round(self._now_s * US_PER_S)
+    def _log_usec(self) -> int:
+        return self._log_start_usec + round(self._now_s * US_PER_S)
+
+    def _log_stamp_s(self) -> float:
+        return self._log_usec() / US_PER_S
 
     # -- parameters ---------------------------------------------------------------------------
     def _register_tunables(self) -> None:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import re
 import selectors
 import socket
@@ -449,11 +450,52 @@ class BusPoller:
                 listener.stop()
 
 
+class StampOrder(can.Listener):
+    """Hands frames on to ``sink`` in the order of their stamps (then IDs), once
+    a frame stamped ``hold_s`` later has come (``stop`` hands on the rest), with the
+    channel named ``channel``. Frames of one instant from different senders reach a
+    recorder in whatever order the senders' processes ran; with the senders' stamps on
+    the simulation clock (a lockstep run) this makes the log the same in every run."""
+
+    def __init__(self, sink: can.Listener, channel: str, hold_s: float = 0.5) -> None:
+        self._sink = sink
+        self._channel = channel
+        self._hold_s = hold_s
+        self._held: list[can.Message] = []
+        self._newest = -math.inf
+
+    @staticmethod
+    def _key(frame: can.Message) -> tuple[float, int]:
+        # A stable sort: one sender's frames of one ID and stamp keep their order.
+        return (frame.timestamp, frame.arbitration_id)
+
+    def _hand_on(self, frames: list[can.Message]) -> None:
+        for frame in sorted(frames, key=self._key):
+            frame.channel = self._channel
+            self._sink.on_message_received(frame)
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._held.append(msg)
+        self._newest = max(self._newest, msg.timestamp)
+        if self._held[0].timestamp < self._newest - 2 * self._hold_s:
+            cut = self._newest - self._hold_s
+            self._hand_on([f for f in self._held if f.timestamp < cut])
+            self._held = [f for f in self._held if f.timestamp >= cut]
+
+    def stop(self) -> None:
+        self._hand_on(self._held)
+        self._held = []
+        self._sink.stop()
+
+
 class BusRecorder:
     """Writes every frame on the bus ``cfg`` names to the candump log ``path``.
 
     It joins the bus as one more client, so it records what others send from
-    the moment the constructor returns; a ``BusPoller`` reads the frames.
+    the moment the constructor returns; a ``BusPoller`` reads the frames, and
+    ``StampOrder`` writes them in the order of their stamps, on a channel named
+    for the bus rather than its port (``udp``, ``remote``, or the interface's
+    channel, ``vcan0``), so that a lockstep run's log is the same in every run.
     ``stop()`` (or leaving the context) writes the rest, flushes and closes the
     file, and leaves the bus. Failures to read or to leave are counted
     (``errors``, ``last_error``), never raised.
@@ -471,7 +513,8 @@ class BusRecorder:
         except BaseException:
             self._bus.shutdown()
             raise
-        self._poller = BusPoller(self._bus, [writer, self._count])
+        channel = cfg.interface if "://" in str(cfg.channel) else str(cfg.channel)
+        self._poller = BusPoller(self._bus, [StampOrder(writer, channel), self._count])
         self._stopped = False
 
     def _count(self, _frame: can.Message) -> None:

@@ -46,7 +46,7 @@ from hil.mavlink import MavEndpoint, mavlink
 from hil.net import free_port
 from hil.scenario import GcsAction, Scenario
 from hil.sensor_link import decode_truth
-from hil.tlog import read_tlog
+from hil.tlog import read_tlog, wall_clock_usec
 from hil.units import ft_to_m
 from tools.metrics import depth_run_metrics, wave_band_cutoff_hz
 
@@ -255,13 +255,17 @@ def hil_session(
     can: CanConfig | None = None,
     python: str = sys.executable,
     tap: Tap | None = None,
+    log_start_usec: int | None = None,
 ) -> Iterator[HilSession]:
     """Start the bus (unless ``can`` names one), its recorder, the autopilot and the plant
     simulator for ``scenario``; on exit stop them (plant first) and record exit codes.
     ``tap`` joins the bus before the processes start and is closed after they stopped
-    (before the bus goes away), even when starting fails."""
+    (before the bus goes away), even when starting fails. ``log_start_usec``: the start
+    stamp both processes put on their lockstep logs (None: the wall clock now)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     clock = "realtime" if realtime else "lockstep"
+    # One time base for the run's logs, read once and handed to both processes.
+    start_usec = wall_clock_usec() if log_start_usec is None else log_start_usec
     sensor_port = free_port()
     started: list[ManagedProcess] = []
     exit_codes: dict[str, int] = {}
@@ -284,6 +288,7 @@ def hil_session(
             gcs_link={"role": "udpout", "host": "127.0.0.1", "port": gcs.port},
             gcs_tlog=str(out_dir / GCS_TLOG),
             status_path=str(out_dir / "autopilot_status.json"),
+            log_start_usec=start_usec,
         )
         plant_table = {
             "plant": scenario.plant_table(),
@@ -295,6 +300,7 @@ def hil_session(
             "truth_tlog": str(out_dir / TRUTH_TLOG),
             "sensor_tlog": str(out_dir / SENSOR_TLOG),
             "status_path": str(out_dir / "plant_status.json"),
+            "log_start_usec": start_usec,
         }
         _write_toml(out_dir / "autopilot.toml", autopilot_table)
         _write_toml(out_dir / "plant.toml", plant_table)
@@ -329,12 +335,21 @@ def run_scenario(
     can: CanConfig | None = None,
     python: str = sys.executable,
     tap: Tap | None = None,
+    log_start_usec: int | None = None,
 ) -> RunOutcome:
     """Carry out ``scenario``; logs and summary.json go to ``out_dir``; ``tap`` (if any)
-    sees the run live and is closed at its end."""
+    sees the run live and is closed at its end. ``log_start_usec``: the lockstep logs'
+    start stamp (us since the epoch; None: the wall clock at the start); two lockstep
+    runs with the same one give byte-identical logs."""
     sent: list[dict[str, Any]] = []
     with hil_session(
-        scenario, out_dir, realtime=realtime, can=can, python=python, tap=tap
+        scenario,
+        out_dir,
+        realtime=realtime,
+        can=can,
+        python=python,
+        tap=tap,
+        log_start_usec=log_start_usec,
     ) as session:
         station = GroundStation(session.gcs, scenario.gcs, tap)
         while session.running():

@@ -2,8 +2,9 @@
 
 A record is an 8-byte big-endian stamp in microseconds followed by one raw
 MAVLink packet. ``TlogWriter`` stamps each record with the time the caller
-gives, else its clock: wall time (microseconds since the epoch) by default, or
-the simulation clock in lockstep runs, so that their logs are deterministic.
+gives, else its clock: wall time (microseconds since the epoch) by default, or in
+lockstep runs the run's wall-clock start plus the simulation clock, so that their
+logs are deterministic and share the time base of the run's other logs.
 
 Durability: records are flushed to the operating system once
 ``flush_every_records`` records (default 1) are waiting, or when

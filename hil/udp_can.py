@@ -17,7 +17,10 @@ layout on every little-endian host), then the frame's timestamp::
     u8  len      data length code, 0..8
     u8  pad[3]   zero when sent, ignored when received
     u8  data[8]  the payload, zero-padded (an RTR frame carries none)
-    u64 stamp_ns the wall time the sender sent the frame, ns since the epoch
+    u64 stamp_ns the frame's ``timestamp`` as the sender set it (a lockstep process
+                 stamps its frames on its log clock: the run's start plus the
+                 simulation time), else the wall time it sent the frame; ns since
+                 the epoch
 
 Every receiver so sees the same timestamp for the same frame, as every socket
 on a vcan interface does (a stamp taken by each receiver would differ between
@@ -594,7 +597,9 @@ class UdpCanBus(can.BusABC):
         """Send ``msg`` to every member (UDP to loopback does not block: ``timeout`` is
         unused); CanOperationError if a send failed (the others still went)."""
         try:
-            datagram = frame_datagram(msg, time.time_ns())
+            # A stamp the sender set (a lockstep process: its log clock) goes as it is.
+            stamp_ns = round(msg.timestamp * 1e9) if msg.timestamp > 0 else time.time_ns()
+            datagram = frame_datagram(msg, stamp_ns)
         except ValueError as exc:
             raise can.CanOperationError(f"cannot send 0x{msg.arbitration_id:X}: {exc}") from exc
         self._take_lists()  # a sender that never receives still learns who joined

@@ -49,8 +49,10 @@ A bus that fails (the hub gone) ends a lockstep run, which cannot go on
 without commands; a real-time run counts the errors and goes on, the nodes
 falling back to their failsafe as on a vehicle whose bus died.
 
-In lockstep both tlogs are stamped with simulation time, so two runs of one
-configuration give byte-identical files; in real time with wall time.
+In lockstep both tlogs and the CAN frames the plant sends are stamped with
+``log_start_usec`` (the run's wall-clock start) plus the simulation time, so that
+every log of a run shares one time base and two runs of one configuration give
+byte-identical files; in real time with wall time.
 """
 
 from __future__ import annotations
@@ -123,7 +125,10 @@ class PlantProcessConfig:
     1 / rate_hz must be whole microseconds. ``duration_s``: simulation time to
     run, s (None: until stopped). ``lockstep_timeout_s``: wall time a lockstep
     tick waits for its PLANE_CMD, s. ``truth_tlog``, ``sensor_tlog``,
-    ``status_path``: files to write (None: not written).
+    ``status_path``: files to write (None: not written). ``log_start_usec``: in lockstep,
+    the tlog records and the CAN frames sent are stamped with this (us since the Unix
+    epoch: the run's wall-clock start) plus the simulation time; None: the wall clock
+    when the process starts. Real time stamps with the wall clock.
     """
 
     plant: PlantConfig = field(default_factory=PlantConfig)
@@ -137,6 +142,7 @@ class PlantProcessConfig:
     sensor_tlog: str | None = None
     status_path: str | None = None
     nodes: NodeBankConfig = field(default_factory=NodeBankConfig)
+    log_start_usec: int | None = None
 
     def __post_init__(self) -> None:
         if self.clock not in get_args(ClockMode):
@@ -152,6 +158,8 @@ class PlantProcessConfig:
         if self.duration_s is not None:
             _positive("duration_s", self.duration_s)
         _positive("lockstep_timeout_s", self.lockstep_timeout_s)
+        if self.log_start_usec is not None and not 0 <= self.log_start_usec < 2**62:
+            raise PlantProcessError(f"log_start_usec must be >= 0 us, got {self.log_start_usec!r}")
         if self.sensor_link.role != "udpout":
             raise PlantProcessError(
                 "sensor_link.role must be 'udpout' (the plant sends to the autopilot's "
@@ -345,6 +353,9 @@ class PlantProcess:
         self.config = cfg = config or PlantProcessConfig()
         substeps(cfg.period_s, cfg.plant.dt_s)  # Plant.advance rounds to whole steps
         self.sim_clock = LockstepClock(cfg.period_s)
+        self._log_start_usec = (
+            wall_clock_usec() if cfg.log_start_usec is None else cfg.log_start_usec
+        )
         self.plant = Plant(cfg.plant)
         self.nodes = NodeBank(self.plant.actuators, cfg.nodes)
         self.counters = PlantCounters()
@@ -375,11 +386,12 @@ class PlantProcess:
     def _open_tlog(self, path: str | None) -> TlogWriter | None:
         if path is None:
             return None
-        stamp = self._sim_usec if self.config.clock == "lockstep" else wall_clock_usec
+        stamp = self._log_usec if self.config.clock == "lockstep" else wall_clock_usec
         return TlogWriter(path, clock_usec=stamp)
 
-    def _sim_usec(self) -> int:
-        return self.sim_clock.now_usec
+    def _log_usec(self) -> int:
+        """Lockstep log stamp: the run's start plus the simulation time (us)."""
+        return self._log_start_usec + self.sim_clock.now_usec
 
     def ready_info(self) -> dict[str, Any]:
         """What the READY line reports."""
@@ -538,6 +550,8 @@ class PlantProcess:
 
     def _send(self, frame: can.Message) -> None:
         assert self._bus is not None
+        if self.config.clock == "lockstep":
+            frame.timestamp = self._log_usec() / 1e6  # the logs' time base (udp_can carries it)
         try:
             self._bus.send(frame)
         # python-can interfaces raise CanError, OSError or their own (can_remote: WebsocketClosed).

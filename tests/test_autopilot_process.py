@@ -690,7 +690,8 @@ def test_garbage_frames_packets_and_values_do_not_break_the_loop(rig: Rig) -> No
 
 def test_status_file_and_gcs_tlog_on_the_simulation_clock(tmp_path: Path) -> None:
     tlog, status = tmp_path / "gcs.tlog", tmp_path / "status.json"
-    r = Rig(tmp_path, gcs_tlog=str(tlog), status_path=str(status))
+    start_usec = 1_766_000_000_000_000  # the run's wall-clock start the runner hands over
+    r = Rig(tmp_path, gcs_tlog=str(tlog), status_path=str(status), log_start_usec=start_usec)
     try:
         r.connect_gcs()
         r.tick(100)
@@ -705,9 +706,9 @@ def test_status_file_and_gcs_tlog_on_the_simulation_clock(tmp_path: Path) -> Non
     sent = [rec for rec in heartbeats if rec.message.get_srcSystem() == 1]
     received = [rec for rec in heartbeats if rec.message.get_srcSystem() == GCS_SYS]
     assert len(received) == 1
-    # Stamped with simulation time: on the 20 ms tick grid, about 1 s apart (GcsLink sends
-    # a stream up to 10 % early), within the 2.02 s the run lasted.
-    stamps = np.array([rec.timestamp_s for rec in sent])
+    # Stamped with the start plus simulation time: on the 20 ms tick grid, about 1 s apart
+    # (GcsLink sends a stream up to 10 % early), within the 2.02 s the run lasted.
+    stamps = np.array([round(rec.timestamp_s * 1e6) - start_usec for rec in sent]) / 1e6
     assert len(stamps) >= 2 and stamps[0] == 0.0 and stamps[-1] <= 101 * DT
     assert np.allclose(stamps / DT, np.round(stamps / DT), atol=1e-6)
     assert np.all(np.abs(np.diff(stamps) - 1.0) <= 0.1 + 1e-9)

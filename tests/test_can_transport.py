@@ -27,6 +27,7 @@ from hil.can_transport import (
     CanTransportError,
     HubInterface,
     SocketCanUnavailableError,
+    StampOrder,
     add_can_arguments,
     can_config_from_args,
     open_bus,
@@ -188,6 +189,31 @@ def test_virtual_buses_of_one_channel_exchange_valid_frames(tmp_path: Path) -> N
     finally:
         sender.shutdown()
         receiver.shutdown()
+
+
+def test_frames_are_written_in_the_order_of_their_stamps(tmp_path: Path) -> None:
+    """Two senders' frames of one instant reach the recorder in either order; the log has
+    them by stamp, then ID (one sender's frames in the order sent), on the bus's name."""
+    log = tmp_path / "ordered.log"
+    writer = can.Logger(log)
+    order = StampOrder(writer, "udp", hold_s=0.5)
+    start = 1_766_000_000.0
+
+    def frame(t: float, can_id: int, data: bytes) -> can.Message:
+        return can.Message(timestamp=start + t, arbitration_id=can_id, data=data,
+                           is_extended_id=False, channel="udp://127.0.0.1:40000")  # fmt: skip
+
+    arrivals = [
+        (0.02, 0x181, b"a"), (0.02, 0x100, b"b"), (0.0, 0x181, b"c"),
+        (0.02, 0x181, b"d"), (2.0, 0x100, b"e"), (0.04, 0x100, b"f"),
+    ]  # fmt: skip
+    for f in (frame(*a) for a in arrivals):
+        order.on_message_received(f)
+    order.stop()
+    lines = log.read_text().splitlines()
+    written = [line.split()[2] for line in lines]
+    assert written == ["181#63", "100#62", "181#61", "181#64", "100#66", "100#65"]
+    assert all(line.split()[1] == "udp" for line in lines)
 
 
 # python-can-remote's client leaves its TCP socket to the collector when its hub is gone.

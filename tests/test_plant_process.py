@@ -235,12 +235,17 @@ def run_plant(
     )
 
 
+#: The run's wall-clock start as a runner hands it over (fixed: byte-identical logs).
+START_US = 1_766_000_000_000_000
+
+
 def lockstep_config(hub: CanHub, duration_s: float | None = 2.0, timeout_s: float = 5.0) -> str:
     """The TOML of a run at RATE_HZ on ``hub`` (``duration_s`` None: until stopped)."""
     duration = "" if duration_s is None else f"duration_s = {duration_s}\n"
     return (
         f"rate_hz = {RATE_HZ}\n"
         f"lockstep_timeout_s = {timeout_s}\n"
+        f"log_start_usec = {START_US}\n"
         f"{duration}"
         "[can]\n"
         f'interface = "{hub.config.interface}"\n'
@@ -288,7 +293,7 @@ def test_lockstep_runs_exactly_the_duration(lockstep_run: Run) -> None:
     states = hil_states(run.truth)
     assert [m.time_usec for m in states] == run.times
     stamps = {round(r.timestamp_s * 1e6) for r in read_tlog(run.truth)}
-    assert stamps == set(run.times)  # stamped with simulation time
+    assert stamps == {START_US + t for t in run.times}  # the start plus simulation time
 
 
 def test_lockstep_status_frames_follow_the_dbc_cycles(lockstep_run: Run) -> None:

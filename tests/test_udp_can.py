@@ -286,6 +286,19 @@ def test_frames_cross_both_ways_intact(clients: list[UdpCanBus]) -> None:
         assert all(g.timestamp > 1.6e9 for g in got)  # type: ignore[union-attr]  # wall time
 
 
+def test_a_stamp_the_sender_set_is_the_one_every_receiver_gets(
+    clients: list[UdpCanBus],
+) -> None:
+    """A lockstep process stamps its frames on its log clock (start + simulation time)."""
+    sender, receiver, other = clients
+    stamp_s = 1_766_000_000.02  # a run's start plus 20 ms of simulation
+    frame = can.Message(arbitration_id=0x23, data=b"c", is_extended_id=False, timestamp=stamp_s)
+    sender.send(frame)
+    got = [r.recv(WAIT_S) for r in (receiver, other)]
+    # Carried in ns: to the microsecond a candump log keeps (a float has 0.2 us here).
+    assert all(g is not None and g.timestamp == pytest.approx(stamp_s, abs=1e-6) for g in got)
+
+
 def test_each_frame_carries_the_senders_stamp_and_the_receiver_its_arrival(
     clients: list[UdpCanBus],
 ) -> None:
