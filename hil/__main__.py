@@ -14,10 +14,10 @@ from pathlib import Path
 from hil.can_transport import CanConfig, add_can_arguments, can_config_from_args
 from hil.config import ConfigError, from_mapping, load_toml
 from hil.runner import RunnerError, Tap, print_summary, run_scenario
-from hil.scenario import Scenario, load_scenario
+from hil.scenario import load_scenario
 
 
-def _tap(args: argparse.Namespace, scenario: Scenario) -> Tap | None:
+def _tap(args: argparse.Namespace) -> Tap | None:
     """The live rerun tap the options ask for (rerun is imported only then)."""
     if not (args.rerun or args.rerun_connect or args.rerun_save):
         return None
@@ -32,7 +32,7 @@ def _tap(args: argparse.Namespace, scenario: Scenario) -> Tap | None:
             rec = open_stream("spawn")
     except LiveSinkError as exc:
         raise ConfigError(f"rerun: {exc}") from exc
-    return LiveTap(rec, scenario.run.rate_hz)
+    return LiveTap(rec)
 
 
 def _can_config(args: argparse.Namespace) -> CanConfig | None:
@@ -61,6 +61,13 @@ def main(argv: list[str] | None = None) -> int:
         help="TOML file with the CAN bus to use (interface, channel), e.g. socketcan on "
         "vcan0; default: the embedded UDP CAN hub on 127.0.0.1",
     )
+    run.add_argument(
+        "--log-start-usec",
+        type=int,
+        metavar="US",
+        help="lockstep: stamp the logs at this start (us since the Unix epoch) plus the "
+        "simulated time, to repeat a run byte for byte; default: the wall clock at the start",
+    )
     add_can_arguments(run)
     live = run.add_mutually_exclusive_group()
     live.add_argument(
@@ -80,8 +87,15 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         can = _can_config(args)
         out = args.out or Path("out") / scenario.name
-        tap = _tap(args, scenario)
-        outcome = run_scenario(scenario, out, realtime=args.realtime, can=can, tap=tap)
+        tap = _tap(args)
+        outcome = run_scenario(
+            scenario,
+            out,
+            realtime=args.realtime,
+            can=can,
+            tap=tap,
+            log_start_usec=args.log_start_usec,
+        )
     except (ConfigError, RunnerError) as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return 1

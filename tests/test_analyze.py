@@ -34,7 +34,8 @@ def bow_deg(t: np.ndarray) -> np.ndarray:
     return np.where(t < 2.0, 30.0, 5.0)
 
 
-def write_truth(path: Path, ticks: int = TICKS) -> None:
+def write_truth(path: Path, ticks: int = TICKS, start_s: float = 0.0) -> None:
+    """``ticks`` plant ticks, stamped ``start_s`` + simulation time."""
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     t = np.arange(ticks) / RATE_HZ
     depth, bow = truth_depth(t), np.radians(bow_deg(t))
@@ -50,7 +51,8 @@ def write_truth(path: Path, ticks: int = TICKS) -> None:
                 at_surface=False,
             )
             usec = round(t[k] * 1e6)
-            log.write_messages(mav, encode_truth(mav, sample, usec), usec)
+            stamp = round(start_s * 1e6) + usec
+            log.write_messages(mav, encode_truth(mav, sample, usec), stamp)
 
 
 def write_gcs(
@@ -202,6 +204,22 @@ def test_can_stamps_map_onto_plant_ticks(run_dir: Path) -> None:
     assert run.can_t[0] == pytest.approx(0.0)
     assert run.can_t[1] == pytest.approx(0.5 / RATE_HZ)
     assert run.can_t[-1] == pytest.approx(99.5 / RATE_HZ)
+
+
+def test_can_stamps_on_the_truths_time_base_map_through_its_stamps(tmp_path: Path) -> None:
+    """A lockstep run's logs: truth records and CAN frames stamped at the run's start plus
+    simulation time (docs/metrics.md, "Time base"): each frame at its own stamp's time."""
+    start = 1_766_000_000.0
+    write_truth(tmp_path / "truth.tlog", ticks=100, start_s=start)
+    enc = FrameEncoder()
+    cmd = {"BowAngleCmd": 1.0, "SternAngleCmd": 0.0, "Mode": 1}
+    sim = np.array([0.0, 0.02, 0.5, 1.98, 2.5])  # the last after the truth's end
+    (tmp_path / "can.log").write_text(
+        "".join(candump_line(start + t, enc.encode(PLANE_CMD, cmd)) for t in sim)
+    )
+    run = tm.load_run(tmp_path)
+    assert run.can_clock == "truth_stamps"
+    np.testing.assert_array_equal(run.can_t, sim)
 
 
 def test_can_command_timing_on_the_wall_clock(tmp_path: Path) -> None:

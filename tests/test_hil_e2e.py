@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hil.can_transport import socketcan_unavailable_reason
@@ -20,6 +21,8 @@ REPO = Path(__file__).resolve().parents[1]
 #: settled (it reaches 30 ft at ~193 s) to keep the suite fast.
 DURATION_S = 260.0
 SETTLE_S = 220.0
+#: The runs' start stamp (us since the epoch): fixed, so that their logs are byte-identical.
+START_US = 1_766_000_000_000_000
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +40,8 @@ def runs(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> list[P
     dirs = []
     for name in ("a", "b"):
         out = tmp_path_factory.mktemp(f"run_{name}")
-        outcome = run_scenario(scenario, out)
+        # One start stamp for both: the logs' time base (docs/metrics.md, "Time base").
+        outcome = run_scenario(scenario, out, log_start_usec=START_US)
         assert outcome.ok, f"run {name} failed: {outcome.exit_codes}"
         dirs.append(out)
     return dirs
@@ -59,6 +63,25 @@ def test_same_seed_gives_identical_samples(runs: list[Path]) -> None:
     a, b = runs
     for name in (TRUTH_TLOG, SENSOR_TLOG):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_every_log_is_on_the_runs_time_base(runs: list[Path]) -> None:
+    """Lockstep: every log stamped at the run's start plus simulation time, so that they line
+    up (tools.telemetry maps the CAN frames through the truth's stamps)."""
+    from hil.can_db import BOW_STATUS_ID
+    from tools import telemetry as tm
+
+    out = runs[0]
+    for name in (TRUTH_TLOG, SENSOR_TLOG, GCS_TLOG):
+        stamps = [round(r.timestamp_s * 1e6) - START_US for r in read_tlog(out / name)]
+        assert min(stamps) >= 0 and max(stamps) <= DURATION_S * 1e6, name
+    run = tm.load_run(out)
+    assert run.can_clock == "truth_stamps"
+    frames = zip(run.can_t, run.can_frames, strict=True)
+    status = [t for t, f in frames if f.arbitration_id == BOW_STATUS_ID]
+    # One BOW_STATUS per tick, each at its tick's time.
+    assert len(status) >= DURATION_S * 50 - 1
+    np.testing.assert_allclose(status, np.arange(len(status)) / 50.0, atol=1e-9)
 
 
 def test_logs_open_with_standard_tools(runs: list[Path]) -> None:

@@ -63,7 +63,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, LiveTap]:
     (base / "scenario.toml").write_text(SCENARIO)
     scenario = load_scenario(base / "scenario.toml")
     rrd_path = base / "live.rrd"
-    tap = LiveTap(open_stream("save", rrd_path), RATE_HZ)
+    tap = LiveTap(open_stream("save", rrd_path))
     outcome = run_scenario(scenario, base / "out", tap=tap)
     assert outcome.ok, outcome.exit_codes
     return base / "out", rrd_path, tap
@@ -118,13 +118,12 @@ def test_gcs_depth_is_what_the_vehicle_reports(chunks: list) -> None:
 
 
 def test_live_series_match_the_offline_recording(chunks: list, offline: tm.SeriesSet) -> None:
-    # Truth and BOW_STATUS (tick k at k / rate) times are exact (sim_time is stored in ns);
-    # other frames are interpolated between ticks from the receive stamps, which the tap's
-    # bus client and the recorder's take each on their own (microseconds apart).
+    # Every frame carries its sender's stamp (the run's start plus simulation time), the
+    # same for the tap and the recorder: the times agree to the microsecond they are kept to.
     for path, atol_s in (
         (tm.DEPTH, 1e-6),
         (tm.plane_path("bow", "meas"), 1e-6),
-        (tm.plane_path("stern", "cmd"), 1e-4),
+        (tm.plane_path("stern", "cmd"), 1e-6),
     ):
         t_live, v_live = series(chunks, path)
         t_off, v_off = offline.get(path)
@@ -200,8 +199,6 @@ def test_connect_accepts_loopback() -> None:
 def test_save_needs_an_rrd(tmp_path: Path) -> None:
     with pytest.raises(LiveSinkError, match=r"\.rrd"):
         open_stream("save", tmp_path / "x.txt")
-    with pytest.raises(ValueError, match="rate_hz"):
-        LiveTap(open_stream("save", tmp_path / "y.rrd"), 0.0)
 
 
 def test_cli_refuses_a_remote_viewer(tmp_path: Path) -> None:

@@ -26,6 +26,7 @@ subprocess.run(
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import rerun as rr  # noqa: E402
+import rerun.blueprint as rrb  # noqa: E402
 
 from tests.test_analyze import RATE_HZ, TICKS, truth_depth, write_run  # noqa: E402
 from tools import rrd  # noqa: E402
@@ -158,3 +159,107 @@ def test_cli(tmp_path: Path) -> None:
     assert rrd.main([str(tmp_path / "missing"), "-o", str(tmp_path / "y.rrd")]) == 2
     with pytest.raises(ValueError, match="frame_hz"):
         rrd.write_recording(tm.load_run(run), tmp_path / "z.rrd", frame_hz=0.0)
+
+
+def _component(chunks: list, path: str, component: str, static: bool) -> list:
+    """(sim_time s or None, value) rows of ``component`` at ``path``."""
+    rows: list = []
+    for chunk in chunks:
+        if chunk.entity_path != path or chunk.is_static != static:
+            continue
+        batch = chunk.to_record_batch()
+        name = next(n for n in batch.schema.names if n.endswith(f":{component}"))
+        times = [x.value / 1e9 for x in batch.column("sim_time")] if not static else None
+        values = batch.column(name).to_pylist()
+        rows += list(zip(times or [None] * len(values), values, strict=True))
+    return sorted(rows, key=lambda r: r[0] or 0.0)
+
+
+def test_hull_is_the_boats_length_and_displacement(chunks: list) -> None:
+    ((_, vertices),) = _component(chunks, rrd.HULL_BODY, "vertex_positions", static=True)
+    ((_, triangles),) = _component(chunks, rrd.HULL_BODY, "triangle_indices", static=True)
+    v, f = np.array(vertices), np.array(triangles)
+    assert v[:, 0].max() - v[:, 0].min() == pytest.approx(286.0)  # L of the thesis
+    # The closed surface's volume (divergence theorem) is the thesis's 7.6e4 ft^3.
+    volume = abs(np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum()) / 6
+    assert volume == pytest.approx(7.6e4, rel=0.02)
+    assert 2 * np.hypot(v[:, 1], v[:, 2]).max() == pytest.approx(20.44, abs=0.01)
+
+
+def test_planes_turn_with_their_true_angles(chunks: list) -> None:
+    rows = _component(chunks, rrd.plane_entity("bow"), "quaternion", static=False)
+    t = np.array([r[0] for r in rows])
+    q = np.array([r[1][0] for r in rows])
+    # About +y, leading edge down for a positive bow angle (it pushes the hull down).
+    np.testing.assert_allclose(q[:, [0, 2]], 0.0, atol=1e-7)
+    angle = np.degrees(2 * np.arctan2(q[:, 1], q[:, 3]))
+    from tests.test_analyze import bow_deg
+
+    np.testing.assert_allclose(angle, bow_deg(t), atol=1e-4)
+    (_, offset), *_ = _component(chunks, rrd.plane_entity("bow"), "translation", static=False)
+    assert offset[0][0] > 0  # forward of mid-length
+
+
+def test_sea_surface_is_a_mesh_at_the_hulls_elevation(chunks: list) -> None:
+    """The synthetic run has no sea configured: a flat surface at the elevation the truth
+    says the hull meets (0.5 sin t ft)."""
+    rows = _component(chunks, tm.SURFACE, "vertex_positions", static=False)
+    assert len(rows) == 100
+    for t, vertices in rows[::10]:
+        z = np.array(vertices)[:, 2]
+        np.testing.assert_allclose(z, 0.5 * np.sin(t), atol=1e-5)
+
+
+def _blueprint_rows(path: Path, archetype_field: str) -> list:
+    reader = rr.chunk.RrdReader(path)
+    (blueprint,) = reader.blueprints()
+    out = []
+    for chunk in reader.stream(store=blueprint).to_chunks():
+        batch = chunk.to_record_batch()
+        if archetype_field in batch.schema.names:
+            out += [(chunk.entity_path, v) for v in batch.column(archetype_field).to_pylist()]
+    return out
+
+
+def test_the_recording_opens_on_the_whole_run(
+    recording: tuple[Path, rrd.RecordingSummary],
+) -> None:
+    reader = rr.chunk.RrdReader(recording[0])
+    (blueprint,) = reader.blueprints()
+    axes = 0
+    for chunk in reader.stream(store=blueprint).to_chunks():
+        batch = chunk.to_record_batch()
+        if "TimeAxis:view_range" in batch.schema.names:
+            axes += 1
+            ranges = batch.column("TimeAxis:view_range").values
+            # Both ends of every plot's time axis are the union's "Infinite" arm: the whole run.
+            for end in ("start", "end"):
+                union = ranges.field(end)
+                assert union.type.field(union.type_codes[0].as_py()).name == "Infinite"
+    assert axes == len(rrd.SERIES_VIEWS)
+    (state,) = _blueprint_rows(recording[0], "TimePanelBlueprint:play_state")
+    timeline = _blueprint_rows(recording[0], "TimePanelBlueprint:timeline")
+    assert state[1] == [rrb.components.PlayState.Paused.value]  # not following the end
+    assert timeline[0][1] == [rrd.TIMELINE]
+
+
+def test_legends_sit_in_a_corner_the_data_leave_free(
+    recording: tuple[Path, rrd.RecordingSummary],
+) -> None:
+    series_set = rrd.collect(tm.load_run(recording[0].parent / "run"))[0]
+    paths = series_set.paths()
+    legends = dict(_blueprint_rows(recording[0], "PlotLegend:visible"))
+    axes = dict(_blueprint_rows(recording[0], "ScalarAxis:range"))
+    assert len(legends) == len(rrd.SERIES_VIEWS)
+    for name, origin, contents in rrd.SERIES_VIEWS:
+        shown = rrd._view_paths(origin, contents, paths)
+        lines = len(shown) + (2 if origin == "/planes" else 0)
+        if not shown:
+            continue
+        lo, hi = rrd.y_range([series_set.get(p)[1] for p in shown], lines)  # type: ignore[misc]
+        top = max(float(series_set.get(p)[1].max()) for p in shown)
+        free = min(0.5, rrd.LEGEND_LINE_SHARE * (lines + 1))
+        assert top <= hi - free * (hi - lo) + 1e-9, name
+    # Views of one series have no legend; the others do (top right, above the data).
+    assert [False] in legends.values() and [True] in legends.values()
+    assert axes  # every view with data got its range

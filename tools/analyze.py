@@ -342,8 +342,12 @@ def markdown(runs: Sequence[Metrics], plots: Sequence[str] = ()) -> str:
     for name, m in zip(names, runs, strict=True):
         notes = damage_notes(m)
         faults = m.get("faults", [])
-        if notes or faults:
-            lines += ["", f"## {name}", ""]
+        lines += ["", f"## {name}", ""]
+        if "window_start_s" in m:
+            lines.append(
+                f"- metrics window {_fmt(m['window_start_s'])}-{_fmt(m['window_end_s'])} s "
+                f"({m.get('window_source')})"
+            )
         lines += [f"- {n}" for n in notes]
         lines += [
             f"- fault {f['kind']} on {f['target']} {f['start_s']:.2f}-{f['end_s']:.2f} s: "
@@ -354,8 +358,38 @@ def markdown(runs: Sequence[Metrics], plots: Sequence[str] = ()) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_plots(runs: Sequence[tm.RunLogs], out_dir: Path) -> list[str]:
-    """Depth vs reference, planes, and the fault flag, every run overlaid; the PNG names."""
+#: How the plots mark each kind of event (tools.telemetry.Event): colour, line style.
+EVENT_STYLE: Final = {
+    "mode": ("tab:blue", ":"),
+    "arm": ("k", "-."),
+    "disarm": ("k", "-."),
+    "fault": ("tab:red", "-"),
+    "failsafe": ("tab:red", "--"),
+    "cleared": ("tab:green", "-"),
+}
+
+
+def mark_run(ax: Any, window: tuple[float, float] | None, events: Sequence[tm.Event]) -> None:
+    """Shade the metrics window and draw each event (mode, arming, fault, failsafe) as a
+    labelled vertical line; other STATUSTEXTs are left to the report."""
+    if window is not None:
+        ax.axvspan(*window, color="0.85", alpha=0.5, lw=0, label="metrics window")
+    top = ax.get_xaxis_transform()  # x in data, y in axes fractions
+    for event in events:
+        if event.kind not in EVENT_STYLE:
+            continue
+        color, style = EVENT_STYLE[event.kind]
+        ax.axvline(event.time_s, color=color, ls=style, lw=0.8)
+        ax.text(event.time_s, 0.98, f" {event.text[:40]}", transform=top, rotation=90,
+                va="top", ha="right", fontsize=6, color=color)  # fmt: skip
+
+
+def write_plots(
+    runs: Sequence[tm.RunLogs], out_dir: Path, metrics: Sequence[Metrics] = ()
+) -> list[str]:
+    """Depth vs reference, planes and pitch, every run overlaid, each with its metrics
+    window shaded (from ``metrics``, analyze_run's) and its events marked; the PNG names.
+    Legends go beside the plot, off the data."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -369,16 +403,19 @@ def write_plots(runs: Sequence[tm.RunLogs], out_dir: Path) -> list[str]:
         ("pitch.png", "pitch (deg)", [tm.PITCH]),
     )
     collected = []
-    for run in runs:
+    for k, run in enumerate(runs):
         series = tm.SeriesSet()
         for row in run.truth:
             series.add(row.time_s, tm.truth_points(row))
         for t, _, m in run.gcs:
             series.add(t, tm.gcs_points(m))
-        collected.append((run.directory.name, series))
+        m = metrics[k] if k < len(metrics) else {}
+        start, end = m.get("window_start_s"), m.get("window_end_s")
+        window = (start, end) if start is not None and end is not None else None
+        collected.append((run.directory.name, series, window, tm.run_events(run.gcs)))
     for filename, ylabel, paths in panels:
-        fig, ax = plt.subplots(figsize=(9, 3.5))
-        for name, series in collected:
+        fig, ax = plt.subplots(figsize=(11, 3.8))
+        for name, series, _, _ in collected:
             for p in paths:
                 t, v = series.get(p)
                 if t.size:
@@ -388,9 +425,11 @@ def write_plots(runs: Sequence[tm.RunLogs], out_dir: Path) -> list[str]:
                 ax.axhline(sign * PLANE_LIMIT_DEG, color="k", ls="--", lw=0.6)
         if filename == "depth.png":
             ax.invert_yaxis()
+        for _, _, window, events in collected:
+            mark_run(ax, window, events)
         ax.set_xlabel("simulation time (s)")
         ax.set_ylabel(ylabel)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         ax.grid(alpha=0.3)
         fig.tight_layout()
         fig.savefig(out_dir / filename, dpi=100)
@@ -426,7 +465,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json is not None:
         value = metrics[0] if len(metrics) == 1 else {m["run"]: m for m in metrics}
         args.json.write_text(json.dumps(_jsonable(value), indent=2) + "\n")
-    plots = write_plots(runs, args.plots) if args.plots is not None else []
+    plots = write_plots(runs, args.plots, metrics) if args.plots is not None else []
     report = markdown(metrics, plots)
     if args.plots is not None:
         (args.plots / "report.md").write_text(report)

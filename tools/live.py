@@ -8,10 +8,10 @@ Three sources, each mapped onto the simulation clock as ``tools.telemetry`` says
   with the monotonic wall clock as the record stamp (exact for messages with
   ``time_boot_ms``, within a message period for the others);
 - the CAN bus (``on_can``, a python-can listener on a bus client of the tap's own,
-  ``listen_can``): ``telemetry.can_points``; the k-th BOW_STATUS is plant tick k
-  at k / rate_hz s and the frames between two of them are interpolated with
-  ``telemetry.can_sim_times``, so they are logged one tick late, when the next
-  BOW_STATUS arrives (the ones after the last are extrapolated at ``close``);
+  ``listen_can``): ``telemetry.can_points``, at the frame's stamp (the sender's,
+  on the run's log time base) minus the offset of the latest truth tick (record
+  stamp - sample time, as ``telemetry.ClockMap`` maps the offline log: constant
+  in lockstep). Frames that come before the first truth tick wait for it;
 - the plant's truth .tlog (``poll_truth``), tailed as it grows: only complete
   records are read, decoded with ``hil.sensor_link.decode_truth`` one tick at a
   time, timed by HIL_STATE_QUATERNION ``time_usec``.
@@ -20,10 +20,9 @@ Sinks (``open_stream``): a file (``save``: no viewer), a viewer the user runs
 (``connect``: loopback URLs only), or a spawned viewer (``spawn``: needs a display;
 its server is bound to 127.0.0.1). The default blueprint goes with the sink.
 
-The 3D scene (hull and sea surface, as tools.rrd draws it) is logged live too, each
-frame once the truth log has reached one surface window (a hull length at U, ~34 s of
-simulated time) past it, and the rest at the end. Not streamed live (the offline
-recording has them): the plane-limit lines.
+The 3D scene (hull, planes and sea surface, as tools.rrd draws it) is logged live too,
+a frame as soon as its truth tick is in. Not streamed live (the offline recording has
+them): the plane-limit lines, and the y ranges that keep the legends off the data.
 """
 
 from __future__ import annotations
@@ -33,6 +32,7 @@ import os
 import sys
 import threading
 import time
+import tomllib
 from collections.abc import Iterable
 from pathlib import Path
 from typing import IO, Any, Final, Literal
@@ -42,15 +42,15 @@ import can
 import numpy as np
 import rerun as rr
 
-from hil.can_db import BOW_STATUS_ID, FrameError, decode
+from hil.can_db import FrameError, decode
 from hil.can_transport import BusPoller, CanConfig, close_bus, open_bus
 from hil.mavlink import mavlink
 from hil.net import is_loopback, url_port
 from hil.sensor_link import decode_truth
+from tools import scene
 from tools import telemetry as tm
 from tools.rrd import (
     APPLICATION_ID,
-    SURFACE_WINDOW_S,
     TIMELINE,
     blueprint,
     frame_ticks,
@@ -162,6 +162,10 @@ class TlogTail:
 
     def read(self) -> list[Any]:
         """The messages of the complete records that arrived since the last call."""
+        return [msg for _, msg in self.read_records()]
+
+    def read_records(self) -> list[tuple[float, Any]]:
+        """(stamp s, message) of the complete records that arrived since the last call."""
         if self.damaged:
             return []
         if self._file is None:
@@ -180,9 +184,10 @@ class TlogTail:
             if length is None or len(self._buf) < start + length:
                 break
             packet = self._buf[start + _STAMP_BYTES : start + length]
+            stamp_s = int.from_bytes(self._buf[start : start + _STAMP_BYTES], "big") / 1e6
             start += length
             try:
-                messages.append(self._mav.decode(packet))
+                messages.append((stamp_s, self._mav.decode(packet)))
             except mavlink.MAVError:
                 self.bad_records += 1
         del self._buf[:start]
@@ -194,31 +199,25 @@ class TlogTail:
 
 
 class LiveTap:
-    """Streams a running HIL session to ``rec`` (module docstring); thread-safe.
+    """Streams a running HIL session to ``rec`` (module docstring); thread-safe."""
 
-    ``rate_hz``: the plant's tick rate, which maps BOW_STATUS frames to ticks.
-    """
-
-    def __init__(self, rec: rr.RecordingStream, rate_hz: float) -> None:
-        if not rate_hz > 0.0:
-            raise ValueError(f"rate_hz must be positive, got {rate_hz!r}")
+    def __init__(self, rec: rr.RecordingStream) -> None:
         self.rec = rec
-        self.rate_hz = float(rate_hz)
         self._lock = threading.Lock()
         self._clock = tm.GcsClock()
         self._tail: TlogTail | None = None
         self._truth_pending: list[Any] = []
-        # CAN frames not logged yet, after the last two BOW_STATUS frames logged (the
-        # interpolation's anchors), and the tick of the first anchor.
+        # Log stamp - simulation time of the latest truth tick (None before the first),
+        # and the CAN frames that came before it.
+        self._offset: tm.ClockMap | None = None
         self._can_pending: list[can.Message] = []
-        self._can_anchors: list[can.Message] = []
-        self._can_anchor_tick = 0
         self._bus: can.BusABC | None = None
         self._poller: BusPoller | None = None
         self.counts = {"mavlink": 0, "can": 0, "can_damaged": 0, "truth": 0}
-        # Truth rows so far, for the 3D scene; frames before _next_frame are logged.
+        # Truth rows so far, for the 3D scene; frames before _next_frame are logged. The
+        # run's sea along the hull, once read (a 1-tuple: its field may be None).
         self._truth_rows: list[Any] = []
-        self._hull_sent = False
+        self._sea: tuple[scene.SurfaceField | None] | None = None
         self._next_frame = 0
 
     # -- logging ----------------------------------------------------------------------------
@@ -257,23 +256,17 @@ class LiveTap:
         self._poller = BusPoller(self._bus, [self.on_can])
 
     def on_can(self, frame: can.Message) -> None:
-        """One frame of the bus (wall-time stamp); logged once the next BOW_STATUS is seen."""
+        """One frame of the bus, logged at its stamp on the simulation clock."""
         with self._lock:
             self._can_pending.append(frame)
-            if frame.arbitration_id == BOW_STATUS_ID:
-                self._flush_can(final=False)
+            if self._offset is not None:
+                self._flush_can()
 
-    def _flush_can(self, *, final: bool) -> None:
-        window = self._can_anchors + self._can_pending
-        ids = np.array([f.arbitration_id for f in window], dtype=np.int64)
-        status = np.nonzero(ids == BOW_STATUS_ID)[0]
-        if status.size < 2 and not final:
-            return
-        stamps = np.array([f.timestamp for f in window], dtype=float)
-        t, _ = tm.can_sim_times(stamps, ids, self.rate_hz)
-        t = t + self._can_anchor_tick / self.rate_hz
+    def _flush_can(self) -> None:
+        assert self._offset is not None
+        stamps = np.array([f.timestamp for f in self._can_pending], dtype=float)
         timed = []
-        for frame, time_s in zip(self._can_pending, t[len(self._can_anchors) :], strict=True):
+        for frame, time_s in zip(self._can_pending, self._offset.sim_times(stamps), strict=True):
             try:
                 name, values = decode(frame)
             except FrameError:
@@ -282,9 +275,6 @@ class LiveTap:
             timed.append((float(time_s), tm.can_points(name, values)))
         self.counts["can"] += len(self._can_pending)
         self._send(timed)
-        if status.size >= 2:
-            self._can_anchor_tick += int(status.size - 2)
-            self._can_anchors = [window[i] for i in status[-2:]]
         self._can_pending = []
 
     # -- truth ------------------------------------------------------------------------------
@@ -295,47 +285,48 @@ class LiveTap:
                 self._tail.close()
             self._tail = TlogTail(path)
         rows = []
-        for msg in self._tail.read():
+        offset = None
+        for stamp_s, msg in self._tail.read_records():
             self._truth_pending.append(msg)
             # A tick's named values come before its HIL_STATE_QUATERNION (decode_truth).
-            if msg.get_type() == "HIL_STATE_QUATERNION":
+            if msg.get_type() == tm.TRUTH_TICK:
                 rows += decode_truth(self._truth_pending)
                 self._truth_pending = []
+                offset = tm.ClockMap.from_pairs([stamp_s], [msg.time_usec / 1e6])
         with self._lock:
+            if offset is not None:
+                self._offset = offset
+                if self._can_pending:
+                    self._flush_can()
             self.counts["truth"] += len(rows)
             self._send((row.time_s, tm.truth_points(row)) for row in rows)
             self._truth_rows.extend(rows)
-            self._send_scene(final=False)
+            self._send_scene()
         return len(rows)
 
-    def _send_scene(self, *, final: bool) -> None:
-        """The 3D frames whose surface strip is complete (the truth has reached one
-        window past them), or every one left at the end (as tools.rrd draws them)."""
+    def _send_scene(self) -> None:
+        """The 3D frames of the truth rows so far (as tools.rrd draws them); the sea comes
+        from the plant.toml next to the truth log (the runner writes it before the start)."""
         if not self._truth_rows:
             return
-        if not self._hull_sent:
+        if self._sea is None:
+            assert self._tail is not None
+            plant_toml = self._tail.path.parent / "plant.toml"
+            table = tomllib.loads(plant_toml.read_text()) if plant_toml.is_file() else {}
+            self._sea = (scene.sea_along_hull(table.get("plant")),)
             send_hull(self.rec)
-            self._hull_sent = True
         t = np.array([r.time_s for r in self._truth_rows])
         frames = frame_ticks(t, SCENE_HZ)
         ready = frames[frames >= self._next_frame]
-        if not final:
-            ready = ready[t[ready] + SURFACE_WINDOW_S <= t[-1]]
         if ready.size:
-            send_scene(
-                self.rec,
-                t,
-                np.array([r.depth_ft for r in self._truth_rows]),
-                np.array([r.theta_rad for r in self._truth_rows]),
-                np.array([r.elevation_ft for r in self._truth_rows]),
-                ready,
-            )
+            send_scene(self.rec, self._truth_rows, ready, self._sea[0])
             self._next_frame = int(ready[-1]) + 1
 
     # -- end --------------------------------------------------------------------------------
     def close(self) -> None:
-        """Stop listening, log what is left (the last truth records, the CAN frames after the
-        last BOW_STATUS), flush and disconnect the stream. Idempotent."""
+        """Stop listening, log what is left (the last truth records and CAN frames; frames
+        with no truth tick to time them are dropped), flush and disconnect the stream.
+        Idempotent."""
         poller, self._poller = self._poller, None
         if poller is not None:
             try:
@@ -349,8 +340,8 @@ class LiveTap:
             self._tail.close()
             self._tail = None
         with self._lock:
-            if self._can_pending:
-                self._flush_can(final=True)
-            self._send_scene(final=True)
+            if self._can_pending and self._offset is not None:
+                self._flush_can()
+            self._send_scene()
         self.rec.flush()
         self.rec.disconnect()

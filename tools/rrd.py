@@ -4,11 +4,13 @@
 
 Everything is on the timeline ``sim_time`` (the simulation clock, see
 tools.telemetry for how each log's stamps are mapped onto it). Scalar series go
-in bulk with ``send_columns``; the hull (a box of the thesis's length L = 286 ft
-at the true depth and pitch, z up, 0 at the mean surface) and the sea surface (a
-line strip of the wave elevation the hull meets, laid out along x at the speed
-U of (2.4): x = U (t_i - t), one window of +-L) at ``frame_hz``. No viewer is
-started: open the file with ``rerun run.rrd``.
+in bulk with ``send_columns``; the 3D scene (tools.scene: the hull, shaped from
+the thesis's length and displacement, at the true depth and pitch, its planes at
+their true angles, under the sea surface the run's wave field makes along it; z
+up, 0 at the mean surface) at ``frame_hz``. The default blueprint opens on the
+whole run (every plot's time axis spans all of it, the time panel paused), with
+each plot's legend in a corner its data leaves free or, for one series, none.
+No viewer is started: open the file with ``rerun run.rrd``.
 """
 
 from __future__ import annotations
@@ -26,15 +28,16 @@ import rerun.blueprint as rrb
 
 from autopilot import vehicle
 from hil.can_db import FrameError, decode
+from hil.sensor_link import TruthRow
+from tools import scene
 from tools import telemetry as tm
 
 APPLICATION_ID: Final = "subsmc_hil"
 TIMELINE: Final = "sim_time"
-#: Display beam of the hull box, ft (the thesis gives no diameter; display only).
-HULL_BEAM_FT: Final = 33.0
-HULL_LENGTH_FT: Final = 286.0
-#: Points per sea-surface strip.
-SURFACE_POINTS: Final = 200
+HULL_RGB: Final = (90, 95, 105)
+PLANE_RGB: Final = (230, 140, 40)
+#: The sea, half transparent so that the hull under it shows.
+SEA_RGBA: Final = (40, 120, 220, 110)
 PLANE_LIMIT_DEG: Final = float(np.degrees(vehicle.PLANE_LIMIT_RAD))
 
 
@@ -51,16 +54,15 @@ class RecordingSummary:
 
 
 def collect(run: tm.RunLogs) -> tuple[tm.SeriesSet, list[tuple[float, str, str]], int]:
-    """Scalar series, STATUSTEXT events (t, level, text) and the count of CAN frames that
-    failed to decode (unknown ID, length, CRC), from every log of ``run``."""
+    """Scalar series, events (t, level, text: STATUSTEXTs, mode and arming changes) and the
+    count of CAN frames that failed to decode (unknown ID, length, CRC), from every log of
+    ``run``."""
     series = tm.SeriesSet()
     for row in run.truth:
         series.add(row.time_s, tm.truth_points(row))
-    events: list[tuple[float, str, str]] = []
     for t, _, msg in run.gcs:
         series.add(t, tm.gcs_points(msg))
-        if (event := tm.statustext(msg)) is not None:
-            events.append((t, *event))
+    events = [(e.time_s, e.level, e.text) for e in tm.run_events(run.gcs)]
     damaged = 0
     for t, frame in zip(run.can_t, run.can_frames, strict=True):
         try:
@@ -72,43 +74,99 @@ def collect(run: tm.RunLogs) -> tuple[tm.SeriesSet, list[tuple[float, str, str]]
     return series, events, damaged
 
 
-def blueprint() -> rrb.Blueprint:
-    """The default layout: time series on the left, the 3D scene and the events on the right."""
-    plane_axis = rrb.ScalarAxis(range=(-1.2 * PLANE_LIMIT_DEG, 1.2 * PLANE_LIMIT_DEG))
+#: The time-series views: (name, origin, contents: None = everything under the origin).
+SERIES_VIEWS: Final = (
+    ("Depth, reference and target (ft)", "/", (tm.DEPTH, tm.DEPTH_REF, tm.DEPTH_TARGET,
+                                                tm.DEPTH_REPORTED)),
+    ("Depth error (ft)", "/", (tm.DEPTH_ERR,)),
+    ("Pitch (deg) and rate (deg/s)", "/", (tm.PITCH, tm.PITCH_REPORTED, tm.PITCH_RATE,
+                                           tm.PITCH_ERR)),
+    ("Planes commanded vs measured (deg)", "/planes", None),
+    ("Trim tank (slug)", "/trim", None),
+    ("Sliding variables and gains", "/smc", None),
+    ("Heave disturbance, estimate vs true (ft/s^2)", "/", (f"{tm.D_EST}/heave",
+                                                           f"{tm.D_TRUE}/heave",
+                                                           f"{tm.D_NET_TRUE}/heave")),
+    ("FDI: residual and fault flag", "/fdi", None),
+)  # fmt: skip
+#: Share of a plot's height kept free above the data for its legend, per legend line.
+LEGEND_LINE_SHARE: Final = 0.09
+
+
+def _view_paths(origin: str, contents: tuple[str, ...] | None, paths: Sequence[str]) -> list[str]:
+    if contents is not None:
+        return [p for p in contents if p in paths]
+    return [p for p in paths if p.startswith(origin.rstrip("/") + "/")]
+
+
+def y_range(values: Sequence[np.ndarray], legend_lines: int) -> tuple[float, float] | None:
+    """A y axis that holds every value with the top ``LEGEND_LINE_SHARE`` per legend line
+    (up to half the plot) free for the legend; None without finite data."""
+    finite = [v[np.isfinite(v)] for v in values]
+    finite = [v for v in finite if v.size]
+    if not finite:
+        return None
+    lo = min(float(v.min()) for v in finite)
+    hi = max(float(v.max()) for v in finite)
+    span = hi - lo or max(abs(hi), 1.0)
+    free = min(0.5, LEGEND_LINE_SHARE * (legend_lines + 1))
+    lo -= 0.05 * span
+    return lo, lo + (hi - lo + 0.05 * span) / (1.0 - free)
+
+
+def blueprint(series: tm.SeriesSet | None = None) -> rrb.Blueprint:
+    """The default layout: time series on the left, the 3D scene and the events on the right.
+
+    The recording opens on the whole run: each plot's time axis spans all of it and the
+    time panel is paused on ``sim_time``. Legends sit in the top right corner; with the
+    run's ``series`` (the offline recording knows them all) each plot's y axis leaves
+    that corner free of data, and a plot of one series has no legend (its name says it).
+    """
+    whole_run = rrb.TimeAxis(
+        view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()
+        )
+    )
+    paths = series.paths() if series is not None else []
+    views = []
+    for name, origin, contents in SERIES_VIEWS:
+        shown = _view_paths(origin, contents, paths)
+        # The planes' view also holds the two limit lines (sent apart from the series).
+        limit_lines = 2 if origin == "/planes" else 0
+        if series is not None:
+            lines = len(shown) + limit_lines
+        else:  # a live recording: a legend for every view but a one-series one
+            lines = len(contents) if contents is not None else 2
+        axis = None
+        if series is not None:
+            values = [series.get(p)[1] for p in shown]
+            if limit_lines:
+                values.append(np.array([-PLANE_LIMIT_DEG, PLANE_LIMIT_DEG]))
+            limits = y_range(values, lines)
+            axis = rrb.ScalarAxis(range=limits) if limits is not None else None
+        views.append(
+            rrb.TimeSeriesView(
+                name=name,
+                origin=origin,
+                contents=list(contents) if contents is not None else "$origin/**",
+                axis_x=whole_run,
+                axis_y=axis,
+                plot_legend=rrb.PlotLegend(corner="RightTop", visible=lines > 1),
+            )
+        )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Grid(
-                rrb.TimeSeriesView(
-                    name="Depth, reference and target (ft)",
-                    contents=[tm.DEPTH, tm.DEPTH_REF, tm.DEPTH_TARGET, tm.DEPTH_REPORTED],
-                ),
-                rrb.TimeSeriesView(name="Depth error (ft)", contents=[tm.DEPTH_ERR]),
-                rrb.TimeSeriesView(
-                    name="Pitch (deg) and rate (deg/s)",
-                    contents=[tm.PITCH, tm.PITCH_REPORTED, tm.PITCH_RATE, tm.PITCH_ERR],
-                ),
-                rrb.TimeSeriesView(
-                    name="Planes commanded vs measured (deg)",
-                    origin="/planes",
-                    axis_y=plane_axis,
-                ),
-                rrb.TimeSeriesView(name="Trim tank (slug)", origin="/trim"),
-                rrb.TimeSeriesView(name="Sliding variables and gains", origin="/smc"),
-                rrb.TimeSeriesView(
-                    name="Heave disturbance, estimate vs true (ft/s^2)",
-                    contents=[f"{tm.D_EST}/heave", f"{tm.D_TRUE}/heave", f"{tm.D_NET_TRUE}/heave"],
-                ),
-                rrb.TimeSeriesView(name="FDI: residual and fault flag", origin="/fdi"),
-            ),
+            rrb.Grid(*views),
             rrb.Vertical(
                 rrb.Spatial3DView(
-                    name="Hull and sea surface", origin="/", contents=[tm.HULL, "/sea/**"]
+                    name="Hull and sea surface", origin="/", contents=[f"{tm.HULL}/**", "/sea/**"]
                 ),
                 rrb.TextLogView(name="Events", origin=tm.EVENTS),
                 row_shares=[3, 1],
             ),
             column_shares=[3, 2],
         ),
+        rrb.TimePanel(timeline=TIMELINE, play_state="paused"),
         collapse_panels=True,
     )
 
@@ -129,77 +187,108 @@ def frame_ticks(t: np.ndarray, frame_hz: float) -> np.ndarray:
     return np.nonzero(np.r_[True, np.diff(slots) > 0])[0]
 
 
-#: Half the sea-surface strip, s of travel at U: one hull length either side.
-SURFACE_WINDOW_S: Final = HULL_LENGTH_FT / vehicle.U_THESIS
+HULL_BODY: Final = f"{tm.HULL}/hull"
+SAIL: Final = f"{tm.HULL}/sail"
 
 
-def send_hull(rec: rr.RecordingStream) -> None:
-    """The static parts of the scene: the hull's box and the surface strip's colour."""
+def plane_entity(plane: str) -> str:
+    return f"{tm.HULL}/{plane}_plane"
+
+
+def send_hull(rec: rr.RecordingStream, shape: scene.HullShape | None = None) -> None:
+    """The static parts of the scene: the hull's mesh, the sail, the plates of the planes,
+    and the sea surface's triangles and colour (tools.scene)."""
+    shape = shape or scene.HullShape()
+    vertices, triangles = scene.hull_mesh(shape)
     rec.log(
-        tm.HULL,
-        rr.Boxes3D(
-            half_sizes=[[HULL_LENGTH_FT / 2, HULL_BEAM_FT / 2, HULL_BEAM_FT / 2]],
-            colors=[[200, 200, 60]],
-            fill_mode="solid",
-        ),
+        HULL_BODY,
+        rr.Mesh3D(vertex_positions=vertices, triangle_indices=triangles, albedo_factor=HULL_RGB),
         static=True,
     )
-    rec.log(tm.SURFACE, rr.LineStrips3D.from_fields(colors=[[40, 120, 220]]), static=True)
+    centre, half = scene.sail_box(shape)
+    rec.log(
+        SAIL,
+        rr.Boxes3D(centers=[centre], half_sizes=[half], colors=[HULL_RGB], fill_mode="solid"),
+        static=True,
+    )
+    for plane, x in (("bow", shape.bow_plane_x_ft), ("stern", shape.stern_plane_x_ft)):
+        half_sizes = [
+            shape.plane_chord_ft / 2,
+            shape.plane_span_ft(x) / 2,
+            shape.plane_thickness_ft / 2,
+        ]
+        rec.log(
+            plane_entity(plane),
+            rr.Boxes3D(half_sizes=[half_sizes], colors=[PLANE_RGB], fill_mode="solid"),
+            static=True,
+        )
+    rec.log(
+        tm.SURFACE,
+        rr.Mesh3D.from_fields(triangle_indices=scene.surface_triangles(), albedo_factor=SEA_RGBA),
+        static=True,
+    )
 
 
 def send_scene(
     rec: rr.RecordingStream,
-    t: np.ndarray,
-    depth_ft: np.ndarray,
-    theta_rad: np.ndarray,
-    elevation_ft: np.ndarray,
+    rows: Sequence[TruthRow],
     frames: np.ndarray,
+    sea: scene.SurfaceField | None,
+    shape: scene.HullShape | None = None,
 ) -> None:
-    """3D frames at the truth rows ``frames``: the hull at its depth and pitch, and the
-    wave elevation it meets within ``SURFACE_WINDOW_S`` of each frame, laid along x."""
+    """3D frames at the truth rows ``frames``: the hull at its depth and pitch, the planes
+    at their true angles, and the sea surface along the hull at that time (tools.scene)."""
     if frames.size == 0:
         return
-    # z up: z = -depth. Positive pitch is bow up, a rotation of -theta about +y.
-    half = -theta_rad[frames] / 2.0
-    zeros = np.zeros(frames.size)
+    shape = shape or scene.HullShape()
+    picked = [rows[i] for i in frames]
+    t = np.array([r.time_s for r in picked])
+    times = [rr.TimeColumn(TIMELINE, duration=t)]
+    zeros = np.zeros(t.size)
+    # z up: z = -depth.
     rec.send_columns(
         tm.HULL,
-        indexes=[rr.TimeColumn(TIMELINE, duration=t[frames])],
+        indexes=times,
         columns=rr.Transform3D.columns(
-            translation=np.column_stack([zeros, zeros, -depth_ft[frames]]),
-            quaternion=np.column_stack([zeros, np.sin(half), zeros, np.cos(half)]),
+            translation=np.column_stack([zeros, zeros, [-r.depth_ft for r in picked]]),
+            quaternion=scene.pitch_quaternions(np.array([r.theta_rad for r in picked])),
         ),
     )
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    stride = max(1, round(2.0 * SURFACE_WINDOW_S / dt / SURFACE_POINTS))
-    elevation = np.nan_to_num(elevation_ft)
-    strips = []
-    for i in frames:
-        near = np.nonzero(np.abs(t - t[i]) <= SURFACE_WINDOW_S)[0][::stride]
-        x = vehicle.U_THESIS * (t[near] - t[i])
-        strips.append(np.column_stack([x, np.zeros(near.size), elevation[near]]))
+    for plane, x in (("bow", shape.bow_plane_x_ft), ("stern", shape.stern_plane_x_ft)):
+        angle = np.array([r.bow_rad if plane == "bow" else r.stern_rad for r in picked])
+        rec.send_columns(
+            plane_entity(plane),
+            indexes=times,
+            columns=rr.Transform3D.columns(
+                translation=np.column_stack([np.full(t.size, x), zeros, zeros]),
+                quaternion=scene.plane_quaternions(plane, angle),
+            ),
+        )
+    x = scene.surface_x_ft()
+    half_width = scene.SURFACE_HALF_WIDTH_RADII * shape.radius
+    surfaces = [
+        scene.surface_vertices(
+            sea(r.time_s, x) if sea is not None else np.full(x.size, r.elevation_ft), half_width
+        )
+        for r in picked
+    ]
     rec.send_columns(
         tm.SURFACE,
-        indexes=[rr.TimeColumn(TIMELINE, duration=t[frames])],
-        columns=rr.LineStrips3D.columns(strips=strips),
+        indexes=times,
+        columns=rr.Mesh3D.columns(vertex_positions=np.concatenate(surfaces)).partition(
+            [len(v) for v in surfaces]
+        ),
     )
 
 
 def _send_scene(rec: rr.RecordingStream, run: tm.RunLogs, frame_hz: float) -> int:
-    """Hull box at its depth and pitch, and the wave-elevation strip around it."""
+    """The hull, its planes and the sea surface along it, at ``frame_hz``."""
     if not run.truth:
         return 0
     t = np.array([r.time_s for r in run.truth])
     k = frame_ticks(t, frame_hz)
     send_hull(rec)
-    send_scene(
-        rec,
-        t,
-        np.array([r.depth_ft for r in run.truth]),
-        np.array([r.theta_rad for r in run.truth]),
-        np.array([r.elevation_ft for r in run.truth]),
-        k,
-    )
+    send_scene(rec, run.truth, k, scene.sea_along_hull(run.plant.get("plant")))
     return int(k.size)
 
 
@@ -212,7 +301,7 @@ def write_recording(
     out = Path(path)
     series, events, damaged = collect(run)
     rec = rr.RecordingStream(APPLICATION_ID, send_properties=False)
-    rec.save(out, default_blueprint=blueprint())
+    rec.save(out, default_blueprint=blueprint(series))
     counts: dict[str, int] = {}
     for p in series.paths():
         t, v = series.get(p)

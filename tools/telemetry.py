@@ -10,11 +10,15 @@ Sources and their clocks (all mapped onto the simulation clock, s):
   record stamp plus the offset seen at the last message that had one
   (``GcsClock``), which is exact in lockstep (stamps are sim time) and within a
   message period in real time;
-- can.log (candump -L): stamps are wall time. In lockstep the plant sends one
-  BOW_STATUS per tick, so the k-th BOW_STATUS is tick k, at k / rate_hz s;
-  every frame's stamp is interpolated between those (``can_sim_times``). Without
-  BOW_STATUS frames or a known rate, the stamps are taken relative to the first
-  frame, which is the simulation clock only in real-time runs.
+- can.log (candump -L): the senders' stamps, on the time base of the run's
+  tlogs (docs/metrics.md, "Time base": in lockstep the run's start plus the
+  simulated time, in real time the wall clock). Each frame's simulation time is
+  its stamp minus the offset (record stamp - sample time) of the last truth tick
+  stamped at or before it (``ClockMap``, "truth_stamps"): exact in lockstep,
+  within a tick's jitter in real time. Logs whose CAN stamps do not share the
+  tlogs' clock (older runs, a can.logger beside a lockstep run): the k-th
+  BOW_STATUS is tick k, at k / rate_hz s, and the other frames are interpolated
+  ("status_ticks"); else stamps relative to the first frame ("relative_wall").
 
 Entity paths and units (internal: ft, slug, rad shown as deg) are fixed here;
 ``gcs_points``, ``truth_points`` and ``can_points`` turn one record into
@@ -40,6 +44,7 @@ from tqdm import tqdm
 
 from autopilot import vehicle
 from hil.can_db import BOW_STATUS_ID
+from hil.mavlink import mavlink
 from hil.sensor_link import TruthRow, decode_truth
 from hil.tlog import TlogReadResult, read_tlog
 from hil.units import m_to_ft, rad_to_deg
@@ -188,24 +193,69 @@ def statustext(msg: Any) -> tuple[str, str] | None:
 
 # -- clocks -----------------------------------------------------------------------------------
 class GcsClock:
-    """Simulation time (s) of vehicle-link records (module docstring)."""
+    """Simulation time (s) of vehicle-link records (module docstring). ``offset_s``: the
+    offset for records before the first one with ``time_boot_ms`` (None: they are at 0 s,
+    the vehicle's start: it has sent nothing timed yet)."""
 
-    def __init__(self) -> None:
-        self.offset_s = 0.0
+    def __init__(self, offset_s: float | None = None) -> None:
+        self.offset_s = offset_s
+
+    @staticmethod
+    def first_offset(records: Iterable[tuple[float, Any]]) -> float | None:
+        """The offset the first record with ``time_boot_ms`` gives, for a whole log."""
+        for stamp_s, msg in records:
+            boot_ms = getattr(msg, "time_boot_ms", None)
+            if boot_ms is not None:
+                return boot_ms / 1000.0 - stamp_s
+        return None
 
     def time_s(self, stamp_s: float, msg: Any) -> float:
         boot_ms = getattr(msg, "time_boot_ms", None)
         if boot_ms is not None:
             self.offset_s = boot_ms / 1000.0 - stamp_s
             return boot_ms / 1000.0
-        return stamp_s + self.offset_s
+        return 0.0 if self.offset_s is None else stamp_s + self.offset_s
+
+
+@dataclass(frozen=True)
+class ClockMap:
+    """Log stamps (s since the epoch) onto the simulation clock, from pairs of (record
+    stamp, sample time) of one log (the truth's ticks): a stamp's simulation time is
+    the stamp minus the offset of the last pair stamped at or before it (the first
+    pair's before the first), rounded to the microsecond (the logs' resolution)."""
+
+    stamps_s: Array
+    offsets_s: Array
+    #: How far outside the pairs' stamps a stamp may be and still be on their clock, s.
+    MARGIN_S = 10.0
+
+    @classmethod
+    def from_pairs(cls, stamps_s: Iterable[float], times_s: Iterable[float]) -> ClockMap:
+        st = np.asarray(list(stamps_s), dtype=float)
+        return cls(st, st - np.asarray(list(times_s), dtype=float))
+
+    def covers(self, stamps_s: Array) -> bool:
+        """Whether ``stamps_s`` (their median) are on this clock, not another one."""
+        if not (self.stamps_s.size and stamps_s.size):
+            return False
+        mid = float(np.median(stamps_s))
+        return self.stamps_s[0] - self.MARGIN_S <= mid <= self.stamps_s[-1] + self.MARGIN_S
+
+    def sim_times(self, stamps_s: Array) -> Array:
+        k = np.clip(np.searchsorted(self.stamps_s, stamps_s, side="right") - 1, 0, None)
+        return np.round((stamps_s - self.offsets_s[k]) * 1e6) / 1e6
 
 
 def can_sim_times(
-    stamps_s: Array, ids: NDArray[np.int64], rate_hz: float | None
+    stamps_s: Array,
+    ids: NDArray[np.int64],
+    rate_hz: float | None,
+    clock: ClockMap | None = None,
 ) -> tuple[Array, str]:
-    """Simulation time of each candump frame, and how it was mapped ("status_ticks" or
-    "relative_wall"): see the module docstring."""
+    """Simulation time of each candump frame, and how it was mapped ("truth_stamps",
+    "status_ticks" or "relative_wall"): see the module docstring."""
+    if clock is not None and clock.covers(stamps_s):
+        return clock.sim_times(stamps_s), "truth_stamps"
     status = np.nonzero(ids == BOW_STATUS_ID)[0]
     if rate_hz is not None and status.size >= 2:
         ticks = np.arange(status.size) / rate_hz
@@ -322,6 +372,53 @@ def fault_edges(texts: Iterable[tuple[float, str]]) -> tuple[Array, NDArray[np.b
     return np.asarray(t, dtype=float), np.asarray(flag, dtype=bool)
 
 
+@dataclass(frozen=True)
+class Event:
+    """Something that happened in a run, on the simulation clock: ``kind`` is "mode",
+    "arm", "disarm", "fault" (a "Fault detected..."), "cleared" (a "... cleared"),
+    "failsafe" (a STATUSTEXT that names one) or "text" (any other STATUSTEXT)."""
+
+    time_s: float
+    kind: str
+    text: str
+    level: str = "INFO"
+
+
+def _text_kind(text: str) -> str:
+    low = text.lower()
+    if low.startswith("fault detected"):
+        return "fault"
+    if "cleared" in low:
+        return "cleared"
+    return "failsafe" if "failsafe" in low else "text"
+
+
+def run_events(gcs: Iterable[tuple[float, float, Any]]) -> list[Event]:
+    """The vehicle's events in its GCS log: every STATUSTEXT, and the mode changes and
+    arming changes its HEARTBEATs show (the first heartbeat's mode counts as a change)."""
+    from autopilot.modes import MODES
+
+    events: list[Event] = []
+    mode: int | None = None
+    armed: bool | None = None
+    for t, _, msg in gcs:
+        kind = msg.get_type()
+        if kind == "STATUSTEXT":
+            level, text = statustext(msg)  # type: ignore[misc]
+            events.append(Event(t, _text_kind(text), text, level))
+        elif kind == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_SUBMARINE:
+            if msg.custom_mode != mode:
+                mode = int(msg.custom_mode)
+                events.append(Event(t, "mode", f"mode {MODES.get(mode, str(mode))}"))
+            now_armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            if now_armed != armed:
+                if armed is not None or now_armed:
+                    events.append(Event(t, "arm" if now_armed else "disarm",
+                                        "armed" if now_armed else "disarmed"))  # fmt: skip
+                armed = now_armed
+    return events
+
+
 # -- a run directory --------------------------------------------------------------------------
 @dataclass(frozen=True)
 class LogInfo:
@@ -362,6 +459,8 @@ class RunDirError(ValueError):
 
 
 _NOT_GCS: Final = ("truth.tlog", "sensors.tlog")
+#: The truth log's message that carries each tick's sample time (the last of a tick's).
+TRUTH_TICK: Final = "HIL_STATE_QUATERNION"
 
 
 def _pick(directory: Path, preferred: str, pattern: str, exclude: tuple[str, ...]) -> Path | None:
@@ -414,12 +513,15 @@ def load_run(directory: str | Path) -> RunLogs:
     run.summary = read_json(path / "summary.json")
     rate = run.plant.get("rate_hz", run.plant_status.get("rate_hz"))
     run.rate_hz = float(rate) if isinstance(rate, int | float) and rate > 0 else None
+    truth_clock: ClockMap | None = None
     if truth_path is not None:
         records, run.logs["truth"] = _tlog_records(truth_path)
         run.truth = decode_truth(m for _, m in records)
+        ticks = [(st, m.time_usec / 1e6) for st, m in records if m.get_type() == TRUTH_TICK]
+        truth_clock = ClockMap.from_pairs((st for st, _ in ticks), (t for _, t in ticks))
     if gcs_path is not None:
         records, run.logs["gcs"] = _tlog_records(gcs_path)
-        clock = GcsClock()
+        clock = GcsClock(GcsClock.first_offset(records))
         run.gcs = [(clock.time_s(stamp, m), stamp, m) for stamp, m in records]
     if can_path is not None:
         log = read_candump(can_path)
@@ -430,5 +532,5 @@ def load_run(directory: str | Path) -> RunLogs:
         )  # fmt: skip
         stamps = np.array([f.timestamp for f in run.can_frames], dtype=float)
         ids = np.array([f.arbitration_id for f in run.can_frames], dtype=np.int64)
-        run.can_t, run.can_clock = can_sim_times(stamps, ids, run.rate_hz)
+        run.can_t, run.can_clock = can_sim_times(stamps, ids, run.rate_hz, truth_clock)
     return run
