@@ -61,7 +61,8 @@ def test_lockstep_dive_meets_its_depth_tolerance(runs: list[Path]) -> None:
 
 def test_same_seed_gives_identical_samples(runs: list[Path]) -> None:
     a, b = runs
-    for name in (TRUTH_TLOG, SENSOR_TLOG):
+    # can.log too: the senders stamp on the simulation clock, the recorder writes in stamp order.
+    for name in (TRUTH_TLOG, SENSOR_TLOG, CAN_LOG):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 

@@ -81,3 +81,24 @@ def test_cli_writes_json_rows(tmp_path: Path) -> None:
     assert isinstance(rows, list) and rows
     assert all("case" in r and "controller" in r for r in rows)
     assert all(not (isinstance(v, float) and math.isnan(v)) for r in rows for v in r.values())
+
+
+def test_figures_say_when_a_curve_leaves_the_plotted_range() -> None:
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from tools.reproduce.report import mark_off_range, new_figure
+
+    fig, ax = new_figure()
+    axis = ax[0][0]
+    axis.set_ylim(-3, 3)
+    t = np.arange(0.0, 100.0, 0.5)
+    inside = np.sin(t)
+    assert mark_off_range(axis, t, inside, "calm", "k") is None
+    wild = np.where(t >= 60.0, -11.5, np.where(t >= 20.0, 12.4, 0.0))
+    note = mark_off_range(axis, t, wild, "self_tuning pitch", "g")
+    assert note == "self_tuning pitch > 3 from 20 s (to 12.4), < -3 from 60 s (to -11.5)"
+    # A marker on each edge it crosses, at the time it first does.
+    markers = [line.get_xydata()[0].tolist() for line in axis.get_lines()]
+    assert [m for m in markers if m[0] in (20.0, 60.0)] == [[20.0, 3.0], [60.0, -3.0]]
+    plt.close(fig)

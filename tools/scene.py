@@ -14,8 +14,9 @@ mean surface; the hull moves with the frame, so the sea passes it.
   truth), leading edge down where the plane pushes the hull down (the sign of its
   heave entry in B of (2.4)), so that what it does shows.
 - The sea surface is the wave field the plant draws (plant_sim.waves, from the run's
-  plant.toml, the same seeds) along the hull: for each component, head seas or any
-  heading beta, eta(x, t) = sum A_i sin(w_e,i t - k_i cos(beta) x + phase_i), the
+  plant.toml, the same seeds) along the hull: at heading phi (180 deg: head seas),
+  eta(x, t) = sum A_i sin(w_e,i t - s_i k_i cos(phi) x + phase_i), s_i the sign of
+  w_i - k_i U cos(phi) (the plant's w_e,i is its absolute value), the
   elevation (2.9) at x ahead of the point the plant evaluates it at (eta(0, t) is the
   truth's ``elevation_ft``), cross-faded between scheduled seas as the plant does.
   Without the run's sea (no [plant] table), a flat surface at the elevation the hull
@@ -162,16 +163,22 @@ def sea_along_hull(plant_table: Mapping[str, Any] | None) -> SurfaceField | None
     sea = load_plant_config(plant_table).sea
     schedule = SeaSchedule.from_config(sea)
     fields = [loads.field for loads in schedule.loads]  # type: ignore[attr-defined]
-    headings = [event.sea.heading_rad for event in sea.events]
+    wavenumbers = []
+    for field, event in zip(fields, sea.events, strict=True):
+        k = field.wavenumber_per_ft
+        cos_phi = np.cos(event.sea.heading_rad)
+        # w_e is |w - k U cos(phi)|: where the signed one is negative (a following sea
+        # overtaken) the plant's phase runs the other way, and so does x's.
+        sign = np.sign(field.omega - k * event.sea.speed_ft_s * cos_phi)
+        wavenumbers.append(-k * cos_phi * np.where(sign == 0.0, 1.0, sign))
 
     def eta(t: float, x: Array) -> Array:
         k, alpha = schedule.weights(np.array([t]))
         out = np.zeros(np.shape(x))
-        for j, (field, heading) in enumerate(zip(fields, headings, strict=True)):
+        for j, (field, kx) in enumerate(zip(fields, wavenumbers, strict=True)):
             weight = (alpha[0] if k[0] == j else 0.0) + (1.0 - alpha[0] if k[0] == j + 1 else 0.0)
             if weight == 0.0 or field.omega.size == 0:
                 continue
-            kx = -field.wavenumber_per_ft * np.cos(heading)
             arg = t * field.omega_e + field.phase + np.multiply.outer(x, kx)
             out = out + weight * (np.sin(arg) @ field.amplitude_ft)
         return out

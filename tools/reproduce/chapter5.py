@@ -49,7 +49,7 @@ from plant_sim.plant import PlantConfig
 from plant_sim.sensors import sensor_preset
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
 from tools.metrics import wave_band_cutoff_hz
-from tools.reproduce.report import Row, new_figure, save_figure
+from tools.reproduce.report import Row, mark_off_range, new_figure, save_figure
 
 Setting = Literal["thesis", "realistic"]
 SETTINGS: tuple[Setting, ...] = ("thesis", "realistic")
@@ -248,18 +248,26 @@ def _figure(
     }
     if not runs:
         return
-    fig, ax = new_figure(4, 1, figsize=(9, 11), sharex=True)
+    fig, ax = new_figure(4, 1, figsize=(9, 12), sharex=True)
     first = next(iter(runs.values()))
     ax[0][0].plot(first["t"], first["ref"], "k--", lw=1, label="reference")
-    for name, tr in runs.items():
-        ax[0][0].plot(tr["t"], tr["depth"], lw=1, label=name)
-        ax[1][0].plot(tr["t"], tr["pitch_deg"], lw=1, label=name)
-    ax[0][0].set_ylabel("depth (ft)")
-    ax[0][0].invert_yaxis()
     ax[0][0].set_ylim(40, -2)
-    ax[0][0].legend(fontsize=7, ncol=4)
-    ax[1][0].set_ylabel("pitch (deg)")
     ax[1][0].set_ylim(-3, 3)
+    off_range: list[str] = []
+    for name, tr in runs.items():
+        (line,) = ax[0][0].plot(tr["t"], tr["depth"], lw=1, label=name)
+        ax[1][0].plot(tr["t"], tr["pitch_deg"], lw=1, label=name, color=line.get_color())
+        for axis, key, what in ((ax[0][0], "depth", "depth"), (ax[1][0], "pitch_deg", "pitch")):
+            note = mark_off_range(axis, tr["t"], tr[key], f"{name} {what}", line.get_color())
+            if note is not None:
+                off_range.append(note)
+    ax[0][0].set_ylabel("depth (ft)")
+    ax[0][0].legend(fontsize=7, ncol=4, loc="lower left")
+    ax[1][0].set_ylabel("pitch (deg)")
+    if off_range:
+        # Curves that leave the plotted range (a diamond on the edge where they leave it).
+        notes = "\n".join(["off the plotted range (a diamond where it leaves):", *off_range])
+        ax[1][0].set_title(notes, fontsize=7, loc="left")
     a2 = runs.get("approach2")
     if a2 is not None:
         ax[2][0].plot(a2["t"], a2["planes_deg"][:, 0], lw=0.8, label="bow (approach 2)")

@@ -121,3 +121,22 @@ def save_figure(fig: Any, directory: Path | None, name: str) -> Path | None:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def mark_off_range(ax: Any, t: Any, y: Any, name: str, color: Any) -> str | None:
+    """Say where the curve (``t``, ``y``) leaves the y range ``ax`` shows: a diamond on the
+    edge at its first exit on each side, and the text returned, e.g. "approach1 depth
+    > 40 from 12 s (to 61.2)"; None if it stays in."""
+    import numpy as np
+
+    lo, hi = sorted(ax.get_ylim())
+    tt, yy = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    notes = []
+    for sign, outside, edge in ((">", yy > hi, hi), ("<", yy < lo, lo)):
+        if not np.any(outside):
+            continue
+        first = int(np.argmax(outside))
+        extreme = float(np.nanmax(yy) if sign == ">" else np.nanmin(yy))
+        ax.plot([tt[first]], [edge], marker="D", color=color, ms=6, clip_on=False, zorder=5)
+        notes.append(f"{sign} {edge:g} from {tt[first]:.0f} s (to {extreme:.3g})")
+    return f"{name} " + ", ".join(notes) if notes else None
