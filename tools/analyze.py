@@ -20,7 +20,8 @@ Metrics (names as tools.reproduce and hil.runner use them):
   between samples (sparse: the named values share 5 Hz round-robin); else the
   initial depth (a hold). ``depth_reference_source`` names the one used.
 - loop rate and jitter: the truth log's tick times (the plant's clock) and the
-  candump stamps of PLANE_CMD (the autopilot's output, wall clock);
+  candump stamps of PLANE_CMD (the autopilot's output, stamped by it: the run's start
+  plus simulated time in lockstep, the wall clock in real time);
 - MAVLink packet loss from the sequence numbers, per log and system/component;
 - CAN frames the hil.can_db.FrameValidator rejects (CRC, counter skip/repeat,
   length), counted per reason over the whole candump log;

@@ -7,9 +7,10 @@ Sources and their clocks (all mapped onto the simulation clock, s):
   timed by HIL_STATE_QUATERNION ``time_usec``;
 - gcs.tlog (or a MAVProxy .tlog of this vehicle): messages with ``time_boot_ms``
   give the vehicle's clock; the others (STATUSTEXT, HEARTBEAT, ...) get the
-  record stamp plus the offset seen at the last message that had one
-  (``GcsClock``), which is exact in lockstep (stamps are sim time) and within a
-  message period in real time;
+  record stamp plus the offset seen at the last message that had one (the
+  first one's for the records before it: ``GcsClock``), which is exact in
+  lockstep (stamps are the run's start plus sim time) and within a message
+  period in real time;
 - can.log (candump -L): the senders' stamps, on the time base of the run's
   tlogs (docs/metrics.md, "Time base": in lockstep the run's start plus the
   simulated time, in real time the wall clock). Each frame's simulation time is
