@@ -27,7 +27,14 @@ from hil.tlog import read_tlog
 from tests.test_rrd import series
 from tools import rrd
 from tools import telemetry as tm
-from tools.live import LiveSinkError, LiveTap, TlogTail, check_connect_url, open_stream
+from tools.live import (
+    SCENE_HZ,
+    LiveSinkError,
+    LiveTap,
+    TlogTail,
+    check_connect_url,
+    open_stream,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 DURATION_S = 20.0
@@ -213,3 +220,18 @@ def test_cli_refuses_a_remote_viewer(tmp_path: Path) -> None:
     assert proc.returncode == 1
     assert "only loopback" in proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_3d_frames_are_the_offline_recordings(
+    run: tuple[Path, Path, LiveTap], chunks: list
+) -> None:
+    """Polled a few ticks at a time, the live scene gets the frames tools.rrd draws."""
+    times = sorted(
+        x.value / 1e9
+        for c in chunks
+        if c.entity_path == tm.HULL and not c.is_static
+        for x in c.to_record_batch().column("sim_time")
+    )
+    truth = decode_truth(read_tlog(run[0] / TRUTH_TLOG).messages())
+    t = np.array([r.time_s for r in truth])
+    np.testing.assert_allclose(times, t[rrd.frame_ticks(t, SCENE_HZ)], atol=1e-9)

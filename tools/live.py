@@ -214,7 +214,7 @@ class LiveTap:
         self._bus: can.BusABC | None = None
         self._poller: BusPoller | None = None
         self.counts = {"mavlink": 0, "can": 0, "can_damaged": 0, "truth": 0}
-        # Truth rows so far, for the 3D scene; frames before _next_frame are logged. The
+        # Truth rows so far, for the 3D scene; rows before _next_frame are looked at. The
         # run's sea along the hull, once read (a 1-tuple: its field may be None).
         self._truth_rows: list[Any] = []
         self._sea: tuple[scene.SurfaceField | None] | None = None
@@ -315,12 +315,15 @@ class LiveTap:
             table = tomllib.loads(plant_toml.read_text()) if plant_toml.is_file() else {}
             self._sea = (scene.sea_along_hull(table.get("plant")),)
             send_hull(self.rec)
-        t = np.array([r.time_s for r in self._truth_rows])
-        frames = frame_ticks(t, SCENE_HZ)
-        ready = frames[frames >= self._next_frame]
+        # The rows since the last call, after the last one looked at (whose slot they
+        # follow): a long run does not rescan its whole truth per poll.
+        start = max(self._next_frame - 1, 0)
+        t = np.array([r.time_s for r in self._truth_rows[start:]])
+        ticks = frame_ticks(t, SCENE_HZ, t0_s=self._truth_rows[0].time_s) + start
+        ready = ticks[ticks >= self._next_frame]
         if ready.size:
             send_scene(self.rec, self._truth_rows, ready, self._sea[0])
-            self._next_frame = int(ready[-1]) + 1
+        self._next_frame = len(self._truth_rows)
 
     # -- end --------------------------------------------------------------------------------
     def close(self) -> None:

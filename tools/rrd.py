@@ -179,12 +179,15 @@ def _send_scalars(rec: rr.RecordingStream, path: str, t: np.ndarray, v: np.ndarr
     )
 
 
-def frame_ticks(t: np.ndarray, frame_hz: float) -> np.ndarray:
-    """Indices of the truth rows that get a 3D frame, about ``frame_hz`` apart."""
+def frame_ticks(t: np.ndarray, frame_hz: float, t0_s: float | None = None) -> np.ndarray:
+    """Indices of the truth rows that get a 3D frame, about ``frame_hz`` apart: the first
+    row of each 1 / frame_hz slot counted from ``t0_s`` (None: ``t[0]``). With ``t0_s``,
+    ``t[0]`` is a row already looked at (it is a frame only if it is at ``t0_s``)."""
     if t.size == 0:
         return np.empty(0, dtype=int)
-    slots = np.floor((t - t[0]) * frame_hz)
-    return np.nonzero(np.r_[True, np.diff(slots) > 0])[0]
+    slots = np.floor((t - (t[0] if t0_s is None else t0_s)) * frame_hz)
+    first = t0_s is None or t[0] == t0_s
+    return np.nonzero(np.r_[first, np.diff(slots) > 0])[0]
 
 
 HULL_BODY: Final = f"{tm.HULL}/hull"
