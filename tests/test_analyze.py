@@ -300,3 +300,49 @@ def test_a_ground_station_log_alone(tmp_path: Path) -> None:
     assert m["mavlink_packets_lost"] == 3
     assert m["faults_injected"] == 0
     assert m["fault_false_alarms"] == 2  # with no injected fault, every raise is false
+
+
+def test_events_from_statustexts_and_heartbeats() -> None:
+    vehicle = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    sub, armed = mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+    def beat(mode: int, arm: bool):
+        return vehicle.heartbeat_encode(sub, 12, custom | (armed if arm else 0), mode, 4)
+
+    def text(severity: int, words: str):
+        return vehicle.statustext_encode(severity, words.encode(), 0, 0)
+
+    log = [
+        (0.0, beat(3, False)), (1.0, beat(3, True)), (2.0, text(4, "Disturbance detected: x")),
+        (3.0, text(2, "Fault detected, isolated: bow plane jammed")), (4.0, beat(2, True)),
+        (5.0, text(2, "GCS failsafe: heartbeat lost")), (6.0, beat(2, False)),
+        (7.0, text(6, "Bow plane fault cleared")), (8.0, text(6, "hello")),
+    ]  # fmt: skip
+    events = tm.run_events([(t, t, m) for t, m in log])
+    assert [(e.time_s, e.kind) for e in events] == [
+        (0.0, "mode"), (1.0, "arm"), (2.0, "detected"), (3.0, "fault"), (4.0, "mode"),
+        (5.0, "failsafe"), (6.0, "disarm"), (7.0, "cleared"), (8.0, "text"),
+    ]  # fmt: skip
+    assert events[0].text == "mode AUTO" and events[4].text == "mode ALT_HOLD"
+    assert events[3].level == "CRITICAL"
+
+
+def test_plots_shade_the_window_and_mark_the_events(run_dir: Path, tmp_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run = tm.load_run(run_dir)
+    m = analyze.analyze_run(run, settle_s=4.0)
+    fig, ax = plt.subplots()
+    analyze.mark_run(ax, (m["window_start_s"], m["window_end_s"]), tm.run_events(run.gcs))
+    (window,) = ax.patches
+    assert window.get_x() == pytest.approx(4.0) and window.get_width() == pytest.approx(15.98)
+    # The synthetic log's two faults and two clears, each a line at its time with its text.
+    lines = sorted(line.get_xdata()[0] for line in ax.get_lines())
+    assert lines == pytest.approx([3.0, 3.5, 12.3, 15.0])
+    assert any("bow plane jammed" in t.get_text() for t in ax.texts)
+    plt.close(fig)
+    assert analyze.write_plots([run], tmp_path, [m]) == ["depth.png", "planes.png", "pitch.png"]

@@ -365,14 +365,16 @@ EVENT_STYLE: Final = {
     "arm": ("k", "-."),
     "disarm": ("k", "-."),
     "fault": ("tab:red", "-"),
+    "detected": ("tab:orange", "-"),
     "failsafe": ("tab:red", "--"),
     "cleared": ("tab:green", "-"),
 }
 
 
 def mark_run(ax: Any, window: tuple[float, float] | None, events: Sequence[tm.Event]) -> None:
-    """Shade the metrics window and draw each event (mode, arming, fault, failsafe) as a
-    labelled vertical line; other STATUSTEXTs are left to the report."""
+    """Shade the metrics window and draw each event (mode, arming, fault, disturbance,
+    failsafe, cleared) as a labelled vertical line; other STATUSTEXTs are not drawn
+    (the rerun recording's Events view lists every one)."""
     if window is not None:
         ax.axvspan(*window, color="0.85", alpha=0.5, lw=0, label="metrics window")
     top = ax.get_xaxis_transform()  # x in data, y in axes fractions
@@ -381,7 +383,7 @@ def mark_run(ax: Any, window: tuple[float, float] | None, events: Sequence[tm.Ev
             continue
         color, style = EVENT_STYLE[event.kind]
         ax.axvline(event.time_s, color=color, ls=style, lw=0.8)
-        ax.text(event.time_s, 0.98, f" {event.text[:40]}", transform=top, rotation=90,
+        ax.text(event.time_s, 0.98, f" {event.text}", transform=top, rotation=90,
                 va="top", ha="right", fontsize=6, color=color)  # fmt: skip
 
 

@@ -376,7 +376,8 @@ def fault_edges(texts: Iterable[tuple[float, str]]) -> tuple[Array, NDArray[np.b
 @dataclass(frozen=True)
 class Event:
     """Something that happened in a run, on the simulation clock: ``kind`` is "mode",
-    "arm", "disarm", "fault" (a "Fault detected..."), "cleared" (a "... cleared"),
+    "arm", "disarm", "fault" (a "Fault detected..."), "detected" (another "... detected",
+    a disturbance the observer reconfigured for), "cleared" (a "... cleared"),
     "failsafe" (a STATUSTEXT that names one) or "text" (any other STATUSTEXT)."""
 
     time_s: float
@@ -389,6 +390,8 @@ def _text_kind(text: str) -> str:
     low = text.lower()
     if low.startswith("fault detected"):
         return "fault"
+    if "detected" in low:
+        return "detected"
     if "cleared" in low:
         return "cleared"
     return "failsafe" if "failsafe" in low else "text"
