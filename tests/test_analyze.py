@@ -222,6 +222,20 @@ def test_can_stamps_on_the_truths_time_base_map_through_its_stamps(tmp_path: Pat
     np.testing.assert_array_equal(run.can_t, sim)
 
 
+def test_a_kernel_bus_in_lockstep_is_timed_by_its_status_frames(tmp_path: Path) -> None:
+    """socketcan stamps frames on arrival (wall clock) while lockstep tlogs carry the run's
+    start plus simulated time: the stamps overlap but do not share a clock."""
+    run_dir = write_run(tmp_path / "vcan")
+    write_truth(run_dir / "truth.tlog", start_s=WALL0)  # on the CAN log's stamps' span
+    assert tm.load_run(run_dir).can_clock == "truth_stamps"
+    (run_dir / "plant.toml").write_text(
+        f'rate_hz = {RATE_HZ}\nclock = "lockstep"\n[can]\ninterface = "socketcan"\n'
+    )
+    assert tm.load_run(run_dir).can_clock == "status_ticks"
+    assert tm.can_shares_the_tlogs_clock({"clock": "lockstep", "can": {"interface": "udp"}})
+    assert tm.can_shares_the_tlogs_clock({"clock": "realtime", "can": {"interface": "socketcan"}})
+
+
 def test_can_command_timing_on_the_wall_clock(tmp_path: Path) -> None:
     write_can(tmp_path / "can.log", ticks=50)
     m = analyze.analyze_run(tm.load_run(tmp_path))

@@ -17,9 +17,10 @@ Sources and their clocks (all mapped onto the simulation clock, s):
   its stamp minus the offset (record stamp - sample time) of the last truth tick
   stamped at or before it (``ClockMap``, "truth_stamps"): exact in lockstep,
   within a tick's jitter in real time. Logs whose CAN stamps do not share the
-  tlogs' clock (older runs, a can.logger beside a lockstep run): the k-th
-  BOW_STATUS is tick k, at k / rate_hz s, and the other frames are interpolated
-  ("status_ticks"); else stamps relative to the first frame ("relative_wall").
+  tlogs' clock (older runs; a lockstep run on a kernel bus, which stamps frames
+  on arrival: ``can_shares_the_tlogs_clock``): the k-th BOW_STATUS is tick k,
+  at k / rate_hz s, and the other frames are interpolated ("status_ticks");
+  else stamps relative to the first frame ("relative_wall").
 
 Entity paths and units (internal: ft, slug, rad shown as deg) are fixed here;
 ``gcs_points``, ``truth_points`` and ``can_points`` turn one record into
@@ -245,6 +246,16 @@ class ClockMap:
     def sim_times(self, stamps_s: Array) -> Array:
         k = np.clip(np.searchsorted(self.stamps_s, stamps_s, side="right") - 1, 0, None)
         return np.round((stamps_s - self.offsets_s[k]) * 1e6) / 1e6
+
+
+def can_shares_the_tlogs_clock(plant_config: dict[str, Any]) -> bool:
+    """Whether a run's candump stamps are on its tlogs' clock, from its plant.toml: in
+    real time both are the wall clock; in lockstep only the embedded UDP bus carries the
+    senders' stamps (a kernel bus stamps frames on arrival, on the wall clock). A log
+    without a plant.toml: assumed so (``ClockMap.covers`` still checks the stamps)."""
+    if plant_config.get("clock", "lockstep") != "lockstep" or "can" not in plant_config:
+        return True
+    return plant_config["can"].get("interface") == "udp"
 
 
 def can_sim_times(
@@ -536,5 +547,7 @@ def load_run(directory: str | Path) -> RunLogs:
         )  # fmt: skip
         stamps = np.array([f.timestamp for f in run.can_frames], dtype=float)
         ids = np.array([f.arbitration_id for f in run.can_frames], dtype=np.int64)
+        if not can_shares_the_tlogs_clock(run.plant):
+            truth_clock = None
         run.can_t, run.can_clock = can_sim_times(stamps, ids, run.rate_hz, truth_clock)
     return run
