@@ -187,15 +187,16 @@ DISTURBANCE_CLEARED: Final = "Disturbance cleared: nominal gains"
 class SensorTimeouts:
     """Silence after which a sensor or actuator counts as unhealthy, s (autopilot clock).
 
-    Defaults: depth and attitude 0.5 s (25 ticks at 50 Hz); plane servos 0.1 s
-    (5 of their 20 ms status cycles, the DBC's command timeout rule); pump 0.5 s
-    (5 of its 100 ms cycles).
+    Defaults: depth and attitude 0.5 s (25 ticks at 50 Hz); plane servos 0.3 s
+    (15 of their 20 ms status cycles, the DBC's command timeout rule); pump 1.5 s
+    (15 of its 100 ms cycles). On a loaded host the loop has stalled up to 143 ms
+    (docs/performance.md): these leave twice that before a healthy part is declared lost.
     """
 
     depth_s: float = 0.5
     attitude_s: float = 0.5
-    servo_s: float = 0.1
-    pump_s: float = 0.5
+    servo_s: float = 0.3
+    pump_s: float = 1.5
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -237,7 +238,11 @@ class AutopilotProcessConfig:
     ``mission`` (``autopilot.modes``; docs/missions.md).
     ``can_key_file``: the SecOC key of the vehicle CAN (hil.secoc, a file of mode
     0600; None: E2E protection only, as on a bus without SecOC).
-    Log paths: None = not written.
+    Log paths: None = not written. ``log_start_usec``: in lockstep, the logs (tlog
+    records) and the CAN frames sent are stamped with this (us since the Unix epoch:
+    the run's wall-clock start) plus the autopilot clock, so every log of a run has
+    one time base and two runs with the same start give identical files; None: the
+    wall clock when the process starts. Real time stamps with the wall clock.
     """
 
     core: AutopilotConfig = field(default_factory=_default_core)
@@ -269,6 +274,7 @@ class AutopilotProcessConfig:
     mission_file: str | None = None
     mission_protocol: MissionProtocolConfig = field(default_factory=MissionProtocolConfig)
     can_key_file: str | None = None
+    log_start_usec: int | None = None
 
     def __post_init__(self) -> None:
         if self.clock not in get_args(ClockKind):
@@ -292,6 +298,8 @@ class AutopilotProcessConfig:
             )
         ModeMachine(self.mission, self.initial_mode)  # validates the mission and the mode
         parse_urls(self.gcs_extra)
+        if self.log_start_usec is not None and not 0 <= self.log_start_usec < 2**62:
+            raise ValueError(f"log_start_usec must be >= 0 us, got {self.log_start_usec!r}")
 
 
 def config_from_mapping(data: Mapping[str, Any]) -> AutopilotProcessConfig:
@@ -385,6 +393,9 @@ class AutopilotRuntime:
         self._mission_file = None if cfg.mission_file is None else MissionFile(cfg.mission_file)
 
         self._now_s = 0.0
+        self._log_start_usec = (
+            wall_clock_usec() if cfg.log_start_usec is None else cfg.log_start_usec
+        )
         self._output: AutopilotOutput | None = None
         self._depth_hat = 0.0
         self._depth_started = False
@@ -426,7 +437,8 @@ class AutopilotRuntime:
         except BaseException:
             self.close()
             raise
-        self.can = VehicleCan(self._bus, self._can_key)
+        lockstep = cfg.clock == "lockstep"
+        self.can = VehicleCan(self._bus, self._can_key, self._log_stamp_s if lockstep else None)
         self.decoder = SensorDecoder()
         missions = MissionProtocol(self.gcs_endpoint.mav, self, cfg.mission_protocol)
         # SYSTEM_TIME: the host's clock in real time; in lockstep none (a ground station's
@@ -446,8 +458,9 @@ class AutopilotRuntime:
     def _endpoint(self, link: UdpLinkConfig, tlog_path: str | None) -> MavEndpoint:
         tlog = None
         if tlog_path is not None:
-            # Lockstep logs carry the simulation clock, so two runs give identical files.
-            clock = self._now_usec if self.config.clock == "lockstep" else wall_clock_usec
+            # Lockstep logs: the run's start plus the simulation clock (one time base for
+            # every log of the run, and two runs with one start give identical files).
+            clock = self._log_usec if self.config.clock == "lockstep" else wall_clock_usec
             tlog = TlogWriter(tlog_path, clock_usec=clock)
             self._tlogs.append(tlog)
         if link.role == "udpin" and link.port:
@@ -469,8 +482,11 @@ class AutopilotRuntime:
             self._endpoints.append(extra[-1])
         return EndpointGroup([self.gcs_endpoint, *extra])
 
-    def _now_usec(self) -> int:
-        return round(self._now_s * US_PER_S)
+    def _log_usec(self) -> int:
+        return self._log_start_usec + round(self._now_s * US_PER_S)
+
+    def _log_stamp_s(self) -> float:
+        return self._log_usec() / US_PER_S
 
     # -- parameters ---------------------------------------------------------------------------
     def _register_tunables(self) -> None:

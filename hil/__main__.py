@@ -29,7 +29,7 @@ from hil.lifecycle import Interrupted, LockError, StopSignals
 from hil.mavlink import LinkConfigError
 from hil.progress import Progress
 from hil.runner import RunnerError, Tap, print_summary, run_scenario
-from hil.scenario import Scenario, load_scenario
+from hil.scenario import load_scenario
 from hil.sitl import (
     DEFAULT_SCENARIO,
     SCENARIOS,
@@ -40,7 +40,7 @@ from hil.sitl import (
 )
 
 
-def _tap(args: argparse.Namespace, scenario: Scenario) -> Tap | None:
+def _tap(args: argparse.Namespace) -> Tap | None:
     """The live rerun tap the options ask for (rerun is imported only then)."""
     if not (args.rerun or args.rerun_connect or args.rerun_save):
         return None
@@ -58,7 +58,7 @@ def _tap(args: argparse.Namespace, scenario: Scenario) -> Tap | None:
         return None
     except LiveSinkError as exc:
         raise ConfigError(f"rerun: {exc}") from exc
-    return LiveTap(rec, scenario.run.rate_hz)
+    return LiveTap(rec)
 
 
 def _can_config(args: argparse.Namespace) -> CanConfig | None:
@@ -114,6 +114,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", type=Path, help="scenario TOML file (see python -m hil list)")
     run.add_argument("--realtime", action="store_true", help="run in real time instead of lockstep")
     _add_run_options(run, "with --realtime: a ground station that sees the vehicle too")
+    run.add_argument(
+        "--log-start-usec",
+        type=int,
+        metavar="US",
+        help="lockstep: stamp the logs at this start (us since the Unix epoch) plus the "
+        "simulated time, to repeat a run byte for byte; default: the wall clock at the start",
+    )
     sitl = sub.add_parser(
         "sitl", help="fly the vehicle live from ground stations, in real time, until stopped"
     )
@@ -137,7 +144,7 @@ def _run(args: argparse.Namespace) -> int:
     urls = sitl_endpoints(args.gcs) if sitl else gcs_endpoints(args.gcs)
     can = _can_config(args)
     out = args.out or Path("out") / (f"sitl_{scenario.name}" if sitl else scenario.name)
-    tap = _tap(args, scenario)
+    tap = _tap(args)
     if sitl:
         where = ", ".join(map(str, urls))
         print(f"hil sitl: {scenario.name}: the vehicle is at {where}; stop with Ctrl-C", flush=True)
@@ -151,6 +158,7 @@ def _run(args: argparse.Namespace) -> int:
         gcs_urls=urls,
         until_stopped=sitl,
         progress=progress,
+        log_start_usec=None if sitl else args.log_start_usec,
     )
     print_summary(outcome.summary)
     print(f"logs and summary.json in {out}/")

@@ -91,8 +91,11 @@ COUNTER_MODULO: Final = 1 << COUNTER_BITS
 #: counter, 4..6 the MAC, 7 the CRC.
 SECURED_LENGTH: Final = 8
 AUTHENTIC_BYTES: Final = 4
-#: A command times out after this many of its cycle times without a valid frame.
-COMMAND_TIMEOUT_CYCLES: Final = 5
+#: A command times out after this many of its cycle times without a valid frame: 300 ms
+#: for PLANE_CMD, twice the longest stall of the autopilot's loop measured on a loaded
+#: 2-core host (143 ms, docs/performance.md "Real time on a loaded machine"), and three
+#: periods of a 10 Hz autopilot (the thesis's 0.1 s step).
+COMMAND_TIMEOUT_CYCLES: Final = 15
 
 
 class CommandMode(IntEnum):

@@ -57,7 +57,7 @@ from hil.progress import Progress
 from hil.scenario import GcsAction, Scenario
 from hil.secoc import write_key_file
 from hil.sensor_link import MAX_TICK_DATAGRAM, decode_truth
-from hil.tlog import read_tlog
+from hil.tlog import read_tlog, wall_clock_usec
 from hil.units import ft_to_m
 from hil.verdict import judge
 from tools.events import RunEvent, read_events
@@ -370,6 +370,7 @@ def hil_session(
     gcs_urls: tuple[EndpointUrl, ...] = (),
     until_stopped: bool = False,
     exit_codes: dict[str, int] | None = None,
+    log_start_usec: int | None = None,
 ) -> Iterator[HilSession]:
     """Start the bus (unless ``can`` names one), its recorder, the autopilot and the plant
     simulator for ``scenario``; on exit stop them (plant first) and record exit codes.
@@ -384,7 +385,9 @@ def hil_session(
     ``exit_codes`` (if given) is filled with the processes' exit codes as they stop.
 
     ``out_dir`` is locked for the run (another live run into it is refused), and a
-    scenario value for a setting the runner owns is refused (``check_runner_settings``)."""
+    scenario value for a setting the runner owns is refused (``check_runner_settings``).
+    ``log_start_usec``: the start stamp both processes put on their lockstep logs (None:
+    the wall clock now)."""
     check_runner_settings(scenario)
     # The scenario's own extra ground stations are held and checked as --gcs ones are.
     gcs_urls = (*parse_urls(scenario.autopilot.get("gcs_extra", ())), *gcs_urls)
@@ -393,6 +396,8 @@ def hil_session(
         raise ConfigError("--gcs needs --realtime: in lockstep the vehicle outruns the clock")
     prepare_out_dir(out_dir)
     clock = "realtime" if realtime else "lockstep"
+    # One time base for the run's logs, read once and handed to both processes.
+    start_usec = wall_clock_usec() if log_start_usec is None else log_start_usec
     sensor_port = free_port()
     can_key = str(write_key_file(out_dir / CAN_KEY))  # a new key per run: fresh FVs from 0
     started: list[ManagedProcess] = []
@@ -429,6 +434,7 @@ def hil_session(
             gcs_tlog=str(out_dir / GCS_TLOG),
             status_path=str(out_dir / "autopilot_status.json"),
             can_key_file=can_key,
+            log_start_usec=start_usec,
         )
         if gcs_urls:
             autopilot_table["gcs_extra"] = [str(u) for u in gcs_urls]
@@ -443,6 +449,7 @@ def hil_session(
             "sensor_tlog": str(out_dir / SENSOR_TLOG),
             "status_path": str(out_dir / "plant_status.json"),
             "can_key_file": can_key,
+            "log_start_usec": start_usec,
         }
         if sync is not None:
             plant_table["gcs_sync"] = {"port": sync.port}
@@ -499,12 +506,16 @@ def run_scenario(
     gcs_urls: tuple[EndpointUrl, ...] = (),
     until_stopped: bool = False,
     progress: Progress | None = None,
+    log_start_usec: int | None = None,
 ) -> RunOutcome:
     """Carry out ``scenario``; logs and summary.json go to ``out_dir``; ``tap`` (if any)
     sees the run live and is closed at its end; ``progress`` (if any) is kept up to date.
 
     A stop signal (``hil.lifecycle.Interrupted``) ends the run early: the processes stop,
-    the logs close, and summary.json holds the metrics so far with ``interrupted`` set."""
+    the logs close, and summary.json holds the metrics so far with ``interrupted`` set.
+    ``log_start_usec``: the lockstep logs' start stamp (us since the epoch; None: the
+    wall clock at the start); two lockstep runs with the same one give byte-identical
+    logs."""
     sent: list[dict[str, Any]] = []
     exit_codes: dict[str, int] = {}
     interrupted: Interrupted | None = None
@@ -520,6 +531,7 @@ def run_scenario(
             gcs_urls=gcs_urls,
             until_stopped=until_stopped,
             exit_codes=exit_codes,
+            log_start_usec=log_start_usec,
         ) as session:
             listeners = _Listeners(tap, progress)
             station = GroundStation(session.gcs, scenario.gcs, listeners)  # type: ignore[arg-type]
@@ -624,8 +636,8 @@ def summarize(
                 hf_cutoff_hz=wave_band_cutoff_hz(sea_state_of(scenario), scenario.run.rate_hz),
                 at_surface=np.array([bool(r.at_surface) for r in rows]),
             )
+            summary["settle_s"] = scenario.run.settle_s
             summary.update(metrics)
-            summary["hf_power_ratio"] = metrics["plane_hf_power_ratio"]
             summary["ticks"] = len(rows)
             summary["simulated_s"] = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     for name in ("autopilot_status.json", "plant_status.json"):
@@ -685,10 +697,13 @@ PRINTED_EVENTS = 20
 def print_summary(summary: dict[str, Any], stream: IO[str] = sys.stdout) -> None:
     keys = [
         "scenario", "ok", "ticks", "simulated_s", "max_depth_error_ft", "rms_depth_error_ft",
-        "mean_depth_offset_ft", "max_pitch_error_deg", "left_surface", "plane_saturation_pct",
-        "plane_tv_deg_per_min", "hf_power_ratio", "failsafes", "unscripted_mode_changes",
-        "unscripted_disarms", "critical_texts",
+        "mean_depth_offset_ft", "max_pitch_error_deg", "submerged_after_settle",
+        "plane_saturation_pct", "plane_tv_deg_per_min", "hf_power_ratio", "failsafes",
+        "unscripted_mode_changes", "unscripted_disarms", "critical_texts",
     ]  # fmt: skip
+    if "window_start_s" in summary:
+        window = f"{summary['window_start_s']:.6g}-{summary['window_end_s']:.6g} s"
+        stream.write(f"{'metrics over':>24}: {window} (simulation time)\n")
     for k in keys:
         if k in summary:
             v = summary[k]

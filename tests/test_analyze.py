@@ -34,7 +34,8 @@ def bow_deg(t: np.ndarray) -> np.ndarray:
     return np.where(t < 2.0, 30.0, 5.0)
 
 
-def write_truth(path: Path, ticks: int = TICKS) -> None:
+def write_truth(path: Path, ticks: int = TICKS, start_s: float = 0.0) -> None:
+    """``ticks`` plant ticks, stamped ``start_s`` + simulation time."""
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     t = np.arange(ticks) / RATE_HZ
     depth, bow = truth_depth(t), np.radians(bow_deg(t))
@@ -50,7 +51,8 @@ def write_truth(path: Path, ticks: int = TICKS) -> None:
                 at_surface=False,
             )
             usec = round(t[k] * 1e6)
-            log.write_messages(mav, encode_truth(mav, sample, usec), usec)
+            stamp = round(start_s * 1e6) + usec
+            log.write_messages(mav, encode_truth(mav, sample, usec), stamp)
 
 
 def write_gcs(
@@ -144,7 +146,7 @@ def test_tracking_metrics_against_the_gcs_depth_reference(metrics: dict) -> None
     assert metrics["mean_depth_offset_ft"] == pytest.approx(50 / 1000, abs=1e-4)
     assert metrics["max_pitch_error_deg"] == pytest.approx(math.degrees(0.01), rel=1e-3)
     assert metrics["ticks"] == TICKS
-    assert metrics["left_surface"] is True
+    assert metrics["submerged_after_settle"] is True
 
 
 def test_plane_saturation_and_activity(metrics: dict) -> None:
@@ -202,6 +204,36 @@ def test_can_stamps_map_onto_plant_ticks(run_dir: Path) -> None:
     assert run.can_t[0] == pytest.approx(0.0)
     assert run.can_t[1] == pytest.approx(0.5 / RATE_HZ)
     assert run.can_t[-1] == pytest.approx(99.5 / RATE_HZ)
+
+
+def test_can_stamps_on_the_truths_time_base_map_through_its_stamps(tmp_path: Path) -> None:
+    """A lockstep run's logs: truth records and CAN frames stamped at the run's start plus
+    simulation time (docs/metrics.md, "Time base"): each frame at its own stamp's time."""
+    start = 1_766_000_000.0
+    write_truth(tmp_path / "truth.tlog", ticks=100, start_s=start)
+    enc = FrameEncoder()
+    cmd = {"BowAngleCmd": 1.0, "SternAngleCmd": 0.0, "Mode": 1}
+    sim = np.array([0.0, 0.02, 0.5, 1.98, 2.5])  # the last after the truth's end
+    (tmp_path / "can.log").write_text(
+        "".join(candump_line(start + t, enc.encode(PLANE_CMD, cmd)) for t in sim)
+    )
+    run = tm.load_run(tmp_path)
+    assert run.can_clock == "truth_stamps"
+    np.testing.assert_array_equal(run.can_t, sim)
+
+
+def test_a_kernel_bus_in_lockstep_is_timed_by_its_status_frames(tmp_path: Path) -> None:
+    """socketcan stamps frames on arrival (wall clock) while lockstep tlogs carry the run's
+    start plus simulated time: the stamps overlap but do not share a clock."""
+    run_dir = write_run(tmp_path / "vcan")
+    write_truth(run_dir / "truth.tlog", start_s=WALL0)  # on the CAN log's stamps' span
+    assert tm.load_run(run_dir).can_clock == "truth_stamps"
+    (run_dir / "plant.toml").write_text(
+        f'rate_hz = {RATE_HZ}\nclock = "lockstep"\n[can]\ninterface = "socketcan"\n'
+    )
+    assert tm.load_run(run_dir).can_clock == "status_ticks"
+    assert tm.can_shares_the_tlogs_clock({"clock": "lockstep", "can": {"interface": "udp"}})
+    assert tm.can_shares_the_tlogs_clock({"clock": "realtime", "can": {"interface": "socketcan"}})
 
 
 def test_can_command_timing_on_the_wall_clock(tmp_path: Path) -> None:
@@ -282,3 +314,49 @@ def test_a_ground_station_log_alone(tmp_path: Path) -> None:
     assert m["mavlink_packets_lost"] == 3
     assert m["faults_injected"] == 0
     assert m["fault_false_alarms"] == 2  # with no injected fault, every raise is false
+
+
+def test_events_from_statustexts_and_heartbeats() -> None:
+    vehicle = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    sub, armed = mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+    def beat(mode: int, arm: bool):
+        return vehicle.heartbeat_encode(sub, 12, custom | (armed if arm else 0), mode, 4)
+
+    def text(severity: int, words: str):
+        return vehicle.statustext_encode(severity, words.encode(), 0, 0)
+
+    log = [
+        (0.0, beat(3, False)), (1.0, beat(3, True)), (2.0, text(4, "Disturbance detected: x")),
+        (3.0, text(2, "Fault detected, isolated: bow plane jammed")), (4.0, beat(2, True)),
+        (5.0, text(2, "GCS failsafe: heartbeat lost")), (6.0, beat(2, False)),
+        (7.0, text(6, "Bow plane fault cleared")), (8.0, text(6, "hello")),
+    ]  # fmt: skip
+    events = tm.run_events([(t, t, m) for t, m in log])
+    assert [(e.time_s, e.kind) for e in events] == [
+        (0.0, "mode"), (1.0, "arm"), (2.0, "detected"), (3.0, "fault"), (4.0, "mode"),
+        (5.0, "failsafe"), (6.0, "disarm"), (7.0, "cleared"), (8.0, "text"),
+    ]  # fmt: skip
+    assert events[0].text == "mode AUTO" and events[4].text == "mode ALT_HOLD"
+    assert events[3].level == "CRITICAL"
+
+
+def test_plots_shade_the_window_and_mark_the_events(run_dir: Path, tmp_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run = tm.load_run(run_dir)
+    m = analyze.analyze_run(run, settle_s=4.0)
+    fig, ax = plt.subplots()
+    analyze.mark_run(ax, (m["window_start_s"], m["window_end_s"]), tm.run_events(run.gcs))
+    (window,) = ax.patches
+    assert window.get_x() == pytest.approx(4.0) and window.get_width() == pytest.approx(15.98)
+    # The synthetic log's two faults and two clears, each a line at its time with its text.
+    lines = sorted(line.get_xdata()[0] for line in ax.get_lines())
+    assert lines == pytest.approx([3.0, 3.5, 12.3, 15.0])
+    assert any("bow plane jammed" in t.get_text() for t in ax.texts)
+    plt.close(fig)
+    assert analyze.write_plots([run], tmp_path, [m]) == ["depth.png", "planes.png", "pitch.png"]

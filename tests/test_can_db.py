@@ -430,8 +430,9 @@ def test_a_repeated_counter_with_other_data_is_an_intrusion() -> None:
 
 
 def test_command_timeouts_are_five_cycles_as_the_dbc_states() -> None:
-    assert can_db.command_timeout_s(PLANE_CMD) == pytest.approx(0.1)
-    assert can_db.command_timeout_s(TRIM_CMD) == pytest.approx(0.5)
+    # 15 cycles (the DBC's comment): 20 ms and 100 ms cycles.
+    assert can_db.command_timeout_s(PLANE_CMD) == pytest.approx(0.3)
+    assert can_db.command_timeout_s(TRIM_CMD) == pytest.approx(1.5)
 
 
 def test_watchdog_times_out_and_recovers() -> None:

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.runner import SENSOR_TLOG, SUMMARY, TRUTH_TLOG
+from hil.runner import CAN_LOG, SENSOR_TLOG, SUMMARY, TRUTH_TLOG
+from tests.candump import can_content
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -60,6 +61,8 @@ action = "depth"
 value = 21.0
 """
 
+#: The logs' start stamp (2026-01-01), the same for both runs: their time base.
+LOG_START_USEC = 1_767_225_600_000_000
 #: Summary entries that measure the host, not the run.
 HOST_KEYS = ("autopilot_status", "plant_status", "exit_codes")
 
@@ -81,7 +84,10 @@ def busy_cores() -> Iterator[None]:
 
 def _run(scenario: Path, out: Path) -> dict:
     subprocess.run(
-        [sys.executable, "-m", "hil", "run", str(scenario), "--out", str(out)],
+        [
+            *(sys.executable, "-m", "hil", "run", str(scenario), "--out", str(out)),
+            *("--log-start-usec", str(LOG_START_USEC)),
+        ],
         cwd=REPO,
         check=True,
         capture_output=True,
@@ -111,6 +117,7 @@ def test_a_busy_host_changes_nothing(
     busy = _run(scenario_file, tmp_path)
     for name in (TRUTH_TLOG, SENSOR_TLOG):
         assert (quiet_dir / name).read_bytes() == (tmp_path / name).read_bytes(), name
+    assert can_content(quiet_dir / CAN_LOG) == can_content(tmp_path / CAN_LOG)
     assert busy == quiet
     # The actions were played at their own times, on the simulated clock.
     sent = {a["time_s"]: a["sent_at_vehicle_time_s"] for a in busy["gcs_actions"]}

@@ -244,7 +244,7 @@ def test_pump_stops_on_timeout() -> None:
     rig = Rig()
     rig.run(2.0, trim_cmd=trim(100.0))
     assert _pump_rate(rig) == pytest.approx(PumpConfig().rate_slug_s, abs=0.5)
-    rig.run(0.62)  # TRIM_CMD times out after 500 ms
+    rig.run(can_db.command_timeout_s(TRIM_CMD) + 0.12)  # TRIM_CMD has timed out
     stopped = rig.actuators.pump.content
     assert 5.0 < stopped < 100.0
     rig.run(2.0)

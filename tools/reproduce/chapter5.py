@@ -49,7 +49,7 @@ from plant_sim.plant import PlantConfig
 from plant_sim.sensors import sensor_preset
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
 from tools.metrics import wave_band_cutoff_hz
-from tools.reproduce.report import Row, new_figure, save_figure
+from tools.reproduce.report import Row, mark_off_range, new_figure, save_figure
 
 Setting = Literal["thesis", "realistic"]
 SETTINGS: tuple[Setting, ...] = ("thesis", "realistic")
@@ -137,8 +137,8 @@ def metrics_row(case: Case, rec: RunRecord) -> Row:
         "wave_model": "full" if realistic else "affine",
         "spectrum": "printed",
         "seed": case.seed,
+        "settle_s": SETTLE_S,
         **m,
-        "hf_power_ratio": m["plane_hf_power_ratio"],
     }
     key = (case.controller, case.sea_state)
     row["thesis_reported"] = THESIS_REPORTED.get(key, "")
@@ -227,7 +227,7 @@ def summary_rows(rows: list[Row]) -> list[Row]:
                 "rms_depth_error_ft": float(np.mean([r["rms_depth_error_ft"] for r in rs])),
                 "mean_depth_offset_ft": float(np.mean([r["mean_depth_offset_ft"] for r in rs])),
                 "max_pitch_error_deg": max(r["max_pitch_error_deg"] for r in rs),
-                "left_surface": all(r["left_surface"] for r in rs),
+                "submerged_after_settle": all(r["submerged_after_settle"] for r in rs),
                 "plane_saturation_pct": float(np.mean([r["plane_saturation_pct"] for r in rs])),
                 "plane_rate_rms_deg_s": float(np.mean([r["plane_rate_rms_deg_s"] for r in rs])),
                 "plane_tv_deg_per_min": float(np.mean([r["plane_tv_deg_per_min"] for r in rs])),
@@ -248,18 +248,26 @@ def _figure(
     }
     if not runs:
         return
-    fig, ax = new_figure(4, 1, figsize=(9, 11), sharex=True)
+    fig, ax = new_figure(4, 1, figsize=(9, 12), sharex=True)
     first = next(iter(runs.values()))
     ax[0][0].plot(first["t"], first["ref"], "k--", lw=1, label="reference")
-    for name, tr in runs.items():
-        ax[0][0].plot(tr["t"], tr["depth"], lw=1, label=name)
-        ax[1][0].plot(tr["t"], tr["pitch_deg"], lw=1, label=name)
-    ax[0][0].set_ylabel("depth (ft)")
-    ax[0][0].invert_yaxis()
     ax[0][0].set_ylim(40, -2)
-    ax[0][0].legend(fontsize=7, ncol=4)
-    ax[1][0].set_ylabel("pitch (deg)")
     ax[1][0].set_ylim(-3, 3)
+    off_range: list[str] = []
+    for name, tr in runs.items():
+        (line,) = ax[0][0].plot(tr["t"], tr["depth"], lw=1, label=name)
+        ax[1][0].plot(tr["t"], tr["pitch_deg"], lw=1, label=name, color=line.get_color())
+        for axis, key, what in ((ax[0][0], "depth", "depth"), (ax[1][0], "pitch_deg", "pitch")):
+            note = mark_off_range(axis, tr["t"], tr[key], f"{name} {what}", line.get_color())
+            if note is not None:
+                off_range.append(note)
+    ax[0][0].set_ylabel("depth (ft)")
+    ax[0][0].legend(fontsize=7, ncol=4, loc="lower left")
+    ax[1][0].set_ylabel("pitch (deg)")
+    if off_range:
+        # Curves that leave the plotted range (a diamond on the edge where they leave it).
+        notes = "\n".join(["off the plotted range (a diamond where it leaves):", *off_range])
+        ax[1][0].set_title(notes, fontsize=7, loc="left")
     a2 = runs.get("approach2")
     if a2 is not None:
         ax[2][0].plot(a2["t"], a2["planes_deg"][:, 0], lw=0.8, label="bow (approach 2)")
