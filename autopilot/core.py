@@ -26,6 +26,13 @@ from autopilot.controller import Array, Controller, Reference
 from autopilot.depth_control import DepthControlConfig, build_depth_controller
 from autopilot.estimator import EstimatorConfig, Measurement, StateEstimator, build_estimator
 from autopilot.guidance import DepthFilterConfig, DepthTargetFilter
+from autopilot.modes import CRITICAL, Event
+from autopilot.reconfiguration import (
+    PlaneDecision,
+    PlaneReconfiguration,
+    PlaneReport,
+    ReconfigurationConfig,
+)
 from autopilot.trim import Trim, TrimConfig
 from hil.units import P_ATM_PA, pressure_to_depth_ft
 
@@ -52,6 +59,8 @@ class AutopilotConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     trim: TrimConfig = field(default_factory=TrimConfig)
     guidance: DepthFilterConfig = field(default_factory=DepthFilterConfig)
+    #: Hydroplane faults: planes out of the controller, the tank's share, servo loss.
+    faults: ReconfigurationConfig = field(default_factory=ReconfigurationConfig)
     #: Density and surface pressure the depth is computed with (ArduSub's way).
     water_density_kg_m3: float = 1025.0
     surface_pressure_pa: float = P_ATM_PA
@@ -77,6 +86,8 @@ class AutopilotOutput:
     x_hat: Array  # [w ft/s, Q rad/s, theta rad, h ft]
     disturbance_hat: Array  # [a_w ft/s^2, a_q rad/s^2] from the estimator
     telemetry: dict[str, float]
+    #: (severity, text) to announce: planes taken out or back, servo loss.
+    events: tuple[Event, ...] = ()
 
 
 @dataclass
@@ -101,6 +112,7 @@ class DepthAutopilot:
         self.guidance = DepthTargetFilter(cfg.guidance)
         self.controller = build_depth_controller(cfg.control, self.dt, cfg.trim.sea_state)
         self.trim = Trim(cfg.trim)
+        self.planes = PlaneReconfiguration(cfg.faults, self.dt)
         self.reset()
 
     def reset(self, depth_ft: float = 0.0) -> None:
@@ -110,6 +122,9 @@ class DepthAutopilot:
         self.guidance.reset(depth_ft)
         self.controller.reset()
         self.trim.reset()
+        self.planes.reset()
+        self._surfacing = False
+        self._tank = self.trim.command
         self._planes = np.zeros(2)
         self._x_hat = x0
         self.ticks = 0
@@ -179,35 +194,83 @@ class DepthAutopilot:
             heave_velocity_ft_s=sample.heave_velocity_ft_s,
         )
 
-    def tick(self, sample: SensorSample, applied: Array | None = None) -> AutopilotOutput:
+    @property
+    def tank_command(self) -> float:
+        """The tank content to command (slug): the trim's, plus the held planes' share
+        and the servo-loss action (``autopilot.reconfiguration``)."""
+        return self._tank
+
+    def tick(
+        self,
+        sample: SensorSample,
+        applied: Array | None = None,
+        plane_reports: tuple[PlaneReport | None, PlaneReport | None] | None = None,
+    ) -> AutopilotOutput:
         """One control period.
 
         ``applied``: the actuators' measured [bow rad, stern rad, tank slug] (servo
-        status), or None to take the previous commands as applied.
+        status), or None to take the previous commands as applied. ``plane_reports``:
+        what the servos' status frames say of each plane ("ok", "jammed", "lost": no
+        fresh status, its entry of ``applied`` is then not a measurement), None when
+        the caller has no status flags (the servo observer still watches the angles).
         """
         u_applied = (
-            np.append(self._planes, self.trim.command)
+            np.append(self._planes, self._tank)
             if applied is None
             else np.asarray(applied, dtype=float)
         )
+        reports = plane_reports or (None, None)
+        measured = [None if reports[i] == "lost" else float(u_applied[i]) for i in range(2)]
+        decision = self.planes.update(self._planes.tolist(), measured, reports)
+        hold = getattr(self.controller, "hold_inputs", None)
+        if hold is not None:
+            hold(decision.held)
         est = self.estimator.update(self.measurement(sample), u_applied)
         self._x_hat = np.asarray(est.x_hat, dtype=float)
+        events = self._servo_loss(decision)
         ref = self.guidance.step(self.dt)
         tank_now = float(u_applied[vehicle.TANK])
         out = self.controller.step(est.x_hat, ref, np.array([tank_now]))
-        self._planes = np.asarray(out.u, dtype=float)
-        tank = self.trim.update(
-            self._net_heave_load(out.telemetry, est.disturbance_hat, tank_now), self.dt
-        )
+        planes = np.asarray(out.u, dtype=float)
+        if decision.held:
+            planes = planes.copy()
+            for i, angle in decision.held.items():
+                planes[i] = angle  # a held plane is commanded where it is
+        self._planes = planes
+        offset = self.planes.update_tank(out.telemetry.get("pitch_ref_rad", 0.0), self.dt)
+        b_tank = float(vehicle.B_THESIS[0, vehicle.TANK])
+        load = self._net_heave_load(out.telemetry, est.disturbance_hat, tank_now)
+        trim = self.trim.update(load - b_tank * offset if offset else load, self.dt)
+        self._tank = self._tank_command(trim, offset)
         self.ticks += 1
         telemetry = out.telemetry  # the controller's fresh dict for this tick
-        telemetry["tank_cmd_slug"] = tank
+        telemetry["tank_cmd_slug"] = self._tank
         telemetry["depth_ref_ft"] = float(ref.x_d[vehicle.H])
+        telemetry["planes_held"] = float(len(decision.held))
         return AutopilotOutput(
             planes_rad=self._planes.copy(),
-            tank_slug=tank,
+            tank_slug=self._tank,
             reference=ref,
             x_hat=np.asarray(est.x_hat, dtype=float),
             disturbance_hat=np.asarray(est.disturbance_hat, dtype=float),
             telemetry=telemetry,
+            events=decision.announcements + events,
         )
+
+    def _tank_command(self, trim: float, offset: float) -> float:
+        limit = self.config.trim.limit_slug
+        if self._surfacing:
+            return -limit  # most buoyant: B[0, M_e] > 0, positive content is heavier
+        if not offset:
+            return trim
+        return min(max(trim + offset, -limit), limit)
+
+    def _servo_loss(self, decision: PlaneDecision) -> tuple[Event, ...]:
+        """The servo-loss action: with no plane left to command, surface on the tank."""
+        if not decision.all_lost or self.config.faults.servo_loss_action != "surface":
+            return ()
+        if self._surfacing:
+            return ()
+        self._surfacing = True
+        self.guidance.set_target(0.0)
+        return ((CRITICAL, "No hydroplane left: surfacing on the trim tank"),)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -114,6 +115,23 @@ class SubmarineSMCConfig:
     #: squares on [w', Q'] (weights 1/authority of each channel, pitch first: an
     #: unheld pitch turns into depth error at U per rad), or None to clip each plane.
     allocation_weights: tuple[float, float] | None = (1.0 / 0.066, 3.0 / 1.1e-3)
+    #: One plane left (the other held, autopilot.reconfiguration): the depth is steered
+    #: through the pitch, theta_d = (c h_tilde - h_d') / U; c in 1/s and the bound on
+    #: theta_d in deg. c = 0.09 1/s: measured best of 0.02-0.2 on the sea state 6 bow
+    #: jam (in process); above 0.15 the pitch loop (poles 0.1 and 0.3 1/s) lags it.
+    degraded_depth_gain: float = 0.09
+    degraded_pitch_limit_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.degraded_depth_gain) and self.degraded_depth_gain > 0):
+            raise ValueError(
+                f"degraded_depth_gain must be positive, got {self.degraded_depth_gain!r}"
+            )
+        if not (0 < self.degraded_pitch_limit_deg <= 30):
+            raise ValueError(
+                "degraded_pitch_limit_deg must be in (0, 30] deg, "
+                f"got {self.degraded_pitch_limit_deg!r}"
+            )
 
     def smc(self) -> SMCConfig:
         return SMCConfig(
@@ -177,9 +195,16 @@ class ReducedModelController(Controller):
     """
 
     def __init__(
-        self, inner: SlidingModeController, measured_integral: bool, wave_filter_s: float = 0.0
+        self,
+        inner: SlidingModeController,
+        measured_integral: bool,
+        wave_filter_s: float = 0.0,
+        degraded_depth_gain: float = 0.09,
+        degraded_pitch_limit_rad: float = math.radians(5.0),
     ) -> None:
         self.inner = inner
+        self.degraded_depth_gain = degraded_depth_gain
+        self.degraded_pitch_limit = degraded_pitch_limit_rad
         self.dt = inner.dt
         self.measured_integral = measured_integral
         self.wave_filter_s = wave_filter_s
@@ -190,12 +215,19 @@ class ReducedModelController(Controller):
         self.inner.reset()
         self._x: Array | None = None
 
+    def hold_inputs(self, held: Mapping[int, float]) -> None:
+        """Planes (input index -> angle, rad) the law treats as known inputs from the
+        next tick (SlidingModeController.hold_inputs)."""
+        self.inner.hold_inputs(held)
+
     def step(self, x: Array, ref: Reference, known: Array | None = None) -> ControlOutput:
         x = np.asarray(x, dtype=float)
         self._x = x.copy() if self._x is None else self._x + self._alpha * (x - self._x)
         x = self._x
         # Plain floats for the scalar algebra: numpy's per-call cost dominates at this size.
         W, Q, TH, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
+        if self.inner.held_inputs:
+            ref = self._depth_through_pitch(x.tolist(), ref)
         xs, x_d, xdot_d = x.tolist(), ref.x_d.tolist(), ref.xdot_d.tolist()
         integral = None
         if self.measured_integral:
@@ -212,7 +244,31 @@ class ReducedModelController(Controller):
         )
         out.telemetry["depth_err_ft"] = xs[H] - x_d[H]
         out.telemetry["pitch_err_rad"] = xs[TH] - x_d[TH]
+        if self.inner.held_inputs:
+            out.telemetry["pitch_ref_rad"] = x_d[TH]
         return out
+
+    def _depth_through_pitch(self, xs: list[float], ref: Reference) -> Reference:
+        """The reference with a pitch that steers the depth, for one plane left.
+
+        A single plane cannot hold both surfaces; the allocation keeps the pitch
+        (weighted first), so the depth is steered through it: (5.9) at small angles,
+        h' = w - U theta, and asking the pitch's share of it for the depth rate
+        h_d' - c h_tilde gives theta_d = (c h_tilde - h_d') / U, within
+        +-``degraded_pitch_limit``. The heave velocity is left out of theta_d: it
+        follows the pitch through the hull's coupling (A[0, 1] of (2.4)), and fed
+        back there it lags the loop (measured: 2.5 ft of depth error instead of 1.3
+        in the sea state 6 bow jam). theta_d' is not fed forward (Q_d = 0) for the
+        same reason.
+        """
+        TH, Q, H = vehicle.THETA, vehicle.Q, vehicle.H
+        x_d, xdot_d = ref.x_d.copy(), ref.xdot_d.copy()
+        arg = (self.degraded_depth_gain * (xs[H] - x_d[H]) - xdot_d[H]) / vehicle.U_THESIS
+        limit = self.degraded_pitch_limit
+        x_d[TH] = min(max(arg, -limit), limit)
+        x_d[Q] = 0.0
+        xdot_d[Q] = 0.0
+        return Reference(x_d=x_d, xdot_d=xdot_d)
 
 
 def pitch_compensated_reference(x: Array, ref: Reference) -> Reference:
@@ -248,7 +304,13 @@ def build_depth_controller(config: DepthControlConfig, dt: float, sea_state: int
             inner = Approach1SMC(model, dt, config.smc.observer(dt, tau_f), smc, limits)
         else:
             inner = Approach2SMC(model, dt, config.smc.observer(dt, tau_f), smc, limits)
-        return ReducedModelController(inner, config.smc.integral == "measured", wave_s)
+        return ReducedModelController(
+            inner,
+            config.smc.integral == "measured",
+            wave_s,
+            config.smc.degraded_depth_gain,
+            math.radians(config.smc.degraded_pitch_limit_deg),
+        )
     if kind == "pid":
         return CascadedPid(dataclasses.replace(config.pid, dt=dt))
     if kind == "lqi":

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 from abc import abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Literal
 
@@ -299,11 +299,28 @@ class Allocator:
             else None
         )
 
-    def __call__(self, u_wanted: Array) -> Array:
+    def __call__(self, u_wanted: Array, held: Mapping[int, float] | None = None) -> Array:
+        """The allocated inputs; ``held`` pins inputs at given values (a box of width 0):
+        the others then minimise |W (G_free u_free - (G u_wanted - G_held u_held))|, the
+        least-squares equivalent control on the free columns of G."""
+        lo, hi = self.limits.lower, self.limits.upper
+        if held:
+            lo, hi = lo.copy(), hi.copy()
+            for i, value in held.items():
+                lo[i] = hi[i] = min(max(value, self.limits.lower[i]), self.limits.upper[i])
         if self._two is not None:
-            return np.array(_box_least_squares_2(*self._two, u_wanted.tolist()))
-        M, lim = self._M, self.limits
-        return lim.clip(lsq_linear(M, M @ u_wanted, bounds=(lim.lower, lim.upper)).x)
+            q00, q01, q11, _, _ = self._two
+            box = (lo.tolist(), hi.tolist()) if held else self._two[3:]
+            return np.array(_box_least_squares_2(q00, q01, q11, *box, u_wanted.tolist()))
+        M = self._M
+        if held:  # lsq_linear wants lo < hi: solve on the free columns
+            free = [i for i in range(M.shape[1]) if i not in held]
+            u = np.array(lo)
+            if free:
+                rhs = M @ u_wanted - M[:, list(held)] @ u[list(held)]
+                u[free] = lsq_linear(M[:, free], rhs, bounds=(lo[free], hi[free])).x
+            return np.minimum(np.maximum(u, lo), hi)
+        return self.limits.clip(lsq_linear(M, M @ u_wanted, bounds=(lo, hi)).x)
 
 
 def _box_least_squares_2(
@@ -465,6 +482,9 @@ class SlidingModeController(Controller):
                 raise ValueError(f"allocation_weights must be positive, got {w}")
             if limits is not None:
                 self._allocator = Allocator(self.law.G, limits, weights)
+        self._held_allocator = self._allocator
+        if self._held_allocator is None and limits is not None:
+            self._held_allocator = Allocator(self.law.G, limits, np.ones(m))
         self._telemetry_keys = tuple(
             f"{prefix}_{i}"
             for prefix, size in (("s", m), ("k", m), ("rf", model.n_states), ("sat", m))
@@ -477,6 +497,30 @@ class SlidingModeController(Controller):
         """The surface integral sigma (see SlidingSurface)."""
         return self.surface.sigma
 
+    @property
+    def held_inputs(self) -> Mapping[int, float]:
+        """The inputs held this tick (``hold_inputs``)."""
+        return self._held
+
+    def hold_inputs(self, held: Mapping[int, float]) -> None:
+        """Inputs that are not commanded from the next tick on, at the value each holds
+        (input index -> value, input units; empty: every input commanded).
+
+        A jammed actuator's measured value, or the value one assumes of an actuator that
+        stopped reporting. Its column of B then acts as a known input, B_j u_j, and the
+        law is solved on the remaining columns: the equivalent control (4.41), (5.14) in
+        the least-squares sense, with the allocation weights (unit weights when none are
+        configured); the inputs in B_fault = B + Delta B (3.4) that have failed are no
+        longer unknowns of the law but part of its known terms. The commanded value of a
+        held input is the held value. Needs input limits.
+        """
+        if held and self._held_allocator is None:
+            raise ValueError("holding inputs needs input limits (the allocation's box)")
+        for i in held:
+            if not 0 <= i < self.model.n_inputs:
+                raise ValueError(f"no input {i}: the model has {self.model.n_inputs}")
+        self._held = {int(i): float(v) for i, v in held.items()}
+
     def reset(self) -> None:
         self.surface.reset()
         self._residual_level: float | None = None
@@ -484,6 +528,7 @@ class SlidingModeController(Controller):
         self._known_prev: Array | None = None
         self._saturation = np.zeros(self.model.n_inputs)
         self._started = False
+        self._held: dict[int, float] = {}
 
     def previous_inputs(self, known: Array | None) -> tuple[Array, Array | None]:
         """The command and known input applied over the interval that just ended.
@@ -525,7 +570,10 @@ class SlidingModeController(Controller):
         if self.limits is not None:
             clipped = self.limits.clip(u)
             self._saturation = np.sign(u - clipped)  # +1 above, -1 below its range
-            if self._allocator is not None and self._saturation.any():
+            if self._held:
+                self._saturation[list(self._held)] = 0.0  # pinned, not saturated
+                clipped = self._held_allocator(u, self._held)
+            elif self._allocator is not None and self._saturation.any():
                 clipped = self._allocator(u)
             u = clipped
         self._u_prev, self._known_prev, self._started = u, known, True
