@@ -50,6 +50,10 @@ class SensorSample(Protocol):
     def heave_velocity_ft_s(self) -> float | None: ...
 
 
+#: STATUSTEXT (<= 50 characters) when the depth sensor is distrusted.
+DEPTH_DEGRADED = "Depth sensor faulty: depth from dead reckoning"
+
+
 @dataclass(frozen=True)
 class AutopilotConfig:
     """The control core's configuration; every field is a tunable of the vehicle."""
@@ -124,6 +128,7 @@ class DepthAutopilot:
         self.trim.reset()
         self.planes.reset()
         self._surfacing = False
+        self._depth_distrusted = False
         self._tank = self.trim.command
         self._planes = np.zeros(2)
         self._x_hat = x0
@@ -205,6 +210,7 @@ class DepthAutopilot:
         sample: SensorSample,
         applied: Array | None = None,
         plane_reports: tuple[PlaneReport | None, PlaneReport | None] | None = None,
+        commanded: Array | None = None,
     ) -> AutopilotOutput:
         """One control period.
 
@@ -213,6 +219,9 @@ class DepthAutopilot:
         what the servos' status frames say of each plane ("ok", "jammed", "lost": no
         fresh status, its entry of ``applied`` is then not a measurement), None when
         the caller has no status flags (the servo observer still watches the angles).
+        ``commanded``: the plane commands sent over the interval that just ended (rad),
+        None when they were this core's (a caller that sends neutral planes while it
+        does not control must say so, or the servo observer sees a jam).
         """
         u_applied = (
             np.append(self._planes, self._tank)
@@ -221,13 +230,14 @@ class DepthAutopilot:
         )
         reports = plane_reports or (None, None)
         measured = [None if reports[i] == "lost" else float(u_applied[i]) for i in range(2)]
-        decision = self.planes.update(self._planes.tolist(), measured, reports)
+        sent = self._planes if commanded is None else np.asarray(commanded, dtype=float)
+        decision = self.planes.update(sent.tolist(), measured, reports)
         hold = getattr(self.controller, "hold_inputs", None)
         if hold is not None:
             hold(decision.held)
         est = self.estimator.update(self.measurement(sample), u_applied)
         self._x_hat = np.asarray(est.x_hat, dtype=float)
-        events = self._servo_loss(decision)
+        events = self._servo_loss(decision) + self._depth_sensor(est.depth_trusted)
         ref = self.guidance.step(self.dt)
         tank_now = float(u_applied[vehicle.TANK])
         out = self.controller.step(est.x_hat, ref, np.array([tank_now]))
@@ -247,6 +257,7 @@ class DepthAutopilot:
         telemetry["tank_cmd_slug"] = self._tank
         telemetry["depth_ref_ft"] = float(ref.x_d[vehicle.H])
         telemetry["planes_held"] = float(len(decision.held))
+        telemetry["depth_degraded"] = float(not est.depth_trusted)
         return AutopilotOutput(
             planes_rad=self._planes.copy(),
             tank_slug=self._tank,
@@ -264,6 +275,13 @@ class DepthAutopilot:
         if not offset:
             return trim
         return min(max(trim + offset, -limit), limit)
+
+    def _depth_sensor(self, trusted: bool) -> tuple[Event, ...]:
+        """Announce once that the estimator stopped trusting the depth sensor."""
+        if trusted or self._depth_distrusted:
+            return ()
+        self._depth_distrusted = True
+        return ((CRITICAL, DEPTH_DEGRADED),)
 
     def _servo_loss(self, decision: PlaneDecision) -> tuple[Event, ...]:
         """The servo-loss action: with no plane left to command, surface on the tank."""

@@ -19,6 +19,23 @@ Measurements arrive per channel and may be missing (dropout, a slower sensor):
 each tick updates with the channels present only. A non-finite reading is
 treated as missing and counted, so a bad sample never stops the control loop.
 
+Depth-sensor fault detection (``DepthSensorMonitor``, a dedicated-observer residual in
+the sense of (3.11): the depth predicted without the depth sensor against the depth
+measured): the residual over a window of ``depth_monitor_window_s``
+
+    r_k = (y_h,k - y_h,k-N) - sum over the window of (h_pred,j - h_hat,j-1)
+
+is the measured change of depth minus the change the filter's model predicts from its
+heave velocity and pitch, h' = w - U theta (5.9), one interval at a time. A stuck
+sensor gives r = minus the predicted change (which the filter, following the reading,
+shrinks: so a reading unchanged over a window while the pitch moves is stuck too), a
+bias step b gives r = b for a window.
+Over its threshold (3.19) for ``depth_monitor_samples`` depth readings in a row, the
+depth sensor is distrusted for good (latched until reset): the filter runs on pitch,
+pitch rate and the model (its depth is dead reckoning, whose error grows) and the
+output says so (``depth_trusted``). Only below ``depth_monitor_min_depth_ft``: at the
+surface the hull rides the free surface, which the model does not know.
+
 ``PassThroughEstimator`` is the thesis's ideal case (chapters 4-5 assume the
 full state measured): the state is taken from the measurement as it is.
 """
@@ -27,6 +44,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass, fields
 from typing import Literal
 
@@ -80,6 +98,8 @@ class EstimatorOutput:
     disturbance_hat: Array
     covariance_diag: Array
     rejected_total: int
+    #: False once the depth sensor has been found faulty (DepthSensorMonitor).
+    depth_trusted: bool = True
 
 
 def _finite_readings(meas: Measurement) -> tuple[list[float | None], int]:
@@ -167,12 +187,25 @@ class EstimatorConfig:
         1e-3,
     )
     speed_ft_s: float = vehicle.U_THESIS
+    #: Depth-sensor monitor (module docstring): on/off, window s, threshold ft, the
+    #: readings over it before the sensor is distrusted, and the depth below which it
+    #: watches, ft.
+    depth_monitor: bool = True
+    depth_monitor_window_s: float = 2.0
+    depth_monitor_threshold_ft: float = 0.45
+    depth_monitor_samples: int = 5
+    depth_monitor_min_depth_ft: float = 5.0
+    depth_monitor_pitch_motion_deg: float = 0.1
 
     def __post_init__(self) -> None:
         if self.kind not in ("kalman", "pass_through"):
             raise ValueError(f"kind must be 'kalman' or 'pass_through', got {self.kind!r}")
+        if self.depth_monitor_samples < 1:
+            raise ValueError(
+                f"depth_monitor_samples must be >= 1, got {self.depth_monitor_samples!r}"
+            )
         for f in fields(self):
-            if f.name == "kind":
+            if f.name in ("kind", "depth_monitor", "depth_monitor_samples"):
                 continue
             value = getattr(self, f.name)
             values = value if isinstance(value, tuple) else (value,)
@@ -240,6 +273,67 @@ def discrete_process_noise(A: Array, density: Array, dt: float) -> Array:
     return 0.5 * (Qd + Qd.T)
 
 
+class DepthSensorMonitor:
+    """The depth sensor's residual against dead reckoning (module docstring), ft."""
+
+    def __init__(self, config: EstimatorConfig, dt: float) -> None:
+        self.config = config
+        self.dt = dt
+        self._size = max(1, round(config.depth_monitor_window_s / dt))
+        self.reset()
+
+    def reset(self) -> None:
+        self._dead_reckoned = 0.0
+        self._history: deque[float] = deque(maxlen=self._size + 1)
+        self._pitch: deque[float] = deque(maxlen=self._size + 1)
+        self._last_reading: float | None = None
+        self._unchanged = 0
+        self._over = 0
+        self.residual = 0.0
+        self.faulty = False
+
+    def update(
+        self,
+        predicted_ft: float,
+        depth_ft: float | None,
+        depth_hat: float,
+        pitch_rad: float | None = None,
+    ) -> bool:
+        """One tick: the change of depth the filter's model predicted over the interval
+        that just ended (ft), the depth and pitch readings (None: none this tick) and the
+        filter's depth; True while the sensor is to be trusted."""
+        cfg = self.config
+        self._dead_reckoned += predicted_ft
+        if pitch_rad is not None:
+            self._pitch.append(pitch_rad)
+        if self.faulty or depth_ft is None:
+            return not self.faulty
+        if depth_hat < cfg.depth_monitor_min_depth_ft:
+            self._history.clear()
+            self._over = self._unchanged = 0
+            return True
+        self._history.append(depth_ft - self._dead_reckoned)
+        self._unchanged = self._unchanged + 1 if depth_ft == self._last_reading else 0
+        self._last_reading = depth_ft
+        if len(self._history) <= self._size:
+            return True
+        self.residual = self._history[-1] - self._history[0]
+        self._over = self._over + 1 if abs(self.residual) > cfg.depth_monitor_threshold_ft else 0
+        self.faulty = self._over >= cfg.depth_monitor_samples or self._frozen()
+        return not self.faulty
+
+    def _frozen(self) -> bool:
+        """A stuck reading the filter would follow: the filter explains a constant
+        depth with its heave velocity, so r stays small. A depth reading unchanged to
+        the last bit over a window while the pitch moved (by more than
+        ``depth_monitor_pitch_motion_deg``) has not been measuring: sensor noise alone
+        changes it, and a pitching boat changes depth (5.9)."""
+        if self._unchanged < self._size or len(self._pitch) < 2:
+            return False
+        spread = max(self._pitch) - min(self._pitch)
+        return spread > math.radians(self.config.depth_monitor_pitch_motion_deg)
+
+
 class KalmanEstimator(StateEstimator):
     """Discrete Kalman filter / extended-state observer on (2.4) + (5.9).
 
@@ -265,6 +359,9 @@ class KalmanEstimator(StateEstimator):
         self._Qd = discrete_process_noise(self.model.A, self.config.process_density(), dt)
         self._r = tuple(float(v) for v in self.config.measurement_std() ** 2)
         self._P0 = np.diag(np.asarray(self.config.initial_std) ** 2)
+        self.depth_monitor = (
+            DepthSensorMonitor(self.config, dt) if self.config.depth_monitor else None
+        )
         self.reset(np.zeros(N_VEHICLE))
 
     def reset(self, x0: ArrayLike) -> None:
@@ -272,6 +369,8 @@ class KalmanEstimator(StateEstimator):
         self._P = self._P0.copy()
         self._started = False
         self.rejected_total = 0
+        if self.depth_monitor is not None:
+            self.depth_monitor.reset()
 
     def update(self, meas: Measurement, u_applied: ArrayLike) -> EstimatorOutput:
         u = _check_input(u_applied, self.model.n_inputs)
@@ -279,9 +378,17 @@ class KalmanEstimator(StateEstimator):
         self.rejected_total += rejected
         z, P = self._z, self._P
         if self._started:
+            h_before = z.item(vehicle.H)
             z = self._Ad @ z + self._Bd @ u
             P = self._Ad @ P @ self._Ad.T + self._Qd
             P = 0.5 * (P + P.T)  # the products round asymmetrically
+            if self.depth_monitor is not None and not self.depth_monitor.update(
+                z.item(vehicle.H) - h_before,
+                readings[vehicle.H],
+                z.item(vehicle.H),
+                readings[vehicle.THETA],
+            ):
+                readings[vehicle.H] = None  # distrusted: pitch, pitch rate and the model
         self._started = True
         for i, y in enumerate(readings):
             if y is not None:
@@ -292,6 +399,7 @@ class KalmanEstimator(StateEstimator):
             disturbance_hat=z[N_VEHICLE:].copy(),
             covariance_diag=P.diagonal().copy(),
             rejected_total=self.rejected_total,
+            depth_trusted=self.depth_monitor is None or not self.depth_monitor.faulty,
         )
 
     def _correct(self, z: Array, P: Array, i: int, y: float) -> tuple[Array, Array]:

@@ -256,8 +256,9 @@ class PlaneReconfiguration:
     def _transition(name: str, old: PlaneState, new: PlaneState) -> Event:
         if new == "ok":
             return INFO, f"{name.capitalize()} plane back in use: {old} cleared"
-        what = "jammed" if new == "jammed" else "not reporting, held at its last angle"
-        return WARNING, f"{name.capitalize()} plane {what}: reconfigured without it"
+        # STATUSTEXT holds 50 characters.
+        what = "jammed" if new == "jammed" else "lost: held"
+        return WARNING, f"{name.capitalize()} plane {what}, reconfigured without it"
 
     def tank_offset_slug(self) -> float:
         """The tank content (slug) added to the trim's while a plane is held."""

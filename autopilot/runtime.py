@@ -105,9 +105,11 @@ from autopilot.modes import (
     Health,
     MissionItem,
     ModeMachine,
+    ServoReport,
     Snapshot,
 )
 from autopilot.params import ParameterError, ParameterRegistry
+from autopilot.reconfiguration import PlaneReport
 from autopilot.tunables import TUNABLES, Tunable, replace_path
 from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import RealTimeScheduler, TriggeredScheduler
@@ -485,7 +487,7 @@ class AutopilotRuntime:
             water_temperature_c=0.0,
             plane_cmd_rad=(float(self._planes_sent[0]), float(self._planes_sent[1])),
             plane_meas_rad=None if bow is None or stern is None else (bow, stern),
-            tank_slug=self.core.trim.command if tank is None else tank,
+            tank_slug=self.core.tank_command if tank is None else tank,
             sensors=VehicleSensors(
                 depth=SensorState(healthy=health.depth_ok),
                 attitude=SensorState(healthy=health.attitude_ok),
@@ -524,10 +526,22 @@ class AutopilotRuntime:
     def _applied(self) -> np.ndarray:
         """[bow rad, stern rad, tank slug] acting on the boat: measured where fresh, else
         what was commanded (planes as sent, tank as the trim commands it)."""
-        commanded = (self._planes_sent[0], self._planes_sent[1], self.core.trim.command)
+        commanded = (self._planes_sent[0], self._planes_sent[1], self.core.tank_command)
         return np.array(
             [c if m is None else m for m, c in zip(self._measured(), commanded, strict=True)]
         )
+
+    def _plane_reports(self) -> tuple[PlaneReport, PlaneReport]:
+        """What the servos' status frames say of each plane, for the core's
+        reconfiguration: jammed, lost (it reported, then stopped) or ok."""
+        health = self._health()
+
+        def report(servo: ServoReport) -> PlaneReport:
+            if servo.jammed:
+                return "jammed"
+            return "lost" if servo.ever_reported and not servo.reporting else "ok"
+
+        return report(health.bow), report(health.stern)
 
     def _on_gcs_failsafe(self, lost: bool, action: int) -> None:
         self.modes.gcs_failsafe(lost, action, self._snapshot())
@@ -545,6 +559,7 @@ class AutopilotRuntime:
             # Engaging: the controller has not been flying, so start it afresh (integrators,
             # observer) from the estimate, with the guidance at rest at the present depth.
             self.core.controller.reset()
+            self.core.planes.reset()
             self.core.guidance.reset(float(self._x_hat()[vehicle.H]))
             self._engaged = True
         elif not self.modes.controlling:
@@ -587,17 +602,21 @@ class AutopilotRuntime:
         controlling = self.modes.controlling
         planes = np.zeros(2)
         try:
-            out = self.core.tick(sample, self._applied())
+            out = self.core.tick(
+                sample, self._applied(), self._plane_reports(), commanded=self._planes_sent
+            )
         except Exception:
             # A bug in the core must not take the vehicle's commands with it: planes neutral.
             self.tick_errors += 1
             log.exception("control core failed at t = %.3f s", now_s)
         else:
             self._output = out
+            for severity, text in out.events:
+                self._event(severity, text)
             if controlling:
                 planes = out.planes_rad
             self._set_fault_flag(controlling and out.telemetry.get("fault", 0.0) >= 0.5)
-        self.can.send_commands(now_s, planes, self.core.trim.command, controlling)
+        self.can.send_commands(now_s, planes, self.core.tank_command, controlling)
         # PLANE_CMD is out: what follows is off the path from sample to command.
         self._tick_durations.add(time.perf_counter_ns() - started)
         self._planes_sent = np.asarray(planes, dtype=float)

@@ -1,0 +1,209 @@
+"""Reconfiguration on faults: held inputs in the SMC's law, the servo observer, the plane
+states, the depth-sensor monitor, and closed loops with the plant in process."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import cache
+
+import numpy as np
+import pytest
+
+from autopilot import vehicle
+from autopilot.controller import InputLimits, Reference
+from autopilot.core import DEPTH_DEGRADED
+from autopilot.estimator import EstimatorConfig, KalmanEstimator, Measurement
+from autopilot.modes import CRITICAL, INFO, WARNING
+from autopilot.reconfiguration import (
+    PlaneReconfiguration,
+    ReconfigurationConfig,
+    ServoObserver,
+    ServoObserverConfig,
+)
+from autopilot.smc import Allocator, SMCConfig, StandardSMC
+from hil.inprocess import RunRecord, simulate
+from hil.scenario import inprocess_spec, load_scenario
+from plant_sim.actuators import Servo
+from plant_sim.events import ScheduledEvent
+
+DT = 0.02
+
+
+# -- the law on the remaining columns ---------------------------------------------------------
+def test_allocator_holds_an_input_and_solves_the_other_by_weighted_least_squares() -> None:
+    G = vehicle.B_THESIS[:2, :2]
+    weights = np.array([1.0 / 0.066, 3.0 / 1.1e-3])
+    alloc = Allocator(G, InputLimits.symmetric(0.5, 2), weights)
+    wanted = np.array([0.3, -0.1])
+    held = 0.17
+    u = alloc(wanted, {0: held})
+    assert u[0] == held
+    # The free column's least-squares solution of W G u = W G wanted with u_0 held.
+    M = np.diag(weights) @ G
+    rhs = M @ wanted - M[:, 0] * held
+    expected = float(M[:, 1] @ rhs / (M[:, 1] @ M[:, 1]))
+    assert u[1] == pytest.approx(expected, rel=1e-9)
+    # Through the general (lsq_linear) path too.
+    alloc3 = Allocator(np.eye(3), InputLimits.symmetric(1.0, 3), np.ones(3))
+    u3 = alloc3(np.array([0.2, 2.0, -0.3]), {1: 0.4})
+    np.testing.assert_allclose(u3, [0.2, 0.4, -0.3], atol=1e-6)
+
+
+def test_held_input_is_commanded_where_it_is_and_the_law_uses_the_other() -> None:
+    model = vehicle.reduced_model()
+    limits = InputLimits.symmetric(vehicle.PLANE_LIMIT_RAD, 2)
+    config = SMCConfig(lambda_diag=(0.05, 0.1), phi=(0.04, 6e-4), k_nom=(0.012, 1.8e-4))
+    smc = StandardSMC(model, 0.1, config, limits)
+    x, ref, theta = np.array([0.2, 0.001]), Reference.hold(np.zeros(2)), np.array([0.0])
+    free = smc.step(x, ref, theta).u
+    smc.reset()
+    smc.hold_inputs({0: 0.1})
+    held = smc.step(x, ref, theta).u
+    assert held[0] == 0.1
+    assert held[1] != free[1]
+    assert smc.held_inputs == {0: 0.1}
+    with pytest.raises(ValueError, match="no input 2"):
+        smc.hold_inputs({2: 0.0})
+    smc.hold_inputs({})
+    assert smc.step(x, ref, theta).u[0] != 0.1
+
+
+# -- the servo observer -------------------------------------------------------------------------
+def _servo_run(jam_at_s: float | None, seconds: float = 60.0) -> tuple[list[bool], Servo]:
+    """The plant's servo under a varied command, watched by the servo observer."""
+    servo = Servo()
+    obs = ServoObserver(ServoObserverConfig(), DT)
+    rng = np.random.default_rng(3)
+    flags, cmd = [], 0.0
+    for k in range(round(seconds / DT)):
+        t = k * DT
+        if jam_at_s is not None and abs(t - jam_at_s) < DT / 2:
+            servo.jam(math.radians(10.0))
+        flags.append(obs.update(cmd, servo.position))
+        if k % 50 == 0:
+            cmd = float(rng.uniform(-0.5, 0.5))  # steps up to 57 deg: the rate limit acts
+        servo.step(cmd, DT)
+    return flags, servo
+
+
+def test_servo_observer_follows_a_healthy_servo_without_alarm() -> None:
+    flags, _ = _servo_run(None)
+    assert not any(flags)
+
+
+def test_servo_observer_flags_a_jam_within_its_persistence() -> None:
+    flags, _ = _servo_run(20.0)
+    first = flags.index(True)
+    assert not any(flags[: round(20.0 / DT)])
+    assert first * DT - 20.0 <= (ServoObserverConfig().on_samples + 1) * DT + 1e-9
+
+
+# -- plane states -------------------------------------------------------------------------------
+def test_plane_states_lost_held_at_the_last_angle_then_back() -> None:
+    planes = PlaneReconfiguration(ReconfigurationConfig(), DT)
+    d = planes.update([0.1, 0.0], [0.1, 0.0])
+    assert d.states == ("ok", "ok") and not d.held
+    d = planes.update([0.1, 0.0], [None, 0.0], ("lost", "ok"))
+    assert d.states == ("lost", "ok")
+    assert d.held == {0: 0.1}
+    assert d.announcements[0][0] == WARNING and "Bow" in d.announcements[0][1]
+    assert all(len(text) <= 50 for _, text in d.announcements)  # one STATUSTEXT
+    d = planes.update([0.1, 0.0], [0.1, 0.0], ("ok", "ok"))
+    assert d.states == ("ok", "ok") and not d.held
+    assert d.announcements[0][0] == INFO
+
+
+def test_reported_jam_is_held_and_released_with_the_flag() -> None:
+    planes = PlaneReconfiguration(ReconfigurationConfig(), DT)
+    planes.update([0.0, 0.0], [0.0, 0.0])
+    d = planes.update([0.0, 0.0], [0.0, 0.2], ("ok", "jammed"))
+    assert d.states == ("ok", "jammed") and d.held == {1: 0.2}
+    # Held at 0.2 and commanded there: released when the servo says so.
+    d = planes.update([0.0, 0.2], [0.0, 0.2], ("ok", "ok"))
+    assert d.states == ("ok", "ok") and not d.held
+
+
+def test_disabled_reconfiguration_keeps_every_plane() -> None:
+    planes = PlaneReconfiguration(ReconfigurationConfig(enabled=False), DT)
+    d = planes.update([0.0, 0.0], [0.3, None], ("jammed", "lost"))
+    assert d.states == ("ok", "ok") and not d.held
+
+
+# -- closed loops ---------------------------------------------------------------------------------
+SCENARIO = "scenarios/ss6_bow_jam.toml"
+RATE_HZ = 10.0
+
+
+@cache
+def _closed_loop(
+    faults: tuple[ScheduledEvent, ...], enabled: bool = True, duration_s: float = 150.0
+) -> RunRecord:
+    """The sea state 6 hold of SCENARIO at 10 Hz (a fifth of the ticks) with ``faults``."""
+    spec = inprocess_spec(load_scenario(SCENARIO))
+    core = dataclasses.replace(
+        spec.autopilot,
+        rate_hz=RATE_HZ,
+        faults=dataclasses.replace(spec.autopilot.faults, enabled=enabled),
+    )
+    plant = dataclasses.replace(spec.plant, faults=faults)
+    return simulate(dataclasses.replace(spec, autopilot=core, plant=plant, duration_s=duration_s))
+
+
+def _depth_error(rec: RunRecord, start: float) -> np.ndarray:
+    m = rec.t >= start
+    return np.abs(rec.state[m, vehicle.H] - rec.depth_ref_ft[m])
+
+
+JAM = (ScheduledEvent(30.0, None, "bow", "jam", math.radians(10.0)),)
+
+
+def test_no_fault_no_reconfiguration() -> None:
+    rec = _closed_loop(())
+    assert not np.any(rec.telemetry["planes_held"] > 0)
+    assert not np.any(rec.telemetry["depth_degraded"] > 0)
+
+
+def test_bow_jam_leaves_the_allocation_and_the_depth_is_held() -> None:
+    rec = _closed_loop(JAM)
+    held = rec.telemetry["planes_held"] > 0
+    first = rec.t[np.argmax(held)]
+    assert 30.0 <= first <= 31.0
+    after = rec.t > first + 0.5
+    # The bow is commanded where it sits, not into saturation.
+    np.testing.assert_allclose(rec.planes_cmd_rad[after, 0], math.radians(10.0), atol=1e-3)
+    kept = _closed_loop(JAM, enabled=False)
+    assert _depth_error(rec, 30.0).max() < 0.7 * _depth_error(kept, 30.0).max()
+    assert _depth_error(rec, 30.0).max() < 2.0
+
+
+def test_biased_depth_sensor_is_distrusted_and_announced() -> None:
+    bias = (ScheduledEvent(60.0, None, "depth_sensor", "bias_step", 3000.0),)
+    rec = _closed_loop(bias)
+    degraded = rec.telemetry["depth_degraded"] > 0
+    assert not np.any(degraded[rec.t < 60.0])
+    assert np.any(degraded)
+    assert rec.t[np.argmax(degraded)] - 60.0 < 3.0
+    # On dead reckoning the truth stays nearer the target than the biased reading (1 ft).
+    assert np.sqrt(np.mean(_depth_error(rec, 60.0) ** 2)) < 0.9
+
+
+def test_depth_monitor_stuck_sensor_flags_once_the_boat_pitches() -> None:
+    est = KalmanEstimator(DT, EstimatorConfig())
+    est.reset(np.array([0.0, 0.0, 0.0, 30.0]))
+    trusted = []
+    # The boat pitches +-0.5 deg (10 s period); the depth reading stays at 30 ft.
+    for k in range(round(8.0 / DT)):
+        theta = math.radians(0.5) * math.sin(2 * math.pi * k * DT / 10.0)
+        meas = Measurement(depth_ft=30.0, pitch_rad=theta, pitch_rate_rad_s=0.0)
+        trusted.append(est.update(meas, np.zeros(3)).depth_trusted)
+    assert trusted[0] and not trusted[-1]
+    # Calm and level, an exact constant reading is believed.
+    est.reset(np.array([0.0, 0.0, 0.0, 30.0]))
+    calm = Measurement(depth_ft=30.0, pitch_rad=0.0, pitch_rate_rad_s=0.0)
+    assert all(est.update(calm, np.zeros(3)).depth_trusted for _ in range(round(8.0 / DT)))
+
+
+def test_depth_sensor_event_text_fits_a_statustext() -> None:
+    assert len(DEPTH_DEGRADED) <= 50
+    assert CRITICAL < WARNING  # MAVLink: lower is more severe
