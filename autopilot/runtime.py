@@ -98,6 +98,7 @@ from autopilot.gcs_link import (
 )
 from autopilot.guidance import DepthEnvelopeError
 from autopilot.modes import (
+    CRITICAL,
     INFO,
     MODE_MANUAL,
     MODES,
@@ -111,6 +112,7 @@ from autopilot.modes import (
 from autopilot.params import ParameterError, ParameterRegistry
 from autopilot.reconfiguration import PlaneReport
 from autopilot.tunables import TUNABLES, Tunable, replace_path
+from autopilot.watchdog import LoopWatchdog
 from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import RealTimeScheduler, TriggeredScheduler
 from hil.config import from_mapping, load_toml
@@ -130,6 +132,9 @@ GCS_PORT: Final = 14550
 
 #: Tick durations kept for the load and timing statistics.
 _TICK_HISTORY: Final = 10_000
+#: Tick age, in control periods, at which the lockup watchdog reports a stall (10: 0.2 s
+#: at 50 Hz, after the servos' 0.1 s command timeout has already acted).
+_WATCHDOG_PERIODS: Final = 10
 #: Sensor-link messages read per wait at most, so a flood cannot stall the real-time loop.
 _MAX_SENSOR_READS: Final = 256
 #: The SensorSample values a real-time tick folds (the latest fresh one of each).
@@ -337,6 +342,7 @@ class AutopilotRuntime:
         self._stop = False
         self._closed = False
         self._scheduler: RealTimeScheduler | TriggeredScheduler | None = None
+        self._watchdog: LoopWatchdog | None = None
         self._tick_durations = _TickDurations(_TICK_HISTORY)
         #: Real time: the latest fresh value of each channel since the last tick.
         self._folded: dict[str, float | None] = dict.fromkeys(_SAMPLE_VALUES)
@@ -619,6 +625,8 @@ class AutopilotRuntime:
         self.can.send_commands(now_s, planes, self.core.tank_command, controlling)
         # PLANE_CMD is out: what follows is off the path from sample to command.
         self._tick_durations.add(time.perf_counter_ns() - started)
+        if self._watchdog is not None and (stall_s := self._watchdog.kick()) is not None:
+            self._event(CRITICAL, f"Control loop stalled {stall_s:.2f} s")
         self._planes_sent = np.asarray(planes, dtype=float)
         self.ticks += 1
         self.gcs.service(now_s)
@@ -690,10 +698,17 @@ class AutopilotRuntime:
         if self.config.clock == "lockstep":
             while not self._stop:
                 self.run_once(0.1)
-        elif self.config.realtime_trigger == "schedule":
-            self._run_on_schedule()
-        else:
-            self._run_on_samples()
+            return
+        # Real time: a lockup watchdog (lockstep waits for the plant by design).
+        self._watchdog = LoopWatchdog(_WATCHDOG_PERIODS / self.core.config.rate_hz)
+        self._watchdog.start()
+        try:
+            if self.config.realtime_trigger == "schedule":
+                self._run_on_schedule()
+            else:
+                self._run_on_samples()
+        finally:
+            self._watchdog.stop()
 
     def _run_on_schedule(self) -> None:
         scheduler = self._scheduler = RealTimeScheduler(self.core.config.rate_hz)
@@ -783,6 +798,7 @@ class AutopilotRuntime:
                 "sample_timeouts": self.sample_timeouts,
             },
             "gcs_link": link,
+            **({"watchdog": self._watchdog.stats()} if self._watchdog is not None else {}),
         }
         return _finite_or_none(report)
 

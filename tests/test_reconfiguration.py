@@ -207,3 +207,26 @@ def test_depth_monitor_stuck_sensor_flags_once_the_boat_pitches() -> None:
 def test_depth_sensor_event_text_fits_a_statustext() -> None:
     assert len(DEPTH_DEGRADED) <= 50
     assert CRITICAL < WARNING  # MAVLink: lower is more severe
+
+
+# -- the lockup watchdog -------------------------------------------------------------------------
+def test_watchdog_reports_a_stall_and_its_length() -> None:
+    import time
+
+    from autopilot.watchdog import LoopWatchdog
+
+    dog = LoopWatchdog(0.05)
+    dog.start()
+    try:
+        for _ in range(5):  # a healthy loop at 100 Hz
+            time.sleep(0.01)
+            assert dog.kick() is None
+        deadline = time.monotonic() + 5.0
+        while dog.stalls == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)  # the loop is stuck
+        stall = dog.kick()
+    finally:
+        dog.stop()
+    assert dog.stalls == 1
+    assert stall is not None and stall > 0.05
+    assert dog.stats()["longest_s"] == stall
