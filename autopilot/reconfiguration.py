@@ -10,10 +10,13 @@ while it sits at 10 deg). Here such a plane leaves the controller's inputs:
 - its angle becomes a known input: in (5.1), B_n u = b_free u_free + b_j delta_j, and
   b_j delta_j joins F theta among the known terms of (5.6); the law is solved on the
   remaining column (``SlidingModeController.hold_inputs``);
-- the trim tank takes the held plane's heave force: the tank offset
-  -B[0, j] delta_j / B[0, M_e] of (2.4) (the tank carries the steady heave load, the
-  remaining plane the pitch moment and the wave band), so the remaining plane is not
-  spent on a constant.
+- with one plane left, the depth is steered through the pitch (5.9)
+  (``depth_control.ReducedModelController``), and the trim tank takes the mean heave
+  load that pitch would otherwise carry: its content moves slowly with the pitch the
+  remaining plane is asked to hold (``update_tank``), so the remaining plane is not
+  spent on a constant. (Cancelling the held plane's own heave force b_j delta_j with
+  the tank instead was tried: the plane was carrying part of the mean load before it
+  jammed, and the boat rose 10 ft in the sea state 6 bow jam.)
 
 Each plane is in one of three states:
 
@@ -145,9 +148,10 @@ class ReconfigurationConfig:
 
     ``enabled``: take failed planes out of the controller (False: the thesis's
     controller, which keeps every plane whatever happens). ``tank_compensation``: the
-    tank takes a held plane's heave force. ``servo_loss_action``: what to do when no
-    plane can be commanded (both held): ``"surface"`` drives the tank to its most
-    buoyant content and the depth target to the surface; ``"none"`` only announces.
+    tank takes the mean heave load while a plane is held (``update_tank``).
+    ``servo_loss_action``: what to do when no plane can be commanded (both held):
+    ``"surface"`` drives the tank to its most buoyant content and the depth target to
+    the surface; ``"none"`` only announces.
     """
 
     enabled: bool = True
