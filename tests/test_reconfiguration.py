@@ -230,3 +230,38 @@ def test_watchdog_reports_a_stall_and_its_length() -> None:
     assert dog.stalls == 1
     assert stall is not None and stall > 0.05
     assert dog.stats()["longest_s"] == stall
+
+
+# -- the servo-loss action -----------------------------------------------------------------------
+def _core_ticks(faults: ReconfigurationConfig, reports: tuple) -> tuple[list, object]:
+    from autopilot.core import AutopilotConfig, DepthAutopilot
+    from hil.sensor_link import SensorSample
+    from hil.units import depth_to_pressure_pa
+
+    core = DepthAutopilot(AutopilotConfig(rate_hz=50.0, faults=faults))
+    core.reset(30.0)
+    sample = SensorSample(
+        time_usec=0,
+        pressure_pa=depth_to_pressure_pa(30.0, 1025.0),
+        pitch_rad=0.0,
+        pitch_rate_rad_s=0.0,
+        heave_velocity_ft_s=0.0,
+    )
+    events = list(core.tick(sample, np.zeros(3)).events)
+    for _ in range(3):
+        events += core.tick(sample, np.zeros(3), reports).events
+    return events, core
+
+
+def test_no_plane_left_surfaces_on_the_tank() -> None:
+    events, core = _core_ticks(ReconfigurationConfig(), ("lost", "lost"))
+    assert (CRITICAL, "No hydroplane left: surfacing on the trim tank") in events
+    assert core.tank_command == -core.config.trim.limit_slug
+    assert core.guidance.target_ft == 0.0
+    # By parameter: only announced.
+    events, core = _core_ticks(ReconfigurationConfig(servo_loss_action="none"), ("lost", "lost"))
+    assert not any(sev == CRITICAL for sev, _ in events)
+    assert core.tank_command != -core.config.trim.limit_slug
+    # One plane left is not a servo loss.
+    events, core = _core_ticks(ReconfigurationConfig(), ("lost", "ok"))
+    assert not any(sev == CRITICAL for sev, _ in events)
