@@ -51,7 +51,7 @@ class SensorSample(Protocol):
 
 
 #: STATUSTEXT (<= 50 characters) when the depth sensor is distrusted.
-DEPTH_DEGRADED = "Depth sensor faulty: depth from dead reckoning"
+DEPTH_DEGRADED = "Depth sensor fault: depth degraded"
 
 
 @dataclass(frozen=True)

@@ -26,15 +26,18 @@ measured): the residual over a window of ``depth_monitor_window_s``
     r_k = (y_h,k - y_h,k-N) - sum over the window of (h_pred,j - h_hat,j-1)
 
 is the measured change of depth minus the change the filter's model predicts from its
-heave velocity and pitch, h' = w - U theta (5.9), one interval at a time. A stuck
-sensor gives r = minus the predicted change (which the filter, following the reading,
-shrinks: so a reading unchanged over a window while the pitch moves is stuck too), a
-bias step b gives r = b for a window.
-Over its threshold (3.19) for ``depth_monitor_samples`` depth readings in a row, the
-depth sensor is distrusted for good (latched until reset): the filter runs on pitch,
-pitch rate and the model (its depth is dead reckoning, whose error grows) and the
-output says so (``depth_trusted``). Only below ``depth_monitor_min_depth_ft``: at the
-surface the hull rides the free surface, which the model does not know.
+heave velocity and pitch, h' = w - U theta (5.9), one interval at a time. A bias
+step b gives r = b for a window: over the threshold (3.19) for
+``depth_monitor_samples`` depth readings in a row, the step is taken as a bias and
+taken out of the readings from then on (the window restarts, so a later step, the
+bias clearing, is found and taken out the same way). A stuck sensor gives r = minus
+the predicted change, which the filter, following the reading, shrinks; so a reading
+unchanged to the last bit over a window while the pitch moved is stuck: the depth
+sensor is distrusted for good (until reset) and the filter runs on pitch, pitch rate
+and the model (dead reckoning: w, h and a_w on the model, a_w at its 30 s mean).
+Either way the output says so (``depth_trusted`` false). Only below
+``depth_monitor_min_depth_ft``: at the surface the hull rides the free surface, which
+the model does not know.
 
 ``PassThroughEstimator`` is the thesis's ideal case (chapters 4-5 assume the
 full state measured): the state is taken from the measurement as it is.
@@ -59,6 +62,8 @@ Array = NDArray[np.float64]
 
 #: Indices of the disturbance states in the Kalman filter's state vector.
 A_W, A_Q = 4, 5
+#: The heave side of the filter's state: w, h, a_w.
+_HEAVE_STATES = (vehicle.W, vehicle.H, A_W)
 #: Vehicle states [w, Q, theta, h], filter states (plus a_w, a_q), inputs [dB, dS, M_e].
 N_VEHICLE, N_STATES, N_INPUTS = 4, 6, 3
 
@@ -98,7 +103,7 @@ class EstimatorOutput:
     disturbance_hat: Array
     covariance_diag: Array
     rejected_total: int
-    #: False once the depth sensor has been found faulty (DepthSensorMonitor).
+    #: False once the depth sensor was found biased (compensated) or stuck (distrusted).
     depth_trusted: bool = True
 
 
@@ -196,6 +201,7 @@ class EstimatorConfig:
     depth_monitor_samples: int = 5
     depth_monitor_min_depth_ft: float = 5.0
     depth_monitor_pitch_motion_deg: float = 0.1
+    depth_monitor_load_s: float = 30.0
 
     def __post_init__(self) -> None:
         if self.kind not in ("kalman", "pass_through"):
@@ -288,9 +294,26 @@ class DepthSensorMonitor:
         self._pitch: deque[float] = deque(maxlen=self._size + 1)
         self._last_reading: float | None = None
         self._unchanged = 0
+        self._k = self._last_k = 0
         self._over = 0
         self.residual = 0.0
+        #: Stuck: distrusted for good.
         self.faulty = False
+        #: The bias taken out of the readings (ft) and the steps it was found in.
+        self.bias_ft = 0.0
+        self.steps = 0
+        self.mean_heave_load = 0.0
+        self._load_started = False
+
+    def track_heave_load(self, a_w: float) -> None:
+        """Follow the filter's heave load a_w (ft/s^2) with a low-pass of
+        ``depth_monitor_load_s``: its mean beneath the wave band, kept for when the
+        depth sensor is distrusted."""
+        if not self._load_started:
+            self.mean_heave_load, self._load_started = a_w, True
+            return
+        alpha = -math.expm1(-self.dt / self.config.depth_monitor_load_s)
+        self.mean_heave_load += alpha * (a_w - self.mean_heave_load)
 
     def update(
         self,
@@ -298,29 +321,46 @@ class DepthSensorMonitor:
         depth_ft: float | None,
         depth_hat: float,
         pitch_rad: float | None = None,
-    ) -> bool:
+    ) -> float | None:
         """One tick: the change of depth the filter's model predicted over the interval
         that just ended (ft), the depth and pitch readings (None: none this tick) and the
-        filter's depth; True while the sensor is to be trusted."""
+        filter's depth; the depth reading to use (ft): the reading less the steps found
+        so far, or None (none, or the sensor is stuck)."""
         cfg = self.config
         self._dead_reckoned += predicted_ft
+        self._k += 1
         if pitch_rad is not None:
             self._pitch.append(pitch_rad)
         if self.faulty or depth_ft is None:
-            return not self.faulty
+            return None
+        corrected = depth_ft - self.bias_ft
         if depth_hat < cfg.depth_monitor_min_depth_ft:
             self._history.clear()
             self._over = self._unchanged = 0
-            return True
-        self._history.append(depth_ft - self._dead_reckoned)
+            return corrected
+        if self._k - self._last_k > self._size:  # a gap longer than the window: restart
+            self._history.clear()
+            self._unchanged = 0
+        self._last_k = self._k
+        self._history.append(corrected - self._dead_reckoned)
         self._unchanged = self._unchanged + 1 if depth_ft == self._last_reading else 0
         self._last_reading = depth_ft
         if len(self._history) <= self._size:
-            return True
+            return corrected
         self.residual = self._history[-1] - self._history[0]
         self._over = self._over + 1 if abs(self.residual) > cfg.depth_monitor_threshold_ft else 0
-        self.faulty = self._over >= cfg.depth_monitor_samples or self._frozen()
-        return not self.faulty
+        if self._frozen():
+            self.faulty = True
+            return None
+        if self._over >= cfg.depth_monitor_samples:
+            # A step the model does not explain: a bias, taken out from now on (the
+            # window restarts, so a later step, the bias clearing, is found the same way).
+            self.bias_ft += self.residual
+            self.steps += 1
+            self._history.clear()
+            self._over = 0
+            return depth_ft - self.bias_ft
+        return corrected
 
     def _frozen(self) -> bool:
         """A stuck reading the filter would follow: the filter explains a constant
@@ -382,27 +422,41 @@ class KalmanEstimator(StateEstimator):
             z = self._Ad @ z + self._Bd @ u
             P = self._Ad @ P @ self._Ad.T + self._Qd
             P = 0.5 * (P + P.T)  # the products round asymmetrically
-            if self.depth_monitor is not None and not self.depth_monitor.update(
-                z.item(vehicle.H) - h_before,
-                readings[vehicle.H],
-                z.item(vehicle.H),
-                readings[vehicle.THETA],
-            ):
-                readings[vehicle.H] = None  # distrusted: pitch, pitch rate and the model
+            monitor = self.depth_monitor
+            if monitor is not None:
+                trusted_before = not monitor.faulty
+                readings[vehicle.H] = monitor.update(
+                    z.item(vehicle.H) - h_before,
+                    readings[vehicle.H],
+                    z.item(vehicle.H),
+                    readings[vehicle.THETA],
+                )
+                if monitor.faulty:  # stuck: pitch, pitch rate and the model
+                    if trusted_before:
+                        # Without depth, a_w is not observable: keep its slow mean, not
+                        # the wave load of the instant the sensor was distrusted.
+                        z = z.copy()
+                        z[A_W] = monitor.mean_heave_load
+                else:
+                    monitor.track_heave_load(z.item(A_W))
         self._started = True
+        heave_blind = self.depth_monitor is not None and self.depth_monitor.faulty
         for i, y in enumerate(readings):
             if y is not None:
-                z, P = self._correct(z, P, i, y)
+                z, P = self._correct(z, P, i, y, heave_blind)
         self._z, self._P = z, P
         return EstimatorOutput(
             x_hat=z[:N_VEHICLE].copy(),
             disturbance_hat=z[N_VEHICLE:].copy(),
             covariance_diag=P.diagonal().copy(),
             rejected_total=self.rejected_total,
-            depth_trusted=self.depth_monitor is None or not self.depth_monitor.faulty,
+            depth_trusted=self.depth_monitor is None
+            or not (self.depth_monitor.faulty or self.depth_monitor.steps),
         )
 
-    def _correct(self, z: Array, P: Array, i: int, y: float) -> tuple[Array, Array]:
+    def _correct(
+        self, z: Array, P: Array, i: int, y: float, heave_blind: bool = False
+    ) -> tuple[Array, Array]:
         """Measurement update with reading ``y`` of state ``i`` (H = e_i^T, variance r_i).
 
         The channels' noises are independent (R diagonal), so correcting with one
@@ -412,9 +466,21 @@ class KalmanEstimator(StateEstimator):
         (the Joseph form's value at this gain), written as P - g g^T with
         g = p / sqrt(s): exactly symmetric; with r_i > 0 it removes less than p_i from
         P_ii, so the variances stay positive.
+
+        ``heave_blind`` (the depth sensor distrusted): the pitch channels correct the
+        pitch states only; w, h and a_w run on the model (a_w held at its mean), since
+        through the wave-driven cross-covariances the pitch readings would move them
+        with nothing to hold them.
         """
         p = P[:, i].copy()
         s = p.item(i) + self._r[i]
+        if heave_blind:
+            # The gain with the heave entries removed, K = p_m / s, and the Joseph form
+            # of P at that (not optimal) gain: P - (p_m p^T + p p_m^T) / s + p_m p_m^T / s.
+            m = p.copy()
+            m[list(_HEAVE_STATES)] = 0.0
+            cross = m[:, None] * p
+            return z + m * ((y - z.item(i)) / s), P - (cross + cross.T - m[:, None] * m) / s
         g = p * (1.0 / math.sqrt(s))
         return z + p * ((y - z.item(i)) / s), P - g[:, None] * g
 
