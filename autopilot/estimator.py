@@ -194,8 +194,10 @@ class EstimatorConfig:
     speed_ft_s: float = vehicle.U_THESIS
     #: Depth-sensor monitor (module docstring): on/off, window s, threshold ft, the
     #: readings over it before the sensor is distrusted, and the depth below which it
-    #: watches, ft.
-    depth_monitor: bool = True
+    #: watches, ft. Off by default: on the chapter 5 dive at sea state 6 with realistic
+    #: sensors (``tools.reproduce chapter5 --quick``) it found a step that was not
+    #: there, and the dive was lost; measured without false alarms only on the hold.
+    depth_monitor: bool = False
     depth_monitor_window_s: float = 2.0
     depth_monitor_threshold_ft: float = 0.45
     depth_monitor_samples: int = 5

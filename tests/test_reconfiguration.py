@@ -137,7 +137,10 @@ RATE_HZ = 10.0
 
 @cache
 def _closed_loop(
-    faults: tuple[ScheduledEvent, ...], enabled: bool = True, duration_s: float = 150.0
+    faults: tuple[ScheduledEvent, ...],
+    enabled: bool = True,
+    duration_s: float = 150.0,
+    depth_monitor: bool = False,
 ) -> RunRecord:
     """The sea state 6 hold of SCENARIO at 10 Hz (a fifth of the ticks) with ``faults``."""
     spec = inprocess_spec(load_scenario(SCENARIO))
@@ -145,6 +148,7 @@ def _closed_loop(
         spec.autopilot,
         rate_hz=RATE_HZ,
         faults=dataclasses.replace(spec.autopilot.faults, enabled=enabled),
+        estimator=dataclasses.replace(spec.autopilot.estimator, depth_monitor=depth_monitor),
     )
     plant = dataclasses.replace(spec.plant, faults=faults)
     return simulate(dataclasses.replace(spec, autopilot=core, plant=plant, duration_s=duration_s))
@@ -183,7 +187,7 @@ def test_bow_jam_leaves_the_allocation_and_the_depth_is_held() -> None:
 
 def test_biased_depth_sensor_is_distrusted_and_announced() -> None:
     bias = (ScheduledEvent(60.0, None, "depth_sensor", "bias_step", 3000.0),)
-    rec = _closed_loop(bias)
+    rec = _closed_loop(bias, depth_monitor=True)
     degraded = rec.telemetry["depth_degraded"] > 0
     assert not np.any(degraded[rec.t < 60.0])
     assert np.any(degraded)
@@ -193,7 +197,7 @@ def test_biased_depth_sensor_is_distrusted_and_announced() -> None:
 
 
 def test_depth_monitor_stuck_sensor_flags_once_the_boat_pitches() -> None:
-    est = KalmanEstimator(DT, EstimatorConfig())
+    est = KalmanEstimator(DT, EstimatorConfig(depth_monitor=True))
     est.reset(np.array([0.0, 0.0, 0.0, 30.0]))
     trusted = []
     # The boat pitches +-0.5 deg (10 s period); the depth reading stays at 30 ft.
