@@ -37,10 +37,13 @@ the commands, corrected by the measured angle with a Luenberger gain (3.6):
     r_k         = delta_k - delta_hat_k                                          (3.7)
 
 A plane that follows its model gives r ~ 0; a jammed one r ~ (delta - c) a / (a + l_d)
-(a: the lag's gain per sample). The residual is evaluated with the threshold and
-persistence rule (3.19) (``observers.ResidualEvaluator``). A residual-detected jam is
-latched until the servo's own Jammed flag falls or the controller is reset: a plane
-held at its jam angle gives no residual that could show it free again.
+(a: the lag's gain per sample). The residual is evaluated one-sided, as how much
+farther the plane is from its command than the model, |c - delta| - |c - delta_hat|
+(a faster servo is not a fault; by the triangle inequality it never exceeds |r|),
+with the threshold and persistence rule (3.19) (``observers.ResidualEvaluator``).
+A residual-detected jam is latched until the servo's own Jammed flag falls or the
+controller is reset: a plane held at its jam angle gives no residual that could show
+it free again.
 """
 
 from __future__ import annotations
@@ -131,7 +134,11 @@ class ServoObserver:
             self._hat = hat
         self.residual = measured - self._hat
         self._y_prev = measured
-        detection = self._evaluator.update([self.residual], self._k * self.dt)
+        # One-sided: a plane farther from its command than the model is at fault; one
+        # nearer is a faster servo than (2.20)-(2.21), not a fault (a test rig's servo
+        # that follows at once, a real one quicker than the thesis's filter).
+        behind = abs(command_prev - measured) - abs(command_prev - self._hat)
+        detection = self._evaluator.update([max(behind, 0.0)], self._k * self.dt)
         self._k += 1
         return detection.fault
 

@@ -92,6 +92,15 @@ def test_servo_observer_follows_a_healthy_servo_without_alarm() -> None:
     assert not any(flags)
 
 
+def test_servo_observer_takes_a_faster_servo_for_healthy() -> None:
+    obs = ServoObserver(ServoObserverConfig(), DT)
+    position, rng = 0.0, np.random.default_rng(4)
+    for k in range(round(30.0 / DT)):
+        cmd = float(rng.uniform(-0.5, 0.5)) if k % 50 == 0 else position
+        assert not obs.update(position, position)  # at the previous command at once
+        position = cmd
+
+
 def test_servo_observer_flags_a_jam_within_its_persistence() -> None:
     flags, _ = _servo_run(20.0)
     first = flags.index(True)
