@@ -105,6 +105,7 @@ from autopilot.guidance import DepthEnvelopeError
 from autopilot.mission_protocol import MissionProtocol, MissionProtocolConfig
 from autopilot.mission_store import MissionCommand, MissionFile, MissionFileError
 from autopilot.modes import (
+    CRITICAL,
     INFO,
     MODE_ALT_HOLD,
     MODE_MANUAL,
@@ -115,6 +116,7 @@ from autopilot.modes import (
     Health,
     MissionItem,
     ModeMachine,
+    ServoReport,
     Snapshot,
     arming_failures,
 )
@@ -128,7 +130,9 @@ from autopilot.pilot_input import (
     pitch_hold,
     sticks_from_manual_control,
 )
+from autopilot.reconfiguration import PlaneReport
 from autopilot.tunables import TUNABLES, Tunable, replace_path
+from autopilot.watchdog import LoopWatchdog
 from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import REALTIME_NICE, RealTimeScheduler, TriggeredScheduler, raise_priority
 from hil.config import from_mapping, load_toml
@@ -150,6 +154,9 @@ GCS_PORT: Final = 14550
 
 #: Tick durations kept for the load and timing statistics.
 _TICK_HISTORY: Final = 10_000
+#: Tick age, in control periods, at which the lockup watchdog reports a stall (10: 0.2 s
+#: at 50 Hz, before the servos' 0.3 s command timeout acts, which stays the last line).
+_WATCHDOG_PERIODS: Final = 10
 #: Sensor-link messages read per wait at most, and the time reading them may take once the
 #: first has come (s), so a flood cannot stall the real-time loop.
 _MAX_SENSOR_READS: Final = 256
@@ -408,6 +415,7 @@ class AutopilotRuntime:
         self._stop = False
         self._closed = False
         self._scheduler: RealTimeScheduler | TriggeredScheduler | None = None
+        self._watchdog: LoopWatchdog | None = None
         self._tick_durations = _TickDurations(_TICK_HISTORY)
         #: Real time: the latest fresh value of each channel since the last tick.
         self._folded: dict[str, float | None] = dict.fromkeys(_SAMPLE_VALUES)
@@ -664,7 +672,7 @@ class AutopilotRuntime:
             water_temperature_c=0.0,
             plane_cmd_rad=(float(self._planes_sent[0]), float(self._planes_sent[1])),
             plane_meas_rad=None if bow is None or stern is None else (bow, stern),
-            tank_slug=self.core.trim.command if tank is None else tank,
+            tank_slug=self.core.tank_command if tank is None else tank,
             sensors=VehicleSensors(
                 depth=SensorState(healthy=health.depth_ok),
                 attitude=SensorState(healthy=health.attitude_ok),
@@ -760,10 +768,22 @@ class AutopilotRuntime:
     def _applied(self) -> np.ndarray:
         """[bow rad, stern rad, tank slug] acting on the boat: measured where fresh, else
         what was commanded (planes as sent, tank as the trim commands it)."""
-        commanded = (self._planes_sent[0], self._planes_sent[1], self.core.trim.command)
+        commanded = (self._planes_sent[0], self._planes_sent[1], self.core.tank_command)
         return np.array(
             [c if m is None else m for m, c in zip(self._measured(), commanded, strict=True)]
         )
+
+    def _plane_reports(self) -> tuple[PlaneReport, PlaneReport]:
+        """What the servos' status frames say of each plane, for the core's
+        reconfiguration: jammed, lost (it reported, then stopped) or ok."""
+        health = self._health()
+
+        def report(servo: ServoReport) -> PlaneReport:
+            if servo.jammed:
+                return "jammed"
+            return "lost" if servo.ever_reported and not servo.reporting else "ok"
+
+        return report(health.bow), report(health.stern)
 
     def _on_gcs_failsafe(self, lost: bool, action: int) -> None:
         self.modes.gcs_failsafe(lost, action, self._snapshot())
@@ -781,6 +801,7 @@ class AutopilotRuntime:
             # Engaging: the controller has not been flying, so start it afresh (integrators,
             # observer) from the estimate, with the guidance at rest at the present depth.
             self.core.controller.reset()
+            self.core.planes.reset()
             self.core.guidance.reset(float(self._x_hat()[vehicle.H]))
             self._engaged = True
         elif not self.modes.controlling:
@@ -829,21 +850,27 @@ class AutopilotRuntime:
         else:
             self._pilot_climbing = False
         try:
-            out = self.core.tick(sample, self._applied())
+            out = self.core.tick(
+                sample, self._applied(), self._plane_reports(), commanded=self._planes_sent
+            )
         except Exception:
             # A bug in the core must not take the vehicle's commands with it: planes neutral.
             self.tick_errors += 1
             log.exception("control core failed at t = %.3f s", now_s)
         else:
             self._output = out
+            for severity, text in out.events:
+                self._event(severity, text)
             if controlling:
                 planes = out.planes_rad
             elif self.modes.pilot_flies:
                 planes = self._pilot_planes(sticks)
             self._set_fault_flag(controlling and out.telemetry.get("fault", 0.0) >= 0.5)
-        self.can.send_commands(now_s, planes, self.core.trim.command, controlling)
+        self.can.send_commands(now_s, planes, self.core.tank_command, controlling)
         # PLANE_CMD is out: what follows is off the path from sample to command.
         self._tick_durations.add(time.perf_counter_ns() - started)
+        if self._watchdog is not None and (stall_s := self._watchdog.kick()) is not None:
+            self._event(CRITICAL, f"Control loop stalled {stall_s:.2f} s")
         self._planes_sent = np.asarray(planes, dtype=float)
         self.ticks += 1
         self._note_refusals(now_s)
@@ -960,10 +987,17 @@ class AutopilotRuntime:
         if self.config.clock == "lockstep":
             while not self._stop:
                 self.run_once(0.1)
-        elif self.config.realtime_trigger == "schedule":
-            self._run_on_schedule()
-        else:
-            self._run_on_samples()
+            return
+        # Real time: a lockup watchdog (lockstep waits for the plant by design).
+        self._watchdog = LoopWatchdog(_WATCHDOG_PERIODS / self.core.config.rate_hz)
+        self._watchdog.start()
+        try:
+            if self.config.realtime_trigger == "schedule":
+                self._run_on_schedule()
+            else:
+                self._run_on_samples()
+        finally:
+            self._watchdog.stop()
 
     def _run_on_schedule(self) -> None:
         scheduler = self._scheduler = RealTimeScheduler(self.core.config.rate_hz)
@@ -1061,6 +1095,7 @@ class AutopilotRuntime:
                 **_endpoint_counts(self.sensor_endpoint),
             },
             "gcs_link": link,
+            **({"watchdog": self._watchdog.stats()} if self._watchdog is not None else {}),
         }
         return _finite_or_none(report)
 
