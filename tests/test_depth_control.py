@@ -37,15 +37,34 @@ def _calm_step(kind: str) -> SimulationSpec:
     )
 
 
+#: Calm-water 30 -> 35 ft step (``_calm_step``), what each controller achieves, measured
+#: (PYTHONPATH=. python: simulate(_calm_step(kind)) per kind), and the bounds below at 3x
+#: of it, so a tenfold regression fails: [depth error over the last 20 s (ft), pitch
+#: over the run (deg), pitch over the last 20 s (deg), servo travel over the last 20 s
+#: (peak to peak of the measured plane angles, deg)].
+CALM_MEASURED: dict[str, tuple[float, float, float, float]] = {
+    "standard_smc": (1.06e-3, 9.1e-3, 2.6e-4, 6.4e-3),
+    "approach1": (1.06e-3, 1.11e-2, 2.6e-4, 6.4e-3),
+    "approach2": (2.8e-6, 1.15e-2, 2.3e-6, 3.7e-2),
+    "self_tuning": (6.4e-5, 1.99e-2, 8.2e-5, 6.6e-3),
+    "pid": (3.95e-2, 2.95, 2.8e-2, 5.4e-2),
+    "lqi": (2.5e-6, 3.7e-3, 2.2e-6, 3.9e-3),
+}
+
+
 @pytest.mark.parametrize("kind", CONTROLLER_KINDS)
 def test_calm_water_depth_change_converges_within_the_plane_limits(kind: str) -> None:
     rec = simulate(_calm_step(kind))
     depth = rec.state[:, vehicle.H]
-    assert abs(depth[-1] - 35.0) < 0.25, f"{kind} ends at {depth[-1]:.3f} ft"
-    # Settled: the last 20 s stay close to the target with the planes at rest.
+    pitch_deg = np.degrees(rec.state[:, vehicle.THETA])
+    depth_tail, pitch_max, pitch_tail, travel = (3.0 * v for v in CALM_MEASURED[kind])
+    # Settled: the last 20 s stay on the target, level, with the planes at rest.
     tail = rec.t > rec.t[-1] - 20.0
-    assert np.max(np.abs(depth[tail] - 35.0)) < 0.3
-    assert np.max(np.abs(np.degrees(rec.state[:, vehicle.THETA]))) < 6.0
+    assert np.max(np.abs(depth[tail] - 35.0)) < depth_tail, f"{kind} ends off 35 ft"
+    assert np.max(np.abs(pitch_deg)) < pitch_max
+    assert np.max(np.abs(pitch_deg[tail])) < pitch_tail
+    servos_deg = np.degrees(rec.actuators[tail, :2])
+    assert np.all(np.ptp(servos_deg, axis=0) < travel), np.ptp(servos_deg, axis=0)
     assert np.all(np.abs(rec.planes_cmd_rad) <= vehicle.PLANE_LIMIT_RAD + 1e-12)
 
 

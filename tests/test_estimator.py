@@ -354,7 +354,73 @@ def test_first_update_after_reset_only_corrects() -> None:
     assert out.x_hat[0] > 0.0  # bow plane down, stern plane up, tank heavy: w' > 0
 
 
-@settings(max_examples=60, deadline=None)
+class ReferenceKalman:
+    """A batch Kalman filter built from the thesis's equations, not the estimator's objects.
+
+    State [w, Q, theta, h, a_w, a_q]: (2.4) with the disturbances a_w, a_q added to
+    w' and Q' (random walks), depth h' = w - U theta (5.9). Discretised with a
+    zero-order hold (one matrix exponential of [[A, B], [0, 0]] dt); the process
+    noise by quadrature of e^(A s) Qc e^(A^T s) over the interval; every present
+    channel corrected at once in Joseph form.
+    """
+
+    def __init__(self, dt: float, cfg: EstimatorConfig) -> None:
+        A = np.zeros((6, 6))
+        A[:3, :3] = vehicle.A_THESIS
+        A[0, 4] = A[1, 5] = 1.0
+        A[3, 0], A[3, 2] = 1.0, -cfg.speed_ft_s
+        B = np.zeros((6, 3))
+        B[:3] = vehicle.B_THESIS
+        M = np.zeros((9, 9))
+        M[:6, :6], M[:6, 6:] = A, B
+        E = scipy.linalg.expm(M * dt)
+        self.Ad, self.Bd = E[:6, :6], E[:6, 6:]
+        density = np.array(
+            [
+                cfg.heave_accel_noise,
+                cfg.pitch_accel_noise,
+                0.0,
+                0.0,
+                cfg.heave_disturbance_rate,
+                cfg.pitch_disturbance_rate,
+            ]
+        )
+        Qc = np.diag(density**2)
+        self.Qd, _ = scipy.integrate.quad_vec(
+            lambda s: scipy.linalg.expm(A * s) @ Qc @ scipy.linalg.expm(A.T * s), 0.0, dt
+        )
+        sd = [
+            cfg.heave_velocity_noise_ft_s,
+            cfg.pitch_rate_noise_rad_s,
+            cfg.pitch_noise_rad,
+            cfg.depth_noise_ft,
+        ]
+        self.R = np.diag(np.square(sd))
+        self.z = np.zeros(6)
+        self.P = np.diag(np.square(cfg.initial_std))
+        self.started = False
+
+    def update(self, readings: list[float | None], u: np.ndarray) -> None:
+        if self.started:
+            self.z = self.Ad @ self.z + self.Bd @ u
+            self.P = self.Ad @ self.P @ self.Ad.T + self.Qd
+        self.started = True
+        rows = [i for i, v in enumerate(readings) if v is not None]
+        if rows:
+            H = np.eye(6)[rows]
+            R = self.R[np.ix_(rows, rows)]
+            K = self.P @ H.T @ np.linalg.inv(H @ self.P @ H.T + R)
+            self.z = self.z + K @ (np.array([readings[i] for i in rows]) - H @ self.z)
+            IKH = np.eye(6) - K @ H
+            self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
+
+
+def _channels(m: Measurement) -> list[float | None]:
+    """A measurement's readings in state order [w, Q, theta, h]."""
+    return [m.heave_velocity_ft_s, m.pitch_rate_rad_s, m.pitch_rad, m.depth_ft]
+
+
+@settings(max_examples=40, deadline=None)
 @given(
     readings=st.lists(st.one_of(st.none(), st.floats(-5.0, 5.0)), min_size=4, max_size=4),
     ticks=st.integers(1, 30),
@@ -363,33 +429,23 @@ def test_first_update_after_reset_only_corrects() -> None:
 def test_sequential_correction_is_the_batch_joseph_update(
     readings: list[float | None], ticks: int, seed: int
 ) -> None:
-    """The filter corrects one channel after the other; an independent batch Kalman
-    update (all present channels at once, Joseph form) from the same prior agrees."""
-    est = KalmanEstimator(DT)
+    """The filter predicts with (2.4)+(5.9) and corrects one channel after the other; an
+    independent batch Kalman filter (``ReferenceKalman``) fed the same measurements and
+    inputs, with varying inputs and dropped channels, agrees at every tick."""
+    cfg = EstimatorConfig()
+    est, ref = KalmanEstimator(DT, cfg), ReferenceKalman(DT, cfg)
     rng = np.random.default_rng(seed)
-    for _ in range(ticks):  # a prior that is not the initial one
-        est.update(noisy(rng.normal(0, 0.3, 4), rng), rng.normal(0, 0.1, 3))
-    z_prior = est._Ad @ est._z + est._Bd @ np.zeros(3)
-    P_prior = est._Ad @ est._P @ est._Ad.T + est._Qd
-    out = est.update(
-        Measurement(
-            heave_velocity_ft_s=readings[0],
-            pitch_rate_rad_s=readings[1],
-            pitch_rad=readings[2],
-            depth_ft=readings[3],
-        ),
-        np.zeros(3),
+    steps = [(noisy(rng.normal(0, 0.3, 4), rng), rng.normal(0, 0.1, 3)) for _ in range(ticks)]
+    last = Measurement(
+        heave_velocity_ft_s=readings[0],
+        pitch_rate_rad_s=readings[1],
+        pitch_rad=readings[2],
+        depth_ft=readings[3],
     )
-    rows = [i for i, v in enumerate(readings) if v is not None]
-    z, P = z_prior, P_prior
-    if rows:
-        H = np.eye(6)[rows]
-        R = np.diag(est.config.measurement_std()[rows] ** 2)
-        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
-        z = z + K @ (np.array([readings[i] for i in rows]) - H @ z)
-        IKH = np.eye(6) - K @ H
-        P = IKH @ P @ IKH.T + K @ R @ K.T
-    np.testing.assert_allclose(out.x_hat, z[:4], rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(out.disturbance_hat, z[4:], rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(out.covariance_diag, np.diag(P), rtol=1e-7, atol=1e-12)
-    assert np.all(np.linalg.eigvalsh(est._P) > 0)
+    for meas, u in [*steps, (last, rng.normal(0, 0.1, 3))]:
+        out = est.update(meas, u)
+        ref.update(_channels(meas), u)
+        np.testing.assert_allclose(out.x_hat, ref.z[:4], rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(out.disturbance_hat, ref.z[4:], rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(out.covariance_diag, np.diag(ref.P), rtol=1e-6, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(ref.P) > 0) and np.all(out.covariance_diag > 0)

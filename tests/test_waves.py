@@ -458,12 +458,17 @@ def test_scalar_elevation_and_loads_equal_a_fresh_numpy_evaluation(
 @settings(max_examples=30, deadline=None)
 @given(t=st.floats(min_value=-20.0, max_value=300.0), fade=st.sampled_from([0.0, 10.0]))
 def test_schedule_scalar_elevation_is_the_vectorised_one(t: float, fade: float) -> None:
-    schedule, _ = _schedule(fade)
+    schedule, cfgs = _schedule(fade)
     assert float(schedule.elevation_ft(t)) == float(schedule.elevation_ft(np.array([t]))[0])
-    k, alpha = schedule.weights(t)
-    assert schedule.active(t) == int(k)
+    # The events start at 0, 100 and 200 s; each fades in linearly over ``fade`` s.
+    k = 0 if t < 100.0 else (1 if t < 200.0 else 2)
+    alpha = 1.0 if k == 0 or fade == 0.0 else min(max((t - 100.0 * k) / fade, 0.0), 1.0)
+    assert schedule.active(t) == k
     x = state(h=5.0)
-    blended = float(alpha) * schedule.loads[int(k)](t, x)
-    if float(alpha) < 1.0:
-        blended = blended + (1.0 - float(alpha)) * schedule.loads[int(k) - 1](t, x)
-    np.testing.assert_array_equal(schedule(t, x), blended)
+    singles = [waves.make_wave_loads(c) for c in cfgs]
+    blended = alpha * singles[k](t, x)
+    if k > 0:
+        blended = blended + (1.0 - alpha) * singles[k - 1](t, x)
+    np.testing.assert_allclose(schedule(t, x), blended, rtol=1e-12, atol=1e-12)
+    vk, valpha = schedule.weights(np.array([t]))
+    assert (int(vk[0]), float(valpha[0])) == (k, pytest.approx(alpha, abs=1e-12))
