@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint clean
+.PHONY: demo test test-full mutate lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,13 +16,34 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) -m hil run scenarios/ss6_dive.toml --out out/ss6_dive
 
+# The CI entry (.ci/run): ruff, then the suite under coverage.py, the processes it starts
+# included (pyproject.toml [tool.coverage.run]); the report, also when a test failed, and
+# the floor on the modules docs/testing.md names.
+COVERAGE_FLOOR := hil/runner.py,tools/reproduce/chapter5.py
 test: $(STAMP)
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m coverage erase
+	$(PY) -m coverage run -m pytest -q; status=$$?; \
+	  $(PY) -m coverage combine -q && $(PY) -m coverage report; exit $$status
+	$(PY) -m coverage report --include=$(COVERAGE_FLOOR) --fail-under=85
+
+# Everything, the slow tests too (the full chapter-5 table: ~10 min of 2 cores more).
+test-full: $(STAMP)
+	$(PY) -m pytest -q -m ""
+
+# Mutation testing (docs/testing.md): mutmut over MUTATE (mutant-name globs; default the
+# module pyproject.toml's [tool.mutmut] only_mutate names), each mutant against the tests
+# of the selection that reach it, at most MUTATE_TIMEOUT s of wall time; then the survivors.
+MUTATE ?=
+MUTATE_TIMEOUT ?= 1800
+mutate: $(STAMP)
+	$(PY) -m pip install --quiet -e '.[dev,mutation]'
+	timeout $(MUTATE_TIMEOUT) $(PY) -m mutmut run --max-children 2 $(MUTATE); \
+	  $(PY) -m mutmut results
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis
+	rm -rf $(VENV) out .pytest_cache .hypothesis .coverage .coverage.* mutants

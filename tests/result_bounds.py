@@ -84,10 +84,23 @@ def suite_cases(sea_states: Iterable[int] = SEA_STATES) -> list[Case]:
     ]
 
 
+def _untraced() -> None:
+    """A pool worker's start: stop coverage.py's tracer if ``make test`` started one. It
+    doubles the simulations' time (measured: 3.4-3.9 -> 7.3-8.0 s of CPU for one 400 s
+    case); tests/test_reproduce_ch5_run.py measures the same code."""
+    try:
+        import coverage
+    except ImportError:
+        return
+    current = coverage.Coverage.current()
+    if current is not None:
+        current.stop()
+
+
 def run_cases(todo: Sequence[Case]) -> list[Row]:
     """The metrics rows of ``todo``, in parallel over the machine's cores, in order."""
     workers = min(len(todo), os.cpu_count() or 1)
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=_untraced) as pool:
         return [row for row, _ in pool.map(chapter5.run_case, todo)]
 
 
