@@ -47,7 +47,8 @@ def test_run_keeps_the_case_order_and_draws_the_sea_state_1_and_6_figures(
     assert drawn == ["fig5_dive_ss1_thesis.png", "fig5_dive_ss6_realistic.png"]
     assert all(p.stat().st_size > 10_000 for p in tmp_path.glob("*.png"))
     assert rows[0]["thesis_reported"] == chapter5.THESIS_REPORTED[("approach2", 1)]
-    assert rows[1]["thesis_reported"] == ""
+    assert rows[1]["thesis_reported"] == chapter5.THESIS_REPORTED[("approach2", 6)]
+    assert rows[2]["thesis_reported"] == ""  # the thesis says nothing of PID
 
 
 def test_run_case_keeps_the_traces_for_the_figures() -> None:
