@@ -163,8 +163,17 @@ class ProcessRig:
             text=True,
             env={**os.environ, "PYTHONPATH": str(ROOT)},
         )
-        self.bus = open_bus(self.hub.config)
-        ready = self._ready()
+        try:
+            self.bus = open_bus(self.hub.config)
+            ready = self._ready()
+        except BaseException:  # nothing is left running when the start fails
+            self.proc.kill()
+            self.proc.wait()
+            if hasattr(self, "bus"):
+                self.bus.shutdown()
+            self.gcs.close()
+            self.hub.close()
+            raise
         self.plant = MavEndpoint("udpout", "127.0.0.1", ready["sensor_port"], 42, 1)
         self.encoder = FrameEncoder()
         self.plane_cmds: dict[int, dict[str, float]] = {}
