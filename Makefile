@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo sitl test test-scenarios lint clean
+.PHONY: demo sitl test test-full test-scenarios mutate lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,9 +22,30 @@ SITL_ARGS ?=
 sitl: $(STAMP)
 	$(PY) -m hil sitl $(SITL_ARGS)
 
+# The CI entry (.ci/run): ruff, then the suite under coverage.py, the processes it starts
+# included (pyproject.toml [tool.coverage.run]); the report, also when a test failed, and
+# the floor on the modules docs/testing.md names.
+COVERAGE_FLOOR := hil/runner.py,tools/reproduce/chapter5.py
 test: $(STAMP)
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m coverage erase
+	$(PY) -m coverage run -m pytest -q; status=$$?; \
+	  $(PY) -m coverage combine -q && $(PY) -m coverage report; exit $$status
+	$(PY) -m coverage report --include=$(COVERAGE_FLOOR) --fail-under=85
+
+# Everything, the slow tests too (the full chapter-5 table, every shipped scenario in full).
+test-full: $(STAMP)
+	$(PY) -m pytest -q -m ""
+
+# Mutation testing (docs/testing.md): mutmut over MUTATE (mutant-name globs; default the
+# module pyproject.toml's [tool.mutmut] only_mutate names), each mutant against the tests
+# of the selection that reach it, at most MUTATE_TIMEOUT s of wall time; then the survivors.
+MUTATE ?=
+MUTATE_TIMEOUT ?= 1800
+mutate: $(STAMP)
+	$(PY) -m pip install --quiet -e '.[dev,mutation]'
+	timeout $(MUTATE_TIMEOUT) $(PY) -m mutmut run --max-children 2 $(MUTATE); \
+	  $(PY) -m mutmut results
 
 # Every shipped scenario in full against its [expect] bounds.
 test-scenarios: $(STAMP)
@@ -35,4 +56,4 @@ lint: $(STAMP)
 	$(PY) -m ruff format --check .
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis
+	rm -rf $(VENV) out .pytest_cache .hypothesis .coverage .coverage.* mutants
