@@ -934,6 +934,7 @@ class AutopilotRuntime:
                     sample.time_usec, self.config.lockstep_status_wait_s, sample.time_s
                 )
                 self.can.drain(sample.time_s)
+                self.gcs.receive(self._now_s)  # what came before the sample, before its tick
                 self._control_tick(sample.time_s, sample)
                 return True
             remaining = deadline - time.monotonic()
