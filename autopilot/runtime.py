@@ -778,10 +778,14 @@ class AutopilotRuntime:
         reconfiguration: jammed, lost (it reported, then stopped) or ok."""
         health = self._health()
 
+        # A planned shutdown (the nodes announced it) silences the servos: no plane lost.
+        stopped = self.can.vehicle_stopped
+
         def report(servo: ServoReport) -> PlaneReport:
             if servo.jammed:
                 return "jammed"
-            return "lost" if servo.ever_reported and not servo.reporting else "ok"
+            lost = servo.ever_reported and not servo.reporting and not stopped
+            return "lost" if lost else "ok"
 
         return report(health.bow), report(health.stern)
 

@@ -83,7 +83,8 @@ def _max_plane_deg(out: Path) -> float:
 def test_a_spoofer_on_the_bus_moves_nothing_and_is_reported(
     short_hold: Scenario, tmp_path: Path
 ) -> None:
-    clean = run_scenario(short_hold, tmp_path / "clean")
+    start = 1_767_225_600_000_000  # one time base for both runs' logs
+    clean = run_scenario(short_hold, tmp_path / "clean", log_start_usec=start)
     assert clean.ok, clean.exit_codes
     with CanHub() as hub:
         spoofer = subprocess.Popen(
@@ -94,7 +95,9 @@ def test_a_spoofer_on_the_bus_moves_nothing_and_is_reported(
         )
         try:
             assert spoofer.stdout is not None and spoofer.stdout.readline().strip() == "JOINED"
-            attacked = run_scenario(short_hold, tmp_path / "attacked", can=hub.config)
+            attacked = run_scenario(
+                short_hold, tmp_path / "attacked", can=hub.config, log_start_usec=start
+            )
         finally:
             spoofer.terminate()
             spoofer.wait(10)
