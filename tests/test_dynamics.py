@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import cmath
 import math
+from collections.abc import Mapping
+from types import MappingProxyType
 
 import numpy as np
 import pytest
@@ -67,6 +69,9 @@ def test_surface_integral_of_a_sine_is_within_the_trapezoid_error() -> None:
 # -- the wave filter --------------------------------------------------------------------------
 class RecordingInner:
     """Stands in for the reduced-model SMC: records what the wrapper feeds it."""
+
+    #: No plane held out of the allocation (autopilot.smc.SlidingModeController.hold_inputs).
+    held_inputs: Mapping[int, float] = MappingProxyType({})
 
     def __init__(self, dt: float) -> None:
         self.dt = dt
