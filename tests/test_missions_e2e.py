@@ -202,7 +202,8 @@ def test_mission_upload_fly_download_restart_clear(tmp_path: Path) -> None:
             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             mavlink.SUB_MODE_AUTO,
         )
-        assert result == mavlink.MAV_RESULT_DENIED  # no mission from either source
+        # No mission from either source: refused, FAILED as ArduPilot answers a mode change.
+        assert result == mavlink.MAV_RESULT_FAILED
     assert session.exit_codes == {"plant_sim": 0, "autopilot": 0}
     assert mission_file.read_text() == "QGC WPL 110\n"  # the clear was kept too
 
