@@ -122,7 +122,7 @@ def bounds_entry(row: Mapping[str, Any]) -> dict[str, Any]:
         "setting": setting_of(row),
         "sea_state": int(row["sea_state"]),
         "controller": row["controller"],
-        "left_surface": bool(row["left_surface"]),
+        "submerged_after_settle": bool(row["submerged_after_settle"]),
         "source": source,
         "bound": {m: bound(m, v) for m, v in source.items()},
     }
@@ -143,14 +143,14 @@ def violations(entry: Mapping[str, Any], row: Mapping[str, Any]) -> list[str]:
         for m in METRICS
         if not (math.isfinite(row[m]) and row[m] <= entry["bound"][m])
     ]
-    if entry["left_surface"] and not row["left_surface"]:
+    if entry["submerged_after_settle"] and not row["submerged_after_settle"]:
         out.append(f"{where}: no longer leaves the surface")
     return out
 
 
 def documented_rows(path: Path = DOCS) -> list[Row]:
     """The chapter-5 tables of docs/results.md as rows (setting, sea state, controller,
-    the metrics as floats, ``left_surface`` as bool), in the docs' order."""
+    the metrics as floats, ``submerged_after_settle`` as bool), in the docs' order."""
     text = path.read_text(encoding="utf-8")
     chapter = text.split("## Chapter 5", 1)[1].split("\n## ", 1)[0]
     rows: list[Row] = []
@@ -162,7 +162,9 @@ def documented_rows(path: Path = DOCS) -> list[Row]:
             cells = dict(zip(header, (c.strip() for c in line.strip("|").split("|")), strict=True))
             row: Row = {"setting": setting, "sea_state": int(cells["sea_state"])}
             row["controller"] = cells["controller"]
-            row["left_surface"] = {"yes": True, "no": False}[cells["left_surface"]]
+            row["submerged_after_settle"] = {"yes": True, "no": False}[
+                cells["submerged_after_settle"]
+            ]
             row |= {m: float(cells[m]) for m in METRICS}
             rows.append(row)
     return rows

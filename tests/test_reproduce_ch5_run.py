@@ -60,7 +60,7 @@ def test_run_case_keeps_the_traces_for_the_figures() -> None:
     for name in ("depth", "ref", "pitch_deg", "net_heave_load", "rf_0"):
         assert traces[name].shape == (n,), name
     assert abs(traces["depth"][-1] - chapter5.TARGET_DEPTH_FT) < 0.01
-    assert row["left_surface"] is True
+    assert row["submerged_after_settle"] is True
 
 
 def test_the_cli_prints_the_summary_and_writes_every_row(tmp_path: Path) -> None:

@@ -62,7 +62,7 @@ def test_the_documented_table_is_the_bounds_source_and_within_the_bounds() -> No
     assert set(documented) == set(full)
     for k, entry in full.items():
         row = documented[k]
-        assert row["left_surface"] == entry["left_surface"], k
+        assert row["submerged_after_settle"] == entry["submerged_after_settle"], k
         for m in rb.METRICS:
             # The reproduction prints 4 significant digits: half a unit of the 4th.
             assert row[m] == pytest.approx(entry["source"][m], rel=5e-4, abs=0.0), (k, m)

@@ -14,7 +14,7 @@ def test_the_summary_prints_the_metrics_in_order_floats_to_4_digits() -> None:
         "ok": True,
         "ticks": 30000,
         "max_depth_error_ft": 1.23456789,
-        "left_surface": False,
+        "submerged_after_settle": False,
         "unlisted": 5.0,
         "exit_codes": {"autopilot": 0, "plant": 0},
     }
@@ -26,7 +26,7 @@ def test_the_summary_prints_the_metrics_in_order_floats_to_4_digits() -> None:
         "                   ticks: 30000",
         "      max_depth_error_ft: 1.235",
         "      rms_depth_error_ft: 0.1235",
-        "            left_surface: False",
+        "  submerged_after_settle: False",
         "              exit_codes: {'autopilot': 0, 'plant': 0}",
     ]
 
