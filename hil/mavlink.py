@@ -401,9 +401,11 @@ class MavEndpoint:
             raise LinkConfigError(f"cannot open {role} {host}:{port}: {exc}") from exc
         self._sock: socket.socket = self._conn.port
         try:
-            if role == "udpout":
-                # pymavlink's udpout never binds: the kernel would bind 0.0.0.0 at the first send.
-                self._sock.bind((host if is_loopback(host) else "0.0.0.0", 0))
+            if role == "udpout" and is_loopback(host):
+                # pymavlink's udpout never binds: the kernel would bind every interface at
+                # the first send. A remote link (allow_remote=True, the user's choice) is
+                # left unbound for the kernel to bind so, as it must reach off the machine.
+                self._sock.bind((host, 0))
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
         except OSError as exc:
             self._conn.close()
