@@ -12,17 +12,16 @@ and finds it gone.
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from pymavlink import mavwp
 
-from hil.mavlink import MavEndpoint, mavlink
+from hil.mavlink import mavlink
 from hil.runner import hil_session
 from hil.scenario import load_scenario
 from hil.units import M_PER_FT
+from tests.ground_station import Station
 
 SCENARIO = """
 name = "e2e_missions"
@@ -58,55 +57,20 @@ WAYPOINTS = f"""QGC WPL 110
 2\t0\t{REL}\t19\t5\t0\t0\t0\t0.000000\t0.000000\t{-22 * M_PER_FT:.6f}\t1
 3\t0\t{REL}\t16\t0\t0\t0\t0\t0.000000\t0.000000\t{-24 * M_PER_FT:.6f}\t1
 """
-WALL_TIMEOUT_S = 90.0
 
 
-class Station:
-    """The ground station: waits that keep its heartbeat going (GCS failsafe)."""
-
-    def __init__(self, gcs: MavEndpoint) -> None:
-        self.gcs = gcs
-        self.seen: list[Any] = []
-        self._beat = 0.0
-        hb = self.wait("HEARTBEAT", lambda m: m.type == mavlink.MAV_TYPE_SUBMARINE)
-        self.vehicle = (hb.get_srcSystem(), hb.get_srcComponent())
-
-    def send(self, msg: Any) -> None:
-        self.gcs.send(msg)
-
-    def wait(self, kind: str | None, cond: Callable[[Any], bool] = lambda m: True) -> Any:
-        """The next message of type ``kind`` (None: any) for which ``cond`` holds."""
-        deadline = time.monotonic() + WALL_TIMEOUT_S
-        while time.monotonic() < deadline:
-            if time.monotonic() - self._beat > 0.2:
-                self._beat = time.monotonic()
-                self.send(
-                    self.gcs.mav.heartbeat_encode(
-                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
-                    )
-                )
-            msg = self.gcs.recv(0.1)
-            if msg is None:
-                continue
-            self.seen.append(msg)
-            if kind in (None, msg.get_type()) and cond(msg):
-                return msg
-        raise AssertionError(f"no {kind} within {WALL_TIMEOUT_S} s")
-
-    def command(self, command: int, *params: float) -> int:
-        p = (*params, *(0.0,) * (7 - len(params)))
-        self.send(self.gcs.mav.command_long_encode(*self.vehicle, command, 0, *p))
-        return self.wait("COMMAND_ACK", lambda m: m.command == command).result
+class MissionStation(Station):
+    """The ground station with MAVProxy's ``wp`` transfers."""
 
     def upload(self, loader: mavwp.MAVWPLoader) -> int:
-        self.send(self.gcs.mav.mission_count_encode(*self.vehicle, loader.count(), 0))
+        self.send(self.mav.mission_count_encode(*self.vehicle, loader.count(), 0))
         while True:
             msg = self.wait(None, lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"))
             if msg.get_type() == "MISSION_ACK":
                 return int(msg.type)
             w = loader.wp(msg.seq)
             self.send(
-                self.gcs.mav.mission_item_int_encode(
+                self.mav.mission_item_int_encode(
                     *self.vehicle, w.seq, w.frame, w.command, w.current, w.autocontinue,
                     w.param1, w.param2, w.param3, w.param4,
                     round(w.x * 1e7), round(w.y * 1e7), w.z, 0,
@@ -114,13 +78,13 @@ class Station:
             )  # fmt: skip
 
     def download(self) -> list[Any]:
-        self.send(self.gcs.mav.mission_request_list_encode(*self.vehicle, 0))
+        self.send(self.mav.mission_request_list_encode(*self.vehicle, 0))
         count = self.wait("MISSION_COUNT").count
         items = []
         for seq in range(count):
-            self.send(self.gcs.mav.mission_request_int_encode(*self.vehicle, seq, 0))
+            self.send(self.mav.mission_request_int_encode(*self.vehicle, seq, 0))
             items.append(self.wait("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s))
-        self.send(self.gcs.mav.mission_ack_encode(*self.vehicle, 0, 0))
+        self.send(self.mav.mission_ack_encode(*self.vehicle, 0, 0))
         return items
 
 
@@ -146,14 +110,13 @@ def test_mission_upload_fly_download_restart_clear(tmp_path: Path) -> None:
 
     # The test is the ground station, on wall time: no lockstep barrier to serve.
     with hil_session(scenario, tmp_path / "run1", barrier=False) as session:
-        gcs = Station(session.gcs)
+        gcs = MissionStation(session.gcs)
         assert gcs.download() == []  # no mission yet
         assert gcs.upload(loader) == mavlink.MAV_MISSION_ACCEPTED
         assert mission_file.read_text().startswith("QGC WPL 110")
 
-        assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
-        mode = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mavlink.SUB_MODE_AUTO)
-        assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, *mode) == mavlink.MAV_RESULT_ACCEPTED
+        assert gcs.arm() == mavlink.MAV_RESULT_ACCEPTED
+        assert gcs.set_mode(mavlink.SUB_MODE_AUTO) == mavlink.MAV_RESULT_ACCEPTED
         flight_start = len(gcs.seen)
         for seq in (1, 2, 3):
             gcs.wait("MISSION_ITEM_REACHED", lambda m, s=seq: m.seq == s)
@@ -184,7 +147,7 @@ def test_mission_upload_fly_download_restart_clear(tmp_path: Path) -> None:
 
     # A restart of the autopilot: the mission was kept.
     with hil_session(scenario, tmp_path / "run2", barrier=False) as session:
-        gcs = Station(session.gcs)
+        gcs = MissionStation(session.gcs)
         kept = gcs.download()
         assert [fields(m) for m in kept] == [fields(m) for m in got]
         # MAVProxy's "wp set": the command form of MISSION_SET_CURRENT.
@@ -194,14 +157,10 @@ def test_mission_upload_fly_download_restart_clear(tmp_path: Path) -> None:
             mavlink.MISSION_STATE_NOT_STARTED
         )
         assert gcs.command(set_current, 9) == mavlink.MAV_RESULT_FAILED
-        gcs.send(gcs.gcs.mav.mission_clear_all_encode(*gcs.vehicle, 0))
+        gcs.send(gcs.mav.mission_clear_all_encode(*gcs.vehicle, 0))
         assert gcs.wait("MISSION_ACK").type == mavlink.MAV_MISSION_ACCEPTED
         assert gcs.download() == []
-        result = gcs.command(
-            mavlink.MAV_CMD_DO_SET_MODE,
-            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            mavlink.SUB_MODE_AUTO,
-        )
+        result = gcs.set_mode(mavlink.SUB_MODE_AUTO)
         # No mission from either source: refused, FAILED as ArduPilot answers a mode change.
         assert result == mavlink.MAV_RESULT_FAILED
     assert session.exit_codes == {"plant_sim": 0, "autopilot": 0}
