@@ -1,13 +1,14 @@
 """The autopilot process's failsafes and timeouts, driven for real.
 
 ``python -m autopilot`` runs in lockstep on the loopback UDP CAN hub; the test is its
-plant (BOW/STERN_STATUS every tick, TRIM_STATUS every 5 ticks, the sensor messages of
-hil.sensor_link) and its ground station (pymavlink, heartbeats every tick). Each test
-silences or corrupts one real input at a known tick and reads what the process did
-from its own ground-station .tlog (lockstep: stamped on the autopilot clock) and the
-PLANE_CMD frames on the bus: the mode (HEARTBEAT), the STATUSTEXT, the SYS_STATUS
-health bits, and when, against the timeout parameter set in the process's parameter
-file (FS_DEPTH_TMO, FS_ATT_TMO, FS_SERVO_TMO, FS_PUMP_TMO, FS_GCS_TIMEOUT).
+plant (BOW/STERN_STATUS every tick, each servo at its last command, TRIM_STATUS every
+5 ticks, the sensor messages of hil.sensor_link) and its ground station (pymavlink,
+heartbeats every tick). Each test silences or corrupts one real input at a known
+tick and reads what the process did from its own ground-station .tlog (lockstep:
+stamped on the autopilot clock) and the PLANE_CMD frames on the bus: the mode
+(HEARTBEAT), the STATUSTEXT, the SYS_STATUS health bits, and when, against the
+timeout parameter set in the process's parameter file (FS_DEPTH_TMO, FS_ATT_TMO,
+FS_SERVO_TMO, FS_PUMP_TMO, FS_GCS_TIMEOUT).
 
 Each timeout is chosen off the 20 ms tick grid, so the first tick past it is exact:
 ``ticks_past(tmo)`` = floor(tmo / DT) + 1 ticks after the last good input.
@@ -200,7 +201,11 @@ class ProcessRig:
             mode = self.inputs.bow if name == BOW_STATUS else "ok"
             if mode == "silent":
                 continue
-            values = {"MeasuredAngle": 0.0, "Ok": 1, "Jammed": 0, "OverLimit": 0}
+            # An ideal servo: at its last command (the servo observer's residual, one-sided,
+            # sees no jam in a plane ahead of its model).
+            last = self.plane_cmds.get(self.k - 1, {})
+            angle = last.get("BowAngleCmd" if name == BOW_STATUS else "SternAngleCmd", 0.0)
+            values = {"MeasuredAngle": angle, "Ok": 1, "Jammed": 0, "OverLimit": 0}
             values |= {"CmdTimeoutFailsafe": 0, "AwaitingCmd": 0, "BusIntrusion": 0}
             values |= {"RejectedFrames": 0}
             frame = self.encoder.encode(name, values)
@@ -431,13 +436,6 @@ def test_a_silent_or_corrupt_servo_is_isolated_after_fs_servo_tmo(make_rig, faul
 
 
 # -- trim pump --------------------------------------------------------------------------------
-@pytest.mark.xfail(
-    strict=True,
-    reason="TRIM_CMD now carries the core's tank command (the reconfiguration's tank "
-    "takes the mean heave load) and varies in this rig (three values, -500 slug among "
-    "them, against a fake plant whose depth never moves): the test's one-command premise "
-    "no longer holds; to be rewritten to follow the latest command",
-)
 def test_pump_silence_falls_back_to_the_commanded_tank_after_fs_pump_tmo(make_rig) -> None:
     tmo = 1.07  # default 0.5
     rig = make_rig({"FS_PUMP_TMO": tmo}, gcs={"named_value_hz": RATE_HZ})
