@@ -502,10 +502,10 @@ def test_garbage_does_not_break_the_link(h: Harness) -> None:
             b"\xfe" * 300,
         ):
             raw.sendto(datagram, ("127.0.0.1", h.endpoint.port))
-        h.pump(0.2)
+        # Serviced until counted (bounded): a loaded host may take more than a few ticks.
+        h.pump_until(lambda: h.endpoint.bad_packets >= 4, 5.0, time.monotonic)
     finally:
         raw.close()
-    assert h.endpoint.bad_packets >= 4
     h.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     assert h.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == mavlink.MAV_RESULT_ACCEPTED
     assert h.link.stats().handler_errors == 0

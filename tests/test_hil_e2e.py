@@ -15,14 +15,13 @@ from hil.inprocess import simulate
 from hil.runner import CAN_LOG, GCS_TLOG, SENSOR_TLOG, TRUTH_TLOG, run_scenario
 from hil.scenario import Scenario, inprocess_spec, load_scenario
 from hil.tlog import read_tlog
-from tests.candump import can_content
 
 REPO = Path(__file__).resolve().parents[1]
 #: The thesis's dive at sea state 1 (scenarios/ss1_dive.toml), cut short once it has
 #: settled (it reaches 30 ft at ~193 s) to keep the suite fast.
 DURATION_S = 260.0
 SETTLE_S = 220.0
-#: The runs' start stamp (us since the epoch): fixed, so that their logs are byte-identical.
+#: The run's start stamp (us since the epoch), against which its logs are checked.
 START_US = 1_766_000_000_000_000
 
 
@@ -37,22 +36,20 @@ def scenario() -> Scenario:
 
 
 @pytest.fixture(scope="module")
-def runs(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    """The same scenario twice, in lockstep over the embedded hub."""
-    dirs = []
-    for name in ("a", "b"):
-        out = tmp_path_factory.mktemp(f"run_{name}")
-        # One start stamp for both: the logs' time base (docs/metrics.md, "Time base").
-        outcome = run_scenario(scenario, out, log_start_usec=START_US)
-        assert outcome.ok, f"run {name} failed: {outcome.exit_codes}"
-        dirs.append(out)
-    return dirs
+def run_dir(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The scenario in lockstep over the embedded hub (its repeatability, byte for byte
+    and under load: tests/test_lockstep_determinism.py)."""
+    out = tmp_path_factory.mktemp("run")
+    # A given start stamp: the logs' time base (docs/metrics.md, "Time base").
+    outcome = run_scenario(scenario, out, log_start_usec=START_US)
+    assert outcome.ok, f"the run failed: {outcome.exit_codes}"
+    return out
 
 
-def test_lockstep_dive_meets_its_depth_tolerance(runs: list[Path]) -> None:
+def test_lockstep_dive_meets_its_depth_tolerance(run_dir: Path) -> None:
     import json
 
-    summary = json.loads((runs[0] / "summary.json").read_text())
+    summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["ok"] is True
     assert summary["ticks"] == DURATION_S * 50
     # The thesis reports < 0.025 ft for approach 2 at sea state 1.
@@ -61,22 +58,13 @@ def test_lockstep_dive_meets_its_depth_tolerance(runs: list[Path]) -> None:
     assert summary["plane_saturation_pct"] == 0.0
 
 
-def test_same_seed_gives_identical_samples(runs: list[Path]) -> None:
-    a, b = runs
-    for name in (TRUTH_TLOG, SENSOR_TLOG):
-        assert (a / name).read_bytes() == (b / name).read_bytes(), name
-    # can.log too (the senders stamp on the simulation clock, the recorder writes in stamp
-    # order), but for the MACs: each run has a key of its own.
-    assert can_content(a / CAN_LOG) == can_content(b / CAN_LOG)
-
-
-def test_every_log_is_on_the_runs_time_base(runs: list[Path]) -> None:
+def test_every_log_is_on_the_runs_time_base(run_dir: Path) -> None:
     """Lockstep: every log stamped at the run's start plus simulation time, so that they line
     up (tools.telemetry maps the CAN frames through the truth's stamps)."""
     from hil.can_db import BOW_STATUS_ID
     from tools import telemetry as tm
 
-    out = runs[0]
+    out = run_dir
     for name in (TRUTH_TLOG, SENSOR_TLOG, GCS_TLOG):
         stamps = [round(r.timestamp_s * 1e6) - START_US for r in read_tlog(out / name)]
         assert min(stamps) >= 0 and max(stamps) <= DURATION_S * 1e6, name
@@ -89,8 +77,8 @@ def test_every_log_is_on_the_runs_time_base(runs: list[Path]) -> None:
     np.testing.assert_allclose(status, np.arange(len(status)) / 50.0, atol=1e-9)
 
 
-def test_logs_open_with_standard_tools(runs: list[Path]) -> None:
-    out = runs[0]
+def test_logs_open_with_standard_tools(run_dir: Path) -> None:
+    out = run_dir
     for name in (TRUTH_TLOG, SENSOR_TLOG, GCS_TLOG):
         log = read_tlog(out / name)
         kinds = {m.get_type() for m in log.messages()}
@@ -108,10 +96,10 @@ def test_logs_open_with_standard_tools(runs: list[Path]) -> None:
     assert "BowAngleCmd" in decoded
 
 
-def test_hil_metrics_agree_with_the_in_process_run(scenario: Scenario, runs: list[Path]) -> None:
+def test_hil_metrics_agree_with_the_in_process_run(scenario: Scenario, run_dir: Path) -> None:
     import json
 
-    hil = json.loads((runs[0] / "summary.json").read_text())
+    hil = json.loads((run_dir / "summary.json").read_text())
     rec = simulate(inprocess_spec(scenario))
     m = rec.metrics(settle_s=scenario.run.settle_s, hf_cutoff_hz=3.9)  # hf not compared
     # Stated tolerance: the HIL path quantises plane angles to 0.01 deg (CAN) and
