@@ -8,9 +8,9 @@ Numbers of (2.4) in the thesis's units (ft, slug, lbf, rad, s), for
                            tank content (slug)
     d = [Z_wave, M_wave]   wave heave force (lbf), pitch moment (lbf ft)
 
-The plant simulator uses the same numbers as its truth model by default; the
-autopilot only ever uses them as its *design* model, so a vehicle whose real
-coefficients differ is a matter of configuration, not of code.
+The numbers are read from the vehicle description (vehicles/thesis_submarine.toml),
+which the plant simulator reads as its truth (perturbed by a scenario's
+``[plant.model_error]``); the autopilot only ever uses them as its *design* model.
 
 The reduced model (5.1) drops theta from the state (it is measured and enters
 as a known input) and the tank from the inputs (set beforehand):
@@ -23,53 +23,32 @@ theta it is the column [0.0162, -0.003975]^T, the theta column of (2.4).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from autopilot.linear_model import LinearModel
+from vehicles import THESIS_SUBMARINE, description
+from vehicles.description import BOW, STERN, TANK, THETA, H, Q, W
 
-#: Indices into the vehicle state [w, Q, theta, h] the autopilot estimates.
-W, Q, THETA, H = 0, 1, 2, 3
-#: Indices into the input vector [dB, dS, M_e].
-BOW, STERN, TANK = 0, 1, 2
+__all__ = ["BOW", "STERN", "TANK", "THETA", "H", "Q", "W"]
+
+#: The vehicle this autopilot is designed for (vehicles/thesis_submarine.toml).
+DESIGN_VEHICLE = THESIS_SUBMARINE
 
 #: System matrix of (2.4) for x = [w, Q, theta].
-A_THESIS = np.array(
-    [
-        [-2.45313e-2, 1.5174, 1.62e-2],
-        [3.3720e-4, -7.71345e-2, -0.003975],
-        [0.0, 1.0, 0.0],
-    ]
-)
+A_THESIS = DESIGN_VEHICLE.A
 #: Input matrix of (2.4) for u = [dB (rad), dS (rad), M_e (slug)].
-B_THESIS = np.array(
-    [
-        [4.6192185e-2, -7.9592688e-2, 9.8e-5],
-        [4.79688e-4, -2.184535e-3, -7.14e-8],
-        [0.0, 0.0, 0.0],
-    ]
-)
+B_THESIS = DESIGN_VEHICLE.B
 #: Disturbance matrix of (2.4) for d = [Z_wave (lbf), M_wave (lbf ft)].
-R_THESIS = np.array(
-    [
-        [3.06e-6, -2.2e-9],
-        [-2.20e-9, 5.42e-10],
-        [0.0, 0.0],
-    ]
-)
-for _m in (A_THESIS, B_THESIS, R_THESIS):
-    _m.setflags(write=False)
-
+R_THESIS = DESIGN_VEHICLE.R
 #: Forward speed of (2.4), ft/s.
-U_THESIS = 8.43
+U_THESIS = DESIGN_VEHICLE.speed_ft_s
 #: Hydroplane mechanical limit, rad (section 2.4).
-PLANE_LIMIT_RAD = float(np.deg2rad(30.0))
+PLANE_LIMIT_RAD = DESIGN_VEHICLE.plane_limit_rad
 
 
 def depth_rate(w: float, theta: float, speed: float = U_THESIS) -> float:
-    """Depth kinematics (5.9): h' = w cos(theta) - U sin(theta), ft/s."""
-    return float(w * math.cos(theta) - speed * math.sin(theta))
+    """Depth kinematics (5.9) at the design speed unless given, ft/s."""
+    return description.depth_rate(w, theta, speed)
 
 
 def full_model() -> LinearModel:
@@ -94,15 +73,7 @@ def tank_column() -> np.ndarray:
 
 #: Table 2.3: affine wave-load constants of this hull per sea state 1-6,
 #: Z_wave ~ a v + b (lbf, v in ft), M_wave ~ c v + d (lbf ft) (2.19).
-#: A fit of (2.18) for this vehicle [2], so it is vehicle data.
-SEA_LOAD_TABLE: dict[int, tuple[float, float, float, float]] = {
-    1: (-2000.0, -5.0, 1.65e5, 230.0),
-    2: (-15000.0, -90.0, 1.20e6, 8000.0),
-    3: (-28000.0, -300.0, 2.25e6, 3.20e4),
-    4: (-48000.0, -4000.0, 3.90e6, 1.65e5),
-    5: (-48000.0, -6700.0, 3.80e6, 1.70e5),
-    6: (-47000.0, -11000.0, 3.70e6, 2.80e5),
-}
+SEA_LOAD_TABLE = DESIGN_VEHICLE.sea_loads
 
 
 def mean_wave_load(sea_state: int) -> np.ndarray:

@@ -43,7 +43,6 @@ from typing import TYPE_CHECKING, Final
 
 import numpy as np
 
-from autopilot.vehicle import BOW, STERN, TANK, THETA, U_THESIS, H, Q, W, depth_rate
 from hil.mavlink import MAX_PACKET_BYTES, mavlink
 from hil.units import (
     CM_PER_M,
@@ -56,6 +55,7 @@ from hil.units import (
     m_to_ft,
     rad_to_deg,
 )
+from vehicles import BOW, STERN, TANK, THESIS_SUBMARINE, THETA, H, Q, W, depth_rate
 
 if TYPE_CHECKING:  # type hints only: the autopilot process must not load the simulator
     from plant_sim.plant import TruthSample
@@ -435,7 +435,7 @@ def encode_truth(
     mav: mavlink.MAVLink,
     truth: TruthSample,
     time_usec: int,
-    speed_ft_s: float = U_THESIS,
+    speed_ft_s: float = THESIS_SUBMARINE.speed_ft_s,
 ) -> list[mavlink.MAVLink_message]:
     """The truth log's records for one tick, HIL_STATE_QUATERNION last; not yet packed.
 

@@ -33,15 +33,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hil.units import deg_to_rad
+from vehicles import THESIS_SUBMARINE
 
 Array = NDArray[np.float64]
 
 #: Step of the printed filter (2.20)-(2.21) assumed by this project, s.
-THESIS_FILTER_STEP_S = 0.1
+THESIS_FILTER_STEP_S = THESIS_SUBMARINE.planes.filter_step_s
 #: Pole of the printed filter (2.20)-(2.21).
-THESIS_FILTER_POLE = 0.885
+THESIS_FILTER_POLE = THESIS_SUBMARINE.planes.filter_pole
 #: Time constant of the continuous lag equivalent to (2.20)-(2.21): 0.8186 s.
-THESIS_TIME_CONSTANT_S = -THESIS_FILTER_STEP_S / math.log(THESIS_FILTER_POLE)
+THESIS_TIME_CONSTANT_S = THESIS_SUBMARINE.planes.time_constant_s
 
 
 class ActuatorError(ValueError):
@@ -76,9 +77,9 @@ class ServoConfig:
     #: Lag time constant, s (0.8186 s reproduces (2.20) at 0.1 s per step).
     time_constant_s: float = THESIS_TIME_CONSTANT_S
     #: Mechanical limit, deg (section 2.4: +-30 deg).
-    limit_deg: float = 30.0
+    limit_deg: float = THESIS_SUBMARINE.planes.limit_deg
     #: Slew-rate limit, deg/s (assumption: the thesis gives no number).
-    rate_limit_deg_s: float = 10.0
+    rate_limit_deg_s: float = THESIS_SUBMARINE.planes.rate_limit_deg_s
     #: Position the CAN servo node goes to on loss of commands, deg.
     failsafe_deg: float = 0.0
 
@@ -212,9 +213,9 @@ class PumpConfig:
     """Auxiliary (trim) tank pump; content M_e relative to neutral trim, (2.4) input 3."""
 
     #: Pump rate, slug/s (assumption).
-    rate_slug_s: float = 3.0
+    rate_slug_s: float = THESIS_SUBMARINE.tank.pump_rate_slug_s
     #: Content limit, +-slug (assumption).
-    limit_slug: float = 500.0
+    limit_slug: float = THESIS_SUBMARINE.tank.limit_slug
 
     def __post_init__(self) -> None:
         for name in ("rate_slug_s", "limit_slug"):

@@ -560,7 +560,7 @@ class PlantProcess:
         self.sensors_sent_s = self._link.sent_at_s
         if self._truth_tlog is not None:
             truth = encode_truth(
-                self._truth_mav, self.plant.truth(), usec, self.config.plant.hull.speed_ft_s
+                self._truth_mav, self.plant.truth(), usec, self.plant.hull.speed_ft_s
             )
             self._truth_tlog.write_messages(self._truth_mav, truth)
         # Nothing is expected back on the sensor link; reading keeps its counters honest.

@@ -1,6 +1,6 @@
 """Heave/pitch dynamics of the submarine near the surface (thesis chapter 2).
 
-The linear model (2.4)-(2.5) (numbers in autopilot.vehicle), in the thesis's
+The linear model (2.4)-(2.5) (numbers in the vehicle description, vehicles/), in the thesis's
 units (ft, slug, lbf, rad, s):
 
     x = [w, Q, theta]           heave velocity (ft/s, positive down), pitch
@@ -28,14 +28,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from autopilot import vehicle
-from autopilot.vehicle import depth_rate
+from vehicles import THESIS_SUBMARINE, Vehicle, depth_rate
+from vehicles.description import BOW, STERN, TANK, THETA, H, Q, W
 
 Array = NDArray[np.float64]
 
-#: Indices into the plant state vector [w, Q, theta, h] and the input vector.
-W, Q, THETA, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
-BOW, STERN, TANK = vehicle.BOW, vehicle.STERN, vehicle.TANK
+__all__ = ["BOW", "STERN", "TANK", "THETA", "H", "Q", "W"]
 
 #: A disturbance model: (time s, plant state) -> d = [Z_wave lbf, M_wave lbf ft].
 DisturbanceFn = Callable[[float, Array], Array]
@@ -43,9 +41,8 @@ DisturbanceFn = Callable[[float, Array], Array]
 
 @dataclass(frozen=True)
 class SubmarineParams:
-    """Configuration of the plant; defaults are the thesis's vehicle."""
+    """Configuration of the hull's surface contact (its model is the vehicle's)."""
 
-    speed_ft_s: float = vehicle.U_THESIS
     free_surface: bool = True
     #: Depth of the hull axis at which it breaks the surface (ft).
     surface_depth_ft: float = 0.0
@@ -66,14 +63,17 @@ class Submarine:
     def __init__(
         self,
         params: SubmarineParams | None = None,
-        A: Array = vehicle.A_THESIS,
-        B: Array = vehicle.B_THESIS,
-        R: Array = vehicle.R_THESIS,
+        vehicle: Vehicle = THESIS_SUBMARINE,
+        A: Array | None = None,
+        B: Array | None = None,
+        R: Array | None = None,
     ) -> None:
+        """The hull of ``vehicle`` (its (2.4) and speed U); A, B, R override its matrices."""
         self.params = params or SubmarineParams()
-        self.A = _matrix("A", A, (3, 3))
-        self.B = _matrix("B", B, (3, 3))
-        self.R = _matrix("R", R, (3, 2))
+        self.speed_ft_s = vehicle.speed_ft_s
+        self.A = _matrix("A", vehicle.A if A is None else A, (3, 3))
+        self.B = _matrix("B", vehicle.B if B is None else B, (3, 3))
+        self.R = _matrix("R", vehicle.R if R is None else R, (3, 2))
         # Rows of (2.5) as float tuples, row i giving x'_i for i = w, Q, theta:
         # (A_i0, A_i1, A_i2, R_i0, R_i1) and (B_i0, B_i1, B_i2).
         self._ar_rows = tuple(
@@ -108,7 +108,7 @@ class Submarine:
             (a0 * w + a1 * q + a2 * theta) + bu + (r0 * z_wave + r1 * m_wave)
             for (a0, a1, a2, r0, r1), bu in zip(self._ar_rows, forced, strict=True)
         ]
-        rates.append(depth_rate(w, theta, self.params.speed_ft_s))
+        rates.append(depth_rate(w, theta, self.speed_ft_s))
         return rates
 
     def step(
@@ -142,9 +142,7 @@ class Submarine:
             ]
         )
         if self.params.free_surface:
-            x_next = apply_free_surface(
-                x_next, self.params.speed_ft_s, self.params.surface_depth_ft
-            )
+            x_next = apply_free_surface(x_next, self.speed_ft_s, self.params.surface_depth_ft)
         return x_next
 
     def at_surface(self, x: Array) -> bool:

@@ -62,9 +62,10 @@ from typing import Literal, NamedTuple, Protocol, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from autopilot import sea_state, vehicle
 from hil import units
 from plant_sim.submarine import THETA, H
+from vehicles import THESIS_SUBMARINE
+from vehicles import sea as sea_state
 
 Array = NDArray[np.float64]
 SpectrumForm = Literal["printed", "standard"]
@@ -187,7 +188,7 @@ class AffineConstants(NamedTuple):
 #: Table 2.3 by sea state; the row for sea state 0 (no waves) is all zeros.
 AFFINE_TABLE: Mapping[int, AffineConstants] = MappingProxyType(
     {0: AffineConstants(0.0, 0.0, 0.0, 0.0)}
-    | {code: AffineConstants(*abcd) for code, abcd in vehicle.SEA_LOAD_TABLE.items()}
+    | {code: AffineConstants(*abcd) for code, abcd in THESIS_SUBMARINE.sea_loads.items()}
 )
 
 
@@ -200,15 +201,15 @@ def sea_state_band(code: int) -> tuple[float, float]:
 
 # --- Hull constants (Appendix A) and the load gains of (2.12)-(2.16) ---------
 
-C_M1 = 0.35
-C_Z1 = 1.28
-C_Z2 = 0.77
+C_M1 = THESIS_SUBMARINE.wave_load_constants.C_M1
+C_Z1 = THESIS_SUBMARINE.wave_load_constants.C_Z1
+C_Z2 = THESIS_SUBMARINE.wave_load_constants.C_Z2
 #: Hull length, ft.
-HULL_LENGTH_FT = 286.0
+HULL_LENGTH_FT = THESIS_SUBMARINE.hull_length_ft
 #: Volumetric displacement, ft^3.
-DISPLACEMENT_FT3 = 7.6e4
+DISPLACEMENT_FT3 = THESIS_SUBMARINE.displacement_ft3
 #: Sea water density, slug/ft^3.
-RHO_SLUG_FT3 = 2.0
+RHO_SLUG_FT3 = THESIS_SUBMARINE.wave_load_constants.rho_slug_ft3
 
 
 class LoadGains(NamedTuple):
@@ -261,7 +262,7 @@ class SeaConfig:
     n_components: int = 100
     seed: int = 0
     heading_deg: float = 180.0
-    speed_ft_s: float = 8.43
+    speed_ft_s: float = THESIS_SUBMARINE.speed_ft_s
     c_m2: float = 0.0
 
     def __post_init__(self) -> None:

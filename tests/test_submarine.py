@@ -71,7 +71,7 @@ def test_the_hull_cannot_rise_above_the_surface() -> None:
     assert min(depths) == 0.0
     assert sub.at_surface(x)
     # Held at the surface, the hull has no upward velocity left.
-    assert depth_rate(x[W], x[THETA], sub.params.speed_ft_s) >= -1e-12
+    assert depth_rate(x[W], x[THETA], sub.speed_ft_s) >= -1e-12
 
 
 def test_without_free_surface_the_same_pull_lifts_the_hull_out() -> None:
@@ -124,7 +124,7 @@ def _numpy_rk4_step(sub: Submarine, x: np.ndarray, u: np.ndarray, d: np.ndarray,
 
     def f(s: np.ndarray) -> np.ndarray:
         rates = vehicle.A_THESIS @ s[:3] + vehicle.B_THESIS @ u + vehicle.R_THESIS @ d
-        h_rate = s[W] * np.cos(s[THETA]) - sub.params.speed_ft_s * np.sin(s[THETA])
+        h_rate = s[W] * np.cos(s[THETA]) - sub.speed_ft_s * np.sin(s[THETA])
         return np.append(rates, h_rate)
 
     k1 = f(x)
@@ -148,13 +148,11 @@ def test_float_arithmetic_matches_numpy_products(
     sub = Submarine(SubmarineParams(free_surface=False))
     xa, ua, da = np.array(x), np.array(u), np.array(d)
     A, B, R = vehicle.A_THESIS, vehicle.B_THESIS, vehicle.R_THESIS
-    expected = np.append(
-        A @ xa[:3] + B @ ua + R @ da, depth_rate(xa[W], xa[THETA], sub.params.speed_ft_s)
-    )
+    expected = np.append(A @ xa[:3] + B @ ua + R @ da, depth_rate(xa[W], xa[THETA], sub.speed_ft_s))
     # Rounding of the sums: relative to the sum of the terms' magnitudes.
     magnitude = np.append(
         np.abs(A) @ np.abs(xa[:3]) + np.abs(B) @ np.abs(ua) + np.abs(R) @ np.abs(da),
-        abs(xa[W]) + sub.params.speed_ft_s,
+        abs(xa[W]) + sub.speed_ft_s,
     )
     error = np.abs(sub.derivative(xa, ua, da) - expected)
     assert np.all(error <= 1e-14 * magnitude)

@@ -1,0 +1,72 @@
+"""The vehicle description (vehicles/): the file, its loader, and who reads it."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autopilot import vehicle as design
+from hil.config import ConfigError, load_toml
+from plant_sim.actuators import ServoConfig
+from plant_sim.submarine import Submarine
+from vehicles import THESIS_SUBMARINE, load_vehicle
+from vehicles.description import VEHICLE_DIR, vehicle_from_mapping
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_thesis_vehicle_holds_the_printed_numbers_of_2_4() -> None:
+    v = THESIS_SUBMARINE
+    # (2.4) as printed: w' and Q' rows.
+    np.testing.assert_array_equal(
+        v.A, [[-2.45313e-2, 1.5174, 1.62e-2], [3.3720e-4, -7.71345e-2, -0.003975], [0, 1, 0]]
+    )
+    np.testing.assert_array_equal(
+        v.B,
+        [[4.6192185e-2, -7.9592688e-2, 9.8e-5], [4.79688e-4, -2.184535e-3, -7.14e-8], [0, 0, 0]],
+    )
+    np.testing.assert_array_equal(v.R, [[3.06e-6, -2.2e-9], [-2.20e-9, 5.42e-10], [0, 0]])
+    assert v.speed_ft_s == 8.43
+    assert v.planes.time_constant_s == pytest.approx(0.8186, abs=1e-4)
+    assert v.sea_loads[6] == (-47000.0, -11000.0, 3.70e6, 2.80e5)
+    assert not v.A.flags.writeable
+
+
+def test_both_processes_read_the_same_description() -> None:
+    sub = Submarine()
+    np.testing.assert_array_equal(sub.A, design.A_THESIS)
+    np.testing.assert_array_equal(sub.B, design.B_THESIS)
+    assert sub.speed_ft_s == design.U_THESIS == THESIS_SUBMARINE.speed_ft_s
+    assert ServoConfig().time_constant_s == THESIS_SUBMARINE.planes.time_constant_s
+    assert np.deg2rad(ServoConfig().limit_deg) == pytest.approx(design.PLANE_LIMIT_RAD)
+
+
+def test_an_unknown_key_or_vehicle_is_an_error_naming_it() -> None:
+    data = load_toml(VEHICLE_DIR / "thesis_submarine.toml")
+    with pytest.raises(ConfigError, match=r"coefficients.*\['Z_ww'\]"):
+        vehicle_from_mapping({**data, "coefficients": {**data["coefficients"], "Z_ww": 1.0}})
+    with pytest.raises(ConfigError, match="sea state '7'"):
+        vehicle_from_mapping({**data, "sea_loads": {"7": [0, 0, 0, 0]}})
+    with pytest.raises(ConfigError, match=r"unknown vehicle 'nautilus'.*thesis_submarine"):
+        load_vehicle("nautilus")
+
+
+def _imports(package: str) -> set[str]:
+    """Top-level packages that ``package``'s modules import (from the source)."""
+    found = set()
+    for path in (ROOT / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                found.update(a.name.split(".")[0] for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found.add(node.module.split(".")[0])
+    return found
+
+
+def test_the_autopilot_and_the_plant_share_the_description_not_each_other() -> None:
+    assert "autopilot" not in _imports("plant_sim")
+    assert "plant_sim" not in _imports("autopilot")
+    assert {"autopilot", "plant_sim", "tools"}.isdisjoint(_imports("vehicles"))
