@@ -612,7 +612,13 @@ def summarize(
 ) -> dict[str, Any]:
     """The run's metrics from the truth log, its events from the ground-station log, the
     processes' own counters, and the verdict (``ok``, ``verdict``: why not)."""
-    summary: dict[str, Any] = {"scenario": scenario.name, "exit_codes": exit_codes}
+    summary: dict[str, Any] = {
+        "scenario": scenario.name,
+        "exit_codes": exit_codes,
+        # The truth the plant simulated, against the autopilot's nominal model.
+        "vehicle": scenario.plant_vehicle(),
+        "model_error": scenario.model_error().as_table(),
+    }
     truth_path = out_dir / TRUTH_TLOG
     end_stamp_s = None
     if truth_path.exists():

@@ -11,6 +11,9 @@
     settle_s = 250.0      # metrics are taken from here on
 
     [plant]               # plant_sim.runtime.load_plant_config: hull, sea, sensors, faults
+    vehicle = "thesis_submarine"   # the truth's description (vehicles/); the autopilot's is its own
+    [plant.model_error]   # the truth's error against that description (vehicles.model_error)
+    Z_w = { scale = 1.2 }
     [autopilot]           # autopilot.runtime.config_from_mapping: core, mission, auto_arm ...
     [[gcs]]               # ground-station actions the runner performs over MAVLink
     time_s = 20.0         # (simulation time; lockstep: at the first tick at or after it)
@@ -38,6 +41,8 @@ from typing import TYPE_CHECKING, Any, Literal
 from autopilot.trim import a_priori_tank
 from hil.config import ConfigError, from_mapping, load_toml
 from hil.verdict import Expectation, expectations_from_toml
+from vehicles import DEFAULT_VEHICLE
+from vehicles.model_error import ModelError, model_error_from_toml
 
 if TYPE_CHECKING:
     from hil.inprocess import SimulationSpec
@@ -113,6 +118,14 @@ class Scenario:
             plant["initial_tank_slug"] = a_priori_tank(self.trim_sea_state())
         return plant
 
+    def model_error(self) -> ModelError:
+        """The error of the plant's truth against its vehicle description (none if not set)."""
+        return model_error_from_toml(self.plant.get("model_error", {}), "[plant.model_error]")
+
+    def plant_vehicle(self) -> str:
+        """The vehicle description the plant simulates (vehicles/)."""
+        return str(self.plant.get("vehicle", DEFAULT_VEHICLE))
+
     def autopilot_table(self) -> dict[str, Any]:
         table = copy.deepcopy(dict(self.autopilot))
         core = dict(table.get("core", {}))
@@ -157,6 +170,7 @@ def load_scenario(path: str | Path) -> Scenario:
             expect=expectations_from_toml(data.get("expect", {})),
             source=p,
         )
+        scenario.model_error()  # an unknown key is an error before any process starts
         if scenario.run.pretrim:
             _check_pretrim(scenario)
         return scenario

@@ -10,21 +10,27 @@ both drive the same way:
 Each integration step (``dt_s``) runs, in this order: due fault events, the
 actuators (lag, limits, faults), the hull (RK4 with the wave loads evaluated
 at the stage points), so faults take effect on the step they are due.
+
+The hull is the vehicle description ``vehicle`` names (vehicles/), perturbed by
+``model_error`` (vehicles.model_error): the truth, which the autopilot's design
+model (the nominal description) need not match.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hil.units import deg_to_rad
-from plant_sim.actuators import ActuatorConfig, ActuatorSet
+from plant_sim.actuators import ActuatorConfig, ActuatorSet, ServoConfig
 from plant_sim.events import EventSchedule, EventTransition, ScheduledEvent
 from plant_sim.sensors import SensorConfig, SensorReading, SensorSuite
 from plant_sim.submarine import Submarine, SubmarineParams
 from plant_sim.waves import SeaSchedule, SeaScheduleConfig
+from vehicles import DEFAULT_VEHICLE, Vehicle, load_vehicle
+from vehicles.model_error import ModelError, apply_model_error
 
 Array = NDArray[np.float64]
 
@@ -45,10 +51,49 @@ class PlantConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     sea: SeaScheduleConfig = field(default_factory=SeaScheduleConfig)
     faults: tuple[ScheduledEvent, ...] = ()
+    #: The vehicle simulated: a description in vehicles/ by name, or a .toml path.
+    vehicle: str = DEFAULT_VEHICLE
+    #: How the simulated truth differs from that description (none by default).
+    model_error: ModelError = field(default_factory=ModelError)
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt_s) and self.dt_s > 0):
             raise ValueError(f"dt_s must be positive, got {self.dt_s!r}")
+        # Checked here, so a bad error is a configuration error, not a failed start.
+        self.truth_vehicle()
+        truth_actuators(self.actuators, self.model_error)
+
+    def truth_vehicle(self) -> Vehicle:
+        """The vehicle as simulated: the description with the model error applied."""
+        return apply_model_error(load_vehicle(self.vehicle), self.model_error)
+
+
+def truth_actuators(actuators: ActuatorConfig, error: ModelError) -> ActuatorConfig:
+    """The actuators with the model error's actuator terms (servo lag, plane rate, pump)."""
+    if not error:
+        return actuators
+    lag, rate = error.term("servo_lag"), error.term("plane_rate_limit")
+
+    def servo(cfg: ServoConfig) -> ServoConfig:
+        return replace(
+            cfg,
+            time_constant_s=lag(cfg.time_constant_s),
+            rate_limit_deg_s=rate(cfg.rate_limit_deg_s),
+        )
+
+    pump = replace(actuators.pump, rate_slug_s=error.term("pump_rate")(actuators.pump.rate_slug_s))
+    return ActuatorConfig(bow=servo(actuators.bow), stern=servo(actuators.stern), pump=pump)
+
+
+def truth_sea(sea: SeaScheduleConfig, nominal_speed: float, speed: float) -> SeaScheduleConfig:
+    """The sea met at the truth's speed: each sea's U scaled by the truth's/nominal's."""
+    if speed == nominal_speed:
+        return sea
+    ratio = speed / nominal_speed
+    events = tuple(
+        replace(e, sea=replace(e.sea, speed_ft_s=e.sea.speed_ft_s * ratio)) for e in sea.events
+    )
+    return replace(sea, events=events)
 
 
 @dataclass(frozen=True)
@@ -68,10 +113,13 @@ class Plant:
     """The simulated vehicle with explicit state; deterministic for a given config."""
 
     def __init__(self, config: PlantConfig | None = None) -> None:
-        self.config = config or PlantConfig()
-        self.hull = Submarine(self.config.hull)
-        self.sea = SeaSchedule.from_config(self.config.sea)
-        self.actuators = ActuatorSet(self.config.actuators)
+        self.config = cfg = config or PlantConfig()
+        self.vehicle = cfg.truth_vehicle()
+        self.hull = Submarine(cfg.hull, self.vehicle)
+        nominal_speed = load_vehicle(cfg.vehicle).speed_ft_s
+        self.sea_config = truth_sea(cfg.sea, nominal_speed, self.vehicle.speed_ft_s)
+        self.sea = SeaSchedule.from_config(self.sea_config)
+        self.actuators = ActuatorSet(truth_actuators(cfg.actuators, cfg.model_error))
         self.sensors = SensorSuite(self.config.sensors)
         self.events = EventSchedule(self.config.faults)
         self.reset()

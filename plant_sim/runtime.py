@@ -92,6 +92,7 @@ from plant_sim.plant import Plant, PlantConfig
 from plant_sim.sensors import SensorConfig, sensor_preset
 from plant_sim.servo_nodes import NodeBank, NodeBankConfig
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
+from vehicles.model_error import model_error_from_toml
 
 ClockMode = Literal["lockstep", "realtime"]
 
@@ -245,6 +246,7 @@ _PLANT_LOADERS: Final[Mapping[str, Callable[[Any, str], Any]]] = {
     "sensors": _sensors,
     "sea": _sea,
     "faults": faults_from_toml,
+    "model_error": model_error_from_toml,
 }
 
 
