@@ -1,4 +1,4 @@
-"""Command line: ``python -m tools.reproduce chapter3 chapter4 chapter5``."""
+"""Command line: ``python -m tools.reproduce chapter3 chapter4 chapter5 robustness``."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 from tools.reproduce.report import print_case_tables, write_json
 
-CHAPTERS = ("chapter3", "chapter4", "chapter5")
+CHAPTERS = ("chapter3", "chapter4", "chapter5", "robustness")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,125 @@
+"""Robustness to model error: every controller flying a truth that differs from its model.
+
+The chapter-5 dive in the thesis's setting (tools.reproduce.chapter5: ideal
+sensors, printed spectrum, affine loads, a-priori trim from the nominal model),
+seed 1 over 400 s, at sea states 1, 4 and 6, with the plant's truth perturbed by
+each of ``ERRORS`` (vehicles.model_error) while every controller keeps the
+nominal description as its design model. Run in process, in parallel over the
+cores: ``python -m tools.reproduce robustness``.
+
+The printed table has one row per model error and sea state and one column per
+controller: max depth error (ft) / max pitch error (deg) / plane saturation (%)
+after the dive has settled, marked "surfaced" when the hull broke the surface
+after settling.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+from autopilot.depth_control import CONTROLLER_KINDS
+from hil.inprocess import simulate
+from tools.reproduce import chapter5
+from tools.reproduce.report import Row
+from vehicles.model_error import ErrorTerm, ModelError
+
+#: The model errors of the table (issue 17), by label; "nominal" is none.
+ERRORS: dict[str, ModelError] = {
+    "nominal": ModelError(),
+    "heave mass +20 %": ModelError.of({"heave_mass": ErrorTerm(scale=1.2)}),
+    "pitch restoring -30 %": ModelError.of({"pitch_restoring": ErrorTerm(scale=0.7)}),
+    "plane effectiveness -25 %": ModelError.of({"plane_effectiveness": ErrorTerm(scale=0.75)}),
+    "U +2 kn": ModelError.of({"U_kn": ErrorTerm(offset=2.0)}),
+    "U -2 kn": ModelError.of({"U_kn": ErrorTerm(offset=-2.0)}),
+    "servo lag x2": ModelError.of({"servo_lag": ErrorTerm(scale=2.0)}),
+}
+SEA_STATES = (1, 4, 6)
+SEED = 1
+
+
+@dataclass(frozen=True)
+class Case:
+    controller: str
+    sea_state: int
+    error: str
+    duration_s: float = chapter5.QUICK_DURATION_S
+
+
+def cases(
+    controllers: Sequence[str] = CONTROLLER_KINDS,
+    sea_states: Sequence[int] = SEA_STATES,
+    errors: Sequence[str] = tuple(ERRORS),
+    duration_s: float = chapter5.QUICK_DURATION_S,
+) -> list[Case]:
+    return [Case(c, ss, e, duration_s) for ss in sea_states for e in errors for c in controllers]
+
+
+def run_case(case: Case) -> Row:
+    """One case: chapter 5's spec with the truth perturbed; its metrics row."""
+    base = chapter5.Case(case.controller, case.sea_state, "thesis", SEED, case.duration_s)
+    spec = chapter5.spec_for(base)
+    error = ERRORS[case.error]
+    spec = dataclasses.replace(spec, plant=dataclasses.replace(spec.plant, model_error=error))
+    m = chapter5.metrics_row(base, simulate(spec))
+    return {
+        "controller": case.controller,
+        "sea_state": case.sea_state,
+        "model_error": case.error,
+        "model_error_table": error.as_table(),
+        "seed": SEED,
+        "duration_s": case.duration_s,
+        **{k: m[k] for k in METRICS},
+    }
+
+
+#: The metrics of the table.
+METRICS = (
+    "max_depth_error_ft",
+    "max_pitch_error_deg",
+    "plane_saturation_pct",
+    "submerged_after_settle",
+)
+
+
+def run(
+    figures: Path | None = None,
+    quick: bool = False,
+    workers: int | None = None,
+    todo: Sequence[Case] | None = None,
+) -> list[Row]:
+    """Every case (``todo``, default all), in parallel over the cores; rows in order.
+
+    ``figures`` and ``quick`` are the reproduction's common options: there are no
+    figures, and the table is always the quick one (seed 1, 400 s)."""
+    del figures, quick
+    jobs = list(cases() if todo is None else todo)
+    n = workers or min(len(jobs), os.cpu_count() or 1)
+    if n > 1:
+        with ProcessPoolExecutor(max_workers=n) as pool:
+            return list(pool.map(run_case, jobs))
+    return [run_case(c) for c in jobs]
+
+
+def _cell(r: Row) -> str:
+    text = (
+        f"{r['max_depth_error_ft']:.3g} / {r['max_pitch_error_deg']:.3g} / "
+        f"{r['plane_saturation_pct']:.3g}"
+    )
+    return text if r["submerged_after_settle"] else f"{text} surfaced"
+
+
+def summary_rows(rows: list[Row]) -> list[Row]:
+    """One row per (sea state, model error); a column per controller (see module doc)."""
+    table: dict[tuple[int, str], Row] = {}
+    for r in rows:
+        key = (r["sea_state"], r["model_error"])
+        row = table.setdefault(
+            key, {"case": f"robustness, sea state {key[0]}", "model_error": key[1]}
+        )
+        row[r["controller"]] = _cell(r)
+    return list(table.values())
