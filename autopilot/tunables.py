@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Final
+from typing import Any, Final
 
 from autopilot.depth_control import CONTROLLER_KINDS
 from autopilot.params import ParameterError, ParamKind, ParamSpec
 
-if TYPE_CHECKING:
-    from autopilot.runtime import AutopilotProcessConfig
+#: An autopilot.runtime.AutopilotProcessConfig: named by its fields' paths only, so this
+#: module need not import the runtime that imports it.
+AutopilotProcessConfig = Any
 
 # -- tunables ---------------------------------------------------------------------------------
 PathPart = str | int

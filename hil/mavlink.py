@@ -74,7 +74,7 @@ import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Final, Literal, get_args
+from typing import Final, Literal, Protocol, get_args
 
 DIALECT: Final = "ardupilotmega"
 os.environ["MAVLINK20"] = "1"
@@ -91,8 +91,18 @@ mavlink = mavutil.mavlink
 if mavlink is None or mavlink.WIRE_PROTOCOL_VERSION != "2.0":
     raise ImportError("pymavlink did not load the MAVLink 2 ardupilotmega dialect")
 
-if TYPE_CHECKING:
-    from hil.tlog import TlogWriter
+
+class PacketLog(Protocol):
+    """Where an endpoint logs its packets: hil.tlog.TlogWriter (which imports this module)."""
+
+    def write(
+        self, packet: mavlink.MAVLink_message | bytes | bytearray, time_usec: int | None = None
+    ) -> None: ...
+
+    def write_records(
+        self, packets: list[mavlink.MAVLink_message | bytes | bytearray], time_usec: int | None
+    ) -> None: ...
+
 
 __all__ = [
     "DIALECT",
@@ -370,7 +380,7 @@ class MavEndpoint:
         port: int,
         source_system: int,
         source_component: int,
-        tlog: TlogWriter | None = None,
+        tlog: PacketLog | None = None,
         *,
         allow_remote: bool = False,
         max_datagram: int = MAX_UDP_PAYLOAD,
@@ -445,7 +455,7 @@ class MavEndpoint:
         self.sent_at_s = math.nan
 
     @classmethod
-    def from_config(cls, config: UdpLinkConfig, tlog: TlogWriter | None = None) -> MavEndpoint:
+    def from_config(cls, config: UdpLinkConfig, tlog: PacketLog | None = None) -> MavEndpoint:
         return cls(
             config.role,
             config.host,

@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING, Final
+from typing import Final, Protocol
 
 import numpy as np
 
@@ -57,9 +57,31 @@ from hil.units import (
 )
 from vehicles import BOW, STERN, TANK, THESIS_SUBMARINE, THETA, H, Q, W, depth_rate
 
-if TYPE_CHECKING:  # type hints only: the autopilot process must not load the simulator
-    from plant_sim.plant import TruthSample
-    from plant_sim.sensors import SensorReading
+
+class SensorReading(Protocol):
+    """What the plant's sensors read in a tick (plant_sim.sensors.SensorReading); a
+    protocol, so this link, below both processes, imports neither."""
+
+    pressure_pa: float | None
+    pitch_rad: float | None
+    pitch_rate_rad_s: float | None
+    heave_velocity_ft_s: float | None
+    pressure_fresh: bool
+    pitch_fresh: bool
+    pitch_rate_fresh: bool
+    heave_velocity_fresh: bool
+
+
+class TruthSample(Protocol):
+    """Ground truth at one instant (plant_sim.plant.TruthSample), internal units."""
+
+    time_s: float
+    state: np.ndarray  # [w ft/s, Q rad/s, theta rad, h ft]
+    elevation_ft: float
+    wave_load: np.ndarray  # [Z_wave lbf, M_wave lbf ft]
+    actuators: np.ndarray  # measured [bow rad, stern rad, tank slug]
+    at_surface: bool
+
 
 Message = mavlink.MAVLink_message
 

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import ast
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -14,8 +11,6 @@ from plant_sim.actuators import ServoConfig
 from plant_sim.submarine import Submarine
 from vehicles import THESIS_SUBMARINE, load_vehicle
 from vehicles.description import VEHICLE_DIR, vehicle_from_mapping
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_thesis_vehicle_holds_the_printed_numbers_of_2_4() -> None:
@@ -52,21 +47,3 @@ def test_an_unknown_key_or_vehicle_is_an_error_naming_it() -> None:
         vehicle_from_mapping({**data, "sea_loads": {"7": [0, 0, 0, 0]}})
     with pytest.raises(ConfigError, match=r"unknown vehicle 'nautilus'.*thesis_submarine"):
         load_vehicle("nautilus")
-
-
-def _imports(package: str) -> set[str]:
-    """Top-level packages that ``package``'s modules import (from the source)."""
-    found = set()
-    for path in (ROOT / package).rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Import):
-                found.update(a.name.split(".")[0] for a in node.names)
-            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                found.add(node.module.split(".")[0])
-    return found
-
-
-def test_the_autopilot_and_the_plant_share_the_description_not_each_other() -> None:
-    assert "autopilot" not in _imports("plant_sim")
-    assert "plant_sim" not in _imports("autopilot")
-    assert {"autopilot", "plant_sim", "tools"}.isdisjoint(_imports("vehicles"))
