@@ -226,12 +226,15 @@ class DepthAutopilot:
         u_applied = (
             np.append(self._planes, self._tank)
             if applied is None
-            else np.asarray(applied, dtype=float)
+            else np.array(applied, dtype=float)  # a copy: a lost plane's entry is replaced
         )
         reports = plane_reports or (None, None)
         measured = [None if reports[i] == "lost" else float(u_applied[i]) for i in range(2)]
         sent = self._planes if commanded is None else np.asarray(commanded, dtype=float)
         decision = self.planes.update(sent.tolist(), measured, reports)
+        for i, state in enumerate(decision.states):
+            if state == "lost":  # no measurement: the servo model's angle acts on the boat
+                u_applied[i] = decision.held[i]
         hold = getattr(self.controller, "hold_inputs", None)
         if hold is not None:
             hold(decision.held)
@@ -244,8 +247,8 @@ class DepthAutopilot:
         planes = np.asarray(out.u, dtype=float)
         if decision.held:
             planes = planes.copy()
-            for i, angle in decision.held.items():
-                planes[i] = angle  # a held plane is commanded where it is
+            for i, angle in decision.commands.items():
+                planes[i] = angle  # jammed: where it is; lost: the failsafe angle
         self._planes = planes
         offset = self.planes.update_tank(out.telemetry.get("pitch_ref_rad", 0.0), self.dt)
         b_tank = float(vehicle.B_THESIS[0, vehicle.TANK])

@@ -23,11 +23,19 @@ Each plane is in one of three states:
 - ``ok``: commanded by the controller;
 - ``jammed``: its servo reports Jammed, or the servo observer's residual (below) says it
   does not follow its commands; held at its measured angle (known);
-- ``lost``: its status frames stopped. Assumption: the plane holds the last angle it
-  reported. It is commanded to that angle, so the assumption holds whenever it still
-  hears the bus; when it does not, it drives to its own command-timeout failsafe angle
-  and the observer's extraction (5.4) sees the difference as a disturbance (bounded by
-  the plane's authority), which approach 2 cancels on the remaining plane.
+- ``lost``: its status frames stopped, and whether its node still hears the bus is not
+  known. It is commanded to a fixed angle and its angle on the way there is the servo
+  model's prediction (2.20)-(2.21) from the last angle reported, the known input of
+  (5.6). By default (``lost_plane_angle_deg`` None) that angle is the plane's mean
+  over the last ``lost_mean_s`` before it was lost: where it was carrying the mean
+  load, so a node that still hears (its transmitter alone failed) keeps carrying it.
+  (Its last reported angle, a sample of its swing through the waves, was measured
+  worse: 10.6 ft of depth error in the sea state 6 stern loss, docs/faults.md.) A
+  deaf node drives to its own command-timeout failsafe angle instead, and the
+  extraction (5.4) sees the difference as a disturbance. With
+  ``lost_plane_angle_deg`` set to the nodes' failsafe angle the plane is commanded
+  there, where it goes either way (on the command, or on its own timeout): the model
+  is then right for both, at the cost of moving a plane that hears off its trim.
 
 Servo observer: the plane servo's model (2.20)-(2.21), a first-order lag T = 0.8186 s
 (the printed filter at 0.1 s per step) with a 10 deg/s rate limit and +-30 deg, run on
@@ -50,7 +58,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 from autopilot import vehicle
@@ -127,11 +135,7 @@ class ServoObserver:
             self._hat = measured
         else:
             hat = self._hat
-            wanted = hat + self._lag * (command_prev - hat)
-            step = min(max(wanted - hat, -self._max_step), self._max_step)
-            limit = vehicle.PLANE_LIMIT_RAD
-            hat = min(max(hat + step, -limit), limit) + self._ld * (self._y_prev - hat)
-            self._hat = hat
+            self._hat = self.predict(command_prev) + self._ld * (self._y_prev - hat)
         self.residual = measured - self._hat
         self._y_prev = measured
         # One-sided: a plane farther from its command than the model is at fault; one
@@ -141,6 +145,16 @@ class ServoObserver:
         detection = self._evaluator.update([max(behind, 0.0)], self._k * self.dt)
         self._k += 1
         return detection.fault
+
+    def predict(self, command_prev: float) -> float:
+        """The model's angle now, no measurement (a plane that stopped reporting): one
+        step of (2.20)-(2.21) on the command held over the interval that just ended, rad."""
+        hat = self._y_prev if self._hat is None else self._hat
+        wanted = hat + self._lag * (command_prev - hat)
+        step = min(max(wanted - hat, -self._max_step), self._max_step)
+        limit = vehicle.PLANE_LIMIT_RAD
+        self._hat = min(max(hat + step, -limit), limit)
+        return self._hat
 
     def resync(self, measured: float) -> None:
         """Restart the estimate at ``measured`` (a plane back in use), rad."""
@@ -165,15 +179,30 @@ class ReconfigurationConfig:
     tank_compensation: bool = True
     servo_observer: ServoObserverConfig = ServoObserverConfig()
     servo_loss_action: Literal["none", "surface"] = "surface"
+    #: Where a plane whose status stopped is commanded and modelled to go, deg (the
+    #: servo nodes' command-timeout failsafe angle), or None: to its mean angle over
+    #: ``lost_mean_s`` before it was lost (module docstring).
+    lost_plane_angle_deg: float | None = None
+    #: Time constant of that mean (first-order, on the measured angle), s: several
+    #: wave encounter periods (about 8 s at sea state 6).
+    lost_mean_s: float = 20.0
     #: Time constant of the tank's share of the load while degraded, s: slow beside the
     #: depth-through-pitch loop (measured on the sea state 6 bow jam: 15 s makes the
     #: depth error 2.4 times larger, 30 s 1.4 times, 120 s and no tank alike).
     tank_time_constant_s: float = 120.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.lost_mean_s) and self.lost_mean_s > 0):
+            raise ValueError(f"lost_mean_s must be positive, got {self.lost_mean_s!r}")
         if not (math.isfinite(self.tank_time_constant_s) and self.tank_time_constant_s > 0):
             raise ValueError(
                 f"tank_time_constant_s must be positive, got {self.tank_time_constant_s!r}"
+            )
+        angle = self.lost_plane_angle_deg
+        if angle is not None and not abs(angle) <= math.degrees(vehicle.PLANE_LIMIT_RAD):
+            raise ValueError(
+                f"lost_plane_angle_deg must be within the planes' limit, "
+                f"got {self.lost_plane_angle_deg!r}"
             )
         if self.servo_loss_action not in ("none", "surface"):
             raise ValueError(
@@ -183,12 +212,14 @@ class ReconfigurationConfig:
 
 @dataclass(frozen=True)
 class PlaneDecision:
-    """One tick's verdict: each plane's state, the held angles (rad) by input index, and
-    the transitions as (severity, text) to announce."""
+    """One tick's verdict: each plane's state, the held angles (rad, known inputs) and
+    what to command the held planes (rad) by input index, and the transitions as
+    (severity, text) to announce."""
 
     states: tuple[PlaneState, PlaneState]
     held: Mapping[int, float]
     announcements: tuple[Event, ...] = ()
+    commands: Mapping[int, float] = field(default_factory=dict)
 
     @property
     def all_lost(self) -> bool:
@@ -201,6 +232,7 @@ class PlaneReconfiguration:
     def __init__(self, config: ReconfigurationConfig, dt: float) -> None:
         self.config = config
         self.observers = [ServoObserver(config.servo_observer, dt) for _ in PLANE_NAMES]
+        self._mean_gain = -math.expm1(-dt / config.lost_mean_s)
         self.reset()
 
     def reset(self) -> None:
@@ -212,6 +244,8 @@ class PlaneReconfiguration:
         self._held: dict[int, float] = {}
         self._reported_jam = [False, False]
         self._last_measured: list[float | None] = [None, None]
+        self._mean: list[float | None] = [None, None]  # rad, over lost_mean_s
+        self._lost_target = [0.0, 0.0]  # rad, what a lost plane is commanded
         self._tank_offset = 0.0
 
     def update(
@@ -223,6 +257,8 @@ class PlaneReconfiguration:
         """One tick: the plane commands held over the interval that just ended (rad), the
         angles measured now (None: no fresh status) and what the servos' status says."""
         notes: list[Event] = []
+        angle_deg = self.config.lost_plane_angle_deg
+        lost_rad = None if angle_deg is None else math.radians(angle_deg)
         for i, name in enumerate(PLANE_NAMES):
             y, report = measured[i], reports[i]
             lost = y is None or report == "lost"
@@ -236,9 +272,15 @@ class PlaneReconfiguration:
                 elif self.observers[i].update(float(commanded_prev[i]), y):
                     self._latched[i] = True
                 self._last_measured[i] = y
+                mean = self._mean[i]
+                self._mean[i] = y if mean is None else mean + self._mean_gain * (y - mean)
             state: PlaneState
             if lost and self._last_measured[i] is not None:
                 state = "lost"
+                if self.states[i] != "lost":  # its model starts from the last report
+                    self.observers[i].resync(float(self._last_measured[i]))
+                    mean = float(self._mean[i] or 0.0)  # set with _last_measured
+                    self._lost_target[i] = mean if lost_rad is None else lost_rad
             elif reported_jam or self._latched[i]:
                 state = "jammed"
             else:
@@ -253,14 +295,18 @@ class PlaneReconfiguration:
             if state == "jammed" and y is not None:
                 self._held[i] = y
             elif state == "lost":
-                # Frozen at the last angle it reported (set when it was lost).
-                self._held.setdefault(i, float(self._last_measured[i] or 0.0))
+                self._held[i] = self.observers[i].predict(float(commanded_prev[i]))
             else:
                 self._held.pop(i, None)
+        commands = {
+            i: self._lost_target[i] if self.states[i] == "lost" else angle
+            for i, angle in self._held.items()
+        }
         return PlaneDecision(
             states=(self.states[0], self.states[1]),
             held=dict(self._held),
             announcements=tuple(notes),
+            commands=commands,
         )
 
     @staticmethod

@@ -102,6 +102,10 @@ class ServoStatus:
     over_limit: bool
     bias_active: bool
     effectiveness: float
+    #: The servo node's transmitter is silent (fault ``status_lost``): no status frames.
+    status_lost: bool = False
+    #: With its status lost, the node still acts on the commands it hears.
+    obeys: bool = True
 
 
 class Servo:
@@ -128,6 +132,8 @@ class Servo:
         self._bias_active = False
         self._effectiveness = 1.0
         self._over_limit = False
+        self._status_lost = False
+        self._obeys = True
 
     # -- faults ---------------------------------------------------------------
     def jam(self, angle_rad: float | None = None) -> None:
@@ -159,6 +165,16 @@ class Servo:
 
     def clear_effectiveness(self) -> None:
         self._effectiveness = 1.0
+
+    def set_status_lost(self, obeys: bool) -> None:
+        """Silence the servo node's status frames; ``obeys``: it still hears commands
+        (False: it hears nothing either and drives to its command-timeout failsafe)."""
+        self._status_lost = True
+        self._obeys = bool(obeys)
+
+    def clear_status_lost(self) -> None:
+        self._status_lost = False
+        self._obeys = True
 
     # -- dynamics -------------------------------------------------------------
     def step(self, command_rad: float, dt: float) -> float:
@@ -196,6 +212,8 @@ class Servo:
             over_limit=self._over_limit,
             bias_active=self._bias_active,
             effectiveness=self._effectiveness,
+            status_lost=self._status_lost,
+            obeys=self._obeys,
         )
 
     def _check_angle(self, what: str, angle_rad: float) -> None:

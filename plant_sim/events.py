@@ -10,7 +10,11 @@ transitions for the logs. Sea-state changes are not faults and live elsewhere.
 Targets and kinds (value in internal units):
 
     bow, stern                  jam (angle rad, optional: None jams where the plane is),
-                                bias (rad), effectiveness (factor in [0, 1])
+                                bias (rad), effectiveness (factor in [0, 1]),
+                                status_lost (no value; ``obeys``, default true: the
+                                servo node sends no frame but still acts on the
+                                commands it hears; false: it hears nothing either and
+                                drives to its command-timeout failsafe angle)
     pump                        pump_stuck (no value)
     depth_sensor                stuck, dropout (no value), bias_step (Pa)
     pitch_sensor                stuck, dropout (no value), bias_step (rad)
@@ -37,7 +41,7 @@ from plant_sim.sensors import SensorSuite
 #: Slack on tick times when comparing them with event times, s.
 TIME_EPS_S = 1e-9
 
-_SERVO_KINDS = frozenset({"jam", "bias", "effectiveness"})
+_SERVO_KINDS = frozenset({"jam", "bias", "effectiveness", "status_lost"})
 _SENSOR_KINDS = frozenset({"stuck", "dropout", "bias_step"})
 #: Which fault kinds each target accepts.
 KINDS_BY_TARGET: Mapping[str, frozenset[str]] = {
@@ -60,7 +64,8 @@ class EventError(ValueError):
 class ScheduledEvent:
     """One fault on one device from ``start_s`` to ``end_s`` (None: never cleared).
 
-    ``value`` is in internal units (see the module doc for which kind needs one).
+    ``value`` is in internal units (see the module doc for which kind needs one);
+    ``obeys`` applies to ``status_lost`` only (None there: true).
     """
 
     start_s: float
@@ -68,6 +73,7 @@ class ScheduledEvent:
     target: str
     kind: str
     value: float | None = None
+    obeys: bool | None = None
 
     def __post_init__(self) -> None:
         if self.target not in KINDS_BY_TARGET:
@@ -95,6 +101,8 @@ class ScheduledEvent:
             raise EventError(f"fault value must be finite, got {self.value!r}")
         elif self.kind == "effectiveness" and not 0.0 <= self.value <= 1.0:
             raise EventError(f"effectiveness must be in [0, 1], got {self.value!r}")
+        if self.obeys is not None and self.kind != "status_lost":
+            raise EventError(f"obeys applies to status_lost only, not to {self.kind!r}")
 
 
 @dataclass(frozen=True)
@@ -117,15 +125,22 @@ def _device(target: str, actuators: ActuatorSet, sensors: SensorSuite) -> Any:
     }[target]
 
 
-#: kind -> (start(device, value), clear(device)).
-_ACTIONS: Mapping[str, tuple[Callable[[Any, float | None], None], Callable[[Any], None]]] = {
-    "jam": (lambda d, v: d.jam(v), lambda d: d.release_jam()),
-    "bias": (lambda d, v: d.set_bias(v), lambda d: d.clear_bias()),
-    "effectiveness": (lambda d, v: d.set_effectiveness(v), lambda d: d.clear_effectiveness()),
-    "pump_stuck": (lambda d, _v: d.set_stuck(), lambda d: d.clear_stuck()),
-    "stuck": (lambda d, _v: d.set_stuck(), lambda d: d.clear_stuck()),
-    "dropout": (lambda d, _v: d.set_dropout(), lambda d: d.clear_dropout()),
-    "bias_step": (lambda d, v: d.set_bias_step(v), lambda d: d.clear_bias_step()),
+#: kind -> (start(device, event), clear(device)).
+_ACTIONS: Mapping[str, tuple[Callable[[Any, ScheduledEvent], None], Callable[[Any], None]]] = {
+    "jam": (lambda d, e: d.jam(e.value), lambda d: d.release_jam()),
+    "bias": (lambda d, e: d.set_bias(e.value), lambda d: d.clear_bias()),
+    "effectiveness": (
+        lambda d, e: d.set_effectiveness(e.value),
+        lambda d: d.clear_effectiveness(),
+    ),
+    "status_lost": (
+        lambda d, e: d.set_status_lost(e.obeys is not False),
+        lambda d: d.clear_status_lost(),
+    ),
+    "pump_stuck": (lambda d, _e: d.set_stuck(), lambda d: d.clear_stuck()),
+    "stuck": (lambda d, _e: d.set_stuck(), lambda d: d.clear_stuck()),
+    "dropout": (lambda d, _e: d.set_dropout(), lambda d: d.clear_dropout()),
+    "bias_step": (lambda d, e: d.set_bias_step(e.value), lambda d: d.clear_bias_step()),
 }
 
 
@@ -190,7 +205,7 @@ class EventSchedule:
             start, clear = _ACTIONS[event.kind]
             device = _device(event.target, actuators, sensors)
             if is_start:
-                start(device, event.value)
+                start(device, event)
                 self._started[i] = True
             else:
                 clear(device)
@@ -227,8 +242,9 @@ def _to_internal(event: ScheduledEvent) -> ScheduledEvent:
 def faults_from_toml(tables: Any, where: str = "faults") -> tuple[ScheduledEvent, ...]:
     """Events from a TOML array of tables (``[[faults]]``), values in file units.
 
-    Each table has start_s, optional end_s, target, kind and (where the kind
-    needs one) value; angles in deg, pitch rates in deg/s, pressures in Pa.
+    Each table has start_s, optional end_s, target, kind, (where the kind
+    needs one) value and (status_lost) obeys; angles in deg, pitch rates in deg/s,
+    pressures in Pa.
     Raises ConfigError naming the offending table.
     """
     if not isinstance(tables, Sequence) or isinstance(tables, str):

@@ -46,6 +46,10 @@ Assumptions (the thesis describes no servo electronics):
   in RejectedFrames like the E2E rejections.
 - Status values beyond a signal's DBC range are saturated to it, as a real
   sensor saturates.
+- A plane servo's ``status_lost`` fault (plant_sim.events) is a node whose
+  transmitter is out: no status and no heartbeat frame. With ``obeys`` it goes on
+  acting on the commands it hears; without, it hears nothing either, so its
+  watchdog runs out and it drives to its failsafe angle, as on a lost bus.
 """
 
 from __future__ import annotations
@@ -226,6 +230,14 @@ class ActuatorNode(ABC):
     def _status_values(self, t: float) -> dict[str, float]:
         """The actuator-specific signals of the status frame at ``t``."""
 
+    def _silent(self) -> bool:
+        """The node's transmitter is out (a fault): it sends no frame."""
+        return False
+
+    def _deaf(self) -> bool:
+        """The node hears no frame (a fault): its watchdog runs out, as on a lost bus."""
+        return False
+
     # -- reception ------------------------------------------------------------
     @property
     def timed_out(self) -> bool:
@@ -285,7 +297,10 @@ class ActuatorNode(ABC):
         return t
 
     def handle(self, frame: can.Message, t: float) -> bool:
-        """A frame received at ``t`` s; True when it was a valid command for this node."""
+        """A frame received at ``t`` s; True when it was a valid command for this node.
+
+        A deaf node (``_deaf``) acts on none, but still says whether a frame was valid:
+        in lockstep that answers the plant's tick whatever the node hears."""
         t = self.poll(t)
         result = self._validator.validate(frame, t)
         if self._validator.intrusions and not self._intrusion_logged:
@@ -293,6 +308,8 @@ class ActuatorNode(ABC):
             _log.warning("%s: CAN bus intrusion, %s", self.node, self._validator.last_intrusion)
         if not isinstance(result, Accepted):
             return False
+        if self._deaf():
+            return True
         mode = CommandMode(int(result.values[MODE_SIGNAL]))  # its range was checked
         value = self._command_value(result.values)
         self._accepted += 1
@@ -335,12 +352,17 @@ class ActuatorNode(ABC):
         """Status and heartbeat frames whose cycle boundary passed since the last call."""
         t = self.poll(t)
         frames = []
-        if self._status_ticks.take(t) is not None:
+        # The schedules move on while the node is silent, so it resumes on its cycle.
+        status_due = self._status_ticks.take(t) is not None
+        heartbeat_due = self._heartbeat_ticks.take(t) is not None
+        if self._silent():
+            return frames
+        if status_due:
             values = {**self._status_values(t), **self._common_status()}
             frames.append(
                 self._encoder.encode(self.status_name, _saturated(self.status_name, values))
             )
-        if self._heartbeat_ticks.take(t) is not None:
+        if heartbeat_due:
             frames.append(self._heartbeat(t, NodeState.OPERATIONAL))
         return frames
 
@@ -389,6 +411,13 @@ class PlaneServoNode(ActuatorNode):
     def _faulted(self) -> bool:
         status = self.servo.status
         return status.jammed or status.over_limit
+
+    def _silent(self) -> bool:
+        return self.servo.status.status_lost
+
+    def _deaf(self) -> bool:
+        status = self.servo.status
+        return status.status_lost and not status.obeys
 
     def _status_values(self, t: float) -> dict[str, float]:
         status = self.servo.status

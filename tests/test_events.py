@@ -77,6 +77,19 @@ def test_events_act_on_devices_and_clear() -> None:
     assert r.pitch_rad == X[2] and r.pitch_rate_rad_s == X[1]
 
 
+@pytest.mark.parametrize(("obeys", "expected"), [(None, True), (True, True), (False, False)])
+def test_status_lost_reaches_the_servo_with_obeys(obeys: bool | None, expected: bool) -> None:
+    acts, sensors = ActuatorSet(), SensorSuite()
+    table = {"start_s": 1.0, "end_s": 2.0, "target": "stern", "kind": "status_lost"}
+    (event,) = faults_from_toml([table if obeys is None else {**table, "obeys": obeys}])
+    schedule = EventSchedule([event])
+    schedule.apply(1.0, acts, sensors)
+    assert (acts.stern.status.status_lost, acts.stern.status.obeys) == (True, expected)
+    assert not acts.bow.status.status_lost
+    schedule.apply(2.0, acts, sensors)
+    assert (acts.stern.status.status_lost, acts.stern.status.obeys) == (False, True)
+
+
 def test_back_to_back_events_on_same_channel() -> None:
     """The first one's end is applied before the second one's start at the same time."""
     acts, sensors = ActuatorSet(), SensorSuite()
@@ -117,6 +130,9 @@ def test_reset_replays() -> None:
         ((0.0, None, "pitch_sensor", "dropout", 1.0), "takes no value"),
         ((0.0, None, "bow", "effectiveness", 1.2), r"\[0, 1\]"),
         ((0.0, None, "bow", "bias", math.inf), "finite"),
+        ((0.0, None, "bow", "status_lost", 1.0), "takes no value"),
+        ((0.0, None, "bow", "jam", None, False), "status_lost only"),
+        ((0.0, None, "depth_sensor", "status_lost"), "does not apply"),
     ],
 )
 def test_invalid_events_rejected(args: tuple, message: str) -> None:
@@ -204,6 +220,7 @@ def test_toml_parsing_converts_angles_once() -> None:
         ([{"start_s": 1, "target": "bow", "kind": "jam", "colour": 1}], "unknown key"),
         ([{"start_s": "soon", "target": "bow", "kind": "jam"}], "expected a number"),
         ([{"start_s": 1, "target": "bow", "kind": "bias"}], "needs a value"),
+        ([{"start_s": 1, "target": "bow", "kind": "status_lost", "obeys": 0}], "true or false"),
     ],
 )
 def test_toml_errors_name_the_table(tables: object, message: str) -> None:

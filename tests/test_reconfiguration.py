@@ -4,6 +4,7 @@ states, the depth-sensor monitor, and closed loops with the plant in process."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from functools import cache
 
@@ -109,15 +110,44 @@ def test_servo_observer_flags_a_jam_within_its_persistence() -> None:
 
 
 # -- plane states -------------------------------------------------------------------------------
-def test_plane_states_lost_held_at_the_last_angle_then_back() -> None:
-    planes = PlaneReconfiguration(ReconfigurationConfig(), DT)
+def test_plane_states_lost_sent_to_its_mean_angle_then_back() -> None:
+    config = ReconfigurationConfig()
+    planes = PlaneReconfiguration(config, DT)
+    for _ in range(round(5 * config.lost_mean_s / DT)):  # long at 0.1 rad
+        planes.update([0.1, 0.0], [0.1, 0.0])
+    for _ in range(round(0.5 / DT)):  # then a swing to 0.2 rad
+        planes.update([0.2, 0.0], [0.2, 0.0])
+    d = planes.update([0.2, 0.0], [None, 0.0], ("lost", "ok"))
+    assert d.states == ("lost", "ok")
+    assert d.held == {0: pytest.approx(0.2)}  # from its last report, on the last command
+    mean = d.commands[0]
+    assert 0.1 < mean < 0.11  # its mean over lost_mean_s, not the swing
+    for _ in range(round(8.0 / DT)):
+        d = planes.update([mean, 0.0], [None, 0.0], ("lost", "ok"))
+        assert d.commands == {0: mean}
+    assert d.held[0] == pytest.approx(mean, abs=1e-4)
+    d = planes.update([0.1, 0.0], [0.1, 0.0], ("ok", "ok"))
+    assert d.states == ("ok", "ok") and not d.held and not d.commands
+
+
+def test_plane_states_lost_sent_to_the_failsafe_angle_on_the_servo_model_then_back() -> None:
+    config = ReconfigurationConfig(lost_plane_angle_deg=-2.0)
+    planes = PlaneReconfiguration(config, DT)
     d = planes.update([0.1, 0.0], [0.1, 0.0])
     assert d.states == ("ok", "ok") and not d.held
     d = planes.update([0.1, 0.0], [None, 0.0], ("lost", "ok"))
     assert d.states == ("lost", "ok")
-    assert d.held == {0: 0.1}
+    assert d.held == {0: pytest.approx(0.1)}  # from its last report, on the last command
+    assert d.commands == {0: pytest.approx(math.radians(-2.0))}
     assert d.announcements[0][0] == WARNING and "Bow" in d.announcements[0][1]
     assert all(len(text) <= 50 for _, text in d.announcements)  # one STATUSTEXT
+    # On its way on the lag (2.20)-(2.21) to the failsafe angle.
+    held = [planes.update([d.commands[0], 0.0], [None, 0.0], ("lost", "ok"))]
+    for _ in range(round(8.0 / DT)):
+        held.append(planes.update([math.radians(-2.0), 0.0], [None, 0.0], ("lost", "ok")))
+    angles = [0.1] + [h.held[0] for h in held]
+    assert all(b < a for a, b in itertools.pairwise(angles))
+    assert angles[-1] == pytest.approx(math.radians(-2.0), abs=math.radians(0.05))
     d = planes.update([0.1, 0.0], [0.1, 0.0], ("ok", "ok"))
     assert d.states == ("ok", "ok") and not d.held
     assert d.announcements[0][0] == INFO

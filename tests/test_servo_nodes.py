@@ -304,6 +304,36 @@ def test_jam_and_undefined_mode_are_reported() -> None:
     assert rig.last(STERN_STATUS)["Jammed"] == 0
 
 
+@pytest.mark.parametrize("obeys", [True, False])
+def test_status_lost_silences_the_node_and_obeys_or_not(obeys: bool) -> None:
+    rig = Rig()
+    rig.run(1.0, plane(10.0, -10.0))
+    rig.actuators.bow.set_status_lost(obeys)
+    lost_at = rig.t
+    rig.run(5.0, plane(-8.0, 6.0))
+    bow_frames = {BOW_STATUS, HEARTBEATS["BOW_SERVO"]}
+    assert not [n for t, n, _ in rig.received if t > lost_at and n in bow_frames]
+    assert any(t > lost_at + 1.0 for t, n, _ in rig.received if n == STERN_STATUS)
+    assert rad_to_deg(rig.actuators.stern.position) == pytest.approx(6.0, abs=0.5)
+    # Obeying, the bow follows the command; deaf, it times out to its failsafe angle.
+    expected = -8.0 if obeys else FAILSAFE_DEG
+    assert rad_to_deg(rig.actuators.bow.position) == pytest.approx(expected, abs=0.5)
+    assert rig.bank.bow.in_failsafe is not obeys
+    # Deaf or not, a valid command is one (a lockstep plant's tick is answered).
+    frame = rig.encoder.encode(PLANE_CMD, plane(0.0, 0.0))
+    assert rig.bank.bow.handle(frame, rig.t) and rig.bank.stern.handle(frame, rig.t)
+    assert rad_to_deg(rig.bank.bow.target) == pytest.approx(0.0 if obeys else FAILSAFE_DEG)
+    rig.actuators.bow.clear_status_lost()
+    rig.run(0.5, plane(-8.0, 6.0))
+    status = rig.last(BOW_STATUS)
+    assert (status["Ok"], status["CmdTimeoutFailsafe"]) == (1, 0)
+    bow_deg = rad_to_deg(rig.actuators.bow.position)
+    assert status["MeasuredAngle"] == pytest.approx(bow_deg, abs=0.01)  # the DBC's 0.01 deg
+    # Back on its cycle: one status frame per cycle, no burst of the silent ones.
+    resumed = [t for t, n, _ in rig.received if t > rig.t - 0.5 and n == BOW_STATUS]
+    assert len(resumed) == round(0.5 / can_db.cycle_time_s(BOW_STATUS))
+
+
 def test_cycle_times_over_ten_seconds() -> None:
     bank = NodeBank(ActuatorSet())
     frames: dict[str, list[float]] = {}
