@@ -87,7 +87,7 @@ def cell_stats(
         ok = cell[cell["ok"].astype(bool)]
         x = ok[metrics].astype(float).to_numpy()
         rng = np.random.default_rng([seed, i])
-        finite = np.all(np.isfinite(x), axis=0)
+        finite = np.all(np.isfinite(x), axis=0) & (x.shape[0] > 0)  # no ok run: no stats
         stats: dict[int, dict[str, tuple[float, float, float]]] = {}
         if finite.any():
             batch = _intervals(x[:, finite], rng, resamples)

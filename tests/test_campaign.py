@@ -1,0 +1,192 @@
+"""Campaigns on Dask, end to end (python -m tools.campaign's main): the smoke campaign
+gives the same rows on a LocalCluster of one worker process, of two, and on a
+``dask scheduler`` with two ``dask worker`` processes started as separate commands;
+--resume runs only what is missing; a failed run is a row."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from distributed import Client, LocalCluster
+
+from tests.processes import kill_all, wait_for
+from tests.sockets import process_sockets
+from tools.campaign.__main__ import main
+from tools.campaign.store import RowStore
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = str(ROOT / "campaigns" / "smoke.toml")
+#: Row columns that differ from run to run of the same campaign.
+NONDETERMINISTIC = ["wall_s"]
+
+
+def _rows(out: Path) -> pd.DataFrame:
+    return RowStore(out).read().drop(columns=NONDETERMINISTIC)
+
+
+def _scheduler_address(file: Path) -> str | None:
+    """The address in a ``--scheduler-file`` once it is there in full."""
+    try:
+        return json.loads(file.read_text())["address"]
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _in_process_cluster() -> LocalCluster:
+    """A scheduler and one worker thread in this process (no processes to start)."""
+    return LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address="127.0.0.1:0"
+    )
+
+
+@pytest.fixture(scope="module")
+def two_workers(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("smoke_2_workers")
+    assert main([SMOKE, "--out", str(out), "--workers", "2"]) == 0
+    return out
+
+
+def test_smoke_rows_equal_on_one_and_two_workers(
+    two_workers: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    capsys.readouterr()
+    assert main([SMOKE, "--out", str(tmp_path), "--workers", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "LocalCluster tcp://127.0.0.1:" in printed and "1 worker(s)" in printed
+    rows = _rows(tmp_path)
+    assert len(rows) == 8 and rows["ok"].all() and rows["error"].isna().all()
+    pd.testing.assert_frame_equal(rows, _rows(two_workers), check_like=True)
+    # Each row is the run its labels name, and the seed reaches the sea.
+    for _, r in rows.iterrows():
+        config = json.loads(r["config"])
+        assert config["autopilot"]["core"]["control"]["kind"] == r["controller"]
+        assert config["plant"]["sea"]["sea_state"] == r["sea_state"]
+        assert config["run"]["seed"] == r["seed"] and config["run"]["duration_s"] == 20.0
+        assert r["simulated_s"] == pytest.approx(20.0)
+    rough = rows[(rows["sea_state"] == 6) & (rows["controller"] == "approach2")]
+    assert rough["max_depth_error_ft"].nunique() == 2
+    # The aggregates: one row per cell and metric, the median the seeds' median.
+    stats = pd.read_csv(tmp_path / "aggregates.csv")
+    cell = stats[
+        (stats["controller"] == "pid")
+        & (stats["sea_state"] == 6)
+        & (stats["metric"] == "rms_depth_error_ft")
+    ]
+    seeds = rows[(rows["controller"] == "pid") & (rows["sea_state"] == 6)]
+    assert cell["median"].item() == pytest.approx(seeds["rms_depth_error_ft"].median())
+    assert (cell["n"].item(), cell["runs"].item(), cell["failed"].item()) == (2, 2, 0)
+    assert len(stats) == 4 * stats["metric"].nunique()
+    report = (tmp_path / "report.md").read_text()
+    assert "## max_depth_error_ft" in report and "8 ok, 0 failed" in report
+    assert "![max_depth_error_ft](figures/max_depth_error_ft.png)" in report
+    assert (tmp_path / "figures" / "max_depth_error_ft.png").stat().st_size > 1000
+
+
+def test_resume_runs_only_the_missing_runs(
+    two_workers: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    full = RowStore(two_workers).read()
+    (tmp_path / "rows").mkdir()
+    # A campaign killed after its first part: five rows kept.
+    full.iloc[:5].to_parquet(tmp_path / "rows" / "part-00000.parquet", index=False)
+    assert main([SMOKE, "--out", str(tmp_path)]) == 2  # rows there and no --resume
+    assert len(RowStore(tmp_path).read()) == 5
+    capsys.readouterr()
+    with _in_process_cluster() as cluster:
+        args = [SMOKE, "--out", str(tmp_path), "--resume", "--scheduler", cluster.scheduler_address]
+        assert main(args) == 0
+    assert "8 runs, 5 already done, 3 to run" in capsys.readouterr().out
+    pd.testing.assert_frame_equal(_rows(tmp_path), _rows(two_workers), check_like=True)
+    assert len(list((tmp_path / "rows").glob("part-*.parquet"))) == 2
+    # Everything there: nothing to run, no cluster needed.
+    assert main([SMOKE, "--out", str(tmp_path), "--resume"]) == 0
+    printed = capsys.readouterr().out
+    assert "0 to run" in printed and "LocalCluster" not in printed
+
+
+def test_a_failed_run_is_a_row(tmp_path: Path) -> None:
+    campaign = tmp_path / "fail.toml"
+    campaign.write_text(
+        f'[campaign]\nname = "fail"\nbase = "{ROOT / "scenarios" / "ss1_dive.toml"}"\n'
+        '[set]\n"run.duration_s" = 10.0\n"run.settle_s" = 2.0\n"run.rate_hz" = 10.0\n'
+        '[[axes]]\nname = "controller"\nkey = "autopilot.core.control.kind"\n'
+        'values = ["approach2", "no_such_controller"]\n'
+    )
+    out = tmp_path / "out"
+    with _in_process_cluster() as cluster:
+        assert (
+            main([str(campaign), "--out", str(out), "--scheduler", cluster.scheduler_address]) == 1
+        )
+    rows = RowStore(out).read()
+    good, bad = rows.iloc[0], rows.iloc[1]
+    assert good["ok"] and good["max_depth_error_ft"] > 0
+    assert not bad["ok"] and "no_such_controller" in bad["error"]
+    assert math.isnan(bad["max_depth_error_ft"]) and bad["wall_s"] >= 0
+    report = (out / "report.md").read_text()
+    assert "1 ok, 1 failed" in report and "## Failed runs" in report
+    assert "no_such_controller" in report
+
+
+def test_external_scheduler_and_two_workers_give_the_local_rows(
+    two_workers: Path, tmp_path: Path
+) -> None:
+    """``dask scheduler`` and two ``dask worker`` commands on 127.0.0.1 (free ports, the
+    scheduler's written to its --scheduler-file), stopped at the end."""
+    dask = [sys.executable, "-m", "dask"]
+    file = tmp_path / "scheduler.json"
+    log = (tmp_path / "dask.log").open("wb")
+    common = {"cwd": ROOT, "stdin": subprocess.DEVNULL, "stdout": log, "stderr": log}
+    procs = [
+        subprocess.Popen(
+            [
+                *dask,
+                "scheduler",
+                *("--host", "127.0.0.1", "--port", "0"),
+                *("--dashboard-address", "127.0.0.1:0", "--scheduler-file", str(file)),
+            ],
+            **common,
+        )
+    ]
+    try:
+        wait_for(lambda: _scheduler_address(file) is not None, 60, "the scheduler file")
+        address = _scheduler_address(file)
+        assert address is not None and address.startswith("tcp://127.0.0.1:")
+        procs += [
+            subprocess.Popen(
+                [
+                    *dask,
+                    "worker",
+                    address,
+                    *("--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"),
+                    *("--death-timeout", "60"),
+                    # Its HTTP server (health, metrics) binds every interface unless told.
+                    *("--dashboard-address", "127.0.0.1:0"),
+                ],
+                **common,
+            )
+            for _ in range(2)
+        ]
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(2, timeout=90)
+        for p in procs:  # every listening socket on loopback
+            listening = [s for s in process_sockets(p.pid) if s.remote_port == 0]
+            assert listening and all(s.local_host == "127.0.0.1" for s in listening)
+        out = tmp_path / "out"
+        assert main([SMOKE, "--out", str(out), "--scheduler", address]) == 0
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                kill_all([p.pid])
+                p.wait()
+        log.close()
+    pd.testing.assert_frame_equal(_rows(out), _rows(two_workers), check_like=True)

@@ -1,0 +1,177 @@
+"""The campaign file, its expansion into runs, the run keys and the per-cell statistics
+(no cluster: tests/test_campaign.py runs campaigns on Dask)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hil.config import ConfigError
+from hil.inprocess import simulate
+from tools.campaign.aggregate import cell_stats
+from tools.campaign.execution import run_one
+from tools.campaign.identity import code_version, run_key
+from tools.campaign.spec import configure, expand, load_campaign, points
+from tools.metrics import wave_band_cutoff_hz
+from tools.reproduce import chapter5
+
+ROOT = Path(__file__).resolve().parents[1]
+BASE = ROOT / "scenarios" / "ss1_dive.toml"
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "c.toml"
+    path.write_text(f'[campaign]\nname = "t"\nbase = "{BASE}"\n' + text)
+    return path
+
+
+def test_grid_order_labels_and_overrides(tmp_path: Path) -> None:
+    c = load_campaign(
+        _write(
+            tmp_path,
+            '[set]\n"run.duration_s" = 30.0\n"run.settle_s" = 10.0\n'
+            '[[axes]]\nname = "controller"\nkey = "autopilot.core.control.kind"\n'
+            'values = ["pid", "lqi"]\n'
+            '[[axes]]\nname = "seed"\nkey = "run.seed"\nrange = [3, 5]\n',
+        )
+    )
+    runs = expand(c, "v1")
+    assert [(r.labels["controller"], r.labels["seed"]) for r in runs] == [
+        (k, s) for k in ("pid", "lqi") for s in (3, 4, 5)
+    ]
+    assert runs[4].scenario.autopilot["core"]["control"]["kind"] == "lqi"
+    assert runs[4].scenario.run.seed == 4
+    assert runs[4].scenario.run.duration_s == 30.0
+    # The base's other keys stay (its trim, its mission).
+    assert runs[4].scenario.autopilot["core"]["trim"]["sea_state"] == 1
+    assert c.cell_axes == ["controller"]
+    assert len({r.key for r in runs}) == 6
+    # The key follows the configuration and the code version, nothing else.
+    assert expand(c, "v1")[4].key == runs[4].key
+    assert expand(c, "v2")[4].key != runs[4].key
+
+
+def test_variants_apply_in_axis_order(tmp_path: Path) -> None:
+    c = load_campaign(
+        _write(
+            tmp_path,
+            '[[axes]]\nname = "setting"\n[axes.variants.a]\n'
+            '"autopilot.core.trim.mode" = "adaptive"\n'
+            '"plant.sensors" = "realistic"\n'
+            '[[axes]]\nname = "controller"\n[axes.variants.standard_smc]\n'
+            '"autopilot.core.control.kind" = "standard_smc"\n"autopilot.core.trim.mode" = "none"\n'
+            '[axes.variants.pid]\n"autopilot.core.control.kind" = "pid"\n',
+        )
+    )
+    runs = expand(c, "v")
+    assert [r.scenario.autopilot["core"]["trim"]["mode"] for r in runs] == ["none", "adaptive"]
+    assert all(r.scenario.plant["sensors"] == "realistic" for r in runs)
+
+
+def test_random_sample_is_seeded_and_without_repetition(tmp_path: Path) -> None:
+    text = (
+        'sample = "random"\nruns = 5\nsample_seed = 7\n'
+        '[[axes]]\nname = "sea_state"\nkey = "plant.sea.sea_state"\nrange = [1, 6]\n'
+        '[[axes]]\nname = "seed"\nkey = "run.seed"\nrange = [1, 10]\n'
+    )
+    c = load_campaign(_write(tmp_path, text))
+    a, b = points(c), points(c)
+    assert a == b and len(a) == 5
+    assert len({tuple(p[0].values()) for p in a}) == 5
+    other = dataclasses.replace(c, sample_seed=8)
+    assert points(other) != a
+    # Continuous draws (a model error, say) are seeded too.
+    c2 = load_campaign(
+        _write(
+            tmp_path,
+            'sample = "random"\nruns = 4\n[[axes]]\nname = "depth0"\n'
+            'key = "plant.initial_depth_ft"\nuniform = [0.0, 5.0]\n',
+        )
+    )
+    draws = [p[0]["depth0"] for p in points(c2)]
+    assert draws == [p[0]["depth0"] for p in points(c2)]
+    assert all(0.0 <= d <= 5.0 for d in draws) and len(set(draws)) == 4
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('[[axes]]\nname = "x"\nkey = "sea.sea_state"\nvalues = [1]\n', "not a scenario key"),
+        ('[[axes]]\nname = "x"\nkey = "run.seed"\nvalues = [1]\nrange = [1, 2]\n', "exactly one"),
+        ('[[axes]]\nname = "ok"\nkey = "run.seed"\nvalues = [1]\n', "column of every row"),
+        ('[[axes]]\nname = "x"\nkey = "run.sed"\nvalues = [1]\n', "sed"),
+        ('[[axes]]\nname = "x"\nkey = "plant.sensors.preset"\nvalues = ["ideal"]\n', "not a table"),
+        ('[[axes]]\nname = "x"\nkey = "run.seed"\nuniform = [0.0, 1.0]\n', "random"),
+        ('[[axes]]\nname = "x"\nkey = "run.seed"\nvalues = [1]\nstep = 2\n', "step"),
+    ],
+)
+def test_bad_campaign_is_a_clear_error(tmp_path: Path, text: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        expand(load_campaign(_write(tmp_path, text)), "v")
+
+
+def test_code_version_names_package_and_sources() -> None:
+    version = code_version()
+    assert version.startswith("0.1.0+") and len(version.split("+")[1]) == 12
+    scenario = load_campaign(ROOT / "campaigns" / "smoke.toml").base
+    assert run_key(scenario, version) != run_key(configure(scenario, {"run.seed": 9}), version)
+
+
+def test_thesis_ch5_campaign_is_the_chapter5_table() -> None:
+    """1440 distinct runs, and each flies what tools.reproduce.chapter5 flies (checked on
+    shortened runs of two cases: every metric equal)."""
+    c = load_campaign(ROOT / "campaigns" / "thesis_ch5.toml")
+    runs = expand(c, "v")
+    assert len(runs) == 6 * 6 * 2 * 20 == len({r.key for r in runs})
+    assert c.cell_axes == ["setting", "sea_state", "controller"]
+    for setting, controller in (("realistic", "approach2"), ("thesis", "standard_smc")):
+        run = next(
+            r
+            for r in runs
+            if r.labels == {"setting": setting, "sea_state": 6, "controller": controller, "seed": 2}
+        )
+        short = configure(run.scenario, {"run.duration_s": 20.0, "run.settle_s": 10.0})
+        row = run_one(dataclasses.replace(run, scenario=short), "t", "v")
+        assert row["ok"], row["error"]
+        case = chapter5.Case(controller, 6, setting, 2, duration_s=20.0)
+        rec = simulate(chapter5.spec_for(case))
+        ref = rec.metrics(settle_s=10.0, hf_cutoff_hz=wave_band_cutoff_hz(6, chapter5.RATE_HZ))
+        assert {k: row[k] for k in ref} == ref
+
+
+def test_cell_stats_median_p95_max_with_seeded_intervals() -> None:
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=40)
+    rows = pd.DataFrame(
+        {
+            "index": range(42),
+            "ok": [True] * 40 + [False] * 2,
+            "controller": ["a"] * 20 + ["b"] * 20 + ["a", "b"],
+            "seed": list(range(20)) * 2 + [0, 0],
+            "m": np.r_[x, np.nan, np.nan],
+            "flag": [True] * 25 + [False] * 15 + [True, True],
+        }
+    )
+    stats = cell_stats(rows, ["controller"], ["controller", "seed"], resamples=500, seed=3)
+    a = stats[(stats["controller"] == "a") & (stats["metric"] == "m")].iloc[0]
+    xa = x[:20]
+    assert (a["runs"], a["failed"], a["n"]) == (21, 1, 20)
+    assert a["median"] == pytest.approx(np.median(xa))
+    assert a["p95"] == pytest.approx(np.percentile(xa, 95))
+    assert a["max"] == pytest.approx(xa.max())
+    for s in ("median", "p95", "max"):
+        assert a[f"{s}_lo"] <= a[s] <= a[f"{s}_hi"]
+    assert a["max_hi"] == pytest.approx(xa.max())  # no resample exceeds the sample's max
+    assert a["median_lo"] < a["median_hi"]
+    again = cell_stats(rows, ["controller"], ["controller", "seed"], resamples=500, seed=3)
+    pd.testing.assert_frame_equal(stats, again)
+    b_flag = stats[(stats["controller"] == "b") & (stats["metric"] == "flag")].iloc[0]
+    assert b_flag["median"] == 0.0 and b_flag["max"] == 1.0  # 5 of 20 true
+    assert set(stats["metric"]) == {"m", "flag"}
+    one = cell_stats(rows.iloc[:1], ["controller"], ["controller", "seed"])
+    assert math.isnan(one.loc[one["metric"] == "m", "median_lo"].iloc[0])
