@@ -175,3 +175,22 @@ def test_cell_stats_median_p95_max_with_seeded_intervals() -> None:
     assert set(stats["metric"]) == {"m", "flag"}
     one = cell_stats(rows.iloc[:1], ["controller"], ["controller", "seed"])
     assert math.isnan(one.loc[one["metric"] == "m", "median_lo"].iloc[0])
+
+
+def test_a_fault_axis_gives_the_detection_delay(tmp_path: Path) -> None:
+    """A fault as an axis value (``plant.faults``): the row has its detection delay."""
+    c = load_campaign(
+        _write(
+            tmp_path,
+            '[set]\n"run.duration_s" = 30.0\n"run.settle_s" = 5.0\n"run.rate_hz" = 10.0\n'
+            '"plant.initial_depth_ft" = 30.0\n"autopilot.initial_mode" = 2\n'
+            '"autopilot.mission" = []\n'
+            '[[axes]]\nname = "fault"\n[axes.variants.bow_jam]\n"plant.faults" = '
+            '[{ start_s = 10.0, end_s = 25.0, target = "bow", kind = "jam", value = 10.0 }]\n',
+        )
+    )
+    (run,) = expand(c, "v")
+    row = run_one(run, "t", "v")
+    assert row["ok"], row["error"]
+    assert 0.0 < row["fault_detection_delay_s"] < 5.0
+    assert row["fault_false_alarms"] == 0.0

@@ -3,9 +3,10 @@
 A run is in process (hil.scenario.inprocess_spec, hil.inprocess.simulate: the plant and
 the autopilot's control core, no transports). Its row holds its labels, every metric
 of the HIL summary's (tools.metrics.depth_run_metrics over the scenario's settled
-window, as hil.runner.summarize computes them), the fault figures of tools.faults
-(detection delay, false alarms) and the run's wall time; any exception is the row's
-``error``, never the campaign's end.
+window, as hil.runner.summarize computes them), the fault figures
+``fault_detection_delay_s`` and ``fault_false_alarms`` (docs/metrics.md; the fault flag
+of tools.faults) and the run's wall time; any exception is the row's ``error``, never
+the campaign's end.
 
 The cluster is a dask.distributed LocalCluster of worker processes (one thread each)
 bound to 127.0.0.1, or an existing scheduler given by its address.
@@ -35,6 +36,8 @@ from tools.faults import fault_flag
 from tools.metrics import detection_delay, false_alarms, wave_band_cutoff_hz
 
 Row = dict[str, Any]
+#: After a fault's end, s, in which a raise is not a false alarm (tools.analyze's default).
+FALSE_ALARM_GRACE_S = 5.0
 
 
 def run_metrics(scenario: Scenario, rec: RunRecord) -> dict[str, float | bool]:
@@ -52,7 +55,7 @@ def run_metrics(scenario: Scenario, rec: RunRecord) -> dict[str, float | bool]:
     flag = fault_flag(rec)
     start = min((w[0] for w in windows), default=math.nan)
     m["fault_detection_delay_s"] = detection_delay(rec.t, flag, start) if windows else math.nan
-    m["false_alarms"] = float(false_alarms(rec.t, flag, windows))
+    m["fault_false_alarms"] = float(false_alarms(rec.t, flag, windows, FALSE_ALARM_GRACE_S))
     m["simulated_s"] = float(rec.t.size * rec.dt)
     return m
 

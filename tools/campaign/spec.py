@@ -78,7 +78,7 @@ DEFAULT_REPORT_METRICS = (
     "plane_saturation_pct",
     "hf_power_ratio",
     "fault_detection_delay_s",
-    "false_alarms",
+    "fault_false_alarms",
 )
 
 Level = tuple[Any, dict[str, Any]]  # (label, overrides)
