@@ -18,7 +18,7 @@ from pathlib import Path
 from hil.config import ConfigError
 from hil.lifecycle import DirLock, Interrupted, LockError, StopSignals, prepare_out_dir
 from tools.campaign.aggregate import cell_stats
-from tools.campaign.execution import dask_client, execute
+from tools.campaign.execution import ClusterError, dask_client, execute
 from tools.campaign.identity import code_version
 from tools.campaign.report import write_report
 from tools.campaign.spec import Campaign, Run, expand, load_campaign
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         prepare_out_dir(args.out)
         with DirLock(args.out), StopSignals():
             return _run(args, campaign, runs, version)
-    except (ConfigError, LockError) as exc:
+    except (ConfigError, LockError, ClusterError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except Interrupted as stop:

@@ -36,6 +36,12 @@ from tools.faults import fault_flag
 from tools.metrics import detection_delay, false_alarms, wave_band_cutoff_hz
 
 Row = dict[str, Any]
+
+
+class ClusterError(RuntimeError):
+    """The Dask scheduler the campaign was given cannot be reached."""
+
+
 #: After a fault's end, s, in which a raise is not a false alarm (tools.analyze's default).
 FALSE_ALARM_GRACE_S = 5.0
 
@@ -100,7 +106,11 @@ def dask_client(
     """A client of the scheduler at ``scheduler``, or of a LocalCluster of ``workers``
     processes (default: one per core) on 127.0.0.1; says where it is."""
     if scheduler is not None:
-        with Client(scheduler, timeout="20s") as client:
+        try:
+            connected = Client(scheduler, timeout="10s")
+        except OSError as exc:  # refused, unreachable, timed out
+            raise ClusterError(f"cannot reach the scheduler {scheduler}: {exc}") from None
+        with connected as client:
             n = len(client.scheduler_info(n_workers=-1).get("workers", {}))
             say(f"scheduler {scheduler}: {n} worker(s)")
             yield client
