@@ -1,12 +1,14 @@
 """Campaigns on Dask, end to end (python -m tools.campaign's main): the smoke campaign
 gives the same rows on a LocalCluster of one worker process, of two, and on a
 ``dask scheduler`` with two ``dask worker`` processes started as separate commands;
---resume runs only what is missing; a failed run is a row."""
+a stopped campaign keeps its rows and --resume runs only what is missing; a failed run
+is a row."""
 
 from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +17,7 @@ import pandas as pd
 import pytest
 from distributed import Client, LocalCluster
 
-from tests.processes import kill_all, wait_for
+from tests.processes import alive, kill_all, wait_for
 from tests.sockets import process_sockets
 from tools.campaign.__main__ import main
 from tools.campaign.store import RowStore
@@ -88,22 +90,50 @@ def test_smoke_rows_equal_on_one_and_two_workers(
     assert (tmp_path / "figures" / "max_depth_error_ft.png").stat().st_size > 1000
 
 
-def test_resume_runs_only_the_missing_runs(
+def _child_pids(pid: int) -> list[int]:
+    return [
+        int(c) for task in Path(f"/proc/{pid}/task").glob("*") for c in _read(task / "children")
+    ]
+
+
+def _read(path: Path) -> list[str]:
+    try:
+        return path.read_text().split()
+    except OSError:
+        return []
+
+
+def test_a_stopped_campaign_keeps_its_rows_and_resume_runs_the_rest(
     two_workers: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    full = RowStore(two_workers).read()
-    (tmp_path / "rows").mkdir()
-    # A campaign killed after its first part: five rows kept.
-    full.iloc[:5].to_parquet(tmp_path / "rows" / "part-00000.parquet", index=False)
+    """SIGTERM mid-campaign: exit 143, the rows so far on disk, the workers gone; without
+    --resume the directory is refused; --resume runs only the missing runs."""
+    parts = tmp_path / "rows"
+    log = (tmp_path / "campaign.log").open("wb")
+    cmd = [sys.executable, "-m", "tools.campaign", SMOKE, "--out", str(tmp_path)]
+    proc = subprocess.Popen(
+        [*cmd, "--workers", "1", "--batch-rows", "1"], cwd=ROOT, stdout=log, stderr=log
+    )
+    try:
+        wait_for(lambda: len(list(parts.glob("part-*.parquet"))) >= 2, 120, "two rows")
+        workers = _child_pids(proc.pid)
+        assert workers  # the LocalCluster's worker process
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    finally:
+        kill_all([proc.pid])
+        log.close()
+    wait_for(lambda: not any(alive(p) for p in workers), 20, "the workers' end")
+    kept = RowStore(tmp_path).read()
+    assert 2 <= len(kept) < 8 and kept["ok"].all()
     assert main([SMOKE, "--out", str(tmp_path)]) == 2  # rows there and no --resume
-    assert len(RowStore(tmp_path).read()) == 5
     capsys.readouterr()
     with _in_process_cluster() as cluster:
         args = [SMOKE, "--out", str(tmp_path), "--resume", "--scheduler", cluster.scheduler_address]
         assert main(args) == 0
-    assert "8 runs, 5 already done, 3 to run" in capsys.readouterr().out
+    done = len(kept)
+    assert f"8 runs, {done} already done, {8 - done} to run" in capsys.readouterr().out
     pd.testing.assert_frame_equal(_rows(tmp_path), _rows(two_workers), check_like=True)
-    assert len(list((tmp_path / "rows").glob("part-*.parquet"))) == 2
     # Everything there: nothing to run, no cluster needed.
     assert main([SMOKE, "--out", str(tmp_path), "--resume"]) == 0
     printed = capsys.readouterr().out
