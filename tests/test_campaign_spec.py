@@ -108,6 +108,7 @@ def test_random_sample_is_seeded_and_without_repetition(tmp_path: Path) -> None:
         ('[[axes]]\nname = "x"\nkey = "plant.sensors.preset"\nvalues = ["ideal"]\n', "not a table"),
         ('[[axes]]\nname = "x"\nkey = "run.seed"\nuniform = [0.0, 1.0]\n', "random"),
         ('[[axes]]\nname = "x"\nkey = "run.seed"\nvalues = [1]\nstep = 2\n', "step"),
+        ('[[axes]]\nname = "x"\nkey = "plant.faults"\nvalues = [[]]\n', "variants"),
     ],
 )
 def test_bad_campaign_is_a_clear_error(tmp_path: Path, text: str, message: str) -> None:

@@ -126,6 +126,8 @@ class Axis:
                 raise ConfigError(f"{where}: give key or keys (one of them)")
             for k in self.targets:
                 check_key(k, where)
+        if any(not isinstance(v, str | int | float) for v in self.values):
+            raise ConfigError(f"{where}.values: labels are numbers or strings (tables: variants)")
         if self.range is not None and self.range[0] > self.range[1]:
             raise ConfigError(f"{where}.range: {list(self.range)} is empty")
         if self.uniform is not None:
