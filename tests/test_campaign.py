@@ -40,6 +40,12 @@ def _scheduler_address(file: Path) -> str | None:
         return None
 
 
+def _assert_listens_on_loopback_only(pids: list[int]) -> None:
+    """The processes listen (the scheduler, the workers), on 127.0.0.1 only."""
+    listening = [s for pid in pids for s in process_sockets(pid) if s.remote_port == 0]
+    assert listening and all(s.local_host == "127.0.0.1" for s in listening), listening
+
+
 def _in_process_cluster() -> LocalCluster:
     """A scheduler and one worker thread in this process (no processes to start)."""
     return LocalCluster(
@@ -118,6 +124,7 @@ def test_a_stopped_campaign_keeps_its_rows_and_resume_runs_the_rest(
         wait_for(lambda: len(list(parts.glob("part-*.parquet"))) >= 2, 120, "two rows")
         workers = _child_pids(proc.pid)
         assert workers  # the LocalCluster's worker process
+        _assert_listens_on_loopback_only([proc.pid, *workers])  # the scheduler is in proc
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=60) == 128 + signal.SIGTERM
     finally:
@@ -204,9 +211,7 @@ def test_external_scheduler_and_two_workers_give_the_local_rows(
         ]
         with Client(address, timeout="30s") as client:
             client.wait_for_workers(2, timeout=90)
-        for p in procs:  # every listening socket on loopback
-            listening = [s for s in process_sockets(p.pid) if s.remote_port == 0]
-            assert listening and all(s.local_host == "127.0.0.1" for s in listening)
+        _assert_listens_on_loopback_only([p.pid for p in procs])
         out = tmp_path / "out"
         assert main([SMOKE, "--out", str(out), "--scheduler", address]) == 0
     finally:
