@@ -4,6 +4,11 @@ Its waits keep the heartbeat going (the vehicle's GCS failsafe counts it), keep 
 message seen, and it arms only once the vehicle says it may (SYS_STATUS's PREARM_CHECK
 health bit, what QGroundControl's "Ready To Arm" shows): on a loaded host the plant's
 first sample can come after the ground station's first commands.
+
+The sessions run free (lockstep without the barrier): the vehicle's clock runs at
+whatever speed the host allows, 40x real time on a quiet one, while this station beats
+on wall time. Before its first heartbeat it sets FS_GCS_TIMEOUT to its maximum, 120 s
+of vehicle time, so a heartbeat every few tenths of a wall second never looks lost.
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ from hil.mavlink import MavEndpoint, mavlink
 
 WALL_TIMEOUT_S = 90.0
 HEARTBEAT_PERIOD_S = 0.2
+#: FS_GCS_TIMEOUT's maximum (autopilot.gcs_link), s of vehicle time.
+GCS_TIMEOUT_S = 120.0
 
 
 class Station:
@@ -26,10 +33,19 @@ class Station:
         self.mav = gcs.mav
         self.timeout_s = timeout_s
         self.seen: list[Any] = []
-        self._beat = 0.0
+        self._beat: float | None = None  # no heartbeat until the timeout is widened
         hb = self.wait("HEARTBEAT", lambda m: m.type == mavlink.MAV_TYPE_SUBMARINE)
         self.heartbeat = hb
         self.vehicle = (hb.get_srcSystem(), hb.get_srcComponent())
+        name = b"FS_GCS_TIMEOUT"
+        self.send(
+            self.mav.param_set_encode(
+                *self.vehicle, name, GCS_TIMEOUT_S, mavlink.MAV_PARAM_TYPE_REAL32
+            )
+        )
+        echo = self.wait("PARAM_VALUE", lambda m: m.param_id == name.decode())
+        assert echo.param_value == GCS_TIMEOUT_S, echo
+        self._beat = 0.0
 
     def send(self, msg: Any) -> None:
         self.gcs.send(msg)
@@ -45,7 +61,7 @@ class Station:
         """The next message of type ``kind`` (None: any) for which ``cond`` holds."""
         deadline = time.monotonic() + self.timeout_s
         while time.monotonic() < deadline:
-            if time.monotonic() - self._beat > HEARTBEAT_PERIOD_S:
+            if self._beat is not None and time.monotonic() - self._beat > HEARTBEAT_PERIOD_S:
                 self.beat()
             msg = self.gcs.recv(0.1)
             if msg is None:

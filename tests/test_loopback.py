@@ -61,10 +61,13 @@ def test_every_socket_of_a_running_hil_run_is_on_loopback(tmp_path: Path) -> Non
     scenario = dataclasses.replace(
         full, run=dataclasses.replace(full.run, duration_s=3.0, settle_s=0.0)
     )
+    # Children of this process that earlier tests left (multiprocessing's resource
+    # tracker, pool workers) are not the runner's.
+    before = set(_children(os.getpid()))
     with hil_session(scenario, tmp_path, realtime=True) as session:
         pids = {"autopilot": session.autopilot.proc.pid, "plant_sim": session.plant.proc.pid}
         hubs = [
-            p for p in _children(os.getpid()) if p not in pids.values()
+            p for p in _children(os.getpid()) if p not in pids.values() and p not in before
         ]  # the CAN hub (and nothing else the runner started)
         assert session.running()
         sockets: dict[str, list[ProcessSocket]] = {

@@ -149,13 +149,14 @@ def bench_floor(scenario: Scenario, repeats: int = 3) -> FloorResult:
     sea = spec.plant.sea.events[0].sea
     field = WaveField.from_config(sea)
     targets = [c.depth_ft for c in spec.commands]
+    speed_ft_s = spec.plant.truth_vehicle().speed_ft_s
     kwargs = {
         "duration_s": spec.duration_s,
         "rate_hz": scenario.run.rate_hz,
         "initial_depth_ft": spec.plant.initial_depth_ft,
         "depth_ref_ft": targets[-1] if targets else spec.plant.initial_depth_ft,
-        "gain": feedback_gain(spec.plant.hull.speed_ft_s),
-        "speed_ft_s": spec.plant.hull.speed_ft_s,
+        "gain": feedback_gain(speed_ft_s),
+        "speed_ft_s": speed_ft_s,
     }
     walls = []
     for _ in range(repeats):
