@@ -63,7 +63,7 @@ FLOOR: Final[Mapping[str, float]] = {
     "plane_saturation_pct": 0.1,
 }
 CONTROLLERS: Final = CONTROLLER_KINDS
-SUITE_SEED: Final = chapter5.SEEDS[0]
+SUITE_SEED: Final = chapter5.FIRST_SEED
 SEA_STATES: Final = (1, 2, 3, 4, 5, 6)
 
 Key = tuple[str, int, str]

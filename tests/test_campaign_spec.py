@@ -13,12 +13,13 @@ import pytest
 
 from hil.config import ConfigError
 from hil.inprocess import simulate
+from tools.campaign import identity
 from tools.campaign.aggregate import cell_stats
 from tools.campaign.execution import run_one
 from tools.campaign.identity import code_version, run_key
 from tools.campaign.spec import configure, expand, load_campaign, points
 from tools.metrics import wave_band_cutoff_hz
-from tools.reproduce import chapter5
+from tools.reproduce import chapter5, robustness
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "scenarios" / "ss1_dive.toml"
@@ -123,6 +124,21 @@ def test_code_version_names_package_and_sources() -> None:
     assert run_key(scenario, version) != run_key(configure(scenario, {"run.seed": 9}), version)
 
 
+def test_the_code_version_covers_every_package_a_run_imports() -> None:
+    # A package missing from the hash would let --resume keep rows of other code.
+    import sys
+
+    import tools.campaign.execution  # noqa: F401  (what a worker imports to fly a run)
+
+    packages = {
+        Path(m.__file__).resolve().relative_to(ROOT).parts[0]
+        for m in list(sys.modules.values())
+        if getattr(m, "__file__", None) and Path(m.__file__).resolve().is_relative_to(ROOT)
+    }
+    assert "vehicles" in packages
+    assert packages - {"tests", ".venv"} <= set(identity.SOURCE_PACKAGES)
+
+
 def test_thesis_ch5_campaign_is_the_chapter5_table() -> None:
     """1440 distinct runs, and each flies what tools.reproduce.chapter5 flies (checked on
     shortened runs of two cases: every metric equal)."""
@@ -143,6 +159,32 @@ def test_thesis_ch5_campaign_is_the_chapter5_table() -> None:
         rec = simulate(chapter5.spec_for(case))
         ref = rec.metrics(settle_s=10.0, hf_cutoff_hz=wave_band_cutoff_hz(6, chapter5.RATE_HZ))
         assert {k: row[k] for k in ref} == ref
+
+
+def test_model_error_campaign_is_the_robustness_table_over_seeds() -> None:
+    """The same truths as tools.reproduce.robustness, and its runs fly what the table
+    flies (a shortened run of one perturbed case: every metric of the table equal)."""
+    c = load_campaign(ROOT / "campaigns" / "model_error.toml")
+    runs = expand(c, "v")
+    assert len(runs) == 3 * 7 * 6 * 5 == len({r.key for r in runs})
+    assert c.cell_axes == ["sea_state", "model_error", "controller"]
+    errors = {r.labels["model_error"]: r.scenario.model_error().as_table() for r in runs}
+    assert errors == {k: e.as_table() for k, e in robustness.ERRORS.items()}
+    label = "plane effectiveness -25 %"
+    run = next(
+        r
+        for r in runs
+        if r.labels == {"sea_state": 4, "model_error": label, "controller": "approach2", "seed": 1}
+    )
+    short_s = chapter5.SETTLE_S + 10.0
+    row = run_one(
+        dataclasses.replace(run, scenario=configure(run.scenario, {"run.duration_s": short_s})),
+        "t",
+        "v",
+    )
+    assert row["ok"], row["error"]
+    ref = robustness.run_case(robustness.Case("approach2", 4, label, short_s))
+    assert {m: row[m] for m in robustness.METRICS} == {m: ref[m] for m in robustness.METRICS}
 
 
 def test_cell_stats_median_p95_max_with_seeded_intervals() -> None:

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tools.reproduce import chapter5
 from tools.reproduce.chapter5 import Case, cases, run_case, summary_rows
 
 REQUIRED = (
@@ -33,7 +34,11 @@ def test_quick_set_covers_every_controller_both_settings_sea_states_1_and_6() ->
     assert {c.setting for c in todo} == {"thesis", "realistic"}
     assert len({c.controller for c in todo}) == 6
     assert {c.seed for c in todo} == {1}
-    assert len(cases(quick=False)) == 6 * 6 * 2 * 3
+    assert {c.duration_s for c in todo} == {chapter5.QUICK_DURATION_S}
+    assert len(todo) == len(set(todo)) == 2 * 2 * 6
+    full = cases(quick=False)  # campaigns/thesis_ch5.toml
+    assert len(full) == len(set(full)) == 6 * 6 * 2 * 20
+    assert {c.duration_s for c in full} == {chapter5.DURATION_S}
 
 
 def test_approach2_meets_the_thesis_at_sea_state_1() -> None:

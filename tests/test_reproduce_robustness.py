@@ -36,3 +36,16 @@ def test_a_model_error_is_flown_against_the_nominal_model_and_tabled() -> None:
     printed = print_case_tables(table)
     assert "## robustness, sea state 4" in printed
     assert "| model_error " in printed and "approach2" in printed
+
+
+def test_a_dive_the_autopilot_gave_up_is_marked_abandoned() -> None:
+    # Servo lag x2 at sea state 4: the self-tuning SMC's estimates wander, the
+    # reconfiguration holds both planes and surfaces the boat; the reference follows,
+    # so the depth error alone would read as near perfect.
+    todo = robustness.cases(["self_tuning"], [4], ["nominal", "servo lag x2"], SHORT_S)
+    nominal, lagged = robustness.run(todo=todo, workers=1)
+    assert not nominal["dive_abandoned"] and nominal["submerged_after_settle"]
+    assert lagged["dive_abandoned"] and not lagged["submerged_after_settle"]
+    assert lagged["max_depth_error_ft"] < robustness.ABANDON_TOLERANCE_FT
+    cell = robustness.summary_rows([lagged])[0]["self_tuning"]
+    assert cell.endswith(" surfaced abandoned")

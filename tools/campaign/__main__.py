@@ -12,17 +12,15 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 from hil.config import ConfigError
-from hil.lifecycle import DirLock, Interrupted, LockError, StopSignals, prepare_out_dir
+from hil.lifecycle import Interrupted, LockError, StopSignals
 from tools.campaign.aggregate import cell_stats
-from tools.campaign.execution import ClusterError, dask_client, execute
-from tools.campaign.identity import code_version
+from tools.campaign.driver import run_campaign
+from tools.campaign.execution import ClusterError
 from tools.campaign.report import write_report
-from tools.campaign.spec import Campaign, Run, expand, load_campaign
-from tools.campaign.store import RowStore
+from tools.campaign.spec import load_campaign
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -44,62 +42,34 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         campaign = load_campaign(args.campaign)
-        version = code_version()
-        runs = expand(campaign, version)
-        prepare_out_dir(args.out)
-        with DirLock(args.out), StopSignals():
-            return _run(args, campaign, runs, version)
+        with StopSignals():
+            outcome = run_campaign(
+                campaign,
+                args.out,
+                workers=args.workers,
+                scheduler=args.scheduler,
+                resume=args.resume,
+                batch_rows=args.batch_rows,
+            )
     except (ConfigError, LockError, ClusterError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except Interrupted as stop:
         print(f"stopped by {stop}: the rows so far are in {args.out}", file=sys.stderr)
         return 128 + stop.signum
-
-
-def _run(args: argparse.Namespace, campaign: Campaign, runs: list[Run], version: str) -> int:
-    store = RowStore(args.out, batch_rows=args.batch_rows)
-    present = store.keys()
-    if present and not args.resume:
-        raise ConfigError(f"{args.out} holds rows already: --resume to go on, or another --out")
-    todo = [r for r in runs if r.key not in present]
-    print(
-        f"campaign {campaign.name}: {len(runs)} runs, {len(runs) - len(todo)} already done, "
-        f"{len(todo)} to run (code {version})"
-    )
-    start = time.monotonic()
-    if todo:
-        with dask_client(args.workers, args.scheduler) as client:
-            try:
-                execute(
-                    client,
-                    todo,
-                    campaign.name,
-                    version,
-                    store.add,
-                    done_before=len(runs) - len(todo),
-                    total=len(runs),
-                )
-            finally:
-                store.flush()
-    wall = time.monotonic() - start
-    keys = {r.key for r in runs}
-    rows = store.read()
-    rows = rows[rows["run_key"].isin(keys)].reset_index(drop=True) if not rows.empty else rows
     stats = cell_stats(
-        rows,
+        outcome.rows,
         campaign.cell_axes,
         [a.name for a in campaign.axes],
         resamples=campaign.report.bootstrap_resamples,
         seed=campaign.report.bootstrap_seed,
     )
-    report = write_report(campaign, rows, stats, args.out, version)
-    failed = int((~rows["ok"].astype(bool)).sum()) if not rows.empty else 0
+    report = write_report(campaign, outcome.rows, stats, args.out, outcome.code_version)
     print(
-        f"{len(todo)} run(s) in {wall:.1f} s; campaign: {len(rows)} rows, {failed} failed; "
-        f"report {report}"
+        f"{outcome.ran} run(s) in {outcome.wall_s:.1f} s; campaign: {len(outcome.rows)} rows, "
+        f"{outcome.failed} failed; report {report}"
     )
-    return 1 if failed else 0
+    return 1 if outcome.failed else 0
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@
 anything that could change the run's row: the resolved scenario (its ``[run]``,
 ``[plant]`` and ``[autopilot]`` tables and ground-station actions) and the code
 version (the package's version plus a hash of the sources of autopilot/, plant_sim/,
-hil/ and tools/, which hold the simulation and the metrics).
+vehicles/, hil/ and tools/, which hold the simulation, the vehicle data and the metrics).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pathlib import Path
 from hil.scenario import Scenario
 
 #: The packages whose sources make a run's row.
-SOURCE_PACKAGES = ("autopilot", "plant_sim", "hil", "tools")
+SOURCE_PACKAGES = ("autopilot", "plant_sim", "vehicles", "hil", "tools")
 _ROOT = Path(__file__).resolve().parents[2]
 
 

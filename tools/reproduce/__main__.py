@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import sys
 from pathlib import Path
 
@@ -23,12 +24,34 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--quick", action="store_true", help="chapter 5: one seed, sea states 1 and 6 only"
     )
+    parser.add_argument(
+        "--seeds", type=int, help="chapter 5: seeds 1 to N only (default: the campaign's 20)"
+    )
+    parser.add_argument("--workers", type=int, help="chapter 5, robustness: processes (cores)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="chapter 5: the campaign's directory; its rows are kept and reused "
+        "(default: a temporary one)",
+    )
     args = parser.parse_args(argv)
+    if any(v is not None and v < 1 for v in (args.seeds, args.workers)):
+        parser.error("--seeds and --workers must be >= 1")
+    options = {
+        "figures": args.figures,
+        "quick": args.quick,
+        "seeds": args.seeds,
+        "workers": args.workers,
+        "out": args.out,
+    }
 
     rows, printed = [], []
     for name in dict.fromkeys(args.chapters):
         module = importlib.import_module(f"tools.reproduce.{name}")
-        chapter_rows = module.run(figures=args.figures, quick=args.quick)
+        # Each chapter takes the options it has (chapters 3 and 4 run in seconds, serially).
+        accepted = inspect.signature(module.run).parameters
+        given = {k: v for k, v in options.items() if k in accepted and v is not None}
+        chapter_rows = module.run(**given)
         rows.extend(chapter_rows)
         # Chapters with many runs per table cell print a summary; the JSON keeps every run.
         summary = getattr(module, "summary_rows", None)

@@ -23,19 +23,26 @@ Choices the thesis leaves open (repeated in docs/results.md):
   feasible profile (Fig 5.1's exact shape is not given); it settles at ~193 s.
   Metrics are taken from ``SETTLE_S`` = 250 s on.
 * Sea states at the top of their Table 2.2 band (Hs 0.1 m ... 6 m), head seas,
-  U = 8.43 ft/s, 100 components, seeds 1-3 (``--quick``: seed 1, sea states 1, 6).
+  U = 8.43 ft/s, 100 components, seeds 1-20 (``--quick``: seed 1, sea states 1, 6,
+  over ``QUICK_DURATION_S``).
 * High-frequency power ratio of the planes above 3x the peak encounter frequency
   of the sea state (capped below the Nyquist frequency).
+
+The cases are the runs of campaigns/thesis_ch5.toml, flown on the campaign engine
+(tools.campaign: a Dask LocalCluster, one worker per core; rows kept in an output
+directory, so a run stopped half-way goes on from its rows). ``spec_for`` is the same
+simulation as the campaign's run (tests/test_campaign_spec.py checks every metric).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import os
-from concurrent.futures import ProcessPoolExecutor
+import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -48,6 +55,10 @@ from hil.inprocess import DepthCommand, RunRecord, SimulationSpec, simulate
 from plant_sim.plant import PlantConfig
 from plant_sim.sensors import sensor_preset
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
+from tools.campaign.aggregate import STATISTICS
+from tools.campaign.driver import run_campaign
+from tools.campaign.execution import dask_client
+from tools.campaign.spec import RESERVED_COLUMNS, Campaign, expand, load_campaign
 from tools.metrics import wave_band_cutoff_hz
 from tools.reproduce.report import Row, mark_off_range, new_figure, save_figure
 
@@ -60,7 +71,10 @@ TARGET_DEPTH_FT = 30.0
 SETTLE_S = 250.0
 DURATION_S = 600.0
 QUICK_DURATION_S = 400.0
-SEEDS = (1, 2, 3)
+#: The seed of ``--quick``, of the suite's bounds and of the figures.
+FIRST_SEED = 1
+QUICK_SEA_STATES = (1, 6)
+CAMPAIGN_FILE = Path(__file__).resolve().parents[2] / "campaigns" / "thesis_ch5.toml"
 
 #: What the thesis reports (chapter 5, notes/reproduction.md).
 THESIS_REPORTED: dict[tuple[str, int], str] = {
@@ -127,6 +141,11 @@ def spec_for(case: Case) -> SimulationSpec:
 
 def metrics_row(case: Case, rec: RunRecord) -> Row:
     m = rec.metrics(settle_s=SETTLE_S, hf_cutoff_hz=wave_band_cutoff_hz(case.sea_state, RATE_HZ))
+    return case_row(case, m)
+
+
+def case_row(case: Case, metrics: Mapping[str, Any]) -> Row:
+    """A case's row: its labels, ``metrics``, and what the thesis reports of it."""
     realistic = case.setting == "realistic"
     row: Row = {
         "case": "submarine",
@@ -138,7 +157,7 @@ def metrics_row(case: Case, rec: RunRecord) -> Row:
         "spectrum": "printed",
         "seed": case.seed,
         "settle_s": SETTLE_S,
-        **m,
+        **metrics,
     }
     key = (case.controller, case.sea_state)
     row["thesis_reported"] = THESIS_REPORTED.get(key, "")
@@ -166,43 +185,80 @@ def run_case(case: Case, keep_trace: bool = False) -> tuple[Row, dict[str, np.nd
     return metrics_row(case, rec), (_traces(rec) if keep_trace else None)
 
 
-def _run_one(args: tuple[Case, bool]) -> tuple[Row, dict[str, np.ndarray] | None]:
-    return run_case(*args)
+def campaign(quick: bool = False, seeds: int | None = None) -> Campaign:
+    """campaigns/thesis_ch5.toml; ``quick``: its seed 1 at sea states 1 and 6, over
+    ``QUICK_DURATION_S``; ``seeds``: seeds 1 to ``seeds`` only."""
+    full = load_campaign(CAMPAIGN_FILE)
+    narrowed: dict[str, dict[str, Any]] = {}
+    if seeds is not None:
+        narrowed["seed"] = {"range": (FIRST_SEED, FIRST_SEED + seeds - 1)}
+    if quick:
+        narrowed["seed"] = {"range": (FIRST_SEED, FIRST_SEED)}
+        narrowed["sea_state"] = {"range": None, "values": QUICK_SEA_STATES}
+    if not narrowed:
+        return full
+    axes = tuple(dataclasses.replace(a, **narrowed.get(a.name, {})) for a in full.axes)
+    fixed = {**full.fixed, "run.duration_s": QUICK_DURATION_S} if quick else full.fixed
+    name = f"{full.name}_quick" if quick else f"{full.name}_seeds{seeds}"
+    return dataclasses.replace(full, name=name, axes=axes, fixed=fixed)
 
 
-def cases(quick: bool) -> list[Case]:
-    states = (1, 6) if quick else (1, 2, 3, 4, 5, 6)
-    seeds = SEEDS[:1] if quick else SEEDS
-    duration = QUICK_DURATION_S if quick else DURATION_S
-    return [
-        Case(c, ss, setting, seed, duration)
-        for setting in SETTINGS
-        for ss in states
-        for c in CONTROLLER_KINDS
-        for seed in seeds
-    ]
+def _case(labels: Mapping[str, Any], duration_s: float) -> Case:
+    return Case(
+        labels["controller"],
+        int(labels["sea_state"]),
+        labels["setting"],
+        int(labels["seed"]),
+        float(duration_s),
+    )
+
+
+def cases(quick: bool, seeds: int | None = None) -> list[Case]:
+    """The campaign's cases, in its run order."""
+    chosen = campaign(quick, seeds)
+    return [_case(r.labels, r.scenario.run.duration_s) for r in expand(chosen, "-")]
 
 
 def _figure_case(case: Case) -> bool:
-    return case.sea_state in (1, 6) and case.seed == SEEDS[0]
+    return case.sea_state in (1, 6) and case.seed == FIRST_SEED
 
 
-def run(figures: Path | None = None, quick: bool = False, workers: int | None = None) -> list[Row]:
-    """Every case, in parallel over the machine's cores; rows in a fixed order."""
-    todo = cases(quick)
-    jobs = [(c, figures is not None and _figure_case(c)) for c in todo]
-    n = workers or min(len(jobs), os.cpu_count() or 1)
-    if n > 1:
-        with ProcessPoolExecutor(max_workers=n) as pool:
-            results = list(pool.map(_run_one, jobs))
-    else:
-        results = [_run_one(j) for j in jobs]
-    rows = [r for r, _ in results]
+class FailedRunsError(RuntimeError):
+    """Some of the chapter's runs raised: the table would be incomplete."""
+
+
+def run(
+    figures: Path | None = None,
+    quick: bool = False,
+    workers: int | None = None,
+    out: Path | None = None,
+    seeds: int | None = None,
+) -> list[Row]:
+    """Every case of ``campaign(quick, seeds)`` on the campaign engine, rows in the
+    campaign's order; the figures' cases again with their traces if ``figures``.
+    ``out``: the campaign's directory (rows kept there and reused; default a temporary
+    one)."""
+    chosen = campaign(quick, seeds)
+    held = tempfile.TemporaryDirectory() if out is None else contextlib.nullcontext(str(out))
+    with held as directory:
+        outcome = run_campaign(chosen, Path(directory), workers=workers, resume=True)
+    if outcome.failed:
+        bad = outcome.rows[~outcome.rows["ok"].astype(bool)]
+        raise FailedRunsError(f"{len(bad)} run(s) failed: " + "; ".join(bad["error"].astype(str)))
+    by_key = {r.key: r for r in outcome.runs}
+    skip = {a.name for a in chosen.axes} | set(RESERVED_COLUMNS)
+    rows = []
+    for record in outcome.rows.to_dict("records"):
+        done = by_key[record["run_key"]]
+        case = _case(done.labels, done.scenario.run.duration_s)
+        rows.append(case_row(case, {k: v for k, v in record.items() if k not in skip}))
     if figures is not None:
+        todo = [c for c in cases(quick, seeds) if _figure_case(c)]
+        with dask_client(workers) as client:
+            traced = client.gather(client.map(run_case, todo, keep_trace=True, pure=False))
         traces = {
             (c.setting, c.sea_state, c.controller): tr
-            for c, (_, tr) in zip(todo, results, strict=True)
-            if tr
+            for c, (_, tr) in zip(todo, traced, strict=True)
         }
         for setting in SETTINGS:
             for ss in (1, 6):
@@ -211,7 +267,9 @@ def run(figures: Path | None = None, quick: bool = False, workers: int | None = 
 
 
 def summary_rows(rows: list[Row]) -> list[Row]:
-    """One row per (setting, sea state, controller): worst case over the seeds."""
+    """One row per (setting, sea state, controller): worst case over the seeds for the
+    maxima, their 95th percentile beside (``p95_*``), the mean otherwise."""
+    p95 = STATISTICS["p95"]
     groups: dict[tuple[str, int, str], list[Row]] = {}
     for r in rows:
         groups.setdefault((r["setting"], r["sea_state"], r["controller"]), []).append(r)
@@ -224,9 +282,11 @@ def summary_rows(rows: list[Row]) -> list[Row]:
                 "sea_state": ss,
                 "seeds": len(rs),
                 "max_depth_error_ft": max(r["max_depth_error_ft"] for r in rs),
+                "p95_max_depth_error_ft": float(p95([r["max_depth_error_ft"] for r in rs])),
                 "rms_depth_error_ft": float(np.mean([r["rms_depth_error_ft"] for r in rs])),
                 "mean_depth_offset_ft": float(np.mean([r["mean_depth_offset_ft"] for r in rs])),
                 "max_pitch_error_deg": max(r["max_pitch_error_deg"] for r in rs),
+                "p95_max_pitch_error_deg": float(p95([r["max_pitch_error_deg"] for r in rs])),
                 "submerged_after_settle": all(r["submerged_after_settle"] for r in rs),
                 "plane_saturation_pct": float(np.mean([r["plane_saturation_pct"] for r in rs])),
                 "plane_rate_rms_deg_s": float(np.mean([r["plane_rate_rms_deg_s"] for r in rs])),
@@ -281,5 +341,5 @@ def _figure(
     ax[3][0].set_ylabel("heave load (ft/s^2)")
     ax[3][0].set_xlabel("time (s)")
     ax[3][0].legend(fontsize=7)
-    fig.suptitle(f"Chapter 5 dive, sea state {sea_state}, {setting} setting (seed {SEEDS[0]})")
+    fig.suptitle(f"Chapter 5 dive, sea state {sea_state}, {setting} setting (seed {FIRST_SEED})")
     save_figure(fig, directory, f"fig5_dive_ss{sea_state}_{setting}")

@@ -10,7 +10,10 @@ cores: ``python -m tools.reproduce robustness``.
 The printed table has one row per model error and sea state and one column per
 controller: max depth error (ft) / max pitch error (deg) / plane saturation (%)
 after the dive has settled, marked "surfaced" when the hull broke the surface
-after settling.
+after settling, and "abandoned" when the autopilot gave the dive up: its depth
+reference left the commanded 30 ft in the window (the reconfiguration held both
+planes as faulty and surfaced the boat, autopilot.reconfiguration). The errors are
+against that reference, so an abandoned dive's small depth error is no success.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from autopilot.depth_control import CONTROLLER_KINDS
-from hil.inprocess import simulate
+from hil.inprocess import RunRecord, simulate
 from tools.reproduce import chapter5
 from tools.reproduce.report import Row
 from vehicles.model_error import ErrorTerm, ModelError
@@ -65,7 +68,8 @@ def run_case(case: Case) -> Row:
     spec = chapter5.spec_for(base)
     error = ERRORS[case.error]
     spec = dataclasses.replace(spec, plant=dataclasses.replace(spec.plant, model_error=error))
-    m = chapter5.metrics_row(base, simulate(spec))
+    rec = simulate(spec)
+    m = chapter5.metrics_row(base, rec)
     return {
         "controller": case.controller,
         "sea_state": case.sea_state,
@@ -74,7 +78,21 @@ def run_case(case: Case) -> Row:
         "seed": SEED,
         "duration_s": case.duration_s,
         **{k: m[k] for k in METRICS},
+        "dive_abandoned": dive_abandoned(rec),
     }
+
+
+#: How far the reference may be from the target in the window, ft: the guidance
+#: settles on it exactly (0 in every nominal case).
+ABANDON_TOLERANCE_FT = 0.01
+
+
+def dive_abandoned(rec: RunRecord) -> bool:
+    """Whether the depth reference left the dive's target after it settled (see the
+    module doc)."""
+    window = rec.t >= chapter5.SETTLE_S
+    gap = abs(rec.depth_ref_ft[window] - chapter5.TARGET_DEPTH_FT)
+    return bool(gap.size and float(gap.max()) > ABANDON_TOLERANCE_FT)
 
 
 #: The metrics of the table.
@@ -110,7 +128,9 @@ def _cell(r: Row) -> str:
         f"{r['max_depth_error_ft']:.3g} / {r['max_pitch_error_deg']:.3g} / "
         f"{r['plane_saturation_pct']:.3g}"
     )
-    return text if r["submerged_after_settle"] else f"{text} surfaced"
+    marks = [] if r["submerged_after_settle"] else ["surfaced"]
+    marks += ["abandoned"] if r["dive_abandoned"] else []
+    return " ".join([text, *marks])
 
 
 def summary_rows(rows: list[Row]) -> list[Row]:

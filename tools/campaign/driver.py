@@ -1,0 +1,89 @@
+"""A campaign into its output directory: the runs not yet there, on a Dask cluster, and the
+campaign's rows. What ``python -m tools.campaign`` and ``tools.reproduce chapter5`` both do.
+
+The directory is locked for the campaign (hil.lifecycle.DirLock); rows already in it are
+kept, and with ``resume`` the runs whose key is among them are skipped (the key hashes
+the run's configuration and the code version, tools.campaign.identity, so a kept row is
+what the run would give again). The rows are written as they come (tools.campaign.store),
+also when the campaign is stopped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from hil.config import ConfigError
+from hil.lifecycle import DirLock, prepare_out_dir
+from tools.campaign.execution import dask_client, execute
+from tools.campaign.identity import code_version
+from tools.campaign.spec import Campaign, Run, expand
+from tools.campaign.store import RowStore
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """A campaign's rows (its runs only, in run order) and what this call ran."""
+
+    rows: pd.DataFrame
+    runs: list[Run]
+    ran: int
+    wall_s: float
+    code_version: str
+
+    @property
+    def failed(self) -> int:
+        return int((~self.rows["ok"].astype(bool)).sum()) if not self.rows.empty else 0
+
+
+def run_campaign(
+    campaign: Campaign,
+    out: Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    batch_rows: int = 16,
+    say: Callable[[str], None] = print,
+) -> Outcome:
+    """Run what of ``campaign`` is not in ``out`` yet (all of it unless ``resume``: a
+    directory that holds rows is refused without it) on a LocalCluster of ``workers``
+    or the scheduler at ``scheduler``. Raises ConfigError, LockError, ClusterError."""
+    version = code_version()
+    runs = expand(campaign, version)
+    prepare_out_dir(out)
+    with DirLock(out):
+        store = RowStore(out, batch_rows=batch_rows)
+        present = store.keys()
+        if present and not resume:
+            raise ConfigError(f"{out} holds rows already: --resume to go on, or another --out")
+        todo = [r for r in runs if r.key not in present]
+        say(
+            f"campaign {campaign.name}: {len(runs)} runs, {len(runs) - len(todo)} already "
+            f"done, {len(todo)} to run (code {version})"
+        )
+        start = time.monotonic()
+        if todo:
+            with dask_client(workers, scheduler, say) as client:
+                try:
+                    execute(
+                        client,
+                        todo,
+                        campaign.name,
+                        version,
+                        store.add,
+                        done_before=len(runs) - len(todo),
+                        total=len(runs),
+                    )
+                finally:
+                    store.flush()
+        wall = time.monotonic() - start
+        rows = store.read()
+    keys = {r.key for r in runs}
+    if not rows.empty:
+        rows = rows[rows["run_key"].isin(keys)].reset_index(drop=True)
+    return Outcome(rows, runs, len(todo), wall, version)
