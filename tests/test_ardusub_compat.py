@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from autopilot.gcs_link import GcsConfig
 from autopilot.pilot_input import HEAVE_ACCEL_FULL, PITCH_ACCEL_FULL
 from hil.mavlink import mavlink
 from hil.units import deg_to_rad, depth_to_pressure_pa
-from tests.test_autopilot_process import DEPTH_FT, Rig
+from tests.test_autopilot_process import DEPTH_FT, DT, Rig
 
 REQUEST = mavlink.MAV_CMD_REQUEST_MESSAGE
 
@@ -48,6 +49,26 @@ def test_system_time_streams_and_takes_the_ground_station_clock(rig: Rig) -> Non
     # Unix time goes on with the vehicle's clock from when the ground station's arrived.
     elapsed_us = (later.time_boot_ms - first.time_boot_ms) * 1000
     assert gcs_unix_us < later.time_unix_usec <= gcs_unix_us + elapsed_us + 1000
+
+
+def test_timesync_requests_are_answered_on_the_vehicle_clock(rig: Rig) -> None:
+    def answer_to(ts1: int) -> Any:
+        rig.gcs.mav.timesync_send(0, ts1)  # a request: tc1 = 0
+        return rig.wait("TIMESYNC", lambda m: m.ts1 == ts1)
+
+    rig.tick(10)
+    first = answer_to(1_000_000_007)
+    assert first.tc1 > 0  # an answer, not another request
+    assert first.tc1 / 1e6 == pytest.approx(rig.runtime.status().time_boot_ms, abs=1.0)
+    rig.tick(25)
+    second = answer_to(2_000_000_011)
+    # tc1 is the vehicle clock in ns (lockstep: the simulated time the ticks advanced).
+    assert second.tc1 - first.tc1 == pytest.approx(25 * DT * 1e9, rel=1e-6)
+    # An answer (tc1 != 0) is not answered in turn: no TIMESYNC ping-pong.
+    rig.gcs.mav.timesync_send(5, 3_000_000_013)
+    rig.tick(5)
+    assert not [m for m in rig.inbox if m.get_type() == "TIMESYNC" and m.ts1 == 3_000_000_013]
+    assert not _texts(rig)
 
 
 def test_home_position_is_the_dive_point_at_the_surface(rig: Rig) -> None:
