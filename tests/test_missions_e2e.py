@@ -6,8 +6,9 @@ uploads the 3-item depth mission item by item as the vehicle requests them, arms
 switches to AUTO and sees MISSION_CURRENT advance and MISSION_ITEM_REACHED for each
 item while the boat dives, downloads the mission back equal, then restarts the
 autopilot (a second session on the same mission file) and finds it kept, sets the
-current item with MAV_CMD_DO_SET_MISSION_CURRENT (MAVProxy's ``wp set``), clears it
-and finds it gone.
+current item with MAV_CMD_DO_SET_MISSION_CURRENT (MAVProxy's ``wp set``), flies from
+that item, leaves AUTO in the middle of it and comes back to see the mission resume
+there, then clears it and finds it gone.
 """
 
 from __future__ import annotations
@@ -157,6 +158,27 @@ def test_mission_upload_fly_download_restart_clear(tmp_path: Path) -> None:
             mavlink.MISSION_STATE_NOT_STARTED
         )
         assert gcs.command(set_current, 9) == mavlink.MAV_RESULT_FAILED
+
+        # AUTO starts at the item set; leaving AUTO stops the mission where it is and
+        # AUTO again resumes it, restarting the item in flight (AP_Mission's resume).
+        assert gcs.arm() == mavlink.MAV_RESULT_ACCEPTED
+        resume_start = len(gcs.seen)
+        assert gcs.set_mode(mavlink.SUB_MODE_AUTO) == mavlink.MAV_RESULT_ACCEPTED
+        active = mavlink.MISSION_STATE_ACTIVE
+        gcs.wait("MISSION_CURRENT", lambda m: m.seq == 2 and m.mission_state == active)
+        # The item needs a 2 ft dive and a 5 s hold: far more than the command's round trip.
+        assert gcs.set_mode(mavlink.SUB_MODE_ALT_HOLD) == mavlink.MAV_RESULT_ACCEPTED
+        stopped = gcs.wait("MISSION_CURRENT", lambda m: m.mission_mode == 0)
+        assert (stopped.seq, stopped.mission_state) == (2, mavlink.MISSION_STATE_NOT_STARTED)
+        assert gcs.set_mode(mavlink.SUB_MODE_AUTO) == mavlink.MAV_RESULT_ACCEPTED
+        for seq in (2, 3):
+            gcs.wait("MISSION_ITEM_REACHED", lambda m, s=seq: m.seq == s)
+        resumed = gcs.seen[resume_start:]
+        assert [m.seq for m in resumed if m.get_type() == "MISSION_ITEM_REACHED"] == [2, 3]
+        starts = [m.text for m in resumed if m.get_type() == "STATUSTEXT" and "Mission:" in m.text]
+        assert starts == ["Mission: 2 LOITER_TIME"] * 2 + ["Mission: 3 WAYPOINT"]
+        assert gcs.set_mode(mavlink.SUB_MODE_ALT_HOLD) == mavlink.MAV_RESULT_ACCEPTED
+
         gcs.send(gcs.mav.mission_clear_all_encode(*gcs.vehicle, 0))
         assert gcs.wait("MISSION_ACK").type == mavlink.MAV_MISSION_ACCEPTED
         assert gcs.download() == []
