@@ -18,7 +18,8 @@ import pytest
 from hil import lifecycle, progress
 from hil.__main__ import main
 from hil.lifecycle import DirLock, Interrupted, LockError, PortLock, StopSignals
-from hil.mavlink import mavlink
+from hil.mavlink import MavEndpoint, mavlink
+from hil.net import free_port
 from hil.progress import Progress
 from tests.processes import REPO, alive, kill_all, start_runner, wait_children, wait_for
 
@@ -99,8 +100,8 @@ def test_stop_signals_raise_outside_deferred_blocks_only() -> None:
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
 
 
-def _runner_into(out: Path, tmp_path: Path) -> subprocess.Popen[bytes]:
-    return start_runner(["run", "scenarios/sitl.toml", "--out", str(out)], tmp_path)
+def _runner_into(out: Path, tmp_path: Path, *extra: str) -> subprocess.Popen[bytes]:
+    return start_runner(["run", "scenarios/sitl.toml", "--out", str(out), *extra], tmp_path)
 
 
 def _truth_growing(out: Path) -> bool:
@@ -108,31 +109,82 @@ def _truth_growing(out: Path) -> bool:
     return truth.exists() and truth.stat().st_size > 20_000
 
 
-def test_sigterm_stops_every_child_and_writes_an_interrupted_summary(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("signum", "realtime"),
+    [
+        (signal.SIGTERM, False),  # timeout, systemd, CI
+        (signal.SIGINT, True),  # Ctrl-C of a real-time run
+        (signal.SIGHUP, False),  # the terminal closed
+    ],
+    ids=["SIGTERM-lockstep", "SIGINT-realtime", "SIGHUP-lockstep"],
+)
+def test_a_stop_signal_stops_every_child_and_writes_an_interrupted_summary(
+    tmp_path: Path, signum: signal.Signals, realtime: bool
+) -> None:
     out = tmp_path / "run"
-    runner = _runner_into(out, tmp_path)
+    runner = _runner_into(out, tmp_path, *(["--realtime"] if realtime else []))
     pids: dict[str, int] = {}
     try:
         pids = wait_children(runner)
         wait_for(lambda: _truth_growing(out), 120.0, "the run to be under way")
-        runner.send_signal(signal.SIGTERM)
-        assert runner.wait(60) == 128 + signal.SIGTERM
+        runner.send_signal(signum)
+        assert runner.wait(60) == 128 + signum
         for name, pid in pids.items():
             assert not alive(pid), f"{name} (pid {pid}) outlived the runner"
         summary = json.loads((out / "summary.json").read_text())
-        assert summary["interrupted"]["signal"] == "SIGTERM"
+        assert summary["interrupted"]["signal"] == signum.name
         assert summary["ok"] is False
         assert summary["exit_codes"] == {"plant_sim": 0, "autopilot": 0}
         # The metrics so far, from a complete (closed) truth log.
         assert 0 < summary["simulated_s"] < 600.0
         assert summary["truth_log_truncated"] is False
         assert "rms_depth_error_ft" in summary
-        assert "stopped by SIGTERM" in (tmp_path / "runner.stderr").read_text()
+        assert f"stopped by {signum.name}" in (tmp_path / "runner.stderr").read_text()
     finally:
         if runner.poll() is None:
             runner.kill()
             runner.wait()
         kill_all(list(pids.values()))
+
+
+def test_a_realtime_run_serves_a_gcs_endpoint_and_ends_at_its_duration(tmp_path: Path) -> None:
+    duration_s = 4.0
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(
+        (REPO / "scenarios/sitl.toml")
+        .read_text()
+        .replace("duration_s = 600.0", f"duration_s = {duration_s}")
+    )
+    port = free_port()
+    station = MavEndpoint("udpin", "127.0.0.1", port, 255, 190)  # listens before the vehicle
+    out = tmp_path / "run"
+    runner = start_runner(
+        [
+            "run",
+            str(scenario),
+            "--realtime",
+            "--gcs",
+            f"udpout:127.0.0.1:{port}",
+            "--out",
+            str(out),
+        ],
+        tmp_path,
+    )
+    try:
+        beats = []
+        deadline = time.monotonic() + 60.0
+        while runner.poll() is None and time.monotonic() < deadline:
+            beats += [m for m in station.recv_all(0.1) if m.get_type() == "HEARTBEAT"]
+        assert runner.wait(60) == 0, (tmp_path / "runner.stderr").read_text()
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+            runner.wait()
+        station.close()
+    assert beats and all(m.type == mavlink.MAV_TYPE_SUBMARINE for m in beats)
+    summary = json.loads((out / "summary.json").read_text())
+    assert "interrupted" not in summary
+    assert summary["simulated_s"] == pytest.approx(duration_s, abs=0.1)
 
 
 def test_sigkill_of_the_runner_leaves_no_process_behind(tmp_path: Path) -> None:

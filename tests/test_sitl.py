@@ -2,7 +2,8 @@
 one on a udpin endpoint arms, selects depth hold, tunes the guidance and sends a depth
 target, and sees the depth converge; the other, on a udpout endpoint, sees the same
 vehicle at the same time. A second run into the same --out is refused while it flies,
-and SIGTERM stops it in order (summary marked interrupted, no process left)."""
+and SIGTERM stops it in order (summary marked interrupted, no process left), long after
+the scenario's duration."""
 
 from __future__ import annotations
 
@@ -24,13 +25,16 @@ from tests.processes import REPO, alive, kill_all, start_runner, wait_children, 
 
 WALL_TIMEOUT_S = 60.0
 START_DEPTH_FT = 10.0
+#: The scenario's duration: hil sitl runs past it, until stopped (the test flies for longer).
+DURATION_S = 5.0
 #: A step the slow hull (GUID_SPD_MAX 0.25 ft/s by default) makes in some 20 s of real time.
 TARGET_FT = 11.0
 #: Calm water and ideal sensors: the quickest settling; no mode or arming keys, so the
-#: vehicle starts as hil sitl starts it by default.
+#: vehicle starts as hil sitl starts it by default; a duration that does not end it.
 SCENARIO = f"""
 name = "sitl_test"
 [run]
+duration_s = {DURATION_S}
 rate_hz = 50.0
 pretrim = true
 [plant]
@@ -219,6 +223,7 @@ def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
         assert summary["exit_codes"] == {"plant_sim": 0, "autopilot": 0}
         # The metrics so far (the plant stops first: the autopilot then reports its loss).
         assert summary["ticks"] > 0 and "rms_depth_error_ft" in summary
+        assert summary["simulated_s"] > 2 * DURATION_S  # the scenario's duration did not end it
         assert summary["autopilot_status"]["ticks"] > 0
         assert (out / "gcs.tlog").stat().st_size > 0
     finally:
