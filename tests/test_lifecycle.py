@@ -220,17 +220,18 @@ def test_a_ground_station_port_is_held_host_wide() -> None:
         PortLock(name).acquire()
 
 
-@pytest.mark.parametrize("kind", ["file", "under_file"])
+@pytest.mark.parametrize("kind", ["file", "under_file", "unwritable"])
 def test_a_bad_out_is_a_one_line_error(
     tmp_path: Path, kind: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     blocker = tmp_path / "blocker"
     blocker.write_text("not a directory")
-    out = blocker if kind == "file" else blocker / "run"
-    assert main(["run", str(REPO / "scenarios/calm_hold.toml"), "--out", str(out)]) == 1
+    # /proc takes no new directory, even from root (whom a chmod would not stop).
+    out = {"file": blocker, "under_file": blocker / "run", "unwritable": Path("/proc/hil-out")}
+    assert main(["run", str(REPO / "scenarios/calm_hold.toml"), "--out", str(out[kind])]) == 1
     err = capsys.readouterr().err
     assert err.startswith("hil: error: ") and err.count("\n") == 1
-    assert str(blocker) in err
+    assert str(blocker if kind != "unwritable" else out[kind]) in err
 
 
 @pytest.mark.parametrize(

@@ -226,6 +226,11 @@ def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
         assert summary["simulated_s"] > 2 * DURATION_S  # the scenario's duration did not end it
         assert summary["autopilot_status"]["ticks"] > 0
         assert (out / "gcs.tlog").stat().st_size > 0
+        # Not a terminal: a progress line every 10 s of wall time, the mode as it was flown.
+        lines = (tmp_path / "runner.stderr").read_text().splitlines()
+        progress = [line for line in lines if line.startswith("hil: t = ")]
+        assert progress and all(" depth " in line and " err " in line for line in progress)
+        assert any(line.endswith("ALT_HOLD armed") for line in progress)
     finally:
         if runner.poll() is None:
             runner.kill()
