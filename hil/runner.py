@@ -332,6 +332,8 @@ RUNNER_OWNED_AUTOPILOT: dict[str, str] = {
     "or [autopilot] gcs_extra",
     "gcs_tlog": "the run writes gcs.tlog into --out",
     "status_path": "the run writes autopilot_status.json into --out",
+    "can_key_file": "the run writes a new can.key into --out",
+    "log_start_usec": "use hil run --log-start-usec",
 }
 
 
@@ -348,13 +350,21 @@ def check_runner_settings(scenario: Scenario) -> None:
             f"{where}: [autopilot.core] rate_hz = {rate} differs from [run] rate_hz = "
             f"{scenario.run.rate_hz}, which both processes run at (set it in [run])"
         )
-    for table in ("sensors", "sea"):
-        sub = scenario.plant.get(table)
+    sea = scenario.plant.get("sea")
+    events = sea.get("events", []) if isinstance(sea, dict) else []
+    seeded = [("sensors", scenario.plant.get("sensors")), ("sea", sea)]
+    seeded += [(f"sea.events[{i}].sea", e.get("sea")) for i, e in enumerate(events)]
+    for table, sub in seeded:
         if isinstance(sub, dict) and sub.get("seed", scenario.run.seed) != scenario.run.seed:
             raise ConfigError(
                 f"{where}: [plant.{table}] seed = {sub['seed']} differs from [run] seed = "
                 f"{scenario.run.seed}, which seeds the sea and the sensors (set it in [run])"
             )
+    if scenario.run.pretrim and "initial_tank_slug" in scenario.plant:
+        raise ConfigError(
+            f"{where}: [plant] initial_tank_slug is set by [run] pretrim = true (the a priori "
+            "trim tank); set pretrim = false to give it yourself"
+        )
 
 
 @contextlib.contextmanager

@@ -243,13 +243,18 @@ def test_a_bad_out_is_a_one_line_error(
         ('[autopilot]\nstatus_path = "x.json"', "status_path"),
         ("[autopilot.core]\nrate_hz = 100.0", "rate_hz"),
         ("[plant.sea]\nseed = 7", "seed"),
+        ("[autopilot]\nlog_start_usec = 5", "log_start_usec"),
+        ('[autopilot]\ncan_key_file = "k.key"', "can_key_file"),
+        ("[[plant.sea.events]]\nstart_s = 0.0\nsea = { sea_state = 1, seed = 7 }", "events[0]"),
+        ("[plant]\ninitial_tank_slug = 1.0", "initial_tank_slug"),
     ],
 )
 def test_a_setting_the_runner_owns_is_refused_by_name(
     tmp_path: Path, table: str, key: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     scenario = tmp_path / "owned.toml"
-    scenario.write_text(f'name = "owned"\n[run]\nduration_s = 10.0\n{table}\n')
+    # pretrim: the runner then sets the plant's trim tank itself.
+    scenario.write_text(f'name = "owned"\n[run]\nduration_s = 10.0\npretrim = true\n{table}\n')
     assert main(["run", str(scenario), "--out", str(tmp_path / "out")]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and key in err and "hil: error:" in err
