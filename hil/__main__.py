@@ -119,7 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         metavar="US",
         help="lockstep: stamp the logs at this start (us since the Unix epoch) plus the "
-        "simulated time, to repeat a run byte for byte; default: the wall clock at the start",
+        "simulated time, to repeat a run byte for byte (refused with --realtime); default: the "
+        "wall clock at the start",
     )
     sitl = sub.add_parser(
         "sitl", help="fly the vehicle live from ground stations, in real time, until stopped"

@@ -404,6 +404,10 @@ def hil_session(
     parse_urls([str(u) for u in gcs_urls])  # no port twice
     if gcs_urls and not realtime:
         raise ConfigError("--gcs needs --realtime: in lockstep the vehicle outruns the clock")
+    if log_start_usec is not None and realtime:
+        raise ConfigError(
+            "--log-start-usec is for lockstep runs: in real time the logs carry the wall clock"
+        )
     prepare_out_dir(out_dir)
     clock = "realtime" if realtime else "lockstep"
     # One time base for the run's logs, read once and handed to both processes.

@@ -278,6 +278,16 @@ def test_gcs_needs_the_realtime_clock(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "--gcs needs --realtime" in capsys.readouterr().err
 
 
+def test_a_log_start_in_real_time_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["run", str(REPO / "scenarios/calm_hold.toml"), "--out", str(tmp_path / "o")]
+    assert main([*argv, "--realtime", "--log-start-usec", "1000000"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--log-start-usec is for lockstep runs" in err
+    assert not (tmp_path / "o").exists()  # refused before anything started
+
+
 def test_a_remote_gcs_is_refused_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sitl", "--gcs", "udpout:10.0.0.1:14550"]) == 1
     err = capsys.readouterr().err
