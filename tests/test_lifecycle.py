@@ -135,6 +135,7 @@ def test_a_stop_signal_stops_every_child_and_writes_an_interrupted_summary(
         assert summary["interrupted"]["signal"] == signum.name
         assert summary["ok"] is False
         assert summary["exit_codes"] == {"plant_sim": 0, "autopilot": 0}
+        assert list(summary["exit_codes"]) == ["plant_sim", "autopilot"]  # in stop order
         # The metrics so far, from a complete (closed) truth log.
         assert 0 < summary["simulated_s"] < 600.0
         assert summary["truth_log_truncated"] is False
