@@ -1,7 +1,7 @@
-"""``python -m hil sitl`` flown by two scripted pymavlink ground stations on real sockets:
+"""``python -m hil sitl`` flown by three scripted pymavlink ground stations on real sockets:
 one on a udpin endpoint arms, selects depth hold, tunes the guidance and sends a depth
-target, and sees the depth converge; the other, on a udpout endpoint, sees the same
-vehicle at the same time. A second run into the same --out is refused while it flies,
+target, and sees the depth converge; the others, on a udpout and a tcpin endpoint, see the
+same vehicle at the same time. A second run into the same --out is refused while it flies,
 and SIGTERM stops it in order (summary marked interrupted, no process left), long after
 the scenario's duration."""
 
@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from hil.mavlink import MavEndpoint, mavlink
+from hil.mavlink import DIALECT, MavEndpoint, mavlink, mavutil
 from hil.net import free_port
 from hil.units import M_PER_FT
 from tests.processes import REPO, alive, kill_all, start_runner, wait_children, wait_for
@@ -54,13 +54,14 @@ sea_state = 0
 Z_ONLY = 0b0000_1101_1111_1011
 
 
-def _recv_until(gcs: MavEndpoint, kind: str, cond: Callable[[Any], bool], others: Any) -> Any:
-    """The first ``kind`` message on ``gcs`` that satisfies ``cond``; every message of the
-    other station (``others``: endpoint and its list) is read into that list meanwhile."""
+def _recv_until(
+    gcs: MavEndpoint, kind: str, cond: Callable[[Any], bool], listen: Callable[[], None]
+) -> Any:
+    """The first ``kind`` message on ``gcs`` that satisfies ``cond``; the other stations
+    are read meanwhile (``listen()``)."""
     deadline = time.monotonic() + WALL_TIMEOUT_S
     while time.monotonic() < deadline:
-        other, seen = others
-        seen.extend(other.recv_all(0.0))
+        listen()
         msg = gcs.recv(0.1)
         if msg is not None and msg.get_type() == kind and cond(msg):
             return msg
@@ -80,13 +81,24 @@ def _depth_ft(msg: Any) -> float:
     return -msg.relative_alt / 1000.0 / M_PER_FT
 
 
-def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
-    udpin_port, udpout_port = free_port(), free_port()
+def _tcp_messages(conn: Any) -> list[Any]:
+    """Every message a pymavlink TCP client has received so far."""
+    got = []
+    while (msg := conn.recv_match(blocking=False)) is not None:
+        if msg.get_type() != "BAD_DATA":
+            got.append(msg)
+    return got
+
+
+def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
+    udpin_port, udpout_port, tcp_port = free_port(), free_port(), free_port()
     out = tmp_path / "run"
     # B listens before the vehicle starts sending to it.
     station_b = MavEndpoint("udpin", "127.0.0.1", udpout_port, 254, 190)
     station_a = MavEndpoint("udpout", "127.0.0.1", udpin_port, 255, 190)
     seen_b: list[Any] = []
+    station_c: Any = None  # a TCP client, once the vehicle's server listens
+    seen_c: list[Any] = []
     scenario = tmp_path / "sitl_test.toml"
     scenario.write_text(SCENARIO)
     runner = start_runner(
@@ -97,6 +109,8 @@ def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
             f"udpin:127.0.0.1:{udpin_port}",
             "--gcs",
             f"udpout:127.0.0.1:{udpout_port}",
+            "--gcs",
+            f"tcpin:127.0.0.1:{tcp_port}",
             "--out",
             str(out),
         ],
@@ -105,6 +119,15 @@ def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
     pids: dict[str, int] = {}
     try:
         pids = wait_children(runner)
+        # The plant starts once the autopilot is ready: its TCP server listens by now.
+        station_c = mavutil.mavlink_connection(
+            f"tcp:127.0.0.1:{tcp_port}", source_system=253, source_component=190, dialect=DIALECT
+        )
+
+        def others() -> None:
+            seen_b.extend(station_b.recv_all(0.0))
+            seen_c.extend(_tcp_messages(station_c))
+
         # A udpin endpoint answers who spoke first: heartbeats until the vehicle answers.
         deadline = time.monotonic() + WALL_TIMEOUT_S
         hb = None
@@ -119,7 +142,6 @@ def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
         assert hb.custom_mode == mavlink.SUB_MODE_MANUAL
         assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         vehicle = (hb.get_srcSystem(), hb.get_srcComponent())
-        others = (station_b, seen_b)
 
         # Parameters: a quicker guidance, echoed.
         for name, value in ((b"GUID_ACC_MAX", 0.1), (b"GUID_SPD_MAX", 1.0)):
@@ -181,33 +203,39 @@ def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
 
         reached = _recv_until(station_a, "GLOBAL_POSITION_INT", converged, others)
 
-        def b_has_it() -> bool:
-            seen_b.extend(station_b.recv_all(0.1))
-            return any(
-                m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms == reached.time_boot_ms
-                for m in seen_b
+        def both_have_it() -> bool:
+            others()
+            return all(
+                any(
+                    m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms == reached.time_boot_ms
+                    for m in seen
+                )
+                for seen in (seen_b, seen_c)
             )
 
-        wait_for(b_has_it, 10.0, "the second station to see the same sample")
+        wait_for(both_have_it, 10.0, "the other stations to see the same sample")
 
-        # B saw the same vehicle: its heartbeats armed in ALT_HOLD, and the dive itself.
-        beats = [m for m in seen_b if m.get_type() == "HEARTBEAT"]
-        assert {(m.get_srcSystem(), m.get_srcComponent()) for m in beats} == {vehicle}
-        assert any(
-            m.custom_mode == mavlink.SUB_MODE_ALT_HOLD
-            and m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-            for m in beats
-        )
-        depths_b = {
-            m.time_boot_ms: _depth_ft(m) for m in seen_b if m.get_type() == "GLOBAL_POSITION_INT"
-        }
-        assert any(abs(d - START_DEPTH_FT) < 0.1 for d in depths_b.values())  # the start
-        assert max(depths_b.values()) > TARGET_FT - 0.25
-        # The vehicle's one telemetry: the sample A saw converge, B has too, the same.
-        assert depths_b[reached.time_boot_ms] == _depth_ft(reached)
+        # B (udpout) and C (tcpin) saw the same vehicle: its heartbeats armed in ALT_HOLD,
+        # and the dive itself.
+        for seen in (seen_b, seen_c):
+            beats = [m for m in seen if m.get_type() == "HEARTBEAT"]
+            assert {(m.get_srcSystem(), m.get_srcComponent()) for m in beats} == {vehicle}
+            assert any(
+                m.custom_mode == mavlink.SUB_MODE_ALT_HOLD
+                and m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                for m in beats
+            )
+            depths = {
+                m.time_boot_ms: _depth_ft(m) for m in seen if m.get_type() == "GLOBAL_POSITION_INT"
+            }
+            assert any(abs(d - START_DEPTH_FT) < 0.1 for d in depths.values())  # the start
+            assert max(depths.values()) > TARGET_FT - 0.25
+            # The vehicle's one telemetry: the sample A saw converge, the others have, the same.
+            assert depths[reached.time_boot_ms] == _depth_ft(reached)
 
         while second.poll() is None:
-            seen_b.extend(station_b.recv_all(0.1))
+            others()
+            time.sleep(0.05)
         assert second.stderr is not None
         refusal = second.stderr.read()
         assert second.returncode == 1
@@ -239,3 +267,5 @@ def test_sitl_two_ground_stations_fly_and_stop(tmp_path: Path) -> None:
         wait_for(lambda: not any(alive(p) for p in pids.values()), 5.0, "clean-up")
         station_a.close()
         station_b.close()
+        if station_c is not None:
+            station_c.close()
