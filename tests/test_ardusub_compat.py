@@ -137,6 +137,16 @@ def test_sys_status_describes_only_what_exists(rig: Rig) -> None:
     )
     assert status.onboard_control_sensors_present & pressure
     assert not status.onboard_control_sensors_present & absent
+    # Exactly what exists (docs/ardusub.md), each one enabled: depth sensor, attitude, servos.
+    exists = (
+        pressure
+        | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+        | mavlink.MAV_SYS_STATUS_AHRS
+        | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        | prearm
+    )
+    assert status.onboard_control_sensors_present == exists
+    assert status.onboard_control_sensors_enabled == exists
     # No fence, so none breached: MAVProxy prints "fence breach" when this bit is clear.
     assert status.onboard_control_sensors_health & fence
     # The fake plant's sensors and servos are healthy: the arming checks pass, so MAVSDK
