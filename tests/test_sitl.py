@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -91,7 +92,8 @@ def _tcp_messages(conn: Any) -> list[Any]:
 
 
 def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
-    udpin_port, udpout_port, tcp_port = free_port(), free_port(), free_port()
+    udpin_port, udpout_port = free_port(), free_port()
+    tcp_port = free_port(socket.SOCK_STREAM)
     out = tmp_path / "run"
     # B listens before the vehicle starts sending to it.
     station_b = MavEndpoint("udpin", "127.0.0.1", udpout_port, 254, 190)
