@@ -18,7 +18,8 @@ import pytest
 from hil import lifecycle, progress
 from hil.__main__ import main
 from hil.lifecycle import DirLock, Interrupted, LockError, PortLock, StopSignals
-from hil.mavlink import mavlink
+from hil.mavlink import MavEndpoint, mavlink
+from hil.net import free_port
 from hil.progress import Progress
 from tests.processes import REPO, alive, kill_all, start_runner, wait_children, wait_for
 
@@ -99,8 +100,8 @@ def test_stop_signals_raise_outside_deferred_blocks_only() -> None:
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
 
 
-def _runner_into(out: Path, tmp_path: Path) -> subprocess.Popen[bytes]:
-    return start_runner(["run", "scenarios/sitl.toml", "--out", str(out)], tmp_path)
+def _runner_into(out: Path, tmp_path: Path, *extra: str) -> subprocess.Popen[bytes]:
+    return start_runner(["run", "scenarios/sitl.toml", "--out", str(out), *extra], tmp_path)
 
 
 def _truth_growing(out: Path) -> bool:
@@ -108,31 +109,83 @@ def _truth_growing(out: Path) -> bool:
     return truth.exists() and truth.stat().st_size > 20_000
 
 
-def test_sigterm_stops_every_child_and_writes_an_interrupted_summary(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("signum", "realtime"),
+    [
+        (signal.SIGTERM, False),  # timeout, systemd, CI
+        (signal.SIGINT, True),  # Ctrl-C of a real-time run
+        (signal.SIGHUP, False),  # the terminal closed
+    ],
+    ids=["SIGTERM-lockstep", "SIGINT-realtime", "SIGHUP-lockstep"],
+)
+def test_a_stop_signal_stops_every_child_and_writes_an_interrupted_summary(
+    tmp_path: Path, signum: signal.Signals, realtime: bool
+) -> None:
     out = tmp_path / "run"
-    runner = _runner_into(out, tmp_path)
+    runner = _runner_into(out, tmp_path, *(["--realtime"] if realtime else []))
     pids: dict[str, int] = {}
     try:
         pids = wait_children(runner)
         wait_for(lambda: _truth_growing(out), 120.0, "the run to be under way")
-        runner.send_signal(signal.SIGTERM)
-        assert runner.wait(60) == 128 + signal.SIGTERM
+        runner.send_signal(signum)
+        assert runner.wait(60) == 128 + signum
         for name, pid in pids.items():
             assert not alive(pid), f"{name} (pid {pid}) outlived the runner"
         summary = json.loads((out / "summary.json").read_text())
-        assert summary["interrupted"]["signal"] == "SIGTERM"
+        assert summary["interrupted"]["signal"] == signum.name
         assert summary["ok"] is False
         assert summary["exit_codes"] == {"plant_sim": 0, "autopilot": 0}
+        assert list(summary["exit_codes"]) == ["plant_sim", "autopilot"]  # in stop order
         # The metrics so far, from a complete (closed) truth log.
         assert 0 < summary["simulated_s"] < 600.0
         assert summary["truth_log_truncated"] is False
         assert "rms_depth_error_ft" in summary
-        assert "stopped by SIGTERM" in (tmp_path / "runner.stderr").read_text()
+        assert f"stopped by {signum.name}" in (tmp_path / "runner.stderr").read_text()
     finally:
         if runner.poll() is None:
             runner.kill()
             runner.wait()
         kill_all(list(pids.values()))
+
+
+def test_a_realtime_run_serves_a_gcs_endpoint_and_ends_at_its_duration(tmp_path: Path) -> None:
+    duration_s = 4.0
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(
+        (REPO / "scenarios/sitl.toml")
+        .read_text()
+        .replace("duration_s = 600.0", f"duration_s = {duration_s}")
+    )
+    port = free_port()
+    station = MavEndpoint("udpin", "127.0.0.1", port, 255, 190)  # listens before the vehicle
+    out = tmp_path / "run"
+    runner = start_runner(
+        [
+            "run",
+            str(scenario),
+            "--realtime",
+            "--gcs",
+            f"udpout:127.0.0.1:{port}",
+            "--out",
+            str(out),
+        ],
+        tmp_path,
+    )
+    try:
+        beats = []
+        deadline = time.monotonic() + 60.0
+        while runner.poll() is None and time.monotonic() < deadline:
+            beats += [m for m in station.recv_all(0.1) if m.get_type() == "HEARTBEAT"]
+        assert runner.wait(60) == 0, (tmp_path / "runner.stderr").read_text()
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+            runner.wait()
+        station.close()
+    assert beats and all(m.type == mavlink.MAV_TYPE_SUBMARINE for m in beats)
+    summary = json.loads((out / "summary.json").read_text())
+    assert "interrupted" not in summary
+    assert summary["simulated_s"] == pytest.approx(duration_s, abs=0.1)
 
 
 def test_sigkill_of_the_runner_leaves_no_process_behind(tmp_path: Path) -> None:
@@ -168,17 +221,18 @@ def test_a_ground_station_port_is_held_host_wide() -> None:
         PortLock(name).acquire()
 
 
-@pytest.mark.parametrize("kind", ["file", "under_file"])
+@pytest.mark.parametrize("kind", ["file", "under_file", "unwritable"])
 def test_a_bad_out_is_a_one_line_error(
     tmp_path: Path, kind: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     blocker = tmp_path / "blocker"
     blocker.write_text("not a directory")
-    out = blocker if kind == "file" else blocker / "run"
-    assert main(["run", str(REPO / "scenarios/calm_hold.toml"), "--out", str(out)]) == 1
+    # /proc takes no new directory, even from root (whom a chmod would not stop).
+    out = {"file": blocker, "under_file": blocker / "run", "unwritable": Path("/proc/hil-out")}
+    assert main(["run", str(REPO / "scenarios/calm_hold.toml"), "--out", str(out[kind])]) == 1
     err = capsys.readouterr().err
     assert err.startswith("hil: error: ") and err.count("\n") == 1
-    assert str(blocker) in err
+    assert str(blocker if kind != "unwritable" else out[kind]) in err
 
 
 @pytest.mark.parametrize(
@@ -190,13 +244,18 @@ def test_a_bad_out_is_a_one_line_error(
         ('[autopilot]\nstatus_path = "x.json"', "status_path"),
         ("[autopilot.core]\nrate_hz = 100.0", "rate_hz"),
         ("[plant.sea]\nseed = 7", "seed"),
+        ("[autopilot]\nlog_start_usec = 5", "log_start_usec"),
+        ('[autopilot]\ncan_key_file = "k.key"', "can_key_file"),
+        ("[[plant.sea.events]]\nstart_s = 0.0\nsea = { sea_state = 1, seed = 7 }", "events[0]"),
+        ("[plant]\ninitial_tank_slug = 1.0", "initial_tank_slug"),
     ],
 )
 def test_a_setting_the_runner_owns_is_refused_by_name(
     tmp_path: Path, table: str, key: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     scenario = tmp_path / "owned.toml"
-    scenario.write_text(f'name = "owned"\n[run]\nduration_s = 10.0\n{table}\n')
+    # pretrim: the runner then sets the plant's trim tank itself.
+    scenario.write_text(f'name = "owned"\n[run]\nduration_s = 10.0\npretrim = true\n{table}\n')
     assert main(["run", str(scenario), "--out", str(tmp_path / "out")]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and key in err and "hil: error:" in err
@@ -218,6 +277,16 @@ def test_gcs_needs_the_realtime_clock(tmp_path: Path, capsys: pytest.CaptureFixt
     argv = ["run", str(REPO / "scenarios/calm_hold.toml"), "--out", str(tmp_path / "o")]
     assert main([*argv, "--gcs", "udpout:127.0.0.1:14551"]) == 1
     assert "--gcs needs --realtime" in capsys.readouterr().err
+
+
+def test_a_log_start_in_real_time_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["run", str(REPO / "scenarios/calm_hold.toml"), "--out", str(tmp_path / "o")]
+    assert main([*argv, "--realtime", "--log-start-usec", "1000000"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--log-start-usec is for lockstep runs" in err
+    assert not (tmp_path / "o").exists()  # refused before anything started
 
 
 def test_a_remote_gcs_is_refused_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
