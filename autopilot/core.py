@@ -35,6 +35,7 @@ from autopilot.reconfiguration import (
 )
 from autopilot.trim import Trim, TrimConfig
 from hil.units import P_ATM_PA, pressure_to_depth_ft
+from vehicles import DEFAULT_VEHICLE, Vehicle, load_vehicle
 
 
 class SensorSample(Protocol):
@@ -56,9 +57,17 @@ DEPTH_DEGRADED = "Depth sensor fault: depth degraded"
 
 @dataclass(frozen=True)
 class AutopilotConfig:
-    """The control core's configuration; every field is a tunable of the vehicle."""
+    """The control core's configuration; every field but ``vehicle`` is a tunable.
+
+    ``vehicle``: the design model, a vehicle description of vehicles/ by name (or a
+    .toml path): every design of the core (controller, estimator, trim, plane
+    reconfiguration, pilot mix) is made on its matrices, speed and actuators. A
+    configuration read by ``autopilot.runtime.config_from_mapping`` also takes the
+    description's ``[tuning]`` for the fields it leaves out.
+    """
 
     rate_hz: float = 10.0
+    vehicle: str = DEFAULT_VEHICLE
     control: DepthControlConfig = field(default_factory=DepthControlConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     trim: TrimConfig = field(default_factory=TrimConfig)
@@ -74,6 +83,12 @@ class AutopilotConfig:
             raise ValueError(f"rate_hz must be within 0.5..1000 Hz, got {self.rate_hz!r}")
         if not (math.isfinite(self.water_density_kg_m3) and 900 < self.water_density_kg_m3 < 1100):
             raise ValueError(f"water_density_kg_m3 out of range: {self.water_density_kg_m3!r}")
+        load_vehicle(self.vehicle)  # an unknown vehicle is a configuration error here
+
+    @property
+    def design(self) -> Vehicle:
+        """The design vehicle's description (loaded once per name, vehicles.load_vehicle)."""
+        return load_vehicle(self.vehicle)
 
     @property
     def dt(self) -> float:
@@ -112,11 +127,13 @@ class DepthAutopilot:
         self.config = config or AutopilotConfig()
         cfg = self.config
         self.dt = cfg.dt
-        self.estimator = build_estimator(cfg.estimator, self.dt)
+        self.design = design = cfg.design
+        self.estimator = build_estimator(cfg.estimator, self.dt, design)
         self.guidance = DepthTargetFilter(cfg.guidance)
-        self.controller = build_depth_controller(cfg.control, self.dt, cfg.trim.sea_state)
-        self.trim = Trim(cfg.trim)
-        self.planes = PlaneReconfiguration(cfg.faults, self.dt)
+        self.controller = build_depth_controller(cfg.control, self.dt, design, cfg.trim.sea_state)
+        self.trim = Trim(cfg.trim, design)
+        self.planes = PlaneReconfiguration(cfg.faults, self.dt, design)
+        self._tank_gain = vehicle.tank_gain(design)
         self.reset()
 
     def reset(self, depth_ft: float = 0.0) -> None:
@@ -136,17 +153,21 @@ class DepthAutopilot:
 
     def build_parts(self, config: AutopilotConfig) -> CoreParts:
         """The parts ``config`` changes, built now (a bad configuration raises here and
-        nothing changes); the loop rate stays, it changes only at restart."""
+        nothing changes); the loop rate and the design vehicle stay, they change only
+        at restart."""
         old = self.config
-        new = dataclasses.replace(config, rate_hz=old.rate_hz)
+        new = dataclasses.replace(config, rate_hz=old.rate_hz, vehicle=old.vehicle)
+        design = self.design
         parts = CoreParts(config=new)
         # The SMCs' filters are scheduled on the trim's sea state.
         if new.control != old.control or new.trim.sea_state != old.trim.sea_state:
-            parts.controller = build_depth_controller(new.control, self.dt, new.trim.sea_state)
+            parts.controller = build_depth_controller(
+                new.control, self.dt, design, new.trim.sea_state
+            )
         if new.estimator != old.estimator:
-            parts.estimator = build_estimator(new.estimator, self.dt)
+            parts.estimator = build_estimator(new.estimator, self.dt, design)
         if new.trim != old.trim:
-            parts.trim = Trim(new.trim)
+            parts.trim = Trim(new.trim, design)
         if new.guidance != old.guidance:
             DepthTargetFilter(new.guidance)  # validates
             parts.guidance = True
@@ -172,8 +193,7 @@ class DepthAutopilot:
         the accepted target (clipped onto the envelope when outside it)."""
         return self.guidance.set_target(depth_ft)
 
-    @staticmethod
-    def _net_heave_load(telemetry: dict[str, float], d_hat: Array, tank_slug: float) -> float:
+    def _net_heave_load(self, telemetry: dict[str, float], d_hat: Array, tank_slug: float) -> float:
         """Heave acceleration of the load the tank leaves to the planes (ft/s^2).
 
         The SMCs' observer extracts it directly (``rf_0``: their model has no tank);
@@ -181,7 +201,7 @@ class DepthAutopilot:
         """
         if "rf_0" in telemetry:
             return telemetry["rf_0"]
-        return float(d_hat[0]) + float(vehicle.B_THESIS[0, vehicle.TANK]) * tank_slug
+        return float(d_hat[0]) + self._tank_gain * tank_slug
 
     def measurement(self, sample: SensorSample) -> Measurement:
         """Sensor units -> the estimator's measurement (depth from absolute pressure)."""
@@ -251,7 +271,7 @@ class DepthAutopilot:
                 planes[i] = angle  # jammed: where it is; lost: the failsafe angle
         self._planes = planes
         offset = self.planes.update_tank(out.telemetry.get("pitch_ref_rad", 0.0), self.dt)
-        b_tank = float(vehicle.B_THESIS[0, vehicle.TANK])
+        b_tank = self._tank_gain
         load = self._net_heave_load(out.telemetry, est.disturbance_hat, tank_now)
         trim = self.trim.update(load - b_tank * offset if offset else load, self.dt)
         self._tank = self._tank_command(trim, offset)

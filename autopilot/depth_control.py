@@ -3,7 +3,11 @@
 Every controller here implements autopilot.controller.Controller on the
 vehicle state x = [w, Q, theta, h] (autopilot.vehicle indices) with the
 reference of the guidance (theta_d = 0, w_d = h_d', (5.10)-(5.11)) and
-returns the plane commands [dB, dS] (rad) within +-30 deg. ``known`` (the
+returns the plane commands [dB, dS] (rad) within the design vehicle's plane
+limits (+-30 deg on the thesis's submarine). Every design here is made on the
+design vehicle's matrices (``build_depth_controller``'s ``design``); the tuning
+defaults are the thesis submarine's, and another vehicle's are in its
+description's ``[tuning]`` (vehicles/). ``known`` (the
 tank content) is not used by these controllers.
 
 The sliding-mode controllers are designed on the reduced model (5.1):
@@ -40,6 +44,7 @@ from autopilot.controller import (
     InputLimits,
     Reference,
 )
+from autopilot.linear_model import LinearModel
 from autopilot.lqi import LqiConfig, LqiController
 from autopilot.observers import ObserverDisturbanceEstimator, ResidualEvaluatorConfig
 from autopilot.pid import CascadedPid, PidConfig
@@ -52,6 +57,7 @@ from autopilot.smc import (
     SMCConfig,
     StandardSMC,
 )
+from vehicles import Vehicle
 
 ControllerKind = Literal["standard_smc", "approach1", "approach2", "self_tuning", "pid", "lqi"]
 CONTROLLER_KINDS: tuple[ControllerKind, ...] = (
@@ -78,6 +84,9 @@ class SubmarineSMCConfig:
 
     k_nom/eta are small (nominal plant, chattering avoided): a fifth of each
     channel's plane authority (~0.066 ft/s^2 heave, ~1.1e-3 rad/s^2 pitch).
+
+    These defaults, and the numbers above, are the thesis submarine's; another vehicle
+    sets its own in its description's ``[tuning]`` (docs/vehicles.md).
     """
 
     lambda_diag: tuple[float, float] = (0.05, 0.1)
@@ -144,9 +153,10 @@ class SubmarineSMCConfig:
             allocation_weights=self.allocation_weights,
         )
 
-    def filter_time_constants(self, sea_state: int) -> tuple[float, float]:
-        """(wave filter s, extraction filter s) for the operator's ``sea_state``."""
-        w_e = design_encounter_frequency(sea_state, vehicle.U_THESIS)
+    def filter_time_constants(self, sea_state: int, speed_ft_s: float) -> tuple[float, float]:
+        """(wave filter s, extraction filter s) for the operator's ``sea_state``, met at
+        the vehicle's speed ``speed_ft_s``."""
+        w_e = design_encounter_frequency(sea_state, speed_ft_s)
         if w_e is None:  # calm water: nothing to filter
             return 0.0, self.min_tau_f_s
         period = 2.0 * math.pi / w_e
@@ -155,14 +165,17 @@ class SubmarineSMCConfig:
             max(self.extraction_filter_periods * period, self.min_tau_f_s),
         )
 
-    def observer(self, dt: float, tau_f_s: float) -> ObserverDisturbanceEstimator:
+    def observer(
+        self, model: LinearModel, dt: float, tau_f_s: float
+    ) -> ObserverDisturbanceEstimator:
+        """The observer (5.2)-(5.4) on the reduced model ``model`` (5.1)."""
         evaluator = ResidualEvaluatorConfig(
             thresholds=self.residual_thresholds,
             on_samples=self.on_samples,
             off_samples=self.off_samples,
         )
         return ObserverDisturbanceEstimator(
-            vehicle.reduced_model(),
+            model,
             dt,
             evaluator,
             poles=self.observer_poles,
@@ -198,11 +211,13 @@ class ReducedModelController(Controller):
         self,
         inner: SlidingModeController,
         measured_integral: bool,
+        speed_ft_s: float,
         wave_filter_s: float = 0.0,
         degraded_depth_gain: float = 0.09,
         degraded_pitch_limit_rad: float = math.radians(5.0),
     ) -> None:
         self.inner = inner
+        self.speed = speed_ft_s
         self.degraded_depth_gain = degraded_depth_gain
         self.degraded_pitch_limit = degraded_pitch_limit_rad
         self.dt = inner.dt
@@ -231,9 +246,11 @@ class ReducedModelController(Controller):
         xs, x_d, xdot_d = x.tolist(), ref.x_d.tolist(), ref.xdot_d.tolist()
         integral = None
         if self.measured_integral:
-            ref_n = pitch_compensated_reference(x, ref)
+            ref_n = pitch_compensated_reference(x, ref, self.speed)
             sigma = np.array([xs[H] - x_d[H], xs[TH] - x_d[TH]])
-            sigma_rate = np.array([vehicle.depth_rate(xs[W], xs[TH]) - xdot_d[H], xs[Q] - x_d[Q]])
+            sigma_rate = np.array(
+                [vehicle.depth_rate(xs[W], xs[TH], self.speed) - xdot_d[H], xs[Q] - x_d[Q]]
+            )
             integral = (sigma, sigma_rate)
         else:
             ref_n = Reference(
@@ -263,7 +280,7 @@ class ReducedModelController(Controller):
         """
         TH, Q, H = vehicle.THETA, vehicle.Q, vehicle.H
         x_d, xdot_d = ref.x_d.copy(), ref.xdot_d.copy()
-        arg = (self.degraded_depth_gain * (xs[H] - x_d[H]) - xdot_d[H]) / vehicle.U_THESIS
+        arg = (self.degraded_depth_gain * (xs[H] - x_d[H]) - xdot_d[H]) / self.speed
         limit = self.degraded_pitch_limit
         x_d[TH] = min(max(arg, -limit), limit)
         x_d[Q] = 0.0
@@ -271,7 +288,7 @@ class ReducedModelController(Controller):
         return Reference(x_d=x_d, xdot_d=xdot_d)
 
 
-def pitch_compensated_reference(x: Array, ref: Reference) -> Reference:
+def pitch_compensated_reference(x: Array, ref: Reference, speed_ft_s: float) -> Reference:
     """[w_d, Q_d] and derivatives with (5.9) solved for the heave velocity at the
     *measured* pitch: w_d = (h_d' + U sin theta) / cos theta.
 
@@ -281,7 +298,7 @@ def pitch_compensated_reference(x: Array, ref: Reference) -> Reference:
     integral of the surface needs to be consistent (s_w = h_tilde' + Lambda h_tilde).
     """
     W, Q, TH, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
-    theta, q, u = float(x[TH]), float(x[Q]), vehicle.U_THESIS
+    theta, q, u = float(x[TH]), float(x[Q]), speed_ft_s
     c, s = math.cos(theta), math.sin(theta)
     num = ref.xdot_d[H] + u * s
     w_d = num / c
@@ -289,30 +306,35 @@ def pitch_compensated_reference(x: Array, ref: Reference) -> Reference:
     return Reference(x_d=np.array([w_d, ref.x_d[Q]]), xdot_d=np.array([w_d_dot, ref.xdot_d[Q]]))
 
 
-def build_depth_controller(config: DepthControlConfig, dt: float, sea_state: int = 0) -> Controller:
-    """The controller ``config.kind`` names, running at sample time ``dt`` (s);
+def build_depth_controller(
+    config: DepthControlConfig, dt: float, design: Vehicle, sea_state: int = 0
+) -> Controller:
+    """The controller ``config.kind`` names, designed on the vehicle ``design`` (its
+    matrices, speed and plane limit) and running at sample time ``dt`` (s);
     ``sea_state`` is the operator's, which the SMCs' wave filters are scheduled on."""
-    limits = InputLimits.symmetric(vehicle.PLANE_LIMIT_RAD, 2)
+    limits = InputLimits.symmetric(design.plane_limit_rad, 2)
+    speed = design.speed_ft_s
     kind = config.kind
     if kind in ("standard_smc", "approach1", "approach2"):
-        model = vehicle.reduced_model()
+        model = vehicle.reduced_model(design)
         smc = config.smc.smc()
-        wave_s, tau_f = config.smc.filter_time_constants(sea_state)
+        wave_s, tau_f = config.smc.filter_time_constants(sea_state, speed)
         if kind == "standard_smc":
             inner: SlidingModeController = StandardSMC(model, dt, smc, limits)
         elif kind == "approach1":
-            inner = Approach1SMC(model, dt, config.smc.observer(dt, tau_f), smc, limits)
+            inner = Approach1SMC(model, dt, config.smc.observer(model, dt, tau_f), smc, limits)
         else:
-            inner = Approach2SMC(model, dt, config.smc.observer(dt, tau_f), smc, limits)
+            inner = Approach2SMC(model, dt, config.smc.observer(model, dt, tau_f), smc, limits)
         return ReducedModelController(
             inner,
             config.smc.integral == "measured",
+            speed,
             wave_s,
             config.smc.degraded_depth_gain,
             math.radians(config.smc.degraded_pitch_limit_deg),
         )
     if kind == "pid":
-        return CascadedPid(dataclasses.replace(config.pid, dt=dt))
+        return CascadedPid(dataclasses.replace(config.pid, dt=dt), design)
     if kind == "lqi":
-        return LqiController(dataclasses.replace(config.lqi, dt=dt))
-    return SelfTuningController(dataclasses.replace(config.self_tuning, dt=dt))
+        return LqiController(dataclasses.replace(config.lqi, dt=dt), design)
+    return SelfTuningController(dataclasses.replace(config.self_tuning, dt=dt), design)

@@ -57,6 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from autopilot import vehicle
 from autopilot.linear_model import LinearModel, all_finite, discretise
+from vehicles import Vehicle, load_vehicle
 
 Array = NDArray[np.float64]
 
@@ -170,7 +171,8 @@ class EstimatorConfig:
     0.031 ft/s^2 the heave-velocity error is ~0.018 ft/s RMS, set by the depth
     noise: a random walk lags a sinusoid, and a faster one amplifies the noise.
     ``initial_std``: one-sigma of the initial estimate for
-    [w, Q, theta, h, a_w, a_q]. ``speed_ft_s``: forward speed U of (5.9).
+    [w, Q, theta, h, a_w, a_q]. The design model and the forward speed U of (5.9) are
+    the design vehicle's (``build_estimator``).
     ``kind`` selects the estimator ``build_estimator`` makes.
     """
 
@@ -191,7 +193,6 @@ class EstimatorConfig:
         0.03,
         1e-3,
     )
-    speed_ft_s: float = vehicle.U_THESIS
     #: Depth-sensor monitor (module docstring): on/off, window s, threshold ft, the
     #: readings over it before the sensor is distrusted, and the depth below which it
     #: watches, ft. Off by default: on the chapter 5 dive at sea state 6 with realistic
@@ -388,13 +389,17 @@ class KalmanEstimator(StateEstimator):
         self,
         dt: float,
         config: EstimatorConfig | None = None,
+        design: Vehicle | None = None,
         model: LinearModel | None = None,
     ) -> None:
+        """On ``design``'s model (2.4) and speed (default: the default vehicle's);
+        ``model`` replaces the vehicle's matrices when given."""
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"sample time must be positive and finite, got {dt}")
         self.dt = dt
         self.config = config or EstimatorConfig()
-        self.model = augmented_model(model or vehicle.full_model(), self.config.speed_ft_s)
+        design = design or load_vehicle(vehicle.DEFAULT_VEHICLE)
+        self.model = augmented_model(model or vehicle.full_model(design), design.speed_ft_s)
         disc = discretise(self.model, dt)
         self._Ad = disc.Ad
         self._Bd = disc.Bd
@@ -516,10 +521,9 @@ class PassThroughEstimator(StateEstimator):
         )
 
 
-def build_estimator(
-    config: EstimatorConfig, dt: float, model: LinearModel | None = None
-) -> StateEstimator:
-    """The estimator ``config.kind`` names, at sample time ``dt`` (s)."""
+def build_estimator(config: EstimatorConfig, dt: float, design: Vehicle) -> StateEstimator:
+    """The estimator ``config.kind`` names, at sample time ``dt`` (s), on the design
+    vehicle ``design``."""
     if config.kind == "pass_through":
         return PassThroughEstimator()
-    return KalmanEstimator(dt, config, model)
+    return KalmanEstimator(dt, config, design)

@@ -39,7 +39,8 @@ from scipy.linalg import solve_discrete_are
 from autopilot.controller import Array, Controller, ControlOutput, InputLimits, Reference
 from autopilot.linear_model import LinearModel, discretise
 from autopilot.pid import depth_vectors, pushes_into_limit
-from autopilot.vehicle import BOW, PLANE_LIMIT_RAD, STERN, THETA, U_THESIS, H, W, full_model
+from autopilot.vehicle import BOW, DEFAULT_VEHICLE, STERN, THETA, H, Vehicle, W, full_model
+from vehicles import load_vehicle
 
 #: Rows of the augmented state that are integrated: depth, pitch.
 _INTEGRATED = (H, THETA)
@@ -56,8 +57,9 @@ class LqiConfig:
     max_pitch_rate_error_deg_s: float = 0.5
     #: The integrals' maxima are the error maxima held this long, s.
     integral_time_s: float = 20.0
-    #: Hydroplane limit, deg (section 2.4); also the Bryson maximum of the inputs.
-    plane_limit_deg: float = float(np.rad2deg(PLANE_LIMIT_RAD))
+    #: Hydroplane limit, deg, also the Bryson maximum of the inputs; None: the design
+    #: vehicle's (section 2.4: 30 deg).
+    plane_limit_deg: float | None = None
     #: Conditional integration; off only to show what it prevents.
     anti_windup: bool = True
 
@@ -71,7 +73,7 @@ class LqiConfig:
             "integral_time_s",
         )
         bad = [f"{k}={getattr(self, k)!r}" for k in positive if not getattr(self, k) > 0]
-        if not 0 < self.plane_limit_deg <= 90:
+        if self.plane_limit_deg is not None and not 0 < self.plane_limit_deg <= 90:
             bad.append(f"plane_limit_deg={self.plane_limit_deg!r}")
         if bad:
             raise ValueError(f"invalid LQI configuration (must be positive): {', '.join(bad)}")
@@ -94,8 +96,11 @@ def depth_pitch_model(model: LinearModel, speed: float) -> LinearModel:
     return LinearModel(A=A, B=B)
 
 
-def bryson_weights(config: LqiConfig) -> tuple[Array, Array]:
-    """(Q, R) for the augmented state [w, Q, theta, h, z_h, z_theta] and u = [dB, dS]."""
+def bryson_weights(config: LqiConfig, plane_limit_deg: float) -> tuple[Array, Array]:
+    """(Q, R) for the augmented state [w, Q, theta, h, z_h, z_theta] and u = [dB, dS],
+    the planes' maximum +-``plane_limit_deg`` (``config``'s if it sets one)."""
+    if config.plane_limit_deg is not None:
+        plane_limit_deg = config.plane_limit_deg
     pitch, rate = (
         np.deg2rad(config.max_pitch_error_deg),
         np.deg2rad(config.max_pitch_rate_error_deg_s),
@@ -110,18 +115,18 @@ def bryson_weights(config: LqiConfig) -> tuple[Array, Array]:
             pitch * config.integral_time_s,
         ]
     )
-    u_max = np.full(2, np.deg2rad(config.plane_limit_deg))
+    u_max = np.full(2, np.deg2rad(plane_limit_deg))
     return np.diag(1.0 / x_max**2), np.diag(1.0 / u_max**2)
 
 
-def lqi_gain(config: LqiConfig, model: LinearModel, speed: float) -> Array:
+def lqi_gain(config: LqiConfig, model: LinearModel, speed: float, plane_limit_deg: float) -> Array:
     """K (2 x 6) of u = u_ff - K [x - x_d; z]: the discrete LQR of the augmented model,
     K = (R + B^T P B)^-1 B^T P A with P from the discrete algebraic Riccati equation."""
     dm = discretise(depth_pitch_model(model, speed), config.dt)
     C_int = np.eye(4)[list(_INTEGRATED)]
     Ad = np.block([[dm.Ad, np.zeros((4, 2))], [config.dt * C_int, np.eye(2)]])
     Bd = np.vstack([dm.Bd, np.zeros((2, 2))])
-    Qw, Rw = bryson_weights(config)
+    Qw, Rw = bryson_weights(config, plane_limit_deg)
     P = solve_discrete_are(Ad, Bd, Qw, Rw)
     return np.linalg.solve(Rw + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
 
@@ -132,16 +137,20 @@ class LqiController(Controller):
     def __init__(
         self,
         config: LqiConfig | None = None,
+        design: Vehicle | None = None,
         model: LinearModel | None = None,
-        speed_ft_s: float = U_THESIS,
     ) -> None:
+        """The gain of ``design``'s model (2.4), speed and plane limit (default: the
+        default vehicle's); ``model`` replaces the vehicle's matrices when given."""
         self.config = config or LqiConfig()
+        design = design or load_vehicle(DEFAULT_VEHICLE)
+        limit_deg = self.config.plane_limit_deg or design.planes.limit_deg
         self.dt = self.config.dt
-        model = model or full_model()
-        self.K = lqi_gain(self.config, model, speed_ft_s)
+        model = model or full_model(design)
+        self.K = lqi_gain(self.config, model, design.speed_ft_s, limit_deg)
         self._A = np.array(model.A)
         self._Bn = np.array(model.B[:2, :2])
-        self._plane = float(np.deg2rad(self.config.plane_limit_deg))
+        self._plane = float(np.deg2rad(limit_deg))
         self.limits = InputLimits.symmetric(self._plane, 2)
         self.reset()
 

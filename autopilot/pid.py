@@ -57,8 +57,9 @@ import numpy as np
 
 from autopilot.controller import Array, Controller, ControlOutput, InputLimits, Reference
 from autopilot.linear_model import LinearModel
-from autopilot.vehicle import BOW, PLANE_LIMIT_RAD, STERN, THETA, U_THESIS, H, W, full_model
+from autopilot.vehicle import BOW, DEFAULT_VEHICLE, STERN, THETA, H, Vehicle, W, full_model
 from autopilot.vehicle import Q as QI
+from vehicles import load_vehicle
 
 #: Fossen's rule for the integral gain of the pole-placement PID: Ki = Kp w_n / 10.
 _INTEGRAL_RATIO = 10.0
@@ -81,8 +82,8 @@ class PidConfig:
     depth_rate_gain: float = 1.0
     #: Relative damping of the depth loop.
     depth_damping: float = 1.0
-    #: Hydroplane limit, deg (section 2.4).
-    plane_limit_deg: float = float(np.rad2deg(PLANE_LIMIT_RAD))
+    #: Hydroplane limit, deg; None: the design vehicle's (section 2.4: 30 deg).
+    plane_limit_deg: float | None = None
     #: Plane actuator time constant, s (2.20)-(2.21): the pitch loop must stay slower.
     actuator_time_constant_s: float = 0.82
     #: Conditional integration; off only to show what it prevents.
@@ -96,7 +97,7 @@ class PidConfig:
             "bandwidth_ratio": self.bandwidth_ratio >= 1,
             "depth_rate_gain": self.depth_rate_gain >= 0,
             "depth_damping": self.depth_damping > 0,
-            "plane_limit_deg": 0 < self.plane_limit_deg <= 90,
+            "plane_limit_deg": self.plane_limit_deg is None or 0 < self.plane_limit_deg <= 90,
             "actuator_time_constant_s": self.actuator_time_constant_s >= 0,
         }
         bad = [f"{k}={getattr(self, k)!r}" for k, ok in checks.items() if not ok]
@@ -141,8 +142,11 @@ def steady_depth_rate_gains(model: LinearModel, speed: float) -> tuple[float, fl
     return float(k_theta), float(w_per_bow)
 
 
-def design_pid(config: PidConfig, model: LinearModel, speed: float) -> PidGains:
-    """Gains by the rule in the module docstring; ValueError if the model does not allow it."""
+def design_pid(
+    config: PidConfig, model: LinearModel, speed: float, plane_limit_deg: float
+) -> PidGains:
+    """Gains by the rule in the module docstring for planes of +-``plane_limit_deg``
+    (``config``'s if it sets one); ValueError if the model does not allow it."""
     if model.n_states != 3 or model.n_inputs < 2:
         raise ValueError(f"need the 3-state model (2.4) with [dB, dS, ...], got {model.A.shape}")
     if not speed > 0:
@@ -151,7 +155,9 @@ def design_pid(config: PidConfig, model: LinearModel, speed: float) -> PidGains:
     if b == 0:
         raise ValueError("the stern plane has no pitch authority in this model (B[Q, dS] = 0)")
     theta_max = np.deg2rad(config.theta_max_deg)
-    plane = np.deg2rad(config.plane_limit_deg)
+    plane = np.deg2rad(
+        plane_limit_deg if config.plane_limit_deg is None else config.plane_limit_deg
+    )
     kp = abs(b) * plane / theta_max
     omega = float(np.sqrt(kp + k))
     if omega * config.actuator_time_constant_s > _MAX_OMEGA_T:
@@ -161,8 +167,12 @@ def design_pid(config: PidConfig, model: LinearModel, speed: float) -> PidGains:
             "raise theta_max_deg"
         )
     k_theta, k_bow = steady_depth_rate_gains(model, speed)
-    if k_theta <= 0 or k_bow <= 0:
-        raise ValueError(f"allocation gains must be positive, got K_theta={k_theta}, K_bow={k_bow}")
+    # K_bow's sign is the bow plane's convention (the thesis's pushes the hull down, the
+    # NPS AUV II's up); the allocation divides by it, so only zero is refused.
+    if k_theta <= 0 or k_bow == 0:
+        raise ValueError(
+            f"allocation gains must be K_theta > 0 and K_bow != 0, got {k_theta}, {k_bow}"
+        )
     omega_h = omega / config.bandwidth_ratio
     return PidGains(
         kp_theta=float(kp),
@@ -198,15 +208,19 @@ class CascadedPid(Controller):
     def __init__(
         self,
         config: PidConfig | None = None,
+        design: Vehicle | None = None,
         model: LinearModel | None = None,
-        speed_ft_s: float = U_THESIS,
     ) -> None:
+        """Gains from ``design``'s model (2.4), speed and plane limit (default: the
+        default vehicle's); ``model`` replaces the vehicle's matrices when given."""
         self.config = config or PidConfig()
+        design = design or load_vehicle(DEFAULT_VEHICLE)
+        limit_deg = self.config.plane_limit_deg or design.planes.limit_deg
         self.dt = self.config.dt
-        self.gains = design_pid(self.config, model or full_model(), speed_ft_s)
-        self.speed = speed_ft_s
+        self.speed = design.speed_ft_s
+        self.gains = design_pid(self.config, model or full_model(design), self.speed, limit_deg)
         self._theta_max = float(np.deg2rad(self.config.theta_max_deg))
-        self._plane = float(np.deg2rad(self.config.plane_limit_deg))
+        self._plane = float(np.deg2rad(limit_deg))
         self.limits = InputLimits.symmetric(self._plane, 2)
         self.reset()
 

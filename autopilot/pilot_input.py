@@ -23,7 +23,8 @@ expo curve (JS_EXPO): out = (1 - e) v + e v^3.
 the plane columns of (2.4), B_n^-1 [w', Q']: a heave demand alone moves the
 boat in heave with no pitch acceleration and a pitch demand alone pitches it
 with no heave acceleration. Full single-axis stick is the largest acceleration
-for which no plane passes its 30 deg limit; combined demands are clipped.
+for which no plane passes its limit (the design vehicle's: 30 deg on the thesis's
+submarine); combined demands are clipped. ``PlaneMix`` holds both for one vehicle.
 
 ``pitch_hold`` is STABILIZE's attitude loop: a PD law on pitch and pitch rate
 toward level (the thesis's theta_d = 0), added to the pilot's heave demand.
@@ -36,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot import vehicle
+from vehicles import Vehicle
 
 #: MANUAL_CONTROL's "axis not in use".
 AXIS_UNUSED = 32767
@@ -44,19 +45,6 @@ AXIS_UNUSED = 32767
 PITCH_EXTENSION = 0x01
 Z_NEUTRAL = 500
 STICK_FULL = 1000
-
-_B_PLANES = np.asarray(vehicle.B_THESIS[:2, :2], dtype=float)
-_B_PLANES_INV = np.linalg.inv(_B_PLANES)
-
-
-def _full_scale(column: np.ndarray) -> float:
-    """Largest acceleration along one axis with no plane beyond its limit (per unit demand)."""
-    return vehicle.PLANE_LIMIT_RAD / float(np.max(np.abs(column)))
-
-
-#: Full-stick accelerations: heave (ft/s^2) and pitch (rad/s^2).
-HEAVE_ACCEL_FULL = _full_scale(_B_PLANES_INV[:, 0])
-PITCH_ACCEL_FULL = _full_scale(_B_PLANES_INV[:, 1])
 
 
 @dataclass(frozen=True)
@@ -129,32 +117,6 @@ def sticks_from_manual_control(
     )
 
 
-def plane_mix(heave_accel_ft_s2: float, pitch_accel_rad_s2: float) -> np.ndarray:
-    """[bow, stern] plane angles (rad) for w' (ft/s^2, + down) and Q' (rad/s^2, + nose up),
-    B_n^-1 of (2.4), clipped to the planes' limit."""
-    u = _B_PLANES_INV @ np.array([heave_accel_ft_s2, pitch_accel_rad_s2])
-    return np.clip(u, -vehicle.PLANE_LIMIT_RAD, vehicle.PLANE_LIMIT_RAD)
-
-
-def manual_planes(sticks: Sticks) -> np.ndarray:
-    """MANUAL: the sticks straight onto the planes (up = negative w', nose down = negative Q')."""
-    return plane_mix(-sticks.heave * HEAVE_ACCEL_FULL, -sticks.pitch * PITCH_ACCEL_FULL)
-
-
-def pitch_hold(
-    sticks: Sticks, pitch_rad: float, pitch_rate_rad_s: float, config: PilotInputConfig
-) -> np.ndarray:
-    """STABILIZE: the pilot's heave demand, and a PD law holding the pitch level.
-
-    Q' = -omega^2 theta - 2 zeta omega Q (omega = 2 pi pitch_hold_hz), within the
-    planes' pitch authority.
-    """
-    omega = 2.0 * math.pi * config.pitch_hold_hz
-    q_dot = -(omega**2) * pitch_rad - 2.0 * config.pitch_hold_damping * omega * pitch_rate_rad_s
-    q_dot = max(-PITCH_ACCEL_FULL, min(PITCH_ACCEL_FULL, q_dot))
-    return plane_mix(-sticks.heave * HEAVE_ACCEL_FULL, q_dot)
-
-
 def climb_lead_ft(rate_ft_s: float, max_accel_ft_s2: float, braking: float, gain: float) -> float:
     """How far ahead of the reference depth (ft) a target must be for the guidance's braking
     law to let it move at ``rate_ft_s`` (the inverse of guidance.braking_speed)."""
@@ -164,3 +126,44 @@ def climb_lead_ft(rate_ft_s: float, max_accel_ft_s2: float, braking: float, gain
     if v <= gain * d_lin:
         return v / gain
     return v * v / (2.0 * a) + 0.5 * d_lin
+
+
+class PlaneMix:
+    """B_n^-1 of a vehicle's (2.4) and its full-stick accelerations (module docstring)."""
+
+    def __init__(self, design: Vehicle) -> None:
+        self.limit_rad = design.plane_limit_rad
+        self._b_inv = np.linalg.inv(np.asarray(design.B[:2, :2], dtype=float))
+        #: Full-stick accelerations: heave (ft/s^2) and pitch (rad/s^2).
+        self.heave_accel_full = self._full_scale(self._b_inv[:, 0])
+        self.pitch_accel_full = self._full_scale(self._b_inv[:, 1])
+
+    def _full_scale(self, column: np.ndarray) -> float:
+        """Largest acceleration along one axis with no plane beyond its limit."""
+        return self.limit_rad / float(np.max(np.abs(column)))
+
+    def planes(self, heave_accel_ft_s2: float, pitch_accel_rad_s2: float) -> np.ndarray:
+        """[bow, stern] plane angles (rad) for w' (ft/s^2, + down) and Q' (rad/s^2, + nose
+        up), B_n^-1 of (2.4), clipped to the planes' limit."""
+        u = self._b_inv @ np.array([heave_accel_ft_s2, pitch_accel_rad_s2])
+        return np.clip(u, -self.limit_rad, self.limit_rad)
+
+    def manual(self, sticks: Sticks) -> np.ndarray:
+        """MANUAL: the sticks straight onto the planes (up = negative w', nose down =
+        negative Q')."""
+        return self.planes(
+            -sticks.heave * self.heave_accel_full, -sticks.pitch * self.pitch_accel_full
+        )
+
+    def pitch_hold(
+        self, sticks: Sticks, pitch_rad: float, pitch_rate_rad_s: float, config: PilotInputConfig
+    ) -> np.ndarray:
+        """STABILIZE: the pilot's heave demand, and a PD law holding the pitch level.
+
+        Q' = -omega^2 theta - 2 zeta omega Q (omega = 2 pi pitch_hold_hz), within the
+        planes' pitch authority.
+        """
+        omega = 2.0 * math.pi * config.pitch_hold_hz
+        q_dot = -(omega**2) * pitch_rad - 2.0 * config.pitch_hold_damping * omega * pitch_rate_rad_s
+        full = self.pitch_accel_full
+        return self.planes(-sticks.heave * self.heave_accel_full, max(-full, min(full, q_dot)))

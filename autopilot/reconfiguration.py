@@ -64,28 +64,28 @@ from typing import Literal
 from autopilot import vehicle
 from autopilot.modes import INFO, WARNING, Event
 from autopilot.observers import ResidualEvaluator, ResidualEvaluatorConfig
+from vehicles import Vehicle
+from vehicles.description import Planes
 
 PlaneState = Literal["ok", "jammed", "lost"]
 #: What the servo's status frames say of a plane (from the transport; None: not known).
 PlaneReport = Literal["ok", "jammed", "lost"]
 PLANE_NAMES = ("bow", "stern")
 
-#: The plane servo's lag of (2.20)-(2.21) at 0.1 s per step, s (= -0.1 / ln 0.885).
-SERVO_TIME_CONSTANT_S = -0.1 / math.log(0.885)
-
 
 @dataclass(frozen=True)
 class ServoObserverConfig:
     """The servo observer and its residual evaluation (3.19).
 
-    ``time_constant_s`` and ``rate_limit_deg_s``: the servo model (2.20)-(2.21) (the
-    rate limit is the project's assumption, as in the plant); ``gain_per_s``: the
+    ``time_constant_s`` and ``rate_limit_deg_s``: the servo model (2.20)-(2.21), None:
+    the design vehicle's (its description's ``[planes]``, as the plant's nominal servos
+    are); ``gain_per_s``: the
     Luenberger correction (1/s); ``threshold_deg``, ``on_samples``: the residual
     threshold and its persistence.
     """
 
-    time_constant_s: float = SERVO_TIME_CONSTANT_S
-    rate_limit_deg_s: float = 10.0
+    time_constant_s: float | None = None
+    rate_limit_deg_s: float | None = None
     gain_per_s: float = 1.0
     threshold_deg: float = 2.0
     on_samples: int = 5
@@ -93,7 +93,7 @@ class ServoObserverConfig:
     def __post_init__(self) -> None:
         for name in ("time_constant_s", "rate_limit_deg_s", "gain_per_s", "threshold_deg"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
+            if value is not None and not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"servo observer {name} must be positive, got {value!r}")
         if self.on_samples < 1:
             raise ValueError(f"servo observer on_samples must be >= 1, got {self.on_samples}")
@@ -102,14 +102,19 @@ class ServoObserverConfig:
 class ServoObserver:
     """Luenberger observer of one plane servo on its commands (module docstring), rad."""
 
-    def __init__(self, config: ServoObserverConfig, dt: float) -> None:
+    def __init__(self, config: ServoObserverConfig, dt: float, planes: Planes) -> None:
+        """``planes``: the design vehicle's servos (limit; lag and rate limit unless
+        ``config`` sets them)."""
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"sample time must be positive, got {dt!r}")
         self.config = config
         self.dt = dt
-        self._lag = -math.expm1(-dt / config.time_constant_s)
+        tau = planes.time_constant_s if config.time_constant_s is None else config.time_constant_s
+        rate = config.rate_limit_deg_s
+        self._lag = -math.expm1(-dt / tau)
         self._ld = -math.expm1(-dt * config.gain_per_s)
-        self._max_step = math.radians(config.rate_limit_deg_s) * dt
+        self._max_step = math.radians(planes.rate_limit_deg_s if rate is None else rate) * dt
+        self._limit = math.radians(planes.limit_deg)
         self._evaluator = ResidualEvaluator(
             ResidualEvaluatorConfig(
                 thresholds=math.radians(config.threshold_deg),
@@ -152,7 +157,7 @@ class ServoObserver:
         hat = self._y_prev if self._hat is None else self._hat
         wanted = hat + self._lag * (command_prev - hat)
         step = min(max(wanted - hat, -self._max_step), self._max_step)
-        limit = vehicle.PLANE_LIMIT_RAD
+        limit = self._limit
         self._hat = min(max(hat + step, -limit), limit)
         return self._hat
 
@@ -198,12 +203,6 @@ class ReconfigurationConfig:
             raise ValueError(
                 f"tank_time_constant_s must be positive, got {self.tank_time_constant_s!r}"
             )
-        angle = self.lost_plane_angle_deg
-        if angle is not None and not abs(angle) <= math.degrees(vehicle.PLANE_LIMIT_RAD):
-            raise ValueError(
-                f"lost_plane_angle_deg must be within the planes' limit, "
-                f"got {self.lost_plane_angle_deg!r}"
-            )
         if self.servo_loss_action not in ("none", "surface"):
             raise ValueError(
                 f"servo_loss_action must be 'none' or 'surface', got {self.servo_loss_action!r}"
@@ -229,9 +228,19 @@ class PlaneDecision:
 class PlaneReconfiguration:
     """Decides each tick which planes the controller commands (module docstring)."""
 
-    def __init__(self, config: ReconfigurationConfig, dt: float) -> None:
+    def __init__(self, config: ReconfigurationConfig, dt: float, design: Vehicle) -> None:
+        """On the design vehicle ``design``: its servos, plane limit, (2.4) and speed."""
+        angle = config.lost_plane_angle_deg
+        if angle is not None and not abs(angle) <= design.planes.limit_deg:
+            raise ValueError(
+                f"lost_plane_angle_deg must be within the planes' limit "
+                f"+-{design.planes.limit_deg} deg, got {angle!r}"
+            )
         self.config = config
-        self.observers = [ServoObserver(config.servo_observer, dt) for _ in PLANE_NAMES]
+        self.design = design
+        self.observers = [
+            ServoObserver(config.servo_observer, dt, design.planes) for _ in PLANE_NAMES
+        ]
         self._mean_gain = -math.expm1(-dt / config.lost_mean_s)
         self.reset()
 
@@ -332,8 +341,8 @@ class PlaneReconfiguration:
         if not self._held or not self.config.tank_compensation:
             self._tank_offset = 0.0
             return 0.0
-        a = vehicle.A_THESIS
-        b_tank = float(vehicle.B_THESIS[vehicle.W, vehicle.TANK])
-        per_rad = float(a[vehicle.W, vehicle.W]) * vehicle.U_THESIS / b_tank  # slug/rad, < 0
+        design = self.design
+        b_tank = vehicle.tank_gain(design)
+        per_rad = float(design.A[vehicle.W, vehicle.W]) * design.speed_ft_s / b_tank  # < 0
         self._tank_offset += dt / self.config.tank_time_constant_s * per_rad * pitch_ref_rad
         return self._tank_offset

@@ -124,10 +124,9 @@ from autopilot.params import ParameterError, ParameterRegistry
 from autopilot.pilot_input import (
     NEUTRAL,
     PilotInputConfig,
+    PlaneMix,
     Sticks,
     climb_lead_ft,
-    manual_planes,
-    pitch_hold,
     sticks_from_manual_control,
 )
 from autopilot.reconfiguration import PlaneReport
@@ -135,12 +134,13 @@ from autopilot.tunables import TUNABLES, Tunable, replace_path
 from autopilot.watchdog import LoopWatchdog
 from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import REALTIME_NICE, RealTimeScheduler, TriggeredScheduler, raise_priority
-from hil.config import from_mapping, load_toml
+from hil.config import ConfigError, from_mapping, load_toml, merged
 from hil.gcs_endpoints import EndpointGroup, EndpointUrl, check_free, open_endpoint, parse_urls
 from hil.mavlink import MavEndpoint, UdpLinkConfig
 from hil.secoc import load_key
 from hil.sensor_link import SensorDecoder, SensorSample
 from hil.tlog import TlogWriter, wall_clock_usec
+from vehicles import DEFAULT_VEHICLE, load_vehicle
 
 log = logging.getLogger(__name__)
 
@@ -310,11 +310,24 @@ class AutopilotProcessConfig:
 
 
 def config_from_mapping(data: Mapping[str, Any]) -> AutopilotProcessConfig:
-    """The process configuration from a TOML table; ``core.rate_hz`` defaults to 50 Hz."""
+    """The process configuration from a TOML table; ``core.rate_hz`` defaults to 50 Hz.
+
+    The ``core`` table is laid on the design vehicle's tuning (``core.vehicle``'s
+    description, its ``[tuning]``): what the table leaves out is that vehicle's.
+    """
     table = dict(data)
     core = table.get("core", {})
-    if isinstance(core, Mapping) and "rate_hz" not in core:
-        table["core"] = {**core, "rate_hz": PROCESS_RATE_HZ}
+    if isinstance(core, Mapping):
+        core = dict(core)
+        core.setdefault("rate_hz", PROCESS_RATE_HZ)
+        name = core.get("vehicle", DEFAULT_VEHICLE)
+        if isinstance(name, str):
+            try:
+                tuning = load_vehicle(name).tuning
+            except ValueError as exc:
+                raise ConfigError(f"core.vehicle: {exc}") from exc
+            core = merged(tuning, core)
+        table["core"] = core
     return from_mapping(AutopilotProcessConfig, table)
 
 
@@ -385,6 +398,7 @@ class AutopilotRuntime:
         #: The configuration as the parameters have set it (LOOP_RATE: the next start's).
         self.settings = cfg
         self.core = DepthAutopilot(cfg.core)
+        self._plane_mix = PlaneMix(self.core.design)
         self.modes = ModeMachine(cfg.mission, cfg.initial_mode, cfg.auto_arm, cfg.failsafes)
         self.params = ParameterRegistry()
         self._timeouts = cfg.timeouts
@@ -663,7 +677,9 @@ class AutopilotRuntime:
             custom_mode=self.modes.mode,
             system_state=self.modes.system_state,
             depth_ft=float(x[vehicle.H]),
-            depth_rate_ft_s=vehicle.depth_rate(float(x[vehicle.W]), float(x[vehicle.THETA])),
+            depth_rate_ft_s=vehicle.depth_rate(
+                float(x[vehicle.W]), float(x[vehicle.THETA]), self.core.design.speed_ft_s
+            ),
             target_depth_ft=target,
             pitch_rad=float(x[vehicle.THETA]),
             pitch_rate_rad_s=float(x[vehicle.Q]),
@@ -725,10 +741,10 @@ class AutopilotRuntime:
         """MANUAL: the sticks on the planes; STABILIZE: heave from the pilot, pitch held."""
         if self.modes.mode == MODE_STABILIZE:
             x = self._x_hat()
-            return pitch_hold(
+            return self._plane_mix.pitch_hold(
                 sticks, float(x[vehicle.THETA]), float(x[vehicle.Q]), self.settings.pilot
             )
-        return manual_planes(sticks)
+        return self._plane_mix.manual(sticks)
 
     def _pilot_climb(self, sticks: Sticks) -> None:
         """ALT_HOLD: a deflected heave stick moves the depth target at a rate up to

@@ -70,6 +70,7 @@ from scipy.signal import cont2discrete
 from autopilot import vehicle
 from autopilot.controller import Controller, ControlOutput, InputLimits, Reference
 from autopilot.linear_model import LinearModel
+from vehicles import Vehicle, load_vehicle
 
 Array = NDArray[np.float64]
 
@@ -302,8 +303,6 @@ class SelfTuningConfig:
     corrective_gain: tuple[float, float] = (0.01, 2.0e-4)
     #: Boundary-layer widths Phi [ft/s, rad/s] of sat(s / Phi).
     boundary_layer: tuple[float, float] = (0.03, 6.7e-4)
-    plane_limit_rad: float = vehicle.PLANE_LIMIT_RAD
-    speed_ft_s: float = vehicle.U_THESIS
     #: Use the nominal B_n when input_gain_check(B_hat, B_n) falls below this.
     min_input_gain_ratio: float = 0.2
     #: Fault flag: relative parameter drift from nominal above which ...
@@ -315,8 +314,6 @@ class SelfTuningConfig:
         positive = {
             "dt": self.dt,
             "filter_time_constant_s": self.filter_time_constant_s,
-            "plane_limit_rad": self.plane_limit_rad,
-            "speed_ft_s": self.speed_ft_s,
             "fault_drift_threshold": self.fault_drift_threshold,
         }
         for name, v in positive.items():
@@ -349,17 +346,24 @@ class SelfTuningController(Controller):
 
     ``step(x, ref)``: x = [w ft/s, Q rad/s, theta rad, h ft]; ref.x_d the same
     layout, ref.xdot_d its derivative; ``known`` is unused (theta is in x).
-    Returns u = [dB, dS] (rad), clipped to +-plane_limit_rad; the auxiliary
-    tank is not commanded here.
+    Returns u = [dB, dS] (rad), clipped to the design vehicle's plane limit; the
+    auxiliary tank is not commanded here.
     """
 
     def __init__(
-        self, config: SelfTuningConfig | None = None, nominal: LinearModel | None = None
+        self,
+        config: SelfTuningConfig | None = None,
+        design: Vehicle | None = None,
+        nominal: LinearModel | None = None,
     ) -> None:
+        """The RLS starts from ``design``'s reduced model (5.1) (default: the default
+        vehicle's), or from ``nominal`` when given; speed and plane limit are ``design``'s."""
         self.config = config or SelfTuningConfig()
         cfg = self.config
+        design = design or load_vehicle(vehicle.DEFAULT_VEHICLE)
         self.dt = cfg.dt
-        self.nominal = EstimatedModel.from_linear_model(nominal or vehicle.reduced_model())
+        self.speed = design.speed_ft_s
+        self.nominal = EstimatedModel.from_linear_model(nominal or vehicle.reduced_model(design))
         self._scale = np.asarray(cfg.regressor_scale, dtype=float)
         # RLS works on phi / scale, so its parameters are scale * Theta (row-wise).
         self._theta_nominal_scaled = self._scale[:, None] * self.nominal.to_theta()
@@ -376,7 +380,7 @@ class SelfTuningController(Controller):
         self._lag = math.exp(-cfg.dt / tau_a) if tau_a > 0.0 else 0.0
         # The SVF starts in steady state; its derivative error decays as exp(-t/tau).
         self._warmup_ticks = math.ceil(5.0 * cfg.filter_time_constant_s / cfg.dt)
-        self.limits = InputLimits.symmetric(cfg.plane_limit_rad, 2)
+        self.limits = InputLimits.symmetric(design.plane_limit_rad, 2)
         self._lam = np.asarray(cfg.surface_slopes, dtype=float)
         self._K = np.asarray(cfg.corrective_gain, dtype=float)
         self._phi_width = np.asarray(cfg.boundary_layer, dtype=float)
@@ -443,7 +447,7 @@ class SelfTuningController(Controller):
         z = np.array([h - x_d[vehicle.H], theta - x_d[vehicle.THETA]])
         z_dot = np.array(
             [
-                vehicle.depth_rate(w, theta, cfg.speed_ft_s) - xdot_d[vehicle.H],
+                vehicle.depth_rate(w, theta, self.speed) - xdot_d[vehicle.H],
                 q - xdot_d[vehicle.THETA],
             ]
         )

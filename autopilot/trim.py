@@ -10,7 +10,7 @@ The tank carries that mean load.
 Modes:
 - ``none``: no trim (M_e = 0): what a controller "designed on the nominal plant,
   disturbances ignored" has.
-- ``a_priori``: M_e from the operator's sea state and Table 2.3's mean load,
+- ``a_priori``: M_e from the operator's sea state and the vehicle's Table 2.3 mean load,
   cancelling the mean heave acceleration: M_e = -R[0] d_mean / B[0, 2].
 - ``adaptive``: starts from the a-priori value and is driven slowly by the
   mean of the controller's disturbance estimate (a low-pass filter with a time
@@ -27,6 +27,7 @@ from typing import Literal
 import numpy as np
 
 from autopilot import vehicle
+from vehicles import Vehicle
 
 TrimMode = Literal["none", "a_priori", "adaptive"]
 
@@ -52,23 +53,25 @@ class TrimConfig:
             raise ValueError(f"trim limit_slug must be positive, got {self.limit_slug}")
 
 
-def a_priori_tank(sea_state: int) -> float:
-    """Tank content (slug) cancelling the mean heave load of ``sea_state`` (Table 2.3)."""
-    d_mean = vehicle.mean_wave_load(sea_state)
-    return -float(vehicle.R_THESIS[0] @ d_mean) / float(vehicle.B_THESIS[0, vehicle.TANK])
+def a_priori_tank(sea_state: int, design: Vehicle) -> float:
+    """Tank content (slug) cancelling the mean heave load of ``sea_state`` (the design
+    vehicle's Table 2.3)."""
+    d_mean = vehicle.mean_wave_load(design, sea_state)
+    return -float(design.R[vehicle.W] @ d_mean) / vehicle.tank_gain(design)
 
 
 class Trim:
     """Tank-content command, updated once per control tick."""
 
-    def __init__(self, config: TrimConfig | None = None) -> None:
-        self.config = config or TrimConfig()
-        self._tank_gain = float(vehicle.B_THESIS[0, vehicle.TANK])  # ft/s^2 per slug
+    def __init__(self, config: TrimConfig, design: Vehicle) -> None:
+        self.config = config
+        self.design = design
+        self._tank_gain = vehicle.tank_gain(design)  # ft/s^2 per slug
         self.reset()
 
     def reset(self) -> None:
         cfg = self.config
-        self._command = 0.0 if cfg.mode == "none" else a_priori_tank(cfg.sea_state)
+        self._command = 0.0 if cfg.mode == "none" else a_priori_tank(cfg.sea_state, self.design)
         self._command = float(np.clip(self._command, -cfg.limit_slug, cfg.limit_slug))
 
     @property

@@ -8,9 +8,10 @@ Numbers of (2.4) in the thesis's units (ft, slug, lbf, rad, s), for
                            tank content (slug)
     d = [Z_wave, M_wave]   wave heave force (lbf), pitch moment (lbf ft)
 
-The numbers are read from the vehicle description (vehicles/thesis_submarine.toml),
-which the plant simulator reads as its truth (perturbed by a scenario's
-``[plant.model_error]``); the autopilot only ever uses them as its *design* model.
+The numbers are read from the vehicle description the autopilot is configured
+for (``AutopilotConfig.vehicle``, vehicles/<name>.toml), which the plant simulator
+reads as its truth (perturbed by a scenario's ``[plant.model_error]``); the
+autopilot only ever uses them as its *design* model.
 
 The reduced model (5.1) drops theta from the state (it is measured and enters
 as a known input) and the tank from the inputs (set beforehand):
@@ -26,61 +27,41 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.linear_model import LinearModel
-from vehicles import THESIS_SUBMARINE, description
+from vehicles import DEFAULT_VEHICLE, Vehicle, description
 from vehicles.description import BOW, STERN, TANK, THETA, H, Q, W
 
-__all__ = ["BOW", "STERN", "TANK", "THETA", "H", "Q", "W"]
-
-#: The vehicle this autopilot is designed for (vehicles/thesis_submarine.toml).
-DESIGN_VEHICLE = THESIS_SUBMARINE
-
-#: System matrix of (2.4) for x = [w, Q, theta].
-A_THESIS = DESIGN_VEHICLE.A
-#: Input matrix of (2.4) for u = [dB (rad), dS (rad), M_e (slug)].
-B_THESIS = DESIGN_VEHICLE.B
-#: Disturbance matrix of (2.4) for d = [Z_wave (lbf), M_wave (lbf ft)].
-R_THESIS = DESIGN_VEHICLE.R
-#: Forward speed of (2.4), ft/s.
-U_THESIS = DESIGN_VEHICLE.speed_ft_s
-#: Hydroplane mechanical limit, rad (section 2.4).
-PLANE_LIMIT_RAD = DESIGN_VEHICLE.plane_limit_rad
+__all__ = ["BOW", "DEFAULT_VEHICLE", "STERN", "TANK", "THETA", "H", "Q", "Vehicle", "W"]
 
 
-def depth_rate(w: float, theta: float, speed: float = U_THESIS) -> float:
-    """Depth kinematics (5.9) at the design speed unless given, ft/s."""
+def depth_rate(w: float, theta: float, speed: float) -> float:
+    """Depth kinematics (5.9) at forward speed ``speed`` (ft/s), ft/s."""
     return description.depth_rate(w, theta, speed)
 
 
-def full_model() -> LinearModel:
+def full_model(vehicle: Vehicle) -> LinearModel:
     """(2.5): x = [w, Q, theta], u = [dB, dS, M_e], d = [Z_wave, M_wave]."""
-    return LinearModel(A=A_THESIS, B=B_THESIS, R=R_THESIS)
+    return LinearModel(A=vehicle.A, B=vehicle.B, R=vehicle.R)
 
 
-def reduced_model() -> LinearModel:
+def reduced_model(vehicle: Vehicle) -> LinearModel:
     """(5.1): x_n = [w, Q], u = [dB, dS], known input theta, d = [Z_wave, M_wave]."""
-    return LinearModel(
-        A=A_THESIS[:2, :2],
-        B=B_THESIS[:2, :2],
-        F=A_THESIS[:2, 2:3],
-        R=R_THESIS[:2, :],
-    )
+    A, B, R = vehicle.A, vehicle.B, vehicle.R
+    return LinearModel(A=A[:2, :2], B=B[:2, :2], F=A[:2, 2:3], R=R[:2, :])
 
 
-def tank_column() -> np.ndarray:
-    """Effect of 1 slug of auxiliary-tank content on [w', Q'] (third column of (2.4))."""
-    return np.array(B_THESIS[:2, 2])
+def tank_gain(vehicle: Vehicle) -> float:
+    """Heave acceleration of 1 slug of auxiliary-tank content, ft/s^2 (B[w, M_e] of (2.4))."""
+    return float(vehicle.B[W, TANK])
 
 
-#: Table 2.3: affine wave-load constants of this hull per sea state 1-6,
-#: Z_wave ~ a v + b (lbf, v in ft), M_wave ~ c v + d (lbf ft) (2.19).
-SEA_LOAD_TABLE = DESIGN_VEHICLE.sea_loads
-
-
-def mean_wave_load(sea_state: int) -> np.ndarray:
-    """Mean [Z_wave lbf, M_wave lbf ft] of Table 2.3 (b, d); zero in calm water."""
+def mean_wave_load(vehicle: Vehicle, sea_state: int) -> np.ndarray:
+    """Mean [Z_wave lbf, M_wave lbf ft] of the vehicle's Table 2.3 (b, d) (2.19); zero in
+    calm water."""
     if sea_state == 0:
         return np.zeros(2)
-    if sea_state not in SEA_LOAD_TABLE:
+    if sea_state not in range(1, 7):
         raise ValueError(f"sea state must be 0..6, got {sea_state}")
-    _, b, _, d = SEA_LOAD_TABLE[sea_state]
+    if sea_state not in vehicle.sea_loads:
+        raise ValueError(f"vehicle {vehicle.name!r} has no sea_loads for sea state {sea_state}")
+    _, b, _, d = vehicle.sea_loads[sea_state]
     return np.array([b, d])

@@ -62,6 +62,8 @@ class RunRecord:
     at_surface: NDArray[np.bool_]
     telemetry: dict[str, Array]
     transitions: list[EventTransition]
+    #: The simulated planes' limit, rad (the truth vehicle's).
+    plane_limit_rad: float
 
     def metrics(self, *, settle_s: float, hf_cutoff_hz: float) -> dict[str, float | bool]:
         """The run's depth-autopilot metrics (tools.metrics.depth_run_metrics)."""
@@ -72,7 +74,7 @@ class RunRecord:
             self.state[:, vehicle.THETA],
             self.actuators[:, :2],
             settle_s=settle_s,
-            plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
+            plane_limit_rad=self.plane_limit_rad,
             hf_cutoff_hz=hf_cutoff_hz,
             at_surface=self.at_surface,
         )
@@ -121,5 +123,10 @@ def simulate(spec: SimulationSpec, progress: bool = False) -> RunRecord:
             telemetry[key][k] = value
         plant.advance(np.append(out.planes_rad, out.tank_slug), dt)
     return RunRecord(
-        dt=dt, t=np.arange(n) * dt, telemetry=telemetry, transitions=plant.transitions, **rec
+        dt=dt,
+        t=np.arange(n) * dt,
+        telemetry=telemetry,
+        transitions=plant.transitions,
+        plane_limit_rad=plant.vehicle.plane_limit_rad,
+        **rec,
     )

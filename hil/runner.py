@@ -62,6 +62,7 @@ from hil.units import ft_to_m
 from hil.verdict import judge
 from tools.events import RunEvent, read_events
 from tools.metrics import depth_run_metrics, wave_band_cutoff_hz
+from vehicles import load_vehicle
 
 CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
 READY_TIMEOUT_S = 30.0
@@ -631,6 +632,7 @@ def summarize(
             t = np.array([r.time_s for r in rows])
             depth = np.array([r.depth_ft for r in rows])
             ref = reference_depth(scenario, t, depth[0])
+            truth = load_vehicle(scenario.plant_vehicle())
             metrics = depth_run_metrics(
                 t,
                 depth,
@@ -638,8 +640,10 @@ def summarize(
                 np.array([r.theta_rad for r in rows]),
                 np.array([[r.bow_rad, r.stern_rad] for r in rows]),
                 settle_s=scenario.run.settle_s,
-                plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
-                hf_cutoff_hz=wave_band_cutoff_hz(sea_state_of(scenario), scenario.run.rate_hz),
+                plane_limit_rad=truth.plane_limit_rad,
+                hf_cutoff_hz=wave_band_cutoff_hz(
+                    sea_state_of(scenario), scenario.run.rate_hz, truth.speed_ft_s
+                ),
                 at_surface=np.array([bool(r.at_surface) for r in rows]),
             )
             summary["settle_s"] = scenario.run.settle_s

@@ -11,7 +11,8 @@
     settle_s = 250.0      # metrics are taken from here on
 
     [plant]               # plant_sim.runtime.load_plant_config: hull, sea, sensors, faults
-    vehicle = "thesis_submarine"   # the truth's description (vehicles/); the autopilot's is its own
+    vehicle = "thesis_submarine"   # the vehicle (vehicles/): the truth's description and,
+                                   # unless [autopilot.core] names another, the design model
     [plant.model_error]   # the truth's error against that description (vehicles.model_error)
     Z_w = { scale = 1.2 }
     [autopilot]           # autopilot.runtime.config_from_mapping: core, mission, auto_arm ...
@@ -41,7 +42,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from autopilot.trim import a_priori_tank
 from hil.config import ConfigError, from_mapping, load_toml
 from hil.verdict import Expectation, expectations_from_toml
-from vehicles import DEFAULT_VEHICLE
+from vehicles import DEFAULT_VEHICLE, Vehicle, load_vehicle
 from vehicles.model_error import ModelError, model_error_from_toml
 
 if TYPE_CHECKING:
@@ -115,7 +116,7 @@ class Scenario:
             sea = {**sea, "seed": seed}
         plant["sea"] = sea
         if self.run.pretrim:
-            plant["initial_tank_slug"] = a_priori_tank(self.trim_sea_state())
+            plant["initial_tank_slug"] = a_priori_tank(self.trim_sea_state(), self.design())
         return plant
 
     def model_error(self) -> ModelError:
@@ -126,10 +127,20 @@ class Scenario:
         """The vehicle description the plant simulates (vehicles/)."""
         return str(self.plant.get("vehicle", DEFAULT_VEHICLE))
 
+    def design_vehicle(self) -> str:
+        """The autopilot's design model: ``[autopilot.core] vehicle``, else the plant's."""
+        return str(self.autopilot.get("core", {}).get("vehicle", self.plant_vehicle()))
+
+    def design(self) -> Vehicle:
+        """The design vehicle's description."""
+        return load_vehicle(self.design_vehicle())
+
     def autopilot_table(self) -> dict[str, Any]:
+        """The autopilot's table with the run's rate and the design vehicle filled in."""
         table = copy.deepcopy(dict(self.autopilot))
         core = dict(table.get("core", {}))
         core["rate_hz"] = self.run.rate_hz
+        core["vehicle"] = self.design_vehicle()
         table["core"] = core
         return table
 
@@ -184,7 +195,7 @@ def _check_pretrim(scenario: Scenario) -> None:
     value: Any = None
     try:
         value = scenario.autopilot.get("core", {}).get("trim", {}).get("sea_state", 0)
-        a_priori_tank(scenario.trim_sea_state())
+        a_priori_tank(scenario.trim_sea_state(), scenario.design())
     except (AttributeError, TypeError, ValueError) as exc:
         raise ConfigError(
             f"[autopilot.core.trim] sea_state = {value!r} (run.pretrim uses it): {exc}"

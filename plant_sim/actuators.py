@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hil.units import deg_to_rad
-from vehicles import THESIS_SUBMARINE
+from vehicles import THESIS_SUBMARINE, Vehicle
 
 Array = NDArray[np.float64]
 
@@ -295,9 +295,26 @@ class Pump:
 
 @dataclass(frozen=True)
 class ActuatorConfig:
+    """Both servos and the pump; the defaults are the thesis submarine's (``of_vehicle``
+    gives any vehicle's, as its description states them)."""
+
     bow: ServoConfig = field(default_factory=ServoConfig)
     stern: ServoConfig = field(default_factory=ServoConfig)
     pump: PumpConfig = field(default_factory=PumpConfig)
+
+    @classmethod
+    def of_vehicle(cls, vehicle: Vehicle) -> ActuatorConfig:
+        """The actuators of ``vehicle``'s description: planes (lag, limit, rate) and tank."""
+        p = vehicle.planes
+        servo = ServoConfig(
+            time_constant_s=p.time_constant_s,
+            limit_deg=p.limit_deg,
+            rate_limit_deg_s=p.rate_limit_deg_s,
+        )
+        pump = PumpConfig(
+            rate_slug_s=vehicle.tank.pump_rate_slug_s, limit_slug=vehicle.tank.limit_slug
+        )
+        return cls(bow=servo, stern=servo, pump=pump)
 
 
 class ActuatorSet:

@@ -47,7 +47,8 @@ class PlantConfig:
     #: Initial auxiliary-tank content, slug (a trimmed boat starts at its trim).
     initial_tank_slug: float = 0.0
     hull: SubmarineParams = field(default_factory=SubmarineParams)
-    actuators: ActuatorConfig = field(default_factory=ActuatorConfig)
+    #: The servos and the pump; None: the vehicle's (ActuatorConfig.of_vehicle).
+    actuators: ActuatorConfig | None = None
     sensors: SensorConfig = field(default_factory=SensorConfig)
     sea: SeaScheduleConfig = field(default_factory=SeaScheduleConfig)
     faults: tuple[ScheduledEvent, ...] = ()
@@ -61,11 +62,18 @@ class PlantConfig:
             raise ValueError(f"dt_s must be positive, got {self.dt_s!r}")
         # Checked here, so a bad error is a configuration error, not a failed start.
         self.truth_vehicle()
-        truth_actuators(self.actuators, self.model_error)
+        truth_actuators(self.vehicle_actuators(), self.model_error)
 
     def truth_vehicle(self) -> Vehicle:
         """The vehicle as simulated: the description with the model error applied."""
         return apply_model_error(load_vehicle(self.vehicle), self.model_error)
+
+    def vehicle_actuators(self) -> ActuatorConfig:
+        """The actuators as configured, or the vehicle description's (nominal: before the
+        model error's actuator terms, truth_actuators)."""
+        if self.actuators is not None:
+            return self.actuators
+        return ActuatorConfig.of_vehicle(load_vehicle(self.vehicle))
 
 
 def truth_actuators(actuators: ActuatorConfig, error: ModelError) -> ActuatorConfig:
@@ -85,13 +93,13 @@ def truth_actuators(actuators: ActuatorConfig, error: ModelError) -> ActuatorCon
     return ActuatorConfig(bow=servo(actuators.bow), stern=servo(actuators.stern), pump=pump)
 
 
-def truth_sea(sea: SeaScheduleConfig, nominal_speed: float, speed: float) -> SeaScheduleConfig:
-    """The sea met at the truth's speed: each sea's U scaled by the truth's/nominal's."""
-    if speed == nominal_speed:
-        return sea
-    ratio = speed / nominal_speed
+def truth_sea(sea: SeaScheduleConfig, nominal: Vehicle, truth: Vehicle) -> SeaScheduleConfig:
+    """The sea met at the truth's speed: each sea's U (the nominal vehicle's when the
+    sea gives none) scaled by the truth's/nominal's."""
+    ratio = truth.speed_ft_s / nominal.speed_ft_s
     events = tuple(
-        replace(e, sea=replace(e.sea, speed_ft_s=e.sea.speed_ft_s * ratio)) for e in sea.events
+        replace(e, sea=replace(e.sea, speed_ft_s=e.sea.at_speed(nominal).speed * ratio))
+        for e in sea.events
     )
     return replace(sea, events=events)
 
@@ -116,10 +124,9 @@ class Plant:
         self.config = cfg = config or PlantConfig()
         self.vehicle = cfg.truth_vehicle()
         self.hull = Submarine(cfg.hull, self.vehicle)
-        nominal_speed = load_vehicle(cfg.vehicle).speed_ft_s
-        self.sea_config = truth_sea(cfg.sea, nominal_speed, self.vehicle.speed_ft_s)
-        self.sea = SeaSchedule.from_config(self.sea_config)
-        self.actuators = ActuatorSet(truth_actuators(cfg.actuators, cfg.model_error))
+        self.sea_config = truth_sea(cfg.sea, load_vehicle(cfg.vehicle), self.vehicle)
+        self.sea = SeaSchedule.from_config(self.sea_config, self.vehicle)
+        self.actuators = ActuatorSet(truth_actuators(cfg.vehicle_actuators(), cfg.model_error))
         self.sensors = SensorSuite(self.config.sensors)
         self.events = EventSchedule(self.config.faults)
         self.reset()

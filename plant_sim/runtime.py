@@ -81,17 +81,19 @@ from hil.clock import (
     RealTimeScheduler,
     raise_priority,
 )
-from hil.config import ConfigError, from_mapping
+from hil.config import ConfigError, from_mapping, merged
 from hil.gcs_sync import GcsSyncConfig, SyncClient, SyncTimeoutError
 from hil.mavlink import MavEndpoint, UdpLinkConfig, mavlink
 from hil.secoc import load_key
 from hil.sensor_link import encode_sensors, encode_truth
 from hil.tlog import TlogWriter, wall_clock_usec
+from plant_sim.actuators import ActuatorConfig
 from plant_sim.events import EventTransition, faults_from_toml
 from plant_sim.plant import Plant, PlantConfig
 from plant_sim.sensors import SensorConfig, sensor_preset
 from plant_sim.servo_nodes import NodeBank, NodeBankConfig
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
+from vehicles import DEFAULT_VEHICLE, load_vehicle
 from vehicles.model_error import model_error_from_toml
 
 ClockMode = Literal["lockstep", "realtime"]
@@ -255,9 +257,19 @@ def load_plant_config(table: Mapping[str, Any] | None, where: str = "plant") -> 
 
     Beyond ``from_mapping``: ``sensors`` may be a preset name; ``sea`` may be
     one sea (a SeaConfig table) instead of a schedule; ``faults`` is an array
-    of tables in file units (deg, deg/s, Pa; plant_sim.events.faults_from_toml).
+    of tables in file units (deg, deg/s, Pa; plant_sim.events.faults_from_toml);
+    an ``actuators`` table is laid on the vehicle's actuators (what it leaves out is
+    the vehicle description's, not the thesis submarine's).
     """
     rest = dict(_table(table or {}, where))
+    if "actuators" in rest:
+        try:
+            own = ActuatorConfig.of_vehicle(load_vehicle(str(rest.get("vehicle", DEFAULT_VEHICLE))))
+        except ValueError as exc:
+            raise ConfigError(f"{where}.vehicle: {exc}") from exc
+        rest["actuators"] = merged(
+            dataclasses.asdict(own), _table(rest["actuators"], f"{where}.actuators")
+        )
     special = {
         key: loader(rest.pop(key), f"{where}.{key}")
         for key, loader in _PLANT_LOADERS.items()

@@ -55,7 +55,7 @@ from __future__ import annotations
 import bisect
 import functools
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import Literal, NamedTuple, Protocol, TypeVar
 
@@ -64,7 +64,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hil import units
 from plant_sim.submarine import THETA, H
-from vehicles import THESIS_SUBMARINE
+from vehicles import THESIS_SUBMARINE, Vehicle
 from vehicles import sea as sea_state
 
 Array = NDArray[np.float64]
@@ -185,11 +185,18 @@ class AffineConstants(NamedTuple):
     d: float
 
 
-#: Table 2.3 by sea state; the row for sea state 0 (no waves) is all zeros.
-AFFINE_TABLE: Mapping[int, AffineConstants] = MappingProxyType(
-    {0: AffineConstants(0.0, 0.0, 0.0, 0.0)}
-    | {code: AffineConstants(*abcd) for code, abcd in THESIS_SUBMARINE.sea_loads.items()}
-)
+#: The row of Table 2.3 for sea state 0 (no waves): all zeros.
+CALM = AffineConstants(0.0, 0.0, 0.0, 0.0)
+
+
+def affine_constants(vehicle: Vehicle, sea_state: int) -> AffineConstants:
+    """(a, b, c, d) of (2.19) for ``vehicle``'s hull at ``sea_state`` (its Table 2.3)."""
+    sea_state_band(sea_state)
+    if sea_state == 0:
+        return CALM
+    if sea_state not in vehicle.sea_loads:
+        raise SeaConfigError(f"vehicle {vehicle.name!r} has no sea_loads for sea state {sea_state}")
+    return AffineConstants(*vehicle.sea_loads[sea_state])
 
 
 def sea_state_band(code: int) -> tuple[float, float]:
@@ -199,17 +206,7 @@ def sea_state_band(code: int) -> tuple[float, float]:
     return SEA_STATE_BANDS_M[code]
 
 
-# --- Hull constants (Appendix A) and the load gains of (2.12)-(2.16) ---------
-
-C_M1 = THESIS_SUBMARINE.wave_load_constants.C_M1
-C_Z1 = THESIS_SUBMARINE.wave_load_constants.C_Z1
-C_Z2 = THESIS_SUBMARINE.wave_load_constants.C_Z2
-#: Hull length, ft.
-HULL_LENGTH_FT = THESIS_SUBMARINE.hull_length_ft
-#: Volumetric displacement, ft^3.
-DISPLACEMENT_FT3 = THESIS_SUBMARINE.displacement_ft3
-#: Sea water density, slug/ft^3.
-RHO_SLUG_FT3 = THESIS_SUBMARINE.wave_load_constants.rho_slug_ft3
+# --- The load gains of (2.12)-(2.16), from the hull constants (Appendix A) ------
 
 
 class LoadGains(NamedTuple):
@@ -224,20 +221,30 @@ class LoadGains(NamedTuple):
     m1: float
 
 
-def load_gains(heading_rad: float, speed_ft_s: float) -> LoadGains:
-    """(2.12), (2.13), (2.16) with the Appendix A constants at heading phi and speed U."""
+def load_gains(
+    heading_rad: float, speed_ft_s: float, vehicle: Vehicle = THESIS_SUBMARINE
+) -> LoadGains:
+    """(2.12), (2.13), (2.16) at heading phi and speed U for ``vehicle``'s hull: its
+    displacement, length and wave-load constants (the thesis's: Appendix A)."""
+    k = vehicle.wave_load_constants
     sin_phi = float(np.sin(heading_rad))
     cos_phi = _cos_snapped(heading_rad)
-    mass = DISPLACEMENT_FT3 * RHO_SLUG_FT3
-    z1 = C_Z1 * mass * (1.5 * sin_phi**2 + 1.0) * (1.0 - 0.02 * speed_ft_s * cos_phi)
+    mass = vehicle.displacement_ft3 * k.rho_slug_ft3
+    z1 = k.C_Z1 * mass * (1.5 * sin_phi**2 + 1.0) * (1.0 - 0.02 * speed_ft_s * cos_phi)
     z2 = (
         mass
         * (3.0 + sin_phi**2)
         / (units.G_FT_S2 * 10.0 ** abs(sin_phi))
-        * C_Z2
+        * k.C_Z2
         * (1.0 - 0.04 * speed_ft_s * cos_phi)
     )
-    m1 = C_M1 * HULL_LENGTH_FT * mass * (1.0 - 0.02 * speed_ft_s * cos_phi) * np.sign(cos_phi)
+    m1 = (
+        k.C_M1
+        * vehicle.hull_length_ft
+        * mass
+        * (1.0 - 0.02 * speed_ft_s * cos_phi)
+        * np.sign(cos_phi)
+    )
     return LoadGains(z1=z1, z2=z2, m1=float(m1))
 
 
@@ -251,7 +258,8 @@ class SeaConfig:
     ``hs_m`` None uses the upper edge of the sea state's band; otherwise it must
     lie in the band (lo, hi] (0 for sea state 0). ``heading_deg`` is phi, the
     heading relative to the waves (180 = head seas); ``speed_ft_s`` is U for the
-    encounter frequency and the gains of (2.12)-(2.16); ``c_m2`` is C_M2 of (2.17),
+    encounter frequency and the gains of (2.12)-(2.16), None: the simulated vehicle's
+    (the plant fills it in, plant_sim.plant.truth_sea); ``c_m2`` is C_M2 of (2.17),
     which Appendix A does not give (0 matches (2.18), which has no M2 term).
     """
 
@@ -262,7 +270,7 @@ class SeaConfig:
     n_components: int = 100
     seed: int = 0
     heading_deg: float = 180.0
-    speed_ft_s: float = THESIS_SUBMARINE.speed_ft_s
+    speed_ft_s: float | None = None
     c_m2: float = 0.0
 
     def __post_init__(self) -> None:
@@ -286,7 +294,9 @@ class SeaConfig:
             raise SeaConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
         if not np.isfinite(self.heading_deg):
             raise SeaConfigError(f"heading_deg must be finite, got {self.heading_deg!r}")
-        if not (np.isfinite(self.speed_ft_s) and self.speed_ft_s >= 0.0):
+        if self.speed_ft_s is not None and not (
+            np.isfinite(self.speed_ft_s) and self.speed_ft_s >= 0.0
+        ):
             raise SeaConfigError(f"speed_ft_s must be finite and >= 0, got {self.speed_ft_s!r}")
         if not np.isfinite(self.c_m2):
             raise SeaConfigError(f"c_m2 must be finite, got {self.c_m2!r}")
@@ -299,6 +309,19 @@ class SeaConfig:
     @property
     def heading_rad(self) -> float:
         return units.deg_to_rad(self.heading_deg)
+
+    def at_speed(self, vehicle: Vehicle) -> SeaConfig:
+        """This sea with ``speed_ft_s`` filled in from ``vehicle`` when not given."""
+        if self.speed_ft_s is not None:
+            return self
+        return replace(self, speed_ft_s=vehicle.speed_ft_s)
+
+    @property
+    def speed(self) -> float:
+        """U of the encounter frequency and the gains, ft/s (the sea must be at_speed)."""
+        if self.speed_ft_s is None:
+            raise SeaConfigError("the sea's speed_ft_s is not set: take it at_speed(vehicle)")
+        return self.speed_ft_s
 
 
 # --- Wave field (2.9)-(2.10) ---------------------------------------------------
@@ -334,8 +357,10 @@ class WaveField:
             object.__setattr__(self, name, a)
 
     @classmethod
-    def from_config(cls, cfg: SeaConfig) -> WaveField:
-        """Draw the components of ``cfg``'s sea (empty for H_s = 0)."""
+    def from_config(cls, cfg: SeaConfig, vehicle: Vehicle = THESIS_SUBMARINE) -> WaveField:
+        """Draw the components of ``cfg``'s sea (empty for H_s = 0), met at ``cfg``'s
+        speed or, when it gives none, ``vehicle``'s."""
+        cfg = cfg.at_speed(vehicle)
         hs = cfg.significant_height_m
         if hs == 0.0:
             empty = np.empty(0)
@@ -347,7 +372,7 @@ class WaveField:
         amplitude_m = np.sqrt(2.0 * pm_spectrum(omega, hs, cfg.spectrum) * np.diff(edges))
         return cls(
             omega=omega,
-            omega_e=encounter_frequency(omega, cfg.heading_rad, cfg.speed_ft_s),
+            omega_e=encounter_frequency(omega, cfg.heading_rad, cfg.speed),
             amplitude_ft=units.m_to_ft(amplitude_m),
             phase=phase,
         )
@@ -414,12 +439,11 @@ class _FieldLoads:
 
 
 class AffineWaveLoads(_FieldLoads):
-    """(2.19): Z = a v + b, M = c v + d with Table 2.3; no depth dependence."""
+    """(2.19): Z = a v + b, M = c v + d with the vehicle's Table 2.3; no depth dependence."""
 
-    def __init__(self, field: WaveField, sea_state: int) -> None:
-        sea_state_band(sea_state)
+    def __init__(self, field: WaveField, constants: AffineConstants) -> None:
         super().__init__(field)
-        self.constants = AFFINE_TABLE[sea_state]
+        self.constants = constants
 
     def __call__(self, t: float, x: Array) -> Array:
         """[Z_wave lbf, M_wave lbf ft] at time t; ``x`` is unused (no depth dependence)."""
@@ -445,10 +469,10 @@ class FullWaveLoads(_FieldLoads):
     on time alone and are memoised by time (RK4's stages repeat times).
     """
 
-    def __init__(self, field: WaveField, cfg: SeaConfig) -> None:
+    def __init__(self, field: WaveField, cfg: SeaConfig, vehicle: Vehicle) -> None:
         super().__init__(field)
-        self.gains = load_gains(cfg.heading_rad, cfg.speed_ft_s)
-        self._m2_per_rad = -cfg.c_m2 * HULL_LENGTH_FT
+        self.gains = load_gains(cfg.heading_rad, cfg.speed, vehicle)
+        self._m2_per_rad = -cfg.c_m2 * vehicle.hull_length_ft
         self._f_surface = field.amplitude_ft * field.omega**2
         self._minus_k = -field.wavenumber_per_ft
         self._sin_cos_at = _memo_by_time(self._sin_cos)
@@ -477,12 +501,14 @@ class FullWaveLoads(_FieldLoads):
         return np.array([p.z1 + p.z2, p.m1 + p.m2])
 
 
-def make_wave_loads(cfg: SeaConfig) -> WaveLoads:
-    """The load model ``cfg.load_model`` names, on the wave field ``cfg`` draws."""
-    field = WaveField.from_config(cfg)
+def make_wave_loads(cfg: SeaConfig, vehicle: Vehicle = THESIS_SUBMARINE) -> WaveLoads:
+    """The load model ``cfg.load_model`` names on ``vehicle``'s hull, on the wave field
+    ``cfg`` draws (at the vehicle's speed unless ``cfg`` gives one)."""
+    cfg = cfg.at_speed(vehicle)
+    field = WaveField.from_config(cfg, vehicle)
     if cfg.load_model == "affine":
-        return AffineWaveLoads(field, cfg.sea_state)
-    return FullWaveLoads(field, cfg)
+        return AffineWaveLoads(field, affine_constants(vehicle, cfg.sea_state))
+    return FullWaveLoads(field, cfg, vehicle)
 
 
 # --- Scheduled sea-state changes ---------------------------------------------
@@ -513,7 +539,10 @@ class SeaSchedule:
     """
 
     def __init__(
-        self, events: Sequence[tuple[float, SeaConfig]], crossfade_s: float = 10.0
+        self,
+        events: Sequence[tuple[float, SeaConfig]],
+        crossfade_s: float = 10.0,
+        vehicle: Vehicle = THESIS_SUBMARINE,
     ) -> None:
         if not events:
             raise SeaConfigError("a sea schedule needs at least one event")
@@ -533,11 +562,14 @@ class SeaSchedule:
         self._starts = np.array(starts)
         self._start_list = starts
         self.crossfade_s = float(crossfade_s)
-        self.loads: list[WaveLoads] = [make_wave_loads(cfg) for _, cfg in events]
+        self.loads: list[WaveLoads] = [make_wave_loads(cfg, vehicle) for _, cfg in events]
 
     @classmethod
-    def from_config(cls, cfg: SeaScheduleConfig) -> SeaSchedule:
-        return cls([(e.start_s, e.sea) for e in cfg.events], cfg.crossfade_s)
+    def from_config(
+        cls, cfg: SeaScheduleConfig, vehicle: Vehicle = THESIS_SUBMARINE
+    ) -> SeaSchedule:
+        """The schedule ``cfg`` describes, on ``vehicle``'s hull."""
+        return cls([(e.start_s, e.sea) for e in cfg.events], cfg.crossfade_s, vehicle)
 
     def weights(self, t: ArrayLike) -> tuple[NDArray[np.intp], Array]:
         """(k, alpha) per t: event k is active, output (1 - alpha) L_{k-1} + alpha L_k.

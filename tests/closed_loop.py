@@ -17,11 +17,12 @@ from autopilot import vehicle
 from autopilot.controller import Controller, Reference
 from plant_sim.actuators import ActuatorSet
 from plant_sim.submarine import H, Submarine, SubmarineParams, W, no_disturbance
+from vehicles import THESIS_SUBMARINE
 
 DT = 0.1
-LIMIT = vehicle.PLANE_LIMIT_RAD
+LIMIT = THESIS_SUBMARINE.plane_limit_rad
 #: Half the bow plane's full-deflection heave acceleration (ft/s^2), as a heave force (lbf).
-HALF_BOW_HEAVE_LBF = 0.5 * vehicle.B_THESIS[W, vehicle.BOW] * LIMIT / vehicle.R_THESIS[W, 0]
+HALF_BOW_HEAVE_LBF = 0.5 * THESIS_SUBMARINE.B[W, vehicle.BOW] * LIMIT / THESIS_SUBMARINE.R[W, 0]
 
 RefFn = Callable[[float], Reference]
 

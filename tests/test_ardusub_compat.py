@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot import vehicle
 from autopilot.gcs_link import GcsConfig
-from autopilot.pilot_input import HEAVE_ACCEL_FULL, PITCH_ACCEL_FULL
+from autopilot.pilot_input import PlaneMix
 from hil.mavlink import mavlink
 from hil.units import deg_to_rad, depth_to_pressure_pa
 from tests.test_autopilot_process import DEPTH_FT, Rig
+from vehicles import THESIS_SUBMARINE
 
 REQUEST = mavlink.MAV_CMD_REQUEST_MESSAGE
 
@@ -311,7 +311,7 @@ def _stick(rig: Rig, x: int = 0, z: int = 500, sysid: int | None = None, ticks: 
 def _accels(cmd: dict) -> tuple[float, float]:
     """(w', Q') the PLANE_CMD's angles command, (2.4)."""
     u = np.array([deg_to_rad(cmd["BowAngleCmd"]), deg_to_rad(cmd["SternAngleCmd"])])
-    w_dot, q_dot = vehicle.B_THESIS[:2, :2] @ u
+    w_dot, q_dot = THESIS_SUBMARINE.B[:2, :2] @ u
     return float(w_dot), float(q_dot)
 
 
@@ -323,13 +323,13 @@ def test_manual_control_moves_the_planes_in_manual(rig: Rig) -> None:
     cmd = _stick(rig, z=1000)
     w_dot, q_dot = _accels(cmd)
     # (PLANE_CMD carries the angles at the DBC's resolution.)
-    assert w_dot < 0 and abs(q_dot) < 1e-3 * PITCH_ACCEL_FULL
+    assert w_dot < 0 and abs(q_dot) < 1e-3 * PlaneMix(THESIS_SUBMARINE).pitch_accel_full
     assert max(abs(cmd["BowAngleCmd"]), abs(cmd["SternAngleCmd"])) == pytest.approx(30.0, abs=0.1)
     w_down, _ = _accels(_stick(rig, z=0))
     assert w_down == pytest.approx(-w_dot, rel=1e-3)
     # x forward: nose down (Q' < 0), no heave acceleration.
     w_dot, q_dot = _accels(_stick(rig, x=1000))
-    assert q_dot < 0 and abs(w_dot) < 1e-3 * HEAVE_ACCEL_FULL
+    assert q_dot < 0 and abs(w_dot) < 1e-3 * PlaneMix(THESIS_SUBMARINE).heave_accel_full
     servo = rig.wait("SERVO_OUTPUT_RAW", lambda m: m.servo1_raw != 1500, ticks=30)
     assert servo.servo1_raw != 1500
     # Inside the deadband (JS_DEADZONE 0.05 of full stick): neutral.

@@ -63,6 +63,7 @@ from hil.sensor_link import encode_sensors
 from hil.tlog import read_tlog
 from hil.units import deg_to_rad, depth_to_pressure_pa, ft_to_m, rad_to_deg
 from plant_sim.sensors import SensorReading
+from vehicles import THESIS_SUBMARINE
 
 DT = 1.0 / PROCESS_RATE_HZ
 DEPTH_FT = 30.0
@@ -229,7 +230,7 @@ def rig(tmp_path: Path) -> Iterator[Rig]:
 
 def heave_accel(planes_rad: list[float]) -> float:
     """w' (ft/s^2, positive down: diving) the planes command, (2.4)."""
-    return float(vehicle.B_THESIS[0, :2] @ np.asarray(planes_rad))
+    return float(THESIS_SUBMARINE.B[0, :2] @ np.asarray(planes_rad))
 
 
 # -- the lockstep loop on CAN --------------------------------------------------------------

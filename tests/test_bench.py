@@ -21,6 +21,7 @@ from plant_sim.waves import SeaConfig, WaveField
 from tools.bench import Check, ss6_dive, variant
 from tools.bench.floor import bare_closed_loop, feedback_gain
 from tools.bench.realtime import Answers
+from vehicles import THESIS_SUBMARINE
 
 REPO = Path(__file__).resolve().parents[1]
 KEYS = (
@@ -93,7 +94,7 @@ def test_the_floor_integrates_the_plants_own_physics() -> None:
         plant.advance(np.zeros(3), 0.02)
     bare = bare_closed_loop(
         WaveField.from_config(sea), sea.sea_state, duration_s=20.0, rate_hz=50.0,
-        initial_depth_ft=30.0, depth_ref_ft=30.0, gain=np.zeros((2, 4)),
+        initial_depth_ft=30.0, depth_ref_ft=30.0, gain=np.zeros((2, 4)), truth=THESIS_SUBMARINE,
     )  # fmt: skip
     assert bare.shape == (1000, 4)
     assert abs(reference[-1][3] - 30.0) > 1.0  # the sea moves the boat: not a trivial match
@@ -106,7 +107,8 @@ def test_the_floors_feedback_regulates_depth_in_calm_water() -> None:
     calm = dataclasses.replace(sea, sea_state=0)
     states = bare_closed_loop(
         WaveField.from_config(calm), 0, duration_s=120.0, rate_hz=50.0,
-        initial_depth_ft=0.0, depth_ref_ft=30.0, gain=feedback_gain(),
+        initial_depth_ft=0.0, depth_ref_ft=30.0, gain=feedback_gain(THESIS_SUBMARINE),
+        truth=THESIS_SUBMARINE,
     )  # fmt: skip
     assert np.all(np.abs(states[-500:, 3] - 30.0) < 0.05)  # the last 10 s
     assert np.abs(states[:, 2]).max() < 0.15  # pitch, rad: the planes did not lose it

@@ -21,6 +21,9 @@ from hil.inprocess import DepthCommand, SimulationSpec, simulate
 from plant_sim.plant import PlantConfig
 from plant_sim.sensors import SensorReading
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
+from vehicles import THESIS_SUBMARINE
+
+U = THESIS_SUBMARINE.speed_ft_s
 
 
 def _calm_step(kind: str) -> SimulationSpec:
@@ -65,7 +68,7 @@ def test_calm_water_depth_change_converges_within_the_plane_limits(kind: str) ->
     assert np.max(np.abs(pitch_deg[tail])) < pitch_tail
     servos_deg = np.degrees(rec.actuators[tail, :2])
     assert np.all(np.ptp(servos_deg, axis=0) < travel), np.ptp(servos_deg, axis=0)
-    assert np.all(np.abs(rec.planes_cmd_rad) <= vehicle.PLANE_LIMIT_RAD + 1e-12)
+    assert np.all(np.abs(rec.planes_cmd_rad) <= THESIS_SUBMARINE.plane_limit_rad + 1e-12)
 
 
 @pytest.mark.parametrize("kind", ["approach1", "approach2"])
@@ -123,26 +126,26 @@ def test_pitch_compensated_reference_tracks_the_depth_rate() -> None:
     for theta in (-0.05, 0.0, 0.03):
         x = np.array([0.1, 1e-3, theta, 30.0])
         ref = Reference(x_d=np.array([0.2, 0.0, 0.0, 31.0]), xdot_d=np.array([0.0, 0.0, 0.0, 0.2]))
-        r = pitch_compensated_reference(x, ref)
+        r = pitch_compensated_reference(x, ref, U)
         # The heave velocity it asks for gives the desired depth rate at this pitch (5.9).
-        assert vehicle.depth_rate(r.x_d[0], theta) == pytest.approx(0.2, abs=1e-12)
+        assert vehicle.depth_rate(r.x_d[0], theta, U) == pytest.approx(0.2, abs=1e-12)
     x0 = np.array([0.0, 0.0, 0.0, 30.0])
-    assert pitch_compensated_reference(x0, ref).x_d[0] == pytest.approx(0.2)
+    assert pitch_compensated_reference(x0, ref, U).x_d[0] == pytest.approx(0.2)
 
 
 def test_filters_follow_the_operator_sea_state() -> None:
     cfg = SubmarineSMCConfig()
-    calm_wave, calm_tau = cfg.filter_time_constants(0)
+    calm_wave, calm_tau = cfg.filter_time_constants(0, U)
     assert calm_wave == 0.0 and calm_tau == cfg.min_tau_f_s
-    w1, t1 = cfg.filter_time_constants(1)
-    w6, t6 = cfg.filter_time_constants(6)
+    w1, t1 = cfg.filter_time_constants(1, U)
+    w6, t6 = cfg.filter_time_constants(6, U)
     assert w1 < 1.0 < 5.0 < w6 < 10.0  # sea state 6: peak encounter period ~10.8 s
     assert t6 > w6 and t1 >= cfg.min_tau_f_s
 
 
 def test_every_kind_builds_at_the_requested_rate() -> None:
     for kind in CONTROLLER_KINDS:
-        c = build_depth_controller(DepthControlConfig(kind=kind), 0.02, 6)  # type: ignore[arg-type]
+        c = build_depth_controller(DepthControlConfig(kind=kind), 0.02, THESIS_SUBMARINE, 6)  # type: ignore[arg-type]
         assert c.dt == pytest.approx(0.02)
     with pytest.raises(ValueError, match="controller kind"):
         DepthControlConfig(kind="fuzzy")  # type: ignore[arg-type]

@@ -29,6 +29,7 @@ from autopilot.controller import ControlOutput, Reference
 from autopilot.depth_control import ReducedModelController
 from autopilot.guidance import DepthFilterConfig, DepthTargetFilter
 from autopilot.smc import SlidingSurface
+from vehicles import THESIS_SUBMARINE
 
 DT = 0.1
 
@@ -95,7 +96,12 @@ class RecordingInner:
 
 def _filtered(tau: float, states: list[np.ndarray]) -> np.ndarray:
     inner = RecordingInner(DT)
-    ctrl = ReducedModelController(inner, measured_integral=True, wave_filter_s=tau)  # type: ignore[arg-type]
+    ctrl = ReducedModelController(
+        inner,  # type: ignore[arg-type]
+        measured_integral=True,
+        speed_ft_s=THESIS_SUBMARINE.speed_ft_s,
+        wave_filter_s=tau,
+    )
     rest = Reference(x_d=np.zeros(4), xdot_d=np.zeros(4))
     for x in states:
         ctrl.step(x, rest)

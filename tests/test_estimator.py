@@ -26,6 +26,7 @@ from autopilot.estimator import (
 from autopilot.linear_model import is_observable
 from hil.config import ConfigError, from_mapping
 from plant_sim.submarine import Submarine
+from vehicles import THESIS_SUBMARINE
 
 DT = 0.1
 #: Sensor noise of the simulated sensors (the estimator's default noise model).
@@ -87,7 +88,7 @@ def simulate(
         rejected = out.rejected_total
         rows["x"].append(x)
         rows["xh"].append(out.x_hat)
-        rows["d"].append(vehicle.R_THESIS[:2] @ wave(t, x))
+        rows["d"].append(THESIS_SUBMARINE.R[:2] @ wave(t, x))
         rows["dh"].append(out.disturbance_hat)
         rows["var"].append(out.covariance_diag)
         rows["hm"].append(np.nan if meas.depth_ft is None else meas.depth_ft)
@@ -111,10 +112,10 @@ SETTLE = int(60.0 / DT)  # samples left out while the initial error decays
 
 
 def test_augmented_model_is_the_plant_for_small_angles() -> None:
-    m = augmented_model(vehicle.full_model(), vehicle.U_THESIS)
+    m = augmented_model(vehicle.full_model(THESIS_SUBMARINE), THESIS_SUBMARINE.speed_ft_s)
     plant = Submarine()
     rng = np.random.default_rng(3)
-    R2 = vehicle.R_THESIS[:2]
+    R2 = THESIS_SUBMARINE.R[:2]
     for _ in range(20):
         x = rng.normal(size=4) * [0.3, 1e-3, 1e-3, 10.0]
         u = rng.normal(size=3) * [0.3, 0.3, 50.0]
@@ -125,20 +126,20 @@ def test_augmented_model_is_the_plant_for_small_angles() -> None:
         np.testing.assert_allclose(dz[:3], dx[:3], rtol=1e-12, atol=1e-15)
         # Small-angle (5.9): cos and sin replaced by their first Taylor terms.
         w, theta = x[0], x[2]
-        bound = abs(w) * theta**2 / 2 + vehicle.U_THESIS * abs(theta) ** 3 / 6
+        bound = abs(w) * theta**2 / 2 + THESIS_SUBMARINE.speed_ft_s * abs(theta) ** 3 / 6
         assert abs(dz[3] - dx[3]) <= bound * (1 + 1e-6) + 1e-15
         np.testing.assert_allclose(dz[4:], 0.0)
 
 
 def test_depth_is_what_makes_the_state_observable() -> None:
-    A = augmented_model(vehicle.full_model(), vehicle.U_THESIS).A
+    A = augmented_model(vehicle.full_model(THESIS_SUBMARINE), THESIS_SUBMARINE.speed_ft_s).A
     rows = np.eye(6)
     assert is_observable(A, rows[[1, 2, 3]])  # pitch rate, pitch, depth
     assert not is_observable(A, rows[[1, 2]])  # no depth: h cannot be known
 
 
 def test_process_noise_matches_numerical_integral() -> None:
-    A = augmented_model(vehicle.full_model(), vehicle.U_THESIS).A
+    A = augmented_model(vehicle.full_model(THESIS_SUBMARINE), THESIS_SUBMARINE.speed_ft_s).A
     q = EstimatorConfig().process_density()
     dt = 0.5
     Qc = np.diag(q**2)
@@ -163,7 +164,7 @@ def test_wave_only_heave_velocity_beats_differentiating_depth() -> None:
     run = simulate(KalmanEstimator(DT), 400.0, sine_heave())
     w, w_hat = run.x[SETTLE:, 0], run.x_hat[SETTLE:, 0]
     # w = h' + U theta from (5.9), with h' by finite differences of the sensor.
-    w_fd = np.diff(run.depth_meas) / DT + vehicle.U_THESIS * run.pitch_meas[1:]
+    w_fd = np.diff(run.depth_meas) / DT + THESIS_SUBMARINE.speed_ft_s * run.pitch_meas[1:]
     fd_error = rms(w_fd[SETTLE - 1 :] - w)
     error = rms(w_hat - w)
     assert error < 0.1 * fd_error  # measured: 0.018 against 0.28 ft/s
@@ -266,7 +267,7 @@ def test_disturbance_estimate_follows_a_heave_force_step() -> None:
     def step(t: float, _x: np.ndarray) -> np.ndarray:
         return np.array([step_lbf if t >= t_step else 0.0, 0.0])
 
-    truth = vehicle.R_THESIS[0, 0] * step_lbf
+    truth = THESIS_SUBMARINE.R[0, 0] * step_lbf
     k0 = int(t_step / DT)
     exact = simulate(
         KalmanEstimator(DT),
@@ -293,7 +294,7 @@ def test_disturbance_estimate_follows_a_pitch_moment_step() -> None:
     def step(t: float, _x: np.ndarray) -> np.ndarray:
         return np.array([0.0, step_lbf_ft if t >= t_step else 0.0])
 
-    truth = vehicle.R_THESIS[1, 1] * step_lbf_ft
+    truth = THESIS_SUBMARINE.R[1, 1] * step_lbf_ft
     run = simulate(
         KalmanEstimator(DT),
         120.0,
@@ -318,10 +319,14 @@ def test_pass_through_takes_the_measurement_and_holds_gaps() -> None:
 
 def test_build_estimator_switches_by_configuration() -> None:
     assert isinstance(
-        build_estimator(from_mapping(EstimatorConfig, {"kind": "pass_through"}), DT),
+        build_estimator(
+            from_mapping(EstimatorConfig, {"kind": "pass_through"}), DT, THESIS_SUBMARINE
+        ),
         PassThroughEstimator,
     )
-    kalman = build_estimator(from_mapping(EstimatorConfig, {"depth_noise_ft": 0.05}), DT)
+    kalman = build_estimator(
+        from_mapping(EstimatorConfig, {"depth_noise_ft": 0.05}), DT, THESIS_SUBMARINE
+    )
     assert isinstance(kalman, KalmanEstimator)
     assert kalman.config.depth_noise_ft == 0.05
     with pytest.raises(ConfigError, match="kind"):
@@ -366,11 +371,11 @@ class ReferenceKalman:
 
     def __init__(self, dt: float, cfg: EstimatorConfig) -> None:
         A = np.zeros((6, 6))
-        A[:3, :3] = vehicle.A_THESIS
+        A[:3, :3] = THESIS_SUBMARINE.A
         A[0, 4] = A[1, 5] = 1.0
-        A[3, 0], A[3, 2] = 1.0, -cfg.speed_ft_s
+        A[3, 0], A[3, 2] = 1.0, -THESIS_SUBMARINE.speed_ft_s
         B = np.zeros((6, 3))
-        B[:3] = vehicle.B_THESIS
+        B[:3] = THESIS_SUBMARINE.B
         M = np.zeros((9, 9))
         M[:6, :6], M[:6, 6:] = A, B
         E = scipy.linalg.expm(M * dt)

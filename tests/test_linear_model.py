@@ -8,6 +8,7 @@ from scipy.linalg import expm
 
 from autopilot.linear_model import LinearModel, discretise, is_observable
 from autopilot.vehicle import reduced_model
+from vehicles import THESIS_SUBMARINE
 
 
 def test_shapes_are_checked() -> None:
@@ -26,7 +27,7 @@ def test_matrices_are_read_only() -> None:
 
 
 def test_zoh_discretisation_matches_expm() -> None:
-    m = reduced_model()
+    m = reduced_model(THESIS_SUBMARINE)
     dt = 0.1
     d = discretise(m, dt)
     np.testing.assert_allclose(d.Ad, expm(m.A * dt), rtol=1e-12)
@@ -44,7 +45,7 @@ def test_zoh_discretisation_matches_expm() -> None:
 
 def test_bad_sample_time() -> None:
     with pytest.raises(ValueError, match="positive"):
-        discretise(reduced_model(), 0.0)
+        discretise(reduced_model(THESIS_SUBMARINE), 0.0)
 
 
 def test_observability_rank() -> None:

@@ -35,6 +35,7 @@ from tools.live import (
     check_connect_url,
     open_stream,
 )
+from vehicles import THESIS_SUBMARINE
 
 REPO = Path(__file__).resolve().parents[1]
 DURATION_S = 20.0
@@ -143,7 +144,7 @@ def test_live_series_match_the_offline_recording(chunks: list, offline: tm.Serie
 def test_plane_commands_stay_in_their_limits(chunks: list) -> None:
     t, cmd = series(chunks, tm.plane_path("bow", "cmd"))
     assert t.size > DURATION_S * RATE_HZ / 2
-    assert np.all(np.abs(cmd) <= rrd.PLANE_LIMIT_DEG + 1e-3)
+    assert np.all(np.abs(cmd) <= THESIS_SUBMARINE.planes.limit_deg + 1e-3)  # the run's vehicle
 
 
 def test_blueprint_is_in_the_file(run: tuple[Path, Path, LiveTap]) -> None:

@@ -25,6 +25,7 @@ from tests.closed_loop import (
     tail,
 )
 from tests.config_checks import assert_field_rejected
+from vehicles import THESIS_SUBMARINE
 
 START = np.array([0.0, 0.0, 0.0, 30.0])
 
@@ -33,13 +34,13 @@ def test_discrete_gain_agrees_with_the_continuous_lqr() -> None:
     # At dt = 0.1 s (closed-loop poles below 0.6 rad/s) the sampled design is close to
     # the continuous LQR with the same weights; a wrong augmentation would not be.
     cfg = LqiConfig()
-    m = depth_pitch_model(vehicle.full_model(), vehicle.U_THESIS)
+    m = depth_pitch_model(vehicle.full_model(THESIS_SUBMARINE), THESIS_SUBMARINE.speed_ft_s)
     Ac = np.zeros((6, 6))
     Ac[:4, :4] = m.A
     Ac[4, H] = Ac[5, THETA] = 1.0
     Bc = np.vstack([m.B, np.zeros((2, 2))])
-    Kc, _, _ = control.lqr(Ac, Bc, *bryson_weights(cfg))
-    Kd = lqi_gain(cfg, vehicle.full_model(), vehicle.U_THESIS)
+    Kc, _, _ = control.lqr(Ac, Bc, *bryson_weights(cfg, THESIS_SUBMARINE.planes.limit_deg))
+    Kd = lqi_gain(cfg, vehicle.full_model(THESIS_SUBMARINE), THESIS_SUBMARINE.speed_ft_s, 30.0)
     np.testing.assert_allclose(Kd, Kc, rtol=0.1, atol=1e-3 * np.abs(Kc).max())
 
 
@@ -48,7 +49,7 @@ def test_feed_forward_makes_the_design_model_follow_the_reference() -> None:
     x_d = np.array([0.2, 0.0, 0.0, 40.0])
     xdot_d = np.array([0.004, 0.0, 0.0, 0.2])
     u_ff = ctrl.feed_forward(x_d, xdot_d)
-    xdot = vehicle.full_model().derivative(x_d[:3], np.append(u_ff, 0.0))
+    xdot = vehicle.full_model(THESIS_SUBMARINE).derivative(x_d[:3], np.append(u_ff, 0.0))
     np.testing.assert_allclose(xdot[:2], xdot_d[:2], atol=1e-12)
 
 
@@ -70,7 +71,7 @@ def test_constant_heave_load_is_rejected_by_the_integrals() -> None:
     assert np.max(np.abs(run.x[last, THETA])) < np.deg2rad(0.01)
     # At w = Q = theta = 0 the planes must cancel the load alone: B_n u = -R_n d (5.1).
     planes = np.linalg.solve(
-        vehicle.B_THESIS[:2, :2], -vehicle.R_THESIS[:2] @ np.array([HALF_BOW_HEAVE_LBF, 0.0])
+        THESIS_SUBMARINE.B[:2, :2], -THESIS_SUBMARINE.R[:2] @ np.array([HALF_BOW_HEAVE_LBF, 0.0])
     )
     np.testing.assert_allclose(run.u[-1], planes, rtol=1e-3)
     assert abs(run.x[-1, W]) < 1e-3
@@ -145,9 +146,11 @@ def test_configuration_loads_from_a_toml_table() -> None:
 
 
 def test_model_without_both_planes_is_rejected() -> None:
-    one_plane = vehicle.full_model().with_B(vehicle.B_THESIS[:, :1])
+    one_plane = vehicle.full_model(THESIS_SUBMARINE).with_B(THESIS_SUBMARINE.B[:, :1])
     with pytest.raises(ValueError, match="dB, dS"):
         LqiController(model=one_plane)
-    no_bow = vehicle.full_model().with_B(vehicle.B_THESIS * np.array([0.0, 1.0, 1.0]))
+    no_bow = vehicle.full_model(THESIS_SUBMARINE).with_B(
+        THESIS_SUBMARINE.B * np.array([0.0, 1.0, 1.0])
+    )
     with pytest.raises(ValueError, match="singular"):
         LqiController(model=no_bow)

@@ -74,10 +74,9 @@ def test_a_model_error_changes_the_simulated_truth() -> None:
     )
     fast = Plant(_truth({"U_kn": {"offset": 2.0}}))
     assert fast.hull.speed_ft_s == fast.vehicle.speed_ft_s > THESIS_SUBMARINE.speed_ft_s
-    sea = fast.config.sea.events[0].sea
-    assert fast.sea_config.events[0].sea.speed_ft_s == pytest.approx(
-        sea.speed_ft_s * fast.vehicle.speed_ft_s / THESIS_SUBMARINE.speed_ft_s
-    )
+    # The sea gives no speed: it is met at the truth's.
+    assert fast.config.sea.events[0].sea.speed_ft_s is None
+    assert fast.sea_config.events[0].sea.speed_ft_s == pytest.approx(fast.vehicle.speed_ft_s)
 
 
 @pytest.mark.parametrize(

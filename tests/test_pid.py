@@ -25,19 +25,22 @@ from tests.closed_loop import (
     tail,
 )
 from tests.config_checks import assert_field_rejected
+from vehicles import THESIS_SUBMARINE
 
 
 def test_allocation_gain_matches_the_plant_in_steady_state() -> None:
     # Hold a small stern plane on the (nonlinear-kinematics) plant until it settles and
     # compare the depth rate per pitch with K_theta derived from (2.4).
-    k_theta, k_bow = steady_depth_rate_gains(vehicle.full_model(), vehicle.U_THESIS)
+    k_theta, k_bow = steady_depth_rate_gains(
+        vehicle.full_model(THESIS_SUBMARINE), THESIS_SUBMARINE.speed_ft_s
+    )
     plant = Submarine(SubmarineParams(free_surface=False))
     x = plant.initial_state(100.0)
     for k in range(6000):
         x = plant.step(x, np.array([0.0, np.deg2rad(1.0), 0.0]), no_disturbance, k * DT, DT)
-    rate = x[W] * np.cos(x[THETA]) - vehicle.U_THESIS * np.sin(x[THETA])
+    rate = x[W] * np.cos(x[THETA]) - THESIS_SUBMARINE.speed_ft_s * np.sin(x[THETA])
     assert -rate / x[THETA] == pytest.approx(k_theta, rel=0.02)
-    assert 3.0 < k_theta < vehicle.U_THESIS
+    assert 3.0 < k_theta < THESIS_SUBMARINE.speed_ft_s
     assert 0.5 < k_bow < 1.0
 
 
@@ -46,7 +49,7 @@ def test_deeper_reference_pitches_bow_down_with_stern_plane_down() -> None:
     assert out.telemetry["theta_c_rad"] < 0.0
     # Positive stern plane gives negative pitch acceleration (B[Q, dS] < 0): bow down.
     assert out.u[vehicle.STERN] > 0.0
-    assert vehicle.B_THESIS[vehicle.Q, vehicle.STERN] * out.u[vehicle.STERN] < 0.0
+    assert THESIS_SUBMARINE.B[vehicle.Q, vehicle.STERN] * out.u[vehicle.STERN] < 0.0
 
 
 def test_smooth_depth_step_converges_in_calm_water() -> None:
@@ -78,12 +81,12 @@ def test_constant_heave_load_is_rejected_by_the_integral() -> None:
     assert np.max(np.abs(30.0 - run.x[last, H])) < 0.02
     # Equilibrium of (2.4) with h' = 0 in (5.9) (w = U tan theta), Q = 0 and the bow plane
     # at zero: the pitch and stern plane the integrals must have found.
-    A, B, R = vehicle.A_THESIS, vehicle.B_THESIS, vehicle.R_THESIS
+    A, B, R = THESIS_SUBMARINE.A, THESIS_SUBMARINE.B, THESIS_SUBMARINE.R
     load = R[:2] @ np.array([HALF_BOW_HEAVE_LBF, 0.0])
 
     def residual(p: np.ndarray) -> np.ndarray:
         theta, stern = p
-        w = vehicle.U_THESIS * np.tan(theta)
+        w = THESIS_SUBMARINE.speed_ft_s * np.tan(theta)
         return A[:2, W] * w + A[:2, THETA] * theta + B[:2, vehicle.STERN] * stern + load
 
     theta, stern = fsolve(residual, np.zeros(2), xtol=1e-12)

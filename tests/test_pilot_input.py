@@ -9,21 +9,21 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from autopilot import vehicle
 from autopilot.guidance import braking_speed
 from autopilot.pilot_input import (
     AXIS_UNUSED,
-    HEAVE_ACCEL_FULL,
-    PITCH_ACCEL_FULL,
     PilotInputConfig,
+    PlaneMix,
     Sticks,
     climb_lead_ft,
-    manual_planes,
-    pitch_hold,
-    plane_mix,
     shape,
     sticks_from_manual_control,
 )
+from vehicles import THESIS_SUBMARINE
+
+MIX = PlaneMix(THESIS_SUBMARINE)
+HEAVE_ACCEL_FULL = MIX.heave_accel_full
+PITCH_ACCEL_FULL = MIX.pitch_accel_full
 
 LINEAR = PilotInputConfig(deadzone=0.0, expo=0.0)
 
@@ -57,15 +57,15 @@ def test_shape_is_odd_monotone_and_bounded(v: float, dz: float, expo: float) -> 
 
 
 def test_plane_mix_decouples_heave_and_pitch() -> None:
-    b = vehicle.B_THESIS[:2, :2]
-    w_dot, q_dot = b @ manual_planes(Sticks(heave=1.0))
+    b = THESIS_SUBMARINE.B[:2, :2]
+    w_dot, q_dot = b @ MIX.manual(Sticks(heave=1.0))
     assert w_dot == pytest.approx(-HEAVE_ACCEL_FULL) and abs(q_dot) < 1e-12
-    w_dot, q_dot = b @ manual_planes(Sticks(pitch=1.0))
+    w_dot, q_dot = b @ MIX.manual(Sticks(pitch=1.0))
     assert q_dot == pytest.approx(-PITCH_ACCEL_FULL) and abs(w_dot) < 1e-12
     # Full single-axis stick puts one plane at its limit, no further.
     for sticks in (Sticks(heave=1.0), Sticks(pitch=-1.0)):
-        assert np.max(np.abs(manual_planes(sticks))) == pytest.approx(vehicle.PLANE_LIMIT_RAD)
-    assert np.all(np.abs(plane_mix(1.0, 1.0)) <= vehicle.PLANE_LIMIT_RAD)
+        assert np.max(np.abs(MIX.manual(sticks))) == pytest.approx(THESIS_SUBMARINE.plane_limit_rad)
+    assert np.all(np.abs(MIX.planes(1.0, 1.0)) <= THESIS_SUBMARINE.plane_limit_rad)
 
 
 @given(st.floats(0.0, 5.0))
@@ -84,10 +84,10 @@ def test_config_is_validated() -> None:
 def test_pitch_hold_levels_the_design_model() -> None:
     """STABILIZE on (2.4) from 2 deg nose up, no pilot input: level within 0.05 deg in
     60 s, and the planes never beyond their limit."""
-    a, b = vehicle.A_THESIS, vehicle.B_THESIS[:, :2]
+    a, b = THESIS_SUBMARINE.A, THESIS_SUBMARINE.B[:, :2]
     x, dt, config = np.array([0.0, 0.0, math.radians(2.0)]), 0.02, PilotInputConfig()
     for _ in range(round(60.0 / dt)):
-        u = pitch_hold(Sticks(), float(x[2]), float(x[1]), config)
-        assert np.all(np.abs(u) <= vehicle.PLANE_LIMIT_RAD)
+        u = MIX.pitch_hold(Sticks(), float(x[2]), float(x[1]), config)
+        assert np.all(np.abs(u) <= THESIS_SUBMARINE.plane_limit_rad)
         x = x + dt * (a @ x + b @ u)
     assert abs(math.degrees(x[2])) < 0.05

@@ -10,6 +10,7 @@ from plant_sim.plant import Plant, PlantConfig
 from plant_sim.sensors import sensor_preset
 from plant_sim.submarine import H
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
+from vehicles import THESIS_SUBMARINE
 
 
 def _sea(state: int, seed: int = 0) -> SeaScheduleConfig:
@@ -44,8 +45,8 @@ def test_a_priori_tank_holds_the_hull_against_mean_suction() -> None:
     # M_e cancelling Table 2.3's b at sea state 6: -R[0] d_mean / B[0, 2].
     from autopilot import vehicle
 
-    d = vehicle.mean_wave_load(6)
-    tank = -float(vehicle.R_THESIS[0] @ d) / vehicle.B_THESIS[0, 2]
+    d = vehicle.mean_wave_load(THESIS_SUBMARINE, 6)
+    tank = -float(THESIS_SUBMARINE.R[0] @ d) / THESIS_SUBMARINE.B[0, 2]
     p = Plant(PlantConfig(initial_depth_ft=30.0, initial_tank_slug=tank, sea=_sea(6)))
     trimmed = Plant(PlantConfig(initial_depth_ft=30.0, sea=_sea(6)))
     for _ in range(600):

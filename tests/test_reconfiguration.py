@@ -27,13 +27,14 @@ from hil.inprocess import RunRecord, simulate
 from hil.scenario import inprocess_spec, load_scenario
 from plant_sim.actuators import Servo
 from plant_sim.events import ScheduledEvent
+from vehicles import THESIS_SUBMARINE
 
 DT = 0.02
 
 
 # -- the law on the remaining columns ---------------------------------------------------------
 def test_allocator_holds_an_input_and_solves_the_other_by_weighted_least_squares() -> None:
-    G = vehicle.B_THESIS[:2, :2]
+    G = THESIS_SUBMARINE.B[:2, :2]
     weights = np.array([1.0 / 0.066, 3.0 / 1.1e-3])
     alloc = Allocator(G, InputLimits.symmetric(0.5, 2), weights)
     wanted = np.array([0.3, -0.1])
@@ -52,8 +53,8 @@ def test_allocator_holds_an_input_and_solves_the_other_by_weighted_least_squares
 
 
 def test_held_input_is_commanded_where_it_is_and_the_law_uses_the_other() -> None:
-    model = vehicle.reduced_model()
-    limits = InputLimits.symmetric(vehicle.PLANE_LIMIT_RAD, 2)
+    model = vehicle.reduced_model(THESIS_SUBMARINE)
+    limits = InputLimits.symmetric(THESIS_SUBMARINE.plane_limit_rad, 2)
     config = SMCConfig(lambda_diag=(0.05, 0.1), phi=(0.04, 6e-4), k_nom=(0.012, 1.8e-4))
     smc = StandardSMC(model, 0.1, config, limits)
     x, ref, theta = np.array([0.2, 0.001]), Reference.hold(np.zeros(2)), np.array([0.0])
@@ -74,7 +75,7 @@ def test_held_input_is_commanded_where_it_is_and_the_law_uses_the_other() -> Non
 def _servo_run(jam_at_s: float | None, seconds: float = 60.0) -> tuple[list[bool], Servo]:
     """The plant's servo under a varied command, watched by the servo observer."""
     servo = Servo()
-    obs = ServoObserver(ServoObserverConfig(), DT)
+    obs = ServoObserver(ServoObserverConfig(), DT, THESIS_SUBMARINE.planes)
     rng = np.random.default_rng(3)
     flags, cmd = [], 0.0
     for k in range(round(seconds / DT)):
@@ -94,7 +95,7 @@ def test_servo_observer_follows_a_healthy_servo_without_alarm() -> None:
 
 
 def test_servo_observer_takes_a_faster_servo_for_healthy() -> None:
-    obs = ServoObserver(ServoObserverConfig(), DT)
+    obs = ServoObserver(ServoObserverConfig(), DT, THESIS_SUBMARINE.planes)
     position, rng = 0.0, np.random.default_rng(4)
     for k in range(round(30.0 / DT)):
         cmd = float(rng.uniform(-0.5, 0.5)) if k % 50 == 0 else position
@@ -112,7 +113,7 @@ def test_servo_observer_flags_a_jam_within_its_persistence() -> None:
 # -- plane states -------------------------------------------------------------------------------
 def test_plane_states_lost_sent_to_its_mean_angle_then_back() -> None:
     config = ReconfigurationConfig()
-    planes = PlaneReconfiguration(config, DT)
+    planes = PlaneReconfiguration(config, DT, THESIS_SUBMARINE)
     for _ in range(round(5 * config.lost_mean_s / DT)):  # long at 0.1 rad
         planes.update([0.1, 0.0], [0.1, 0.0])
     for _ in range(round(0.5 / DT)):  # then a swing to 0.2 rad
@@ -132,7 +133,7 @@ def test_plane_states_lost_sent_to_its_mean_angle_then_back() -> None:
 
 def test_plane_states_lost_sent_to_the_failsafe_angle_on_the_servo_model_then_back() -> None:
     config = ReconfigurationConfig(lost_plane_angle_deg=-2.0)
-    planes = PlaneReconfiguration(config, DT)
+    planes = PlaneReconfiguration(config, DT, THESIS_SUBMARINE)
     d = planes.update([0.1, 0.0], [0.1, 0.0])
     assert d.states == ("ok", "ok") and not d.held
     d = planes.update([0.1, 0.0], [None, 0.0], ("lost", "ok"))
@@ -154,7 +155,7 @@ def test_plane_states_lost_sent_to_the_failsafe_angle_on_the_servo_model_then_ba
 
 
 def test_reported_jam_is_held_and_released_with_the_flag() -> None:
-    planes = PlaneReconfiguration(ReconfigurationConfig(), DT)
+    planes = PlaneReconfiguration(ReconfigurationConfig(), DT, THESIS_SUBMARINE)
     planes.update([0.0, 0.0], [0.0, 0.0])
     d = planes.update([0.0, 0.0], [0.0, 0.2], ("ok", "jammed"))
     assert d.states == ("ok", "jammed") and d.held == {1: 0.2}
@@ -164,7 +165,7 @@ def test_reported_jam_is_held_and_released_with_the_flag() -> None:
 
 
 def test_disabled_reconfiguration_keeps_every_plane() -> None:
-    planes = PlaneReconfiguration(ReconfigurationConfig(enabled=False), DT)
+    planes = PlaneReconfiguration(ReconfigurationConfig(enabled=False), DT, THESIS_SUBMARINE)
     d = planes.update([0.0, 0.0], [0.3, None], ("jammed", "lost"))
     assert d.states == ("ok", "ok") and not d.held
 
@@ -218,9 +219,9 @@ def test_bow_jam_leaves_the_allocation_and_the_depth_is_held() -> None:
     # Kept in the allocation (the thesis's controller), the bow is asked for what it
     # cannot give: commanded into its limit for much of the jam.
     kept = _closed_loop(JAM, enabled=False)
-    limit = vehicle.PLANE_LIMIT_RAD - 1e-3
+    limit = THESIS_SUBMARINE.plane_limit_rad - 1e-3
     assert np.mean(np.abs(kept.planes_cmd_rad[after, 0]) >= limit) > 0.2
-    assert not np.any(np.abs(rec.planes_cmd_rad[after, 1]) > vehicle.PLANE_LIMIT_RAD)
+    assert not np.any(np.abs(rec.planes_cmd_rad[after, 1]) > THESIS_SUBMARINE.plane_limit_rad)
     assert _depth_error(rec, 30.0).max() < 2.5
 
 

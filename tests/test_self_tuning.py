@@ -28,12 +28,13 @@ from autopilot.self_tuning import (
 )
 from hil.config import ConfigError, from_mapping
 from plant_sim.submarine import Submarine
+from vehicles import THESIS_SUBMARINE
 
-LIMIT = vehicle.PLANE_LIMIT_RAD
+LIMIT = THESIS_SUBMARINE.plane_limit_rad
 SERVO_T_S = 0.82
 #: Heave force (lbf) giving 0.005 ft/s^2 of heave acceleration through R of (2.4),
 #: about a fifth of what the bow plane can produce at full deflection.
-MODERATE_HEAVE_LBF = 0.005 / vehicle.R_THESIS[0, 0]
+MODERATE_HEAVE_LBF = 0.005 / THESIS_SUBMARINE.R[0, 0]
 
 
 # ---------------------------------------------------------------- RLS alone
@@ -239,7 +240,7 @@ def test_calm_water_depth_step_converges() -> None:
 
 
 def test_identifies_a_stern_plane_loss_and_flags_it() -> None:
-    B = np.array(vehicle.B_THESIS)
+    B = np.array(THESIS_SUBMARINE.B)
     B[:, vehicle.STERN] *= 0.5  # the stern plane has lost half its effectiveness
     ctrl = SelfTuningController()
     run = closed_loop(ctrl, Submarine(B=B), calm)

@@ -8,7 +8,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
-from autopilot import vehicle
 from plant_sim.submarine import (
     THETA,
     H,
@@ -19,6 +18,7 @@ from plant_sim.submarine import (
     depth_rate,
     no_disturbance,
 )
+from vehicles import THESIS_SUBMARINE
 
 
 def _run(sub: Submarine, x: np.ndarray, u: np.ndarray, dt: float, t_end: float) -> np.ndarray:
@@ -33,7 +33,7 @@ def test_linear_part_matches_matrix_exponential() -> None:
     u = np.array([0.2, -0.1, 30.0])
     x = _run(sub, x0, u, 0.1, 20.0)
     # Exact solution of the 3-state LTI part with constant input.
-    A, B = vehicle.A_THESIS, vehicle.B_THESIS
+    A, B = THESIS_SUBMARINE.A, THESIS_SUBMARINE.B
     M = np.zeros((4, 4))
     M[:3, :3] = A
     M[:3, 3] = B @ u
@@ -123,7 +123,7 @@ def _numpy_rk4_step(sub: Submarine, x: np.ndarray, u: np.ndarray, d: np.ndarray,
     """An independent RK4 step of (2.5) + (5.9) with numpy products and a constant d."""
 
     def f(s: np.ndarray) -> np.ndarray:
-        rates = vehicle.A_THESIS @ s[:3] + vehicle.B_THESIS @ u + vehicle.R_THESIS @ d
+        rates = THESIS_SUBMARINE.A @ s[:3] + THESIS_SUBMARINE.B @ u + THESIS_SUBMARINE.R @ d
         h_rate = s[W] * np.cos(s[THETA]) - sub.speed_ft_s * np.sin(s[THETA])
         return np.append(rates, h_rate)
 
@@ -147,7 +147,7 @@ def test_float_arithmetic_matches_numpy_products(
     """The plain-float derivative and RK4 step against numpy's matrix products."""
     sub = Submarine(SubmarineParams(free_surface=False))
     xa, ua, da = np.array(x), np.array(u), np.array(d)
-    A, B, R = vehicle.A_THESIS, vehicle.B_THESIS, vehicle.R_THESIS
+    A, B, R = THESIS_SUBMARINE.A, THESIS_SUBMARINE.B, THESIS_SUBMARINE.R
     expected = np.append(A @ xa[:3] + B @ ua + R @ da, depth_rate(xa[W], xa[THETA], sub.speed_ft_s))
     # Rounding of the sums: relative to the sum of the terms' magnitudes.
     magnitude = np.append(

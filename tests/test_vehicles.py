@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from autopilot import vehicle as design
+from autopilot.core import AutopilotConfig, DepthAutopilot
 from hil.config import ConfigError, load_toml
 from plant_sim.actuators import ServoConfig
+from plant_sim.plant import Plant, PlantConfig
 from plant_sim.submarine import Submarine
 from vehicles import THESIS_SUBMARINE, load_vehicle
 from vehicles.description import VEHICLE_DIR, vehicle_from_mapping
@@ -30,13 +32,26 @@ def test_the_thesis_vehicle_holds_the_printed_numbers_of_2_4() -> None:
     assert not v.A.flags.writeable
 
 
-def test_both_processes_read_the_same_description() -> None:
-    sub = Submarine()
-    np.testing.assert_array_equal(sub.A, design.A_THESIS)
-    np.testing.assert_array_equal(sub.B, design.B_THESIS)
-    assert sub.speed_ft_s == design.U_THESIS == THESIS_SUBMARINE.speed_ft_s
+@pytest.mark.parametrize("name", ["thesis_submarine"])
+def test_both_processes_read_the_same_description(name: str) -> None:
+    v = load_vehicle(name)
+    plant = Plant(PlantConfig(vehicle=name))
+    np.testing.assert_array_equal(plant.hull.A, v.A)
+    np.testing.assert_array_equal(plant.hull.B, v.B)
+    assert plant.hull.speed_ft_s == v.speed_ft_s
+    assert plant.actuators.bow.config.time_constant_s == v.planes.time_constant_s
+    assert plant.actuators.stern.limit_rad == pytest.approx(v.plane_limit_rad)
+    assert plant.actuators.pump.config.limit_slug == v.tank.limit_slug
+    core = DepthAutopilot(AutopilotConfig(vehicle=name))
+    assert core.design is v
+    np.testing.assert_array_equal(design.full_model(core.design).A, v.A)
+    assert core.controller.inner.limits.upper.tolist() == [v.plane_limit_rad] * 2  # type: ignore[attr-defined]
+
+
+def test_the_defaults_of_the_devices_are_the_thesis_vehicles() -> None:
     assert ServoConfig().time_constant_s == THESIS_SUBMARINE.planes.time_constant_s
-    assert np.deg2rad(ServoConfig().limit_deg) == pytest.approx(design.PLANE_LIMIT_RAD)
+    assert np.deg2rad(ServoConfig().limit_deg) == pytest.approx(THESIS_SUBMARINE.plane_limit_rad)
+    assert Submarine().speed_ft_s == THESIS_SUBMARINE.speed_ft_s
 
 
 def test_an_unknown_key_or_vehicle_is_an_error_naming_it() -> None:

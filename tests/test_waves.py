@@ -22,6 +22,7 @@ from plant_sim.waves import (
     SeaScheduleConfig,
     WaveField,
 )
+from vehicles import THESIS_SUBMARINE
 
 #: g in ft/s^2 and m/s^2, written out here rather than taken from the code under test.
 G_FT = 9.80665 / 0.3048
@@ -252,7 +253,9 @@ def test_single_component_decays_exp_kh_first_and_exp_2kh_second_order(
     seed: int, h: float, t: float
 ) -> None:
     cfg = SeaConfig(sea_state=3, load_model="full", n_components=1, seed=seed)
-    loads = FullWaveLoads(WaveField.from_config(cfg), cfg)
+    loads = FullWaveLoads(
+        WaveField.from_config(cfg), cfg.at_speed(THESIS_SUBMARINE), THESIS_SUBMARINE
+    )
     k = loads.field.omega[0] ** 2 / G_FT
     surface, deep = loads.parts(t, state(h=0.0)), loads.parts(t, state(h=h))
     assert deep.z1 == pytest.approx(surface.z1 * math.exp(-k * h), rel=1e-9, abs=1e-12)
@@ -442,12 +445,12 @@ def test_scalar_elevation_and_loads_equal_a_fresh_numpy_evaluation(
         assert float(loads.elevation_ft(t)) == float(field.elevation_ft(np.array([t]))[0])
         z, m = loads(t, state(h=h, theta=theta))
         if model == "affine":
-            a, b, c, d = waves.AFFINE_TABLE[5]
+            a, b, c, d = THESIS_SUBMARINE.sea_loads[5]
             expected = (a * v + b, c * v + d)
         else:
             fh = f * np.exp(-k * h)
             s, co = float(np.sum(fh * np.sin(arg))), float(np.sum(fh * np.cos(arg)))
-            gains = waves.load_gains(cfg.heading_rad, cfg.speed_ft_s)
+            gains = waves.load_gains(cfg.heading_rad, THESIS_SUBMARINE.speed_ft_s)
             z2 = -gains.z2 * s**2
             expected = (gains.z1 * s + z2, gains.m1 * co - 0.1 * 286.0 * theta * z2)
         scale = 1e-9 * (abs(expected[0]) + abs(expected[1]) + 1.0)

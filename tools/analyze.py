@@ -45,7 +45,6 @@ from typing import Any, Final
 
 import numpy as np
 
-from autopilot import vehicle
 from hil import runner
 from hil.can_db import PLANE_CMD, PLANE_CMD_ID, FrameError, FrameValidator, Rejected, decode
 from hil.scenario import GcsAction, RunSettings, Scenario
@@ -60,7 +59,6 @@ from tools.metrics import (
 
 Metrics = dict[str, Any]
 
-PLANE_LIMIT_DEG: Final = float(np.degrees(vehicle.PLANE_LIMIT_RAD))
 SEQ_MODULO: Final = 256
 
 
@@ -224,7 +222,10 @@ def tracking_metrics(run: tm.RunLogs, settle_s: float, cutoff_hz: float | None) 
     rate = run.rate_hz or (1.0 / float(np.median(np.diff(t))) if t.size > 1 else 1.0)
     scenario = rebuilt_scenario(run, rate)
     ref, source = depth_reference(run, scenario, t, float(depth[0]))
-    cutoff = cutoff_hz or wave_band_cutoff_hz(runner.sea_state_of(scenario), scenario.run.rate_hz)
+    truth = run.vehicle
+    cutoff = cutoff_hz or wave_band_cutoff_hz(
+        runner.sea_state_of(scenario), scenario.run.rate_hz, truth.speed_ft_s
+    )
     out: Metrics = dict(
         depth_run_metrics(
             t,
@@ -233,7 +234,7 @@ def tracking_metrics(run: tm.RunLogs, settle_s: float, cutoff_hz: float | None) 
             np.array([r.theta_rad for r in rows]),
             np.array([[r.bow_rad, r.stern_rad] for r in rows]),
             settle_s=settle_s,
-            plane_limit_rad=vehicle.PLANE_LIMIT_RAD,
+            plane_limit_rad=truth.plane_limit_rad,
             hf_cutoff_hz=cutoff,
             at_surface=np.array([bool(r.at_surface) for r in rows]),
         )
@@ -266,7 +267,7 @@ def can_timing(run: tm.RunLogs, settle_s: float) -> Metrics:
             commands.append(values)
     for plane, signal in zip(tm.PLANES, ("BowAngleCmd", "SternAngleCmd"), strict=True):
         cmd = [c[signal] for c in commands]
-        out[f"{plane}_cmd_saturation_pct"] = saturation_pct(cmd, PLANE_LIMIT_DEG)
+        out[f"{plane}_cmd_saturation_pct"] = saturation_pct(cmd, run.vehicle.planes.limit_deg)
     out["can_clock"] = run.can_clock
     return out
 
@@ -409,7 +410,7 @@ def write_plots(
     for k, run in enumerate(runs):
         series = tm.SeriesSet()
         for row in run.truth:
-            series.add(row.time_s, tm.truth_points(row))
+            series.add(row.time_s, tm.truth_points(row, run.vehicle))
         for t, _, m in run.gcs:
             series.add(t, tm.gcs_points(m))
         m = metrics[k] if k < len(metrics) else {}
@@ -424,8 +425,9 @@ def write_plots(
                 if t.size:
                     ax.plot(t, v, label=f"{name} {p}", lw=0.8)
         if filename == "planes.png":
-            for sign in (1, -1):
-                ax.axhline(sign * PLANE_LIMIT_DEG, color="k", ls="--", lw=0.6)
+            for limit in sorted({run.vehicle.planes.limit_deg for run in runs}):
+                for sign in (1, -1):
+                    ax.axhline(sign * limit, color="k", ls="--", lw=0.6)
         if filename == "depth.png":
             ax.invert_yaxis()
         for _, _, window, events in collected:

@@ -58,6 +58,7 @@ from tools.rrd import (
     send_hull,
     send_scene,
 )
+from vehicles import DEFAULT_VEHICLE, Vehicle, load_vehicle
 
 _log = logging.getLogger(__name__)
 
@@ -254,6 +255,7 @@ class LiveTap:
         self._lock = threading.Lock()
         self._clock = tm.GcsClock()
         self._tail: TlogTail | None = None
+        self._design: Vehicle = load_vehicle(DEFAULT_VEHICLE)  # the truth log's (plant.toml)
         self._truth_pending: list[Any] = []
         # Log stamp - simulation time of the latest truth tick (None before the first),
         # and the CAN frames that came before it.
@@ -332,6 +334,7 @@ class LiveTap:
             if self._tail is not None:
                 self._tail.close()
             self._tail = TlogTail(path)
+            self._design = tm.plant_vehicle(self._plant_file())
         rows = []
         offset = None
         for stamp_s, msg in self._tail.read_records():
@@ -347,10 +350,17 @@ class LiveTap:
                 if self._can_pending:
                     self._flush_can()
             self.counts["truth"] += len(rows)
-            self._send((row.time_s, tm.truth_points(row)) for row in rows)
+            self._send((row.time_s, tm.truth_points(row, self._design)) for row in rows)
             self._truth_rows.extend(rows)
             self._send_scene()
         return len(rows)
+
+    def _plant_file(self) -> dict[str, Any]:
+        """The plant.toml next to the truth log (the runner writes it before the start),
+        parsed; empty when there is none."""
+        assert self._tail is not None
+        plant_toml = self._tail.path.parent / "plant.toml"
+        return tomllib.loads(plant_toml.read_text()) if plant_toml.is_file() else {}
 
     def _send_scene(self) -> None:
         """The 3D frames of the truth rows so far (as tools.rrd draws them); the sea comes
@@ -358,10 +368,7 @@ class LiveTap:
         if not self._truth_rows:
             return
         if self._sea is None:
-            assert self._tail is not None
-            plant_toml = self._tail.path.parent / "plant.toml"
-            table = tomllib.loads(plant_toml.read_text()) if plant_toml.is_file() else {}
-            self._sea = (scene.sea_along_hull(table.get("plant")),)
+            self._sea = (scene.sea_along_hull(self._plant_file().get("plant")),)
             send_hull(self.rec)
         # The rows since the last call, after the last one looked at (whose slot they
         # follow): a long run does not rescan its whole truth per poll.

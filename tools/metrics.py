@@ -137,14 +137,15 @@ def false_alarms(
     return count
 
 
-def wave_band_cutoff_hz(sea_state: int, rate_hz: float) -> float:
+def wave_band_cutoff_hz(sea_state: int, rate_hz: float, speed_ft_s: float | None = None) -> float:
     """Where the high-frequency plane power starts: 3x the peak encounter frequency of
-    ``sea_state`` (autopilot.sea_state, head seas at the thesis's speed), in Hz, kept
-    below 0.8 x the Nyquist frequency of ``rate_hz``."""
-    from autopilot import vehicle
+    ``sea_state`` (autopilot.sea_state, head seas at ``speed_ft_s``, None: the default
+    vehicle's), in Hz, kept below 0.8 x the Nyquist frequency of ``rate_hz``."""
     from autopilot.sea_state import design_encounter_frequency
+    from vehicles import DEFAULT_VEHICLE, load_vehicle
 
-    w = design_encounter_frequency(sea_state, vehicle.U_THESIS)
+    speed = load_vehicle(DEFAULT_VEHICLE).speed_ft_s if speed_ft_s is None else speed_ft_s
+    w = design_encounter_frequency(sea_state, speed)
     limit = 0.4 * rate_hz
     return limit if w is None else min(3.0 * w / (2 * np.pi), limit)
 

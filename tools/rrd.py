@@ -26,7 +26,6 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from autopilot import vehicle
 from hil.can_db import FrameError, decode
 from hil.sensor_link import TruthRow
 from tools import scene
@@ -38,7 +37,6 @@ HULL_RGB: Final = (90, 95, 105)
 PLANE_RGB: Final = (230, 140, 40)
 #: The sea, half transparent so that the hull under it shows.
 SEA_RGBA: Final = (40, 120, 220, 110)
-PLANE_LIMIT_DEG: Final = float(np.degrees(vehicle.PLANE_LIMIT_RAD))
 
 
 @dataclass(frozen=True)
@@ -58,8 +56,9 @@ def collect(run: tm.RunLogs) -> tuple[tm.SeriesSet, list[tuple[float, str, str]]
     count of CAN frames that failed to decode (unknown ID, length, CRC), from every log of
     ``run``."""
     series = tm.SeriesSet()
+    design = run.vehicle
     for row in run.truth:
-        series.add(row.time_s, tm.truth_points(row))
+        series.add(row.time_s, tm.truth_points(row, design))
     for t, _, msg in run.gcs:
         series.add(t, tm.gcs_points(msg))
     events = [(e.time_s, e.level, e.text) for e in tm.run_events(run.gcs)]
@@ -114,13 +113,16 @@ def y_range(values: Sequence[np.ndarray], legend_lines: int) -> tuple[float, flo
     return lo, lo + (hi - lo + 0.05 * span) / (1.0 - free)
 
 
-def blueprint(series: tm.SeriesSet | None = None) -> rrb.Blueprint:
+def blueprint(
+    series: tm.SeriesSet | None = None, plane_limit_deg: float | None = None
+) -> rrb.Blueprint:
     """The default layout: time series on the left, the 3D scene and the events on the right.
 
     The recording opens on the whole run: each plot's time axis spans all of it and the
     time panel is paused on ``sim_time``. Legends sit in the top right corner; with the
     run's ``series`` (the offline recording knows them all) each plot's y axis leaves
-    that corner free of data, and a plot of one series has no legend (its name says it).
+    that corner free of data, and a plot of one series has no legend (its name says it);
+    the planes' y axis then spans their limit, ``plane_limit_deg``, too.
     """
     whole_run = rrb.TimeAxis(
         view_range=rrb.TimeRange(
@@ -140,8 +142,8 @@ def blueprint(series: tm.SeriesSet | None = None) -> rrb.Blueprint:
         axis = None
         if series is not None:
             values = [series.get(p)[1] for p in shown]
-            if limit_lines:
-                values.append(np.array([-PLANE_LIMIT_DEG, PLANE_LIMIT_DEG]))
+            if limit_lines and plane_limit_deg is not None:
+                values.append(np.array([-plane_limit_deg, plane_limit_deg]))
             limits = y_range(values, lines)
             axis = rrb.ScalarAxis(range=limits) if limits is not None else None
         views.append(
@@ -304,7 +306,8 @@ def write_recording(
     out = Path(path)
     series, events, damaged = collect(run)
     rec = rr.RecordingStream(APPLICATION_ID, send_properties=False)
-    rec.save(out, default_blueprint=blueprint(series))
+    limit_deg = run.vehicle.planes.limit_deg
+    rec.save(out, default_blueprint=blueprint(series, limit_deg))
     counts: dict[str, int] = {}
     for p in series.paths():
         t, v = series.get(p)
@@ -313,7 +316,7 @@ def write_recording(
     all_t = np.concatenate([series.get(p)[0] for p in series.paths()] or [np.zeros(1)])
     for name, sign in (("upper", 1.0), ("lower", -1.0)):
         bounds = np.array([all_t.min(), all_t.max()])
-        _send_scalars(rec, f"{tm.PLANE_LIMITS}/{name}", bounds, sign * PLANE_LIMIT_DEG * np.ones(2))
+        _send_scalars(rec, f"{tm.PLANE_LIMITS}/{name}", bounds, sign * limit_deg * np.ones(2))
     for t_event, level, text in events:
         rec.set_time(TIMELINE, duration=t_event)
         rec.log(tm.EVENTS, rr.TextLog(text, level=level))

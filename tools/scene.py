@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autopilot import vehicle
+from vehicles import THESIS_SUBMARINE
 
 Array = NDArray[np.float64]
 
@@ -128,8 +129,8 @@ def sail_box(shape: HullShape) -> tuple[Array, Array]:
 
 #: Which way each plane leans for a positive angle: the sign of its heave entry in B.
 PLANE_SIGN: Final = {
-    "bow": float(np.sign(vehicle.B_THESIS[vehicle.W, vehicle.BOW])),
-    "stern": float(np.sign(vehicle.B_THESIS[vehicle.W, vehicle.STERN])),
+    "bow": float(np.sign(THESIS_SUBMARINE.B[vehicle.W, vehicle.BOW])),
+    "stern": float(np.sign(THESIS_SUBMARINE.B[vehicle.W, vehicle.STERN])),
 }
 
 
@@ -157,11 +158,15 @@ def sea_along_hull(plant_table: Mapping[str, Any] | None) -> SurfaceField | None
     configuration table (plant.toml's [plant]); None if there is none."""
     if not plant_table:
         return None
+    from plant_sim.plant import truth_sea
     from plant_sim.runtime import load_plant_config
     from plant_sim.waves import SeaSchedule
+    from vehicles import load_vehicle
 
-    sea = load_plant_config(plant_table).sea
-    schedule = SeaSchedule.from_config(sea)
+    plant = load_plant_config(plant_table)
+    truth = plant.truth_vehicle()
+    sea = truth_sea(plant.sea, load_vehicle(plant.vehicle), truth)  # as plant_sim.plant meets it
+    schedule = SeaSchedule.from_config(sea, truth)
     fields = [loads.field for loads in schedule.loads]  # type: ignore[attr-defined]
     wavenumbers = []
     for field, event in zip(fields, sea.events, strict=True):

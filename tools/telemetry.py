@@ -34,7 +34,7 @@ import json
 import math
 import tomllib
 from collections import defaultdict
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -44,12 +44,13 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from autopilot import vehicle
 from hil.can_db import BOW_STATUS_ID
 from hil.mavlink import mavlink
 from hil.sensor_link import TruthRow, decode_truth
 from hil.tlog import TlogReadResult, read_tlog
 from hil.units import m_to_ft, rad_to_deg
+from vehicles import DEFAULT_VEHICLE, Vehicle, load_vehicle
+from vehicles import TANK as TANK_INPUT
 
 Array = NDArray[np.float64]
 Point = tuple[str, float]
@@ -137,19 +138,26 @@ def gcs_points(msg: Any) -> list[Point]:
     return []
 
 
-def true_disturbance(row: TruthRow) -> tuple[Array, Array]:
-    """(R d, R d + B_tank M_e) of (2.4) for the row's wave loads: [heave ft/s^2, pitch rad/s^2].
+def plant_vehicle(plant_file: Mapping[str, Any]) -> Vehicle:
+    """The vehicle a run's plant.toml (as parsed) simulated (its ``[plant] vehicle``)."""
+    return load_vehicle(str(plant_file.get("plant", {}).get("vehicle", DEFAULT_VEHICLE)))
+
+
+def true_disturbance(row: TruthRow, design: Vehicle) -> tuple[Array, Array]:
+    """(R d, R d + B_tank M_e) of ``design``'s (2.4) for the row's wave loads: [heave
+    ft/s^2, pitch rad/s^2]. ``design``: the vehicle whose model the autopilot's estimate
+    is on (the run's nominal vehicle).
 
     The first is the wave load alone; the second adds the tank's weight, which is
     what the SMCs' estimate rf_i holds (their reduced model (5.1) has no tank input).
     """
-    load = vehicle.R_THESIS[:2] @ np.array([row.z_wave_lbf, row.m_wave_lbf_ft])
-    return load, load + vehicle.B_THESIS[:2, vehicle.TANK] * row.tank_slug
+    load = design.R[:2] @ np.array([row.z_wave_lbf, row.m_wave_lbf_ft])
+    return load, load + design.B[:2, TANK_INPUT] * row.tank_slug
 
 
-def truth_points(row: TruthRow) -> list[Point]:
-    """The plant's ground truth of one tick."""
-    d, d_net = true_disturbance(row)
+def truth_points(row: TruthRow, design: Vehicle) -> list[Point]:
+    """The plant's ground truth of one tick (the disturbance on ``design``'s model)."""
+    d, d_net = true_disturbance(row, design)
     return [
         (DEPTH, row.depth_ft),
         (PITCH, row.theta_rad * _DEG),
@@ -467,6 +475,11 @@ class RunLogs:
     #: The runner's summary.json ({} if there is none).
     summary: dict[str, Any] = field(default_factory=dict)
     logs: dict[str, LogInfo] = field(default_factory=dict)
+
+    @property
+    def vehicle(self) -> Vehicle:
+        """The vehicle the run simulated (plant.toml; the default vehicle without one)."""
+        return plant_vehicle(self.plant)
 
 
 class RunDirError(ValueError):

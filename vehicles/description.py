@@ -16,6 +16,7 @@ s; plane limits in deg (as configured).
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from collections.abc import Mapping
@@ -128,6 +129,11 @@ class Vehicle:
     sea_loads: Mapping[int, tuple[float, float, float, float]] = field(
         default_factory=lambda: MappingProxyType({})
     )
+    #: The autopilot's tuning for this vehicle: a table of ``[autopilot.core]``'s form
+    #: (control, estimator, trim, guidance ...) under which a configuration's own
+    #: ``core`` table is laid (autopilot.runtime.config_from_mapping); empty: the
+    #: code's defaults, which are the thesis submarine's tuning.
+    tuning: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_ft_s) and self.speed_ft_s > 0.0):
@@ -172,6 +178,9 @@ def depth_rate(w: float, theta: float, speed: float) -> float:
 def vehicle_from_mapping(data: Mapping[str, Any], where: str = "vehicle") -> Vehicle:
     """A Vehicle from a parsed vehicle file; unknown keys are errors naming the key."""
     rest = dict(data)
+    tuning = rest.pop("tuning", {})
+    if not isinstance(tuning, Mapping):
+        raise ConfigError(f"{where}.tuning: expected a table of [autopilot.core]'s form")
     loads = rest.pop("sea_loads", {})
     if not isinstance(loads, Mapping):
         raise ConfigError(f"{where}.sea_loads: expected a table of sea state = [a, b, c, d]")
@@ -187,7 +196,11 @@ def vehicle_from_mapping(data: Mapping[str, Any], where: str = "vehicle") -> Veh
             raise ConfigError(f"{where}.sea_loads.{code}: expected 4 finite numbers [a, b, c, d]")
         table[int(code)] = tuple(float(v) for v in values)  # type: ignore[assignment]
     vehicle = from_mapping(Vehicle, rest, where)
-    return replace(vehicle, sea_loads=MappingProxyType(dict(sorted(table.items()))))
+    return replace(
+        vehicle,
+        sea_loads=MappingProxyType(dict(sorted(table.items()))),
+        tuning=MappingProxyType(copy.deepcopy(dict(tuning))),
+    )
 
 
 @functools.cache

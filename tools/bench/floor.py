@@ -28,9 +28,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import solve_continuous_are
 
-from autopilot import vehicle
 from hil.scenario import Scenario, inprocess_spec
-from plant_sim.waves import AFFINE_TABLE, WaveField
+from plant_sim.waves import WaveField, affine_constants
+from vehicles import Vehicle
 
 Array = NDArray[np.float64]
 
@@ -43,17 +43,17 @@ DEPTH_WEIGHT = 0.1
 PLANE_WEIGHT = 1.0
 
 
-def feedback_gain(speed_ft_s: float = vehicle.U_THESIS) -> Array:
+def feedback_gain(truth: Vehicle) -> Array:
     """LQR K (2x4) of [w, Q, theta, h] for u = [dB, dS] = -K e.
 
-    The model is (2.5) with the tank held, and (5.9) linearised at theta = 0:
-    h' = w - U theta.
+    The model is ``truth``'s (2.5) with the tank held, and (5.9) linearised at
+    theta = 0: h' = w - U theta.
     """
     a = np.zeros((4, 4))
-    a[:3, :3] = vehicle.A_THESIS
-    a[3] = [1.0, 0.0, -speed_ft_s, 0.0]
+    a[:3, :3] = truth.A
+    a[3] = [1.0, 0.0, -truth.speed_ft_s, 0.0]
     b = np.zeros((4, 2))
-    b[:3] = vehicle.B_THESIS[:, :2]
+    b[:3] = truth.B[:, :2]
     q = np.diag([0.0, 0.0, 0.0, DEPTH_WEIGHT])
     r = PLANE_WEIGHT * np.eye(2)
     return np.linalg.solve(r, b.T @ solve_continuous_are(a, b, q, r))
@@ -68,19 +68,21 @@ def bare_closed_loop(
     initial_depth_ft: float,
     depth_ref_ft: float,
     gain: Array,
-    speed_ft_s: float = vehicle.U_THESIS,
+    truth: Vehicle,
 ) -> Array:
-    """States [w, Q, theta, h] (ft/s, rad/s, rad, ft) at each tick's start, (n, 4)."""
+    """States [w, Q, theta, h] (ft/s, rad/s, rad, ft) at each tick's start, (n, 4), of
+    the vehicle ``truth`` under its affine loads (2.19)."""
     n = round(duration_s * rate_hz)
     dt = 1.0 / rate_hz
     half, sixth = 0.5 * dt, dt / 6.0
     elevation = _elevations(field, n, dt).tolist()
-    za, zb, ma, mb = AFFINE_TABLE[sea_state]
-    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = vehicle.A_THESIS.tolist()
-    (b00, b01, _), (b10, b11, _), (b20, b21, _) = vehicle.B_THESIS.tolist()
-    (r00, r01), (r10, r11), (r20, r21) = vehicle.R_THESIS.tolist()
+    za, zb, ma, mb = affine_constants(truth, sea_state)
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = truth.A.tolist()
+    (b00, b01, _), (b10, b11, _), (b20, b21, _) = truth.B.tolist()
+    (r00, r01), (r10, r11), (r20, r21) = truth.R.tolist()
     (k00, k01, k02, k03), (k10, k11, k12, k13) = np.asarray(gain, dtype=float).tolist()
-    limit = vehicle.PLANE_LIMIT_RAD
+    limit = truth.plane_limit_rad
+    speed_ft_s = truth.speed_ft_s
     sin, cos = math.sin, math.cos
 
     def rates(
@@ -147,16 +149,16 @@ def bench_floor(scenario: Scenario, repeats: int = 3) -> FloorResult:
     (the last mission depth, held from the start), timed ``repeats`` times."""
     spec = inprocess_spec(scenario)
     sea = spec.plant.sea.events[0].sea
-    field = WaveField.from_config(sea)
+    truth = spec.plant.truth_vehicle()
+    field = WaveField.from_config(sea, truth)
     targets = [c.depth_ft for c in spec.commands]
-    speed_ft_s = spec.plant.truth_vehicle().speed_ft_s
     kwargs = {
         "duration_s": spec.duration_s,
         "rate_hz": scenario.run.rate_hz,
         "initial_depth_ft": spec.plant.initial_depth_ft,
         "depth_ref_ft": targets[-1] if targets else spec.plant.initial_depth_ft,
-        "gain": feedback_gain(speed_ft_s),
-        "speed_ft_s": speed_ft_s,
+        "gain": feedback_gain(truth),
+        "truth": truth,
     }
     walls = []
     for _ in range(repeats):

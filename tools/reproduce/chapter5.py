@@ -50,6 +50,7 @@ from plant_sim.sensors import sensor_preset
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
 from tools.metrics import wave_band_cutoff_hz
 from tools.reproduce.report import Row, mark_off_range, new_figure, save_figure
+from vehicles import THESIS_SUBMARINE
 
 Setting = Literal["thesis", "realistic"]
 SETTINGS: tuple[Setting, ...] = ("thesis", "realistic")
@@ -105,7 +106,7 @@ def spec_for(case: Case) -> SimulationSpec:
     plant = PlantConfig(
         dt_s=PLANT_DT_S,
         initial_depth_ft=0.0,
-        initial_tank_slug=0.0 if standard else a_priori_tank(case.sea_state),
+        initial_tank_slug=0.0 if standard else a_priori_tank(case.sea_state, THESIS_SUBMARINE),
         sensors=dataclasses.replace(
             sensor_preset("realistic" if realistic else "ideal"), seed=case.seed
         ),
@@ -147,8 +148,8 @@ def metrics_row(case: Case, rec: RunRecord) -> Row:
 
 
 def _traces(rec: RunRecord) -> dict[str, np.ndarray]:
-    heave_load = rec.wave_load @ vehicle.R_THESIS[0]
-    tank = vehicle.B_THESIS[0, vehicle.TANK] * rec.actuators[:, 2]
+    heave_load = rec.wave_load @ THESIS_SUBMARINE.R[vehicle.W]
+    tank = vehicle.tank_gain(THESIS_SUBMARINE) * rec.actuators[:, 2]
     return {
         "t": rec.t,
         "depth": rec.state[:, vehicle.H],
