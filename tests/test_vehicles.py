@@ -32,7 +32,7 @@ def test_the_thesis_vehicle_holds_the_printed_numbers_of_2_4() -> None:
     assert not v.A.flags.writeable
 
 
-@pytest.mark.parametrize("name", ["thesis_submarine"])
+@pytest.mark.parametrize("name", ["thesis_submarine", "nps_auv2"])
 def test_both_processes_read_the_same_description(name: str) -> None:
     v = load_vehicle(name)
     plant = Plant(PlantConfig(vehicle=name))
