@@ -46,13 +46,13 @@ class ClusterError(RuntimeError):
 FALSE_ALARM_GRACE_S = 5.0
 
 
-def run_metrics(scenario: Scenario, rec: RunRecord) -> dict[str, float | bool]:
-    """The summary metrics of a run, plus the fault figures (nan without faults)."""
+def run_metrics(scenario: Scenario, rec: RunRecord, speed_ft_s: float) -> dict[str, float | bool]:
+    """The summary metrics of a run of the truth at ``speed_ft_s`` (the band cutoff's
+    encounter frequency, as hil.runner.summarize), plus the fault figures (nan without
+    faults)."""
+    cutoff = wave_band_cutoff_hz(sea_state_of(scenario), scenario.run.rate_hz, speed_ft_s)
     m: dict[str, float | bool] = dict(
-        rec.metrics(
-            settle_s=scenario.run.settle_s,
-            hf_cutoff_hz=wave_band_cutoff_hz(sea_state_of(scenario), scenario.run.rate_hz),
-        )
+        rec.metrics(settle_s=scenario.run.settle_s, hf_cutoff_hz=cutoff)
     )
     faults = scenario.plant.get("faults", [])
     windows = [
@@ -71,8 +71,9 @@ def run_one(run: Run, campaign: str, code_version: str) -> Row:
     row = _row_head(run, campaign, code_version)
     start = time.perf_counter()
     try:
-        rec = simulate(inprocess_spec(run.scenario))
-        row.update(run_metrics(run.scenario, rec))
+        spec = inprocess_spec(run.scenario)
+        rec = simulate(spec)
+        row.update(run_metrics(run.scenario, rec, spec.plant.truth_vehicle().speed_ft_s))
         row["ok"], row["error"] = True, None
     except Exception as exc:  # a failed run is a row
         row["ok"], row["error"] = False, f"{type(exc).__name__}: {exc}"
