@@ -118,7 +118,8 @@ class Plant:
         self.hull = Submarine(cfg.hull, self.vehicle)
         nominal_speed = load_vehicle(cfg.vehicle).speed_ft_s
         self.sea_config = truth_sea(cfg.sea, nominal_speed, self.vehicle.speed_ft_s)
-        self.sea = SeaSchedule.from_config(self.sea_config)
+        # The RK4 stages fall on the grid of half steps: the phasors recur there (2.9).
+        self.sea = SeaSchedule.from_config(self.sea_config, grid_step_s=0.5 * cfg.dt_s)
         self.actuators = ActuatorSet(truth_actuators(cfg.actuators, cfg.model_error))
         self.sensors = SensorSuite(self.config.sensors)
         self.events = EventSchedule(self.config.faults)
@@ -149,7 +150,7 @@ class Plant:
         for _ in range(n):
             happened.extend(self.events.apply(self.t, self.actuators, self.sensors))
             self._u_eff = self.actuators.step(u_cmd, dt)
-            self.x = self.hull.step(self.x, self._u_eff, self.sea, self.t, dt)
+            self.x = self.hull.step(self.x, self._u_eff, self.sea.load, self.t, dt)
             self._steps += 1
             # Time from the step count, so long runs do not accumulate rounding.
             self.t = self._steps * dt
@@ -164,8 +165,8 @@ class Plant:
         return TruthSample(
             time_s=self.t,
             state=self.x.copy(),
-            elevation_ft=float(self.sea.elevation_ft(self.t)),
-            wave_load=self.sea(self.t, self.x),
+            elevation_ft=self.sea.elevation_at(self.t),
+            wave_load=np.array(self.sea.load(self.t, self.x.tolist())),
             actuators=self.actuators.measured(),
             effective_input=self._u_eff.copy(),
             at_surface=self.hull.at_surface(self.x),

@@ -22,7 +22,7 @@ above, the depth is held at 0 and the vertical velocity is removed
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,8 +35,9 @@ Array = NDArray[np.float64]
 
 __all__ = ["BOW", "STERN", "TANK", "THETA", "H", "Q", "W"]
 
-#: A disturbance model: (time s, plant state) -> d = [Z_wave lbf, M_wave lbf ft].
-DisturbanceFn = Callable[[float, Array], Array]
+#: A disturbance model: (time s, plant state [w, Q, theta, h]) -> d = (Z_wave lbf,
+#: M_wave lbf ft), any pair (the sea's ``load`` gives floats; an array also works).
+DisturbanceFn = Callable[[float, Sequence[float]], Sequence[float]]
 
 
 @dataclass(frozen=True)
@@ -92,7 +93,11 @@ class Submarine:
     def derivative(self, x: Array, u: Array, d: Array) -> Array:
         """[w', Q', theta', h'] from (2.5) and (5.9)."""
         return np.array(
-            self._rates(np.asarray(x, dtype=float).tolist(), self._forced(u), np.asarray(d))
+            self._rates(
+                np.asarray(x, dtype=float).tolist(),
+                self._forced(u),
+                np.asarray(d, dtype=float).tolist(),
+            )
         )
 
     def _forced(self, u: Array) -> list[float]:
@@ -100,10 +105,10 @@ class Submarine:
         u_bow, u_stern, u_tank = np.asarray(u, dtype=float).tolist()
         return [b0 * u_bow + b1 * u_stern + b2 * u_tank for b0, b1, b2 in self._b_rows]
 
-    def _rates(self, x: list[float], forced: list[float], d: Array) -> list[float]:
+    def _rates(self, x: list[float], forced: list[float], d: Sequence[float]) -> list[float]:
         """[w', Q', theta', h']: x' = A x + B u + R d (2.5), then h' of (5.9); ``forced`` = B u."""
         w, q, theta = x[W], x[Q], x[THETA]
-        z_wave, m_wave = d.tolist()
+        z_wave, m_wave = d
         rates = [
             (a0 * w + a1 * q + a2 * theta) + bu + (r0 * z_wave + r1 * m_wave)
             for (a0, a1, a2, r0, r1), bu in zip(self._ar_rows, forced, strict=True)
@@ -121,19 +126,18 @@ class Submarine:
     ) -> Array:
         """Advance ``x`` from ``t`` to ``t + dt`` with ``u`` held (ZOH), RK4.
 
-        The disturbance sees each stage state as an array [w, Q, theta, h].
+        The disturbance sees each stage state as a list of floats [w, Q, theta, h].
         """
         forced = self._forced(u)
         half = 0.5 * dt
-        x_arr = np.asarray(x, dtype=float)
-        x1 = x_arr.tolist()
-        k1 = self._rates(x1, forced, disturbance(t, x_arr))
+        x1 = np.asarray(x, dtype=float).tolist()
+        k1 = self._rates(x1, forced, disturbance(t, x1))
         x2 = [xi + half * ki for xi, ki in zip(x1, k1, strict=True)]
-        k2 = self._rates(x2, forced, disturbance(t + half, np.array(x2)))
+        k2 = self._rates(x2, forced, disturbance(t + half, x2))
         x3 = [xi + half * ki for xi, ki in zip(x1, k2, strict=True)]
-        k3 = self._rates(x3, forced, disturbance(t + half, np.array(x3)))
+        k3 = self._rates(x3, forced, disturbance(t + half, x3))
         x4 = [xi + dt * ki for xi, ki in zip(x1, k3, strict=True)]
-        k4 = self._rates(x4, forced, disturbance(t + dt, np.array(x4)))
+        k4 = self._rates(x4, forced, disturbance(t + dt, x4))
         sixth = dt / 6.0
         x_next = np.array(
             [
@@ -169,5 +173,5 @@ def apply_free_surface(x: Array, speed: float, surface_depth: float = 0.0) -> Ar
     return y
 
 
-def no_disturbance(_t: float, _x: Array) -> Array:
-    return np.zeros(2)
+def no_disturbance(_t: float, _x: Sequence[float]) -> tuple[float, float]:
+    return 0.0, 0.0

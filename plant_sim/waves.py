@@ -36,8 +36,23 @@ Component i is met at w_e,i = |w_i - w_i^2 U cos(phi) / g| (U, g in ft units)
 and varies as sin(w_e,i t + phase_i). Note that w_e reaches several times the
 largest w_i in head seas; the integration step must resolve it.
 
+Phasors on the plant's time grid. The plant asks for the sea at the grid of its RK4
+stages, t_m = m s with s = dt / 2. There each component's phasor
+z_i = exp(i (w_e,i t_m + phase_i)) (sin and cos of (2.9)'s argument) follows from
+the previous point's by one complex product with exp(i w_e,i s) (``GridPhasors``),
+instead of a sine and a cosine per component and stage. Every ``ANCHOR_STEPS`` grid
+points the phasors are set from the argument itself, reduced modulo 2 pi in
+double-double arithmetic (``grid_arguments``), so the products' rounding does not
+accumulate: over an hour the phasors stay within 1e-12 of the exact values
+(tests/test_waves.py), closer than the direct sum in float64, whose argument
+w_e t + phase alone is rounded by ~1e-11 rad at t = 3600 s. Any other time (a
+caller off the grid) takes the direct sum.
+
 Load models, both usable as the plant's disturbance function
 (t s, x = [w, Q, theta, h]) -> [Z_wave lbf, M_wave lbf ft], Z positive down:
+
+``load(t, x)`` gives the pair as floats (the plant's path, x any sequence);
+calling the model gives it as an array.
 
 * affine (2.19): Z = a v + b, M = c v + d with Table 2.3; no depth dependence.
   v is the elevation met by the vehicle (2.9), positive up; Table 2.3's signs
@@ -54,6 +69,7 @@ from __future__ import annotations
 
 import bisect
 import functools
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -377,17 +393,98 @@ def _is_scalar(t: ArrayLike) -> bool:
     return isinstance(t, float | int)
 
 
-#: Values kept per function of time alone. One RK4 step asks for t, t + dt/2
-#: (twice) and t + dt, and the plant's truth for the time the step ended on.
+#: Values kept per function of time alone, off the grid. One RK4 step asks for t,
+#: t + dt/2 (twice) and t + dt, and the plant's truth for the time the step ended on.
 _TIME_MEMO_SIZE = 4
 _T = TypeVar("_T")
-#: What a sea schedule blends: a load vector (Array) or an elevation.
-_Blended = TypeVar("_Blended", Array, float)
 
 
 def _memo_by_time(fn: Callable[[float], _T]) -> Callable[[float], _T]:
     """``fn`` of a scalar time memoised by exact time (repeats give the very same value)."""
     return functools.lru_cache(maxsize=_TIME_MEMO_SIZE)(fn)
+
+
+# --- Phasors on a fixed time grid ----------------------------------------------
+
+#: Grid points between two anchors of ``GridPhasors``: the recurrence's rounding grows
+#: by ~2e-16 per product, so 1000 products stay below 1e-12 (tests/test_waves.py).
+ANCHOR_STEPS = 1000
+#: A time within this many float64 ulps (relative 2^-52) of a grid point is that point.
+GRID_ULPS = 16
+#: 2 pi as a double-double (hi + lo) and Veltkamp's splitting constant 2^27 + 1.
+_TWO_PI_HI = 6.283185307179586
+_TWO_PI_LO = 2.4492935982947064e-16
+_SPLIT = 134217729.0
+
+
+def _two_product(a: Array | float, b: Array | float) -> tuple[Array, Array]:
+    """(p, e) with p = fl(a b) and a b = p + e exactly (Dekker's product, element-wise)."""
+    p = np.multiply(a, b)
+    ca, cb = np.multiply(_SPLIT, a), np.multiply(_SPLIT, b)
+    a_hi = ca - (ca - a)
+    b_hi = cb - (cb - b)
+    a_lo, b_lo = np.subtract(a, a_hi), np.subtract(b, b_hi)
+    return p, ((a_hi * b_hi - p) + a_hi * b_lo + a_lo * b_hi) + a_lo * b_lo
+
+
+def grid_arguments(omega_e: Array, phase: Array, step_s: float, m: int) -> Array:
+    """w_e,i (m s) + phase_i reduced modulo 2 pi into about [-pi, 3 pi), rad.
+
+    The product w_e,i m s is formed in double-double arithmetic and reduced with
+    2 pi in double-double, so the result is within a few ulps of pi of the exact
+    argument of the real time m s at any m < 2^53 (the float64 product alone is off
+    by ~|w_e t| 1e-16).
+    """
+    p1, e1 = _two_product(omega_e, float(step_s))
+    p2, e2 = _two_product(p1, float(m))
+    n = np.round(p2 / _TWO_PI_HI)
+    q, eq = _two_product(n, _TWO_PI_HI)
+    # p2 - q is exact (Sterbenz: q is within a factor 2 of p2, or 0).
+    return (p2 - q) + ((e2 + m * e1) - eq - n * _TWO_PI_LO) + phase
+
+
+class GridPhasors:
+    """Unit phasors z_i = exp(i (w_e,i t_m + phase_i)) of a wave field on t_m = m s.
+
+    ``at(m)`` is a pure function of m: the phasors at the anchor m - m % ANCHOR_STEPS
+    (``grid_arguments``), rotated by exp(i w_e,i s) once per grid point after it. The
+    plant's RK4 asks for m, m + 1, m + 1, m + 2, ...: one complex product per
+    component and grid point (a new array each time; the caller must not modify it).
+    """
+
+    def __init__(self, field: WaveField, step_s: float) -> None:
+        if not (np.isfinite(step_s) and step_s > 0):
+            raise ValueError(f"grid step must be positive, got {step_s!r}")
+        self.step_s = float(step_s)
+        self._omega_e, self._phase = field.omega_e, field.phase
+        theta = grid_arguments(field.omega_e, np.zeros_like(field.phase), self.step_s, 1)
+        self._rotation = np.cos(theta) + 1j * np.sin(theta)
+        self._m: int | None = None
+        self._z = self._rotation
+
+    def index(self, t: float) -> int | None:
+        """The grid index of t (s), or None when t is not on the grid (within GRID_ULPS)."""
+        m = round(t / self.step_s)
+        tolerance = GRID_ULPS * 2.0**-52 * max(abs(t), self.step_s)
+        return m if abs(t - m * self.step_s) <= tolerance else None
+
+    def _anchor(self, m: int) -> NDArray[np.complex128]:
+        arg = grid_arguments(self._omega_e, self._phase, self.step_s, m)
+        return np.cos(arg) + 1j * np.sin(arg)
+
+    def at(self, m: int) -> NDArray[np.complex128]:
+        """z at grid point m (cos of (2.9)'s argument in .real, sin in .imag)."""
+        if m != self._m:
+            if self._m is not None and m == self._m + 1 and m % ANCHOR_STEPS:
+                self._z = self._z * self._rotation
+            else:
+                base = m - m % ANCHOR_STEPS
+                z = self._anchor(base)
+                for _ in range(m - base):
+                    z = z * self._rotation
+                self._z = z
+            self._m = m
+        return self._z
 
 
 # --- Load models -------------------------------------------------------------
@@ -398,34 +495,82 @@ class WaveLoads(Protocol):
 
     def __call__(self, t: float, x: Array) -> Array: ...
 
+    def load(self, t: float, x: Sequence[float]) -> tuple[float, float]: ...
+
+    def elevation_at(self, t: float) -> float: ...
+
     def elevation_ft(self, t: ArrayLike) -> Array: ...
 
 
-class _FieldLoads:
-    """What both load models share: the wave field and its elevation, memoised for scalar t."""
+class _FieldLoads(ABC):
+    """What both load models share: the wave field's sines and cosines at a scalar time,
+    by phasor recurrence on the grid of step ``grid_step_s`` (s) when one is given, else
+    by the direct sum (memoised by time), and the elevation (2.9) from them."""
 
-    def __init__(self, field: WaveField) -> None:
+    def __init__(self, field: WaveField, grid_step_s: float | None = None) -> None:
         self.field = field
-        self._elevation_at = _memo_by_time(field.elevation_ft)
+        self._grid = (
+            None if grid_step_s is None or not field.omega.size else GridPhasors(field, grid_step_s)
+        )
+        self._sin_cos_direct = _memo_by_time(self._sin_cos)
+        self._elevation_m: int | None = None
+        self._elevation = 0.0
+
+    def _sin_cos(self, t: float) -> tuple[Array, Array]:
+        """(sin, cos) of w_e,i t + phase_i at a scalar time t (s), by the direct sum."""
+        arg = self.field.arguments(t)
+        return np.sin(arg), np.cos(arg)
+
+    def sin_cos(self, t: float) -> tuple[Array, Array]:
+        """(sin, cos) of w_e,i t + phase_i at a scalar time t (s); not to be modified."""
+        if self._grid is not None:
+            m = self._grid.index(t)
+            if m is not None:
+                z = self._grid.at(m)
+                return z.imag, z.real
+        return self._sin_cos_direct(t)
 
     def elevation_ft(self, t: ArrayLike) -> Array:
         """v(t) of (2.9) at the vehicle, ft; t scalar or array (s)."""
-        return self._elevation_at(t) if _is_scalar(t) else self.field.elevation_ft(t)
+        if _is_scalar(t):
+            return np.float64(self.elevation_at(float(t)))
+        return self.field.elevation_ft(t)
+
+    def elevation_at(self, t: float) -> float:
+        """v(t) of (2.9) at a scalar time t (s), ft; kept for the last grid point asked
+        (an RK4 step asks for each of its midpoint and end twice)."""
+        grid = self._grid
+        if grid is not None:
+            m = grid.index(t)
+            if m is not None:
+                if m != self._elevation_m:
+                    self._elevation = float(grid.at(m).imag @ self.field.amplitude_ft)
+                    self._elevation_m = m
+                return self._elevation
+        return float(self._sin_cos_direct(t)[0] @ self.field.amplitude_ft)
+
+    def __call__(self, t: float, x: Array) -> Array:
+        """[Z_wave lbf, M_wave lbf ft] at time t and state x = [w, Q, theta, h]."""
+        return np.array(self.load(t, x))
+
+    @abstractmethod
+    def load(self, t: float, x: Sequence[float]) -> tuple[float, float]:
+        """(Z_wave lbf, M_wave lbf ft) at time t (s) and state x = [w, Q, theta, h]."""
 
 
 class AffineWaveLoads(_FieldLoads):
     """(2.19): Z = a v + b, M = c v + d with Table 2.3; no depth dependence."""
 
-    def __init__(self, field: WaveField, sea_state: int) -> None:
+    def __init__(self, field: WaveField, sea_state: int, grid_step_s: float | None = None) -> None:
         sea_state_band(sea_state)
-        super().__init__(field)
+        super().__init__(field, grid_step_s)
         self.constants = AFFINE_TABLE[sea_state]
 
-    def __call__(self, t: float, x: Array) -> Array:
-        """[Z_wave lbf, M_wave lbf ft] at time t; ``x`` is unused (no depth dependence)."""
+    def load(self, t: float, x: Sequence[float]) -> tuple[float, float]:
+        """(Z_wave lbf, M_wave lbf ft) at time t; ``x`` is unused (no depth dependence)."""
         a, b, c, d = self.constants
-        v = float(self._elevation_at(t))
-        return np.array([a * v + b, c * v + d])
+        v = self.elevation_at(t)
+        return a * v + b, c * v + d
 
 
 class LoadParts(NamedTuple):
@@ -441,26 +586,19 @@ class FullWaveLoads(_FieldLoads):
     """(2.11)-(2.17) with depth attenuation F_1i(h) = A_i w_i^2 exp(-k_i h).
 
     The double sum of (2.13) is the square of the single sum of F_1i sin(...),
-    so it is evaluated in O(N). The sines and cosines of the components depend
-    on time alone and are memoised by time (RK4's stages repeat times).
+    so it is evaluated in O(N).
     """
 
-    def __init__(self, field: WaveField, cfg: SeaConfig) -> None:
-        super().__init__(field)
+    def __init__(self, field: WaveField, cfg: SeaConfig, grid_step_s: float | None = None) -> None:
+        super().__init__(field, grid_step_s)
         self.gains = load_gains(cfg.heading_rad, cfg.speed_ft_s)
         self._m2_per_rad = -cfg.c_m2 * HULL_LENGTH_FT
         self._f_surface = field.amplitude_ft * field.omega**2
         self._minus_k = -field.wavenumber_per_ft
-        self._sin_cos_at = _memo_by_time(self._sin_cos)
 
-    def _sin_cos(self, t: float) -> tuple[Array, Array]:
-        """(sin, cos) of w_e,i t + phase_i at a scalar time t (s)."""
-        arg = self.field.arguments(t)
-        return np.sin(arg), np.cos(arg)
-
-    def parts(self, t: float, x: Array) -> LoadParts:
+    def parts(self, t: float, x: Sequence[float]) -> LoadParts:
         """Z1 (2.12), Z2 (2.13), M1 (2.16), M2 (2.17) at time t and state x = [w, Q, theta, h]."""
-        sin_arg, cos_arg = self._sin_cos_at(float(t))
+        sin_arg, cos_arg = self.sin_cos(float(t))
         f = self._f_surface * np.exp(self._minus_k * max(float(x[H]), 0.0))
         first_sin = float(f @ sin_arg)
         z2 = -self.gains.z2 * first_sin**2
@@ -471,18 +609,19 @@ class FullWaveLoads(_FieldLoads):
             m2=self._m2_per_rad * float(x[THETA]) * z2,
         )
 
-    def __call__(self, t: float, x: Array) -> Array:
-        """[Z_wave = Z1 + Z2 lbf, M_wave = M1 + M2 lbf ft]."""
+    def load(self, t: float, x: Sequence[float]) -> tuple[float, float]:
+        """(Z_wave = Z1 + Z2 lbf, M_wave = M1 + M2 lbf ft)."""
         p = self.parts(t, x)
-        return np.array([p.z1 + p.z2, p.m1 + p.m2])
+        return p.z1 + p.z2, p.m1 + p.m2
 
 
-def make_wave_loads(cfg: SeaConfig) -> WaveLoads:
-    """The load model ``cfg.load_model`` names, on the wave field ``cfg`` draws."""
+def make_wave_loads(cfg: SeaConfig, grid_step_s: float | None = None) -> WaveLoads:
+    """The load model ``cfg.load_model`` names, on the wave field ``cfg`` draws; with
+    phasors on the time grid of step ``grid_step_s`` (s) when given (``GridPhasors``)."""
     field = WaveField.from_config(cfg)
     if cfg.load_model == "affine":
-        return AffineWaveLoads(field, cfg.sea_state)
-    return FullWaveLoads(field, cfg)
+        return AffineWaveLoads(field, cfg.sea_state, grid_step_s)
+    return FullWaveLoads(field, cfg, grid_step_s)
 
 
 # --- Scheduled sea-state changes ---------------------------------------------
@@ -513,8 +652,13 @@ class SeaSchedule:
     """
 
     def __init__(
-        self, events: Sequence[tuple[float, SeaConfig]], crossfade_s: float = 10.0
+        self,
+        events: Sequence[tuple[float, SeaConfig]],
+        crossfade_s: float = 10.0,
+        grid_step_s: float | None = None,
     ) -> None:
+        """``grid_step_s``: the step (s) of the time grid the loads are asked on most
+        (the plant's RK4 stages, dt / 2), on which the phasors recur (``GridPhasors``)."""
         if not events:
             raise SeaConfigError("a sea schedule needs at least one event")
         starts = [float(s) for s, _ in events]
@@ -533,11 +677,11 @@ class SeaSchedule:
         self._starts = np.array(starts)
         self._start_list = starts
         self.crossfade_s = float(crossfade_s)
-        self.loads: list[WaveLoads] = [make_wave_loads(cfg) for _, cfg in events]
+        self.loads: list[WaveLoads] = [make_wave_loads(cfg, grid_step_s) for _, cfg in events]
 
     @classmethod
-    def from_config(cls, cfg: SeaScheduleConfig) -> SeaSchedule:
-        return cls([(e.start_s, e.sea) for e in cfg.events], cfg.crossfade_s)
+    def from_config(cls, cfg: SeaScheduleConfig, grid_step_s: float | None = None) -> SeaSchedule:
+        return cls([(e.start_s, e.sea) for e in cfg.events], cfg.crossfade_s, grid_step_s)
 
     def weights(self, t: ArrayLike) -> tuple[NDArray[np.intp], Array]:
         """(k, alpha) per t: event k is active, output (1 - alpha) L_{k-1} + alpha L_k.
@@ -563,22 +707,32 @@ class SeaSchedule:
             alpha = min(max((t - self._start_list[k]) / self.crossfade_s, 0.0), 1.0)
         return k, alpha
 
-    def _blend(self, t: float, value: Callable[[WaveLoads], _Blended]) -> _Blended:
-        """alpha value(L_k) + (1 - alpha) value(L_{k-1}) at a scalar t (alpha = 1: value(L_k))."""
+    def load(self, t: float, x: Sequence[float]) -> tuple[float, float]:
+        """(Z_wave lbf, M_wave lbf ft) of the active sea, cross-faded after a switch:
+        alpha L_k + (1 - alpha) L_(k-1) (alpha = 1: L_k alone)."""
         k, alpha = self._weight(t)
-        out = value(self.loads[k])
+        z, m = self.loads[k].load(t, x)
         if alpha < 1.0:
-            out = alpha * out + (1.0 - alpha) * value(self.loads[k - 1])
-        return out
+            z_prev, m_prev = self.loads[k - 1].load(t, x)
+            z, m = alpha * z + (1.0 - alpha) * z_prev, alpha * m + (1.0 - alpha) * m_prev
+        return z, m
 
     def __call__(self, t: float, x: Array) -> Array:
-        """[Z_wave lbf, M_wave lbf ft] of the active sea, cross-faded after a switch."""
-        return self._blend(t, lambda loads: loads(t, x))
+        """[Z_wave lbf, M_wave lbf ft] of ``load`` as an array."""
+        return np.array(self.load(t, x))
+
+    def elevation_at(self, t: float) -> float:
+        """Elevation at the vehicle (ft) at a scalar time t (s), blended like the loads."""
+        k, alpha = self._weight(t)
+        v = self.loads[k].elevation_at(t)
+        if alpha < 1.0:
+            v = alpha * v + (1.0 - alpha) * self.loads[k - 1].elevation_at(t)
+        return v
 
     def elevation_ft(self, t: ArrayLike) -> Array:
         """Elevation at the vehicle (ft), blended like the loads; t scalar or array (s)."""
         if _is_scalar(t):
-            return self._blend(t, lambda loads: loads.elevation_ft(t))
+            return np.float64(self.elevation_at(float(t)))
         k, alpha = self.weights(t)
         v = np.zeros_like(alpha)
         for j, loads in enumerate(self.loads):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from decimal import Decimal, localcontext
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from plant_sim import waves
 from plant_sim.waves import (
     AffineWaveLoads,
     FullWaveLoads,
+    GridPhasors,
     SeaConfig,
     SeaConfigError,
     SeaSchedule,
@@ -207,6 +209,72 @@ def test_elevation_std_matches_the_spectrum_in_feet() -> None:
     v = WaveField.from_config(cfg).elevation_ft(np.arange(0.0, 3600.0, 0.2))
     # Standard spectrum: std of elevation = sqrt(m0) = Hs / 4 = 1.5 m = 4.92 ft.
     assert np.std(v) == pytest.approx(1.5 * FT_PER_M, rel=0.1)
+
+
+# --- phasors on the plant's grid ------------------------------------------------
+
+#: pi to 60 digits, for arguments reduced exactly in decimal arithmetic.
+PI_60 = Decimal("3.14159265358979323846264338327950288419716939937510582097494459")
+
+
+def exact_phasors(field: WaveField, step_s: float, m: int) -> np.ndarray:
+    """exp(i (w_e,i m s + phase_i)) with the argument formed and reduced mod 2 pi in
+    60-digit decimal arithmetic (exact for the floats given), then one float sin/cos."""
+    with localcontext() as ctx:
+        ctx.prec = 60
+        args = [
+            float((Decimal(float(we)) * Decimal(step_s) * m + Decimal(float(ph))) % (2 * PI_60))
+            for we, ph in zip(field.omega_e, field.phase, strict=True)
+        ]
+    return np.exp(1j * np.array(args))
+
+
+def test_phasor_recurrence_stays_within_1e_12_of_the_exact_sum_over_an_hour() -> None:
+    # Sea state 1 head seas: encounter frequencies up to ~80 rad/s, the fastest rotation.
+    field = WaveField.from_config(SeaConfig(sea_state=1, seed=1))
+    step = 0.01  # the RK4 grid of the plant's default dt = 0.02 s
+    grid = GridPhasors(field, step)
+    last = round(3600.0 / step)
+    # The worst points: just before an anchor, after the most products.
+    checks = set(range(waves.ANCHOR_STEPS - 1, last + 1, 37 * waves.ANCHOR_STEPS)) | {last}
+    worst = worst_elevation = 0.0
+    amplitude = float(np.sum(field.amplitude_ft))
+    for m in range(last + 1):
+        z = grid.at(m)
+        if m in checks:
+            exact = exact_phasors(field, step, m)
+            worst = max(worst, float(np.max(np.abs(z - exact))))
+            v = float(z.imag @ field.amplitude_ft)
+            worst_elevation = max(worst_elevation, abs(v - float(exact.imag @ field.amplitude_ft)))
+    assert worst < 1e-12
+    assert worst_elevation < 1e-12 * amplitude
+    # The float64 direct sum at the hour is further off than that (its argument's rounding).
+    direct = np.exp(1j * (field.omega_e * (last * step) + field.phase))
+    assert np.max(np.abs(direct - exact_phasors(field, step, last))) > 1e-12
+
+
+def test_phasors_are_a_function_of_the_grid_point_alone() -> None:
+    field = WaveField.from_config(SeaConfig(sea_state=6, seed=4))
+    walked = GridPhasors(field, 0.01)
+    for m in range(2 * waves.ANCHOR_STEPS + 7):
+        z = walked.at(m)
+    jumped = GridPhasors(field, 0.01)
+    jumped.at(5)
+    np.testing.assert_array_equal(jumped.at(2 * waves.ANCHOR_STEPS + 6), z)
+
+
+def test_grid_times_take_the_phasors_and_other_times_the_direct_sum() -> None:
+    cfg = SeaConfig(sea_state=6, seed=2, load_model="full")
+    field = WaveField.from_config(cfg)
+    on_grid = waves.make_wave_loads(cfg, grid_step_s=0.01)
+    direct = waves.make_wave_loads(cfg)
+    x = [0.1, 0.0, 0.02, 25.0]
+    for t in (0.0, 0.01, 12.34, 12.35, 599.99, 600.0):
+        assert on_grid.elevation_at(t) == pytest.approx(direct.elevation_at(t), abs=1e-11)
+        np.testing.assert_allclose(on_grid.load(t, x), direct.load(t, x), rtol=1e-11, atol=1e-9)
+    off = 12.345  # not a multiple of 0.01 s: the direct sum itself
+    assert on_grid.elevation_at(off) == float(field.elevation_ft(off))
+    assert on_grid.load(off, x) == direct.load(off, x)
 
 
 # --- load models ---------------------------------------------------------------
