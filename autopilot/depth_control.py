@@ -213,7 +213,7 @@ class ReducedModelController(Controller):
 
     def reset(self) -> None:
         self.inner.reset()
-        self._x: Array | None = None
+        self._x: list[float] | None = None
 
     def hold_inputs(self, held: Mapping[int, float]) -> None:
         """Planes (input index -> angle, rad) the law treats as known inputs from the
@@ -221,26 +221,29 @@ class ReducedModelController(Controller):
         self.inner.hold_inputs(held)
 
     def step(self, x: Array, ref: Reference, known: Array | None = None) -> ControlOutput:
-        x = np.asarray(x, dtype=float)
-        self._x = x.copy() if self._x is None else self._x + self._alpha * (x - self._x)
-        x = self._x
-        # Plain floats for the scalar algebra: numpy's per-call cost dominates at this size.
+        # Plain floats throughout: numpy's per-call cost dominates at this size.
+        xs = np.asarray(x, dtype=float).ravel().tolist()
+        if len(xs) != 4:
+            raise ValueError(f"state x must be [w, Q, theta, h], got {x}")
+        if self._x is not None:  # the wave filter, first order (exact for x held)
+            a = self._alpha
+            xs = [p + a * (v - p) for p, v in zip(self._x, xs, strict=True)]
+        self._x = xs
         W, Q, TH, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
+        x_d, xdot_d = ref.x_d.tolist(), ref.xdot_d.tolist()
         if self.inner.held_inputs:
-            ref = self._depth_through_pitch(x.tolist(), ref)
-        xs, x_d, xdot_d = x.tolist(), ref.x_d.tolist(), ref.xdot_d.tolist()
+            self._depth_through_pitch(xs, x_d, xdot_d)
         integral = None
         if self.measured_integral:
-            ref_n = pitch_compensated_reference(x, ref)
-            sigma = np.array([xs[H] - x_d[H], xs[TH] - x_d[TH]])
-            sigma_rate = np.array([vehicle.depth_rate(xs[W], xs[TH]) - xdot_d[H], xs[Q] - x_d[Q]])
+            w_d, w_d_dot = _pitch_compensated_heave(xs[TH], xs[Q], xdot_d[H], xdot_d[W])
+            sigma = [xs[H] - x_d[H], xs[TH] - x_d[TH]]
+            sigma_rate = [vehicle.depth_rate(xs[W], xs[TH]) - xdot_d[H], xs[Q] - x_d[Q]]
             integral = (sigma, sigma_rate)
+            ref_n, refdot_n = [w_d, x_d[Q]], [w_d_dot, xdot_d[Q]]
         else:
-            ref_n = Reference(
-                x_d=np.array([x_d[W], x_d[Q]]), xdot_d=np.array([xdot_d[W], xdot_d[Q]])
-            )
-        out = self.inner.step(
-            np.array([xs[W], xs[Q]]), ref_n, np.array([xs[TH]]), measured_integral=integral
+            ref_n, refdot_n = [x_d[W], x_d[Q]], [xdot_d[W], xdot_d[Q]]
+        out = self.inner.step_floats(
+            [xs[W], xs[Q]], ref_n, refdot_n, [xs[TH]], measured_integral=integral
         )
         out.telemetry["depth_err_ft"] = xs[H] - x_d[H]
         out.telemetry["pitch_err_rad"] = xs[TH] - x_d[TH]
@@ -248,8 +251,9 @@ class ReducedModelController(Controller):
             out.telemetry["pitch_ref_rad"] = x_d[TH]
         return out
 
-    def _depth_through_pitch(self, xs: list[float], ref: Reference) -> Reference:
-        """The reference with a pitch that steers the depth, for one plane left.
+    def _depth_through_pitch(self, xs: list[float], x_d: list[float], xdot_d: list[float]) -> None:
+        """Set the reference's pitch (in ``x_d``, ``xdot_d``) to one that steers the
+        depth, for one plane left.
 
         A single plane cannot hold both surfaces; the allocation keeps the pitch
         (weighted first), so the depth is steered through it: (5.9) at small angles,
@@ -262,13 +266,23 @@ class ReducedModelController(Controller):
         same reason.
         """
         TH, Q, H = vehicle.THETA, vehicle.Q, vehicle.H
-        x_d, xdot_d = ref.x_d.copy(), ref.xdot_d.copy()
         arg = (self.degraded_depth_gain * (xs[H] - x_d[H]) - xdot_d[H]) / vehicle.U_THESIS
         limit = self.degraded_pitch_limit
         x_d[TH] = min(max(arg, -limit), limit)
         x_d[Q] = 0.0
         xdot_d[Q] = 0.0
-        return Reference(x_d=x_d, xdot_d=xdot_d)
+
+
+def _pitch_compensated_heave(
+    theta: float, q: float, h_d_dot: float, w_d_dot_ref: float
+) -> tuple[float, float]:
+    """(w_d, w_d') of (5.9) solved for the heave velocity at the measured pitch theta
+    (rad) and pitch rate q (rad/s): w_d = (h_d' + U sin theta) / cos theta and its time
+    derivative, ``w_d_dot_ref`` the reference's own w_d' (ft/s^2)."""
+    u = vehicle.U_THESIS
+    c, s = math.cos(theta), math.sin(theta)
+    num = h_d_dot + u * s
+    return num / c, (w_d_dot_ref + u * c * q) / c + num * s * q / (c * c)
 
 
 def pitch_compensated_reference(x: Array, ref: Reference) -> Reference:
@@ -281,11 +295,9 @@ def pitch_compensated_reference(x: Array, ref: Reference) -> Reference:
     integral of the surface needs to be consistent (s_w = h_tilde' + Lambda h_tilde).
     """
     W, Q, TH, H = vehicle.W, vehicle.Q, vehicle.THETA, vehicle.H
-    theta, q, u = float(x[TH]), float(x[Q]), vehicle.U_THESIS
-    c, s = math.cos(theta), math.sin(theta)
-    num = ref.xdot_d[H] + u * s
-    w_d = num / c
-    w_d_dot = (ref.xdot_d[W] + u * c * q) / c + num * s * q / (c * c)
+    w_d, w_d_dot = _pitch_compensated_heave(
+        float(x[TH]), float(x[Q]), float(ref.xdot_d[H]), float(ref.xdot_d[W])
+    )
     return Reference(x_d=np.array([w_d, ref.x_d[Q]]), xdot_d=np.array([w_d_dot, ref.xdot_d[Q]]))
 
 

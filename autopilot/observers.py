@@ -45,11 +45,11 @@ from autopilot.controller import DisturbanceEstimate, DisturbanceObserver
 from autopilot.linear_model import (
     DiscreteModel,
     LinearModel,
-    all_finite,
     discretise,
     is_observable,
     observability_matrix,
 )
+from autopilot.small_linalg import floats, matvec, rows
 
 Array = NDArray[np.float64]
 
@@ -179,16 +179,7 @@ def discrete_observer_gain(model: LinearModel, L: ArrayLike, dt: float) -> Array
 
 
 def _vector(v: ArrayLike | None, size: int, name: str) -> Array:
-    if v is None:
-        if size:
-            raise ValueError(f"{name} is required: the model has {size} such input(s)")
-        return np.zeros(0)
-    a = np.asarray(v, dtype=float).ravel()
-    if a.size != size:
-        raise ValueError(f"{name} must have {size} element(s), got {a.size}")
-    if not all_finite(a):
-        raise ValueError(f"{name} must be finite, got {a}")
-    return a
+    return np.array(floats(v, size, name))
 
 
 def _check_dt(dt: float) -> float:
@@ -211,7 +202,8 @@ class LuenbergerObserver:
 
     with Ld from :func:`discrete_observer_gain`. On a matched model the error
     e = x - xhat obeys e_k = Phi_e e_(k-1) exactly, whatever the inputs.
-    Units are the model's (ft, rad, s, ...).
+    Units are the model's (ft, rad, s, ...). The tick runs on plain floats
+    (``autopilot.small_linalg``): the estimate and the residual are lists.
     """
 
     def __init__(
@@ -225,45 +217,47 @@ class LuenbergerObserver:
         #: Phi_e = Ad - Ld C, the one-sample error transition.
         self.error_transition: Array = self._d.Ad - self.Ld @ model.C
         # [Ad Bd Fd Ld]: the propagation as one product with [xhat, u, w, r].
-        self._propagator = np.hstack([self._d.Ad, self._d.Bd, self._d.Fd, self.Ld])
-        self._x0 = np.zeros(model.n_states)
+        self._propagator = rows(np.hstack([self._d.Ad, self._d.Bd, self._d.Fd, self.Ld]))
+        self._c = rows(model.C)
+        self._x0 = [0.0] * model.n_states
         self.reset(x0)
 
     def reset(self, x0: ArrayLike | None = None) -> None:
         """Restart from ``x0`` (default: the last x0 given, initially zero)."""
         if x0 is not None:
-            self._x0 = _vector(x0, self.model.n_states, "x0")
-        self._x = self._x0.copy()
-        self._r: Array | None = None
+            self._x0 = floats(x0, self.model.n_states, "x0")
+        self._x = list(self._x0)
+        self._r: list[float] | None = None
 
     def update(self, y: ArrayLike, u_prev: ArrayLike, w_prev: ArrayLike | None = None) -> Array:
         """Propagate over the interval that just ended, return r_k = y_k - C xhat_k (3.7)."""
         m = self.model
-        y = _vector(y, m.n_outputs, "y")
-        u = _vector(u_prev, m.n_inputs, "u_prev")
-        w = _vector(w_prev, m.n_known, "w_prev")
-        return self._step(y, u, w).copy()
+        y = floats(y, m.n_outputs, "y")
+        u = floats(u_prev, m.n_inputs, "u_prev")
+        w = floats(w_prev, m.n_known, "w_prev")
+        return np.array(self.step_floats(y, u, w))
 
-    def _step(self, y: Array, u: Array, w: Array) -> Array:
-        """``update`` on checked vectors; returns the residual itself (not to be modified)."""
+    def step_floats(self, y: list[float], u: list[float], w: list[float]) -> list[float]:
+        """``update`` on checked float lists (3.6)-(3.7); returns the residual r_k itself
+        (not to be modified)."""
         if self._r is not None:
-            self._x = self._propagator @ np.concatenate((self._x, u, w, self._r))
-        self._r = y - self.model.C @ self._x
+            self._x = matvec(self._propagator, self._x + u + w + self._r)
+        self._r = [yi - ci for yi, ci in zip(y, matvec(self._c, self._x), strict=True)]
         return self._r
 
     @property
     def x_hat(self) -> Array:
         """Estimate of x at the last update's tick (before that tick's correction)."""
-        return self._x.copy()
+        return np.array(self._x)
 
     @property
     def residual(self) -> Array:
         """The last residual r_k (zeros before the first update)."""
-        return np.zeros(self.model.n_outputs) if self._r is None else self._r.copy()
+        return np.zeros(self.model.n_outputs) if self._r is None else np.array(self._r)
 
     def error(self, x: ArrayLike) -> Array:
         """Estimation error e = x - xhat (3.8) for the true state x at the same tick."""
-        return _vector(x, self.model.n_states, "x") - self._x
+        return _vector(x, self.model.n_states, "x") - np.array(self._x)
 
 
 # --------------------------------------------------------------------------- unknown input
@@ -536,39 +530,41 @@ class ResidualEvaluator:
             )
         self.config = config
         self.size = size
-        self._phi = np.broadcast_to(phi, (size,)).copy()
+        self._phi = np.broadcast_to(phi, (size,)).tolist()
         self.reset()
 
     def reset(self) -> None:
         c = self.config
         self._fault = _Latch(c.on_samples, c.off_samples, c.release_ratio)
         self._comp = [_Latch(c.on_samples, c.off_samples, c.release_ratio) for _ in self._phi]
-        self._level = np.zeros(self.size)
+        self._level = [0.0] * self.size
         self._t: float | None = None
 
-    def _filtered(self, r: Array, t: float) -> Array:
+    def _filtered(self, r: list[float], t: float) -> list[float]:
         if self._t is not None and not t > self._t:
             raise ValueError(f"time must increase between updates: {t} after {self._t}")
         if self.config.tau_lp == 0:
             self._level = r
         elif self._t is not None:  # |r| held over the elapsed interval; the filter starts at rest
             alpha = math.exp(-(t - self._t) / self.config.tau_lp)
-            self._level = alpha * self._level + (1 - alpha) * r
+            self._level = [
+                alpha * a + (1 - alpha) * ri for a, ri in zip(self._level, r, strict=True)
+            ]
         self._t = t
         return self._level
 
     def update(self, r: ArrayLike, t: float) -> Detection:
         """Evaluate the residual r at time t (s)."""
-        return self._evaluate(np.abs(_vector(r, self.size, "residual")), float(t))
+        return self.evaluate_floats([abs(v) for v in floats(r, self.size, "residual")], float(t))
 
-    def _evaluate(self, r_abs: Array, t: float) -> Detection:
-        """``update`` on |r|, checked."""
+    def evaluate_floats(self, r_abs: list[float], t: float) -> Detection:
+        """``update`` on |r| as a checked list of floats (kept: not to be modified after)."""
         a = self._filtered(r_abs, t)
-        ratios = (a / self._phi).tolist()
+        ratios = [ai / phi for ai, phi in zip(a, self._phi, strict=True)]
         if isinstance(self.config.thresholds, tuple):
             level = max(ratios)
         else:
-            norm = float(a.max()) if self.config.norm == "inf" else math.sqrt(float(a @ a))
+            norm = max(a) if self.config.norm == "inf" else math.sqrt(sum(ai * ai for ai in a))
             level = norm / self.config.thresholds
         events: list[FaultEvent] = []
         if self._fault.update(level, t):
@@ -722,25 +718,30 @@ class DisturbanceExtractor:
         Gd = discretise(model, observer.dt).Gd
         if np.linalg.cond(Gd) > 1e12:
             raise ValueError("integral_0^dt expm(A s) ds is singular at this dt; change dt")
-        self._Gd_inv = np.linalg.inv(Gd)
-        self._Phi_e = observer.error_transition
+        self._Gd_inv = rows(np.linalg.inv(Gd))
+        self._Phi_e = rows(observer.error_transition)
+        self._n = n
         self._alpha = float(np.exp(-observer.dt / tau_f)) if tau_f > 0 else 0.0
         self.tau_f = float(tau_f)
         self.reset()
 
     def reset(self) -> None:
-        self._e_prev: Array | None = None
-        self._Rf = np.zeros(self._Phi_e.shape[0])
+        self._e_prev: list[float] | None = None
+        self._Rf = [0.0] * self._n
 
     def update(self, e: ArrayLike) -> Array:
         """Feed the error e_k = y_k - xhat_k; returns the estimate of R f (zeros at first)."""
-        return self._step(_vector(e, self._Phi_e.shape[0], "e")).copy()
+        return np.array(self.step_floats(floats(e, self._n, "e")))
 
-    def _step(self, e: Array) -> Array:
-        """``update`` on a checked error; returns the estimate itself (not to be modified)."""
+    def step_floats(self, e: list[float]) -> list[float]:
+        """``update`` on a checked error (kept: not to be modified after); returns the
+        estimate rho_k = (Gd/dt)^-1 [...] of (4.25) itself (not to be modified)."""
         if self._e_prev is not None:
-            rho = self._Gd_inv @ (e - self._Phi_e @ self._e_prev)
-            self._Rf = self._alpha * self._Rf + (1.0 - self._alpha) * rho
+            d = [ei - pi for ei, pi in zip(e, matvec(self._Phi_e, self._e_prev), strict=True)]
+            a, b = self._alpha, 1.0 - self._alpha
+            self._Rf = [
+                a * rf + b * rho for rf, rho in zip(self._Rf, matvec(self._Gd_inv, d), strict=True)
+            ]
         self._e_prev = e
         return self._Rf
 
@@ -804,18 +805,18 @@ class ObserverDisturbanceEstimator(DisturbanceObserver):
         self, y: ArrayLike, u_prev: ArrayLike, known_prev: ArrayLike | None = None
     ) -> DisturbanceEstimate:
         m = self.observer.model
-        y = _vector(y, m.n_outputs, "y")
-        u = _vector(u_prev, m.n_inputs, "u_prev")
-        w = _vector(known_prev, m.n_known, "known_prev")
+        y = floats(y, m.n_outputs, "y")
+        u = floats(u_prev, m.n_inputs, "u_prev")
+        w = floats(known_prev, m.n_known, "known_prev")
         if self._k == 0:  # C = I: start from the measured state, not a false alarm
             self.observer.reset(y)
-        r = self.observer._step(y, u, w).copy()
-        Rf = self.extractor._step(r).copy()  # C = I: e = r
-        self.detection = self.evaluator._evaluate(np.abs(r), self._k * self.dt)
+        r = list(self.observer.step_floats(y, u, w))
+        rf = list(self.extractor.step_floats(r))  # C = I: e = r
+        self.detection = self.evaluator.evaluate_floats([abs(v) for v in r], self._k * self.dt)
         self._k += 1
         return DisturbanceEstimate(
-            Rf=Rf,
-            residual=r,
+            Rf=np.array(rf),
+            residual=np.array(r),
             detected=self.detection.fault,
             isolated=self.detection.isolated,
             level=float(self.detection.level),

@@ -36,14 +36,17 @@ integrated with the trapezoidal rule over the interval that just ended.
 
 Units are those of the design model (ft, slug, lbf, rad, s for the submarine): ``s`` and
 ``k`` are in the units of S x and S x' respectively, ``Rf_hat`` in state-derivative units.
+
+The tick runs on plain floats (``autopilot.small_linalg``): the matrices are designed
+with numpy once, and each class's array methods wrap its ``*_floats`` method.
 """
 
 from __future__ import annotations
 
 import math
 from abc import abstractmethod
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -60,6 +63,7 @@ from autopilot.controller import (
     Reference,
 )
 from autopilot.linear_model import LinearModel
+from autopilot.small_linalg import matvec, rows
 
 SwitchingKind = Literal["sign", "sat", "tanh"]
 Reconfigure = Literal["on_detection", "always"]
@@ -97,6 +101,7 @@ class Switching:
 
     kind: SwitchingKind = "sat"
     phi: Array | float = 1.0
+    _phis: tuple[float, ...] = field(init=False, repr=False, compare=False, default=())
 
     def __post_init__(self) -> None:
         if self.kind not in ("sign", "sat", "tanh"):
@@ -106,11 +111,23 @@ class Switching:
             raise ValueError(f"boundary layer phi must be positive and finite, got {self.phi}")
         phi.setflags(write=False)
         object.__setattr__(self, "phi", phi)
+        object.__setattr__(self, "_phis", tuple(phi.ravel().tolist()))
 
     def __call__(self, s: Array) -> Array:
         if self.kind == "sign":
             return sgn(s)
         return (sat if self.kind == "sat" else tanh_sat)(s, self.phi)
+
+    def floats(self, s: Sequence[float]) -> list[float]:
+        """The same on plain floats: sgn (4.12), sat(s/Phi) (4.17) or tanh(s/Phi) per s_i."""
+        if self.kind == "sign":
+            return [float((v > 0.0) - (v < 0.0)) for v in s]
+        phis = self._phis
+        if len(phis) != len(s):
+            phis = phis * len(s)
+        if self.kind == "sat":
+            return [min(max(v / p, -1.0), 1.0) for v, p in zip(s, phis, strict=True)]
+        return [math.tanh(v / p) for v, p in zip(s, phis, strict=True)]
 
 
 # --------------------------------------------------------------------------- surface
@@ -141,6 +158,8 @@ class SlidingSurface:
         self.Lambda = np.diag(lam)
         self.lambda_diag = lam
         self.dt = float(dt)
+        self._s_rows = rows(S)
+        self._lam = lam.tolist()
         self.reset()
 
     @property
@@ -154,11 +173,15 @@ class SlidingSurface:
     @property
     def sigma(self) -> Array:
         """Integral of S x_tilde (units of S x times s)."""
-        return self._sigma.copy()
+        return np.array(self._sigma)
+
+    def project(self, v: Sequence[float]) -> list[float]:
+        """S v in plain floats."""
+        return matvec(self._s_rows, v)
 
     def reset(self) -> None:
-        self._sigma = np.zeros(self.n_surfaces)
-        self._prev: Array | None = None
+        self._sigma = [0.0] * self.n_surfaces
+        self._prev: list[float] | None = None
 
     def input_gain(self, B: Array) -> Array:
         """G = S B, checked square and invertible (the law divides by it)."""
@@ -184,16 +207,34 @@ class SlidingSurface:
         Increments of sigma_j > 0 are dropped where ``block_up[j]``, < 0 where
         ``block_down[j]`` (conditional-integration anti-windup, decided by the caller).
         """
-        e = self.S @ np.asarray(x_tilde, dtype=float)
+        return np.array(
+            self.advance_floats(
+                np.asarray(x_tilde, dtype=float).ravel().tolist(),
+                None if block_up is None else np.asarray(block_up).tolist(),
+                None if block_down is None else np.asarray(block_down).tolist(),
+            )
+        )
+
+    def advance_floats(
+        self,
+        x_tilde: Sequence[float],
+        block_up: Sequence[bool] | None = None,
+        block_down: Sequence[bool] | None = None,
+    ) -> list[float]:
+        """``advance`` on plain floats: sigma += dt/2 (e_prev + e), e = S x_tilde (the
+        trapezoidal rule), then s = e + Lambda sigma (4.26)."""
+        e = self.project(x_tilde)
         if self._prev is not None:
-            step = 0.5 * self.dt * (self._prev + e)
-            if block_up is not None:
-                step = np.where(block_up & (step > 0), 0.0, step)
-            if block_down is not None:
-                step = np.where(block_down & (step < 0), 0.0, step)
-            self._sigma = self._sigma + step
+            half = 0.5 * self.dt
+            step = [half * (p + ei) for p, ei in zip(self._prev, e, strict=True)]
+            for j, inc in enumerate(step):
+                if (block_up is not None and block_up[j] and inc > 0) or (
+                    block_down is not None and block_down[j] and inc < 0
+                ):
+                    step[j] = 0.0
+            self._sigma = [sg + inc for sg, inc in zip(self._sigma, step, strict=True)]
         self._prev = e
-        return e + self.lambda_diag * self._sigma
+        return [ei + li * sg for ei, li, sg in zip(e, self._lam, self._sigma, strict=True)]
 
     def hold_measured(self, x_tilde: Array, sigma: Array) -> Array:
         """Take sigma from a measurement instead of integrating it; return s.
@@ -202,10 +243,19 @@ class SlidingSurface:
         submarine's depth and pitch errors are the integrals of its depth-rate and
         pitch-rate errors, (5.9)): no integration drift, and no windup to guard.
         """
-        e = self.S @ np.asarray(x_tilde, dtype=float)
-        self._sigma = np.array(sigma, dtype=float)
+        return np.array(
+            self.hold_floats(
+                np.asarray(x_tilde, dtype=float).ravel().tolist(),
+                np.asarray(sigma, dtype=float).ravel().tolist(),
+            )
+        )
+
+    def hold_floats(self, x_tilde: Sequence[float], sigma: Sequence[float]) -> list[float]:
+        """``hold_measured`` on plain floats: s = S x_tilde + Lambda sigma."""
+        e = self.project(x_tilde)
+        self._sigma = list(sigma)
         self._prev = e
-        return e + self.lambda_diag * self._sigma
+        return [ei + li * sg for ei, li, sg in zip(e, self._lam, self._sigma, strict=True)]
 
 
 # --------------------------------------------------------------------------- the law
@@ -231,9 +281,14 @@ class SlidingModeLaw:
         S, m = surface.S, surface.n_surfaces
         # The law as one product: u = G^-1 [S, -S A, -S, -I, -I, -S F] applied to
         # [xdot_d, x, Rf_hat, integral term, k .* switch(s), w] (one call, not a dozen).
-        self._stacked = self.G_inv @ np.hstack(
-            [S, -S @ model.A, -S, -np.eye(m), -np.eye(m), -S @ model.F]
+        self._stacked = rows(
+            self.G_inv @ np.hstack([S, -S @ model.A, -S, -np.eye(m), -np.eye(m), -S @ model.F])
         )
+        self._ls_rows = rows(self._LS)
+        self._lam = surface.lambda_diag.tolist()
+        self._has_known = model.n_known > 0
+        # du/dsigma_j ~ -G^-1 Lambda e_j (windup_directions).
+        self._windup = rows(-self.G_inv @ surface.Lambda)
 
     def command(
         self,
@@ -248,13 +303,43 @@ class SlidingModeLaw:
         """The unclipped command for state ``x``, known input ``known`` (w), estimate ``rf``
         (Rf_hat, state-derivative units), gain ``k`` and switching value ``switched``.
         ``sigma_rate``: sigma' when sigma is measured (default S x_tilde, its definition)."""
-        integral_term = (
-            self._LS @ (x - ref.x_d)
-            if sigma_rate is None
-            else self.surface.lambda_diag * sigma_rate
+
+        def flat(v: Array) -> list[float]:
+            return np.asarray(v, dtype=float).ravel().tolist()
+
+        return np.array(
+            self.command_floats(
+                flat(x),
+                flat(ref.x_d),
+                flat(ref.xdot_d),
+                None if known is None else flat(known),
+                flat(rf),
+                flat(k),
+                flat(switched),
+                None if sigma_rate is None else flat(sigma_rate),
+            )
         )
-        w = known if self.model.n_known else ()
-        return self._stacked @ np.concatenate((ref.xdot_d, x, rf, integral_term, k * switched, w))
+
+    def command_floats(
+        self,
+        x: list[float],
+        x_d: list[float],
+        xdot_d: list[float],
+        known: list[float] | None,
+        rf: list[float],
+        k: list[float],
+        switched: list[float],
+        sigma_rate: list[float] | None = None,
+    ) -> list[float]:
+        """``command`` on plain float lists: u = G^-1 [S, -S A, -S, -I, -I, -S F] applied to
+        [xdot_d, x, Rf_hat, Lambda S x_tilde (or Lambda sigma'), k .* switch(s), w]."""
+        if sigma_rate is None:
+            integral = matvec(self._ls_rows, [a - b for a, b in zip(x, x_d, strict=True)])
+        else:
+            integral = [lam * r for lam, r in zip(self._lam, sigma_rate, strict=True)]
+        corrective = [ki * si for ki, si in zip(k, switched, strict=True)]
+        w = known if known is not None and self._has_known else []
+        return matvec(self._stacked, xdot_d + x + rf + integral + corrective + w)
 
     def windup_directions(self, saturation: Array) -> tuple[BoolArray, BoolArray]:
         """Which sigma increments would deepen the current saturation (anti-windup rule).
@@ -265,9 +350,20 @@ class SlidingModeLaw:
         non-decreasing). An increase of sigma_j is blocked if it moves any saturated input
         further out of its range, a decrease likewise.
         """
-        direction = -self.G_inv @ self.surface.Lambda
-        push = saturation[:, None] * direction  # > 0: increasing sigma_j deepens input i
-        return np.any(push > 0, axis=0), np.any(push < 0, axis=0)
+        up, down = self.windup_floats(np.asarray(saturation, dtype=float).tolist())
+        return np.array(up), np.array(down)
+
+    def windup_floats(self, saturation: Sequence[float]) -> tuple[list[bool], list[bool]]:
+        """``windup_directions`` on plain floats."""
+        m = len(self._lam)
+        up, down = [False] * m, [False] * m
+        for sat_i, row in zip(saturation, self._windup, strict=True):
+            if sat_i:
+                for j, d in enumerate(row):
+                    push = sat_i * d  # > 0: increasing sigma_j deepens input i
+                    up[j] = up[j] or push > 0
+                    down[j] = down[j] or push < 0
+        return up, down
 
 
 class Allocator:
@@ -303,15 +399,29 @@ class Allocator:
         """The allocated inputs; ``held`` pins inputs at given values (a box of width 0):
         the others then minimise |W (G_free u_free - (G u_wanted - G_held u_held))|, the
         least-squares equivalent control on the free columns of G."""
+        return np.array(self.allocate(np.asarray(u_wanted, dtype=float).tolist(), held))
+
+    def allocate(
+        self, u_wanted: list[float], held: Mapping[int, float] | None = None
+    ) -> list[float]:
+        """``__call__`` on a list of floats (two inputs: all in floats)."""
+        if self._two is not None:
+            q00, q01, q11, lower, upper = self._two
+            lo, hi = lower, upper
+            if held:
+                lo, hi = list(lower), list(upper)
+                for i, value in held.items():
+                    lo[i] = hi[i] = min(max(value, lower[i]), upper[i])
+            return _box_least_squares_2(q00, q01, q11, lo, hi, u_wanted)
+        return self._allocate_lsq(np.array(u_wanted), held).tolist()
+
+    def _allocate_lsq(self, u_wanted: Array, held: Mapping[int, float] | None) -> Array:
+        """The allocation by scipy.optimize.lsq_linear (more than two inputs)."""
         lo, hi = self.limits.lower, self.limits.upper
         if held:
             lo, hi = lo.copy(), hi.copy()
             for i, value in held.items():
                 lo[i] = hi[i] = min(max(value, self.limits.lower[i]), self.limits.upper[i])
-        if self._two is not None:
-            q00, q01, q11, _, _ = self._two
-            box = (lo.tolist(), hi.tolist()) if held else self._two[3:]
-            return np.array(_box_least_squares_2(q00, q01, q11, *box, u_wanted.tolist()))
         M = self._M
         if held:  # lsq_linear wants lo < hi: solve on the free columns
             free = [i for i in range(M.shape[1]) if i not in held]
@@ -430,8 +540,8 @@ class GainSchedule:
     only in its gain.
     """
 
-    k: Array
-    rf: Array
+    k: list[float]
+    rf: list[float]
     fault: bool
     rf_in_ueq: bool = True
 
@@ -468,12 +578,13 @@ class SlidingModeController(Controller):
         self.law = SlidingModeLaw(model, self.surface)
         self.dt = self.surface.dt
         self.switching = Switching(self.config.switching, per_surface(self.config.phi, m, "phi"))
-        self.k_nom = per_surface(self.config.k_nom, m, "k_nom")
-        self.k_fault = per_surface(self.config.k_fault, m, "k_fault")
-        self.eta = per_surface(self.config.eta, m, "eta")
+        self.k_nom = per_surface(self.config.k_nom, m, "k_nom").tolist()
+        self.k_fault = per_surface(self.config.k_fault, m, "k_fault").tolist()
+        self.eta = per_surface(self.config.eta, m, "eta").tolist()
         if limits is not None and limits.lower.shape != (m,):
             raise ValueError(f"input limits must have {m} entries, got {limits.lower.shape}")
         self.limits = limits
+        self._box = None if limits is None else (limits.lower.tolist(), limits.upper.tolist())
         w = self.config.allocation_weights
         self._allocator: Allocator | None = None
         if w is not None:
@@ -524,14 +635,14 @@ class SlidingModeController(Controller):
     def reset(self) -> None:
         self.surface.reset()
         self._residual_level: float | None = None
-        self._u_prev = np.zeros(self.model.n_inputs)
-        self._known_prev: Array | None = None
-        self._saturation = np.zeros(self.model.n_inputs)
+        self._u_prev = [0.0] * self.model.n_inputs
+        self._known_prev: list[float] | None = None
+        self._saturation = [0.0] * self.model.n_inputs
         self._started = False
         self._held: dict[int, float] = {}
 
-    def previous_inputs(self, known: Array | None) -> tuple[Array, Array | None]:
-        """The command and known input applied over the interval that just ended.
+    def previous_inputs(self, known: list[float] | None) -> tuple[list[float], list[float] | None]:
+        """The command and known input applied over the interval that just ended (floats).
 
         Before the first command nothing was applied (u = 0); the known input (measured,
         exogenous) is taken as constant over that interval.
@@ -539,8 +650,8 @@ class SlidingModeController(Controller):
         return self._u_prev, (self._known_prev if self._started else known)
 
     @abstractmethod
-    def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
-        """Gain, estimate and fault flag for this tick."""
+    def _schedule(self, x: list[float], known: list[float] | None) -> GainSchedule:
+        """Gain, estimate and fault flag for this tick (x, known as float lists)."""
 
     def step(
         self,
@@ -553,31 +664,60 @@ class SlidingModeController(Controller):
         """One tick. ``measured_integral`` = (sigma, sigma'): use a measured integral
         of S x_tilde instead of integrating it (see SlidingSurface.hold_measured)."""
         x, ref, known = self._checked(x, ref, known)
+        integral = None
+        if measured_integral is not None:
+            sigma, sigma_rate = (np.asarray(v, dtype=float).ravel() for v in measured_integral)
+            integral = (sigma.tolist(), sigma_rate.tolist())
+        return self.step_floats(
+            x.tolist(),
+            ref.x_d.tolist(),
+            ref.xdot_d.tolist(),
+            None if known is None else known.tolist(),
+            measured_integral=integral,
+        )
+
+    def step_floats(
+        self,
+        x: list[float],
+        x_d: list[float],
+        xdot_d: list[float],
+        known: list[float] | None = None,
+        *,
+        measured_integral: tuple[list[float], list[float]] | None = None,
+    ) -> ControlOutput:
+        """``step`` on checked float lists (x, x_d, xdot_d: n states; known: the model's
+        known inputs or None), the law (5.14) and its allocation in plain floats."""
         plan = self._schedule(x, known)
+        x_tilde = [a - b for a, b in zip(x, x_d, strict=True)]
         if measured_integral is None:
             block_up, block_down = (
-                self.law.windup_directions(self._saturation)
+                self.law.windup_floats(self._saturation)
                 if self.config.anti_windup
                 else (None, None)
             )
-            s = self.surface.advance(x - ref.x_d, block_up, block_down)
+            s = self.surface.advance_floats(x_tilde, block_up, block_down)
             sigma_rate = None
         else:
-            s = self.surface.hold_measured(x - ref.x_d, measured_integral[0])
-            sigma_rate = np.asarray(measured_integral[1], dtype=float)
+            s = self.surface.hold_floats(x_tilde, measured_integral[0])
+            sigma_rate = measured_integral[1]
         rf = plan.rf if plan.rf_in_ueq else self._no_rf()
-        u = self.law.command(x, ref, known, rf, plan.k, self.switching(s), sigma_rate)
-        if self.limits is not None:
-            clipped = self.limits.clip(u)
-            self._saturation = np.sign(u - clipped)  # +1 above, -1 below its range
-            if self._held:
-                self._saturation[list(self._held)] = 0.0  # pinned, not saturated
-                clipped = self._held_allocator(u, self._held)
-            elif self._allocator is not None and self._saturation.any():
-                clipped = self._allocator(u)
+        u = self.law.command_floats(
+            x, x_d, xdot_d, known, rf, plan.k, self.switching.floats(s), sigma_rate
+        )
+        if self._box is not None:
+            lower, upper = self._box
+            clipped = [min(max(v, lo), hi) for v, lo, hi in zip(u, lower, upper, strict=True)]
+            # +1 above, -1 below its range
+            self._saturation = [float((v > c) - (v < c)) for v, c in zip(u, clipped, strict=True)]
+            if self._held and self._held_allocator is not None:  # set whenever held
+                for i in self._held:
+                    self._saturation[i] = 0.0  # pinned, not saturated
+                clipped = self._held_allocator.allocate(u, self._held)
+            elif self._allocator is not None and any(self._saturation):
+                clipped = self._allocator.allocate(u)
             u = clipped
         self._u_prev, self._known_prev, self._started = u, known, True
-        return ControlOutput(u=u, telemetry=self._telemetry(s, plan))
+        return ControlOutput(u=np.array(u), telemetry=self._telemetry(s, plan))
 
     def _checked(
         self, x: Array, ref: Reference, known: Array | None
@@ -596,20 +736,20 @@ class SlidingModeController(Controller):
             raise ValueError(f"known input must have shape ({p},), got {known}")
         return x, ref, np.asarray(known, dtype=float)
 
-    def _telemetry(self, s: Array, plan: GainSchedule) -> dict[str, float]:
-        values = np.concatenate((s, plan.k, plan.rf, np.abs(self._saturation)))
-        out = dict(zip(self._telemetry_keys, values.tolist(), strict=True))
+    def _telemetry(self, s: list[float], plan: GainSchedule) -> dict[str, float]:
+        values = s + plan.k + plan.rf + [abs(v) for v in self._saturation]
+        out = dict(zip(self._telemetry_keys, values, strict=True))
         out["fault"] = float(plan.fault)
         if self._residual_level is not None:  # fed by an observer: residual / threshold
             out["residual"] = self._residual_level
         return out
 
-    def _no_rf(self) -> Array:
-        return np.zeros(self.model.n_states)
+    def _no_rf(self) -> list[float]:
+        return [0.0] * self.model.n_states
 
     def _estimate(
-        self, observer: DisturbanceObserver, x: Array, known: Array | None
-    ) -> tuple[DisturbanceEstimate, Array]:
+        self, observer: DisturbanceObserver, x: list[float], known: list[float] | None
+    ) -> tuple[DisturbanceEstimate, list[float]]:
         """observer.update with the previous interval's inputs; Rf checked to be an n-vector."""
         est = observer.update(x, *self.previous_inputs(known))
         self._residual_level = float(est.level)
@@ -618,13 +758,13 @@ class SlidingModeController(Controller):
             raise ValueError(
                 f"observer returned Rf of shape {rf.shape}, expected ({self.model.n_states},)"
             )
-        return est, rf
+        return est, rf.tolist()
 
 
 class StandardSMC(SlidingModeController):
     """Standard SMC (4.10)-(4.11), MIMO (4.32)-(4.33): fixed gain k_nom, no estimate."""
 
-    def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
+    def _schedule(self, x: list[float], known: list[float] | None) -> GainSchedule:
         return GainSchedule(self.k_nom, self._no_rf(), False)
 
 
@@ -660,7 +800,7 @@ class SwitchedGainSMC(SlidingModeController):
         if hasattr(self.detector, "update"):
             self.detector.reset()
 
-    def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
+    def _schedule(self, x: list[float], known: list[float] | None) -> GainSchedule:
         inputs = self.previous_inputs(known)
         if hasattr(self.detector, "update"):
             fault = bool(self.detector.update(x, *inputs).detected)
@@ -697,11 +837,12 @@ class Approach1SMC(_ObserverSMC):
     on s'; S = I in the thesis).
     """
 
-    def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
+    def _schedule(self, x: list[float], known: list[float] | None) -> GainSchedule:
         est, rf = self._estimate(self.observer, x, known)
         if not est.detected:
             return GainSchedule(self.eta, self._no_rf(), False)
-        return GainSchedule(np.abs(self.surface.S @ rf) + self.eta, rf, True, rf_in_ueq=False)
+        k = [abs(v) + e for v, e in zip(self.surface.project(rf), self.eta, strict=True)]
+        return GainSchedule(k, rf, True, rf_in_ueq=False)
 
 
 class Approach2SMC(_ObserverSMC):
@@ -711,7 +852,7 @@ class Approach2SMC(_ObserverSMC):
     fault (chapter 4); ``"always"`` every tick (chapter 5 uses the estimate continuously).
     """
 
-    def _schedule(self, x: Array, known: Array | None) -> GainSchedule:
+    def _schedule(self, x: list[float], known: list[float] | None) -> GainSchedule:
         est, rf = self._estimate(self.observer, x, known)
         use = bool(est.detected) or self.config.reconfigure == "always"
         return GainSchedule(self.k_nom, rf if use else self._no_rf(), bool(est.detected))

@@ -80,12 +80,14 @@ class RecordingInner:
     def reset(self) -> None:
         self.seen.clear()
 
-    def step(
+    def step_floats(
         self,
-        x_n: np.ndarray,
-        ref: Reference,
-        known: np.ndarray,
-        measured_integral: tuple[np.ndarray, np.ndarray] | None = None,
+        x_n: list[float],
+        x_d: list[float],
+        xdot_d: list[float],
+        known: list[float],
+        *,
+        measured_integral: tuple[list[float], list[float]] | None = None,
     ) -> ControlOutput:
         assert measured_integral is not None
         w, q = x_n
