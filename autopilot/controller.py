@@ -14,6 +14,7 @@ all plug into the autopilot process through this interface.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -107,11 +108,12 @@ class DisturbanceEstimate:
     (3.7). ``detected`` is the residual evaluation's verdict (3.19) after its
     persistence rule; ``isolated`` flags which residual components are over
     their threshold; ``level`` is the statistic the threshold is applied to,
-    divided by the threshold.
+    divided by the threshold. ``Rf`` and ``residual`` are float sequences: lists from
+    this package's observers (their tick runs on plain floats), arrays from others.
     """
 
-    Rf: Array
-    residual: Array
+    Rf: Sequence[float]
+    residual: Sequence[float]
     detected: bool
     isolated: tuple[bool, ...] = ()
     #: The residual's fault statistic over its threshold (>= 1: over it), nan if unknown.

@@ -50,6 +50,9 @@ class SensorSample(Protocol):
     def heave_velocity_ft_s(self) -> float | None: ...
 
 
+#: B[w, M_e] of (2.4): the heave acceleration per slug of tank content, ft/s^2/slug.
+_B_TANK = float(vehicle.B_THESIS[vehicle.W, vehicle.TANK])
+
 #: STATUSTEXT (<= 50 characters) when the depth sensor is distrusted.
 DEPTH_DEGRADED = "Depth sensor fault: depth degraded"
 
@@ -130,7 +133,7 @@ class DepthAutopilot:
         self._surfacing = False
         self._depth_distrusted = False
         self._tank = self.trim.command
-        self._planes = np.zeros(2)
+        self._planes = [0.0, 0.0]
         self._x_hat = x0
         self.ticks = 0
 
@@ -181,7 +184,7 @@ class DepthAutopilot:
         """
         if "rf_0" in telemetry:
             return telemetry["rf_0"]
-        return float(d_hat[0]) + float(vehicle.B_THESIS[0, vehicle.TANK]) * tank_slug
+        return float(d_hat[0]) + _B_TANK * tank_slug
 
     def measurement(self, sample: SensorSample) -> Measurement:
         """Sensor units -> the estimator's measurement (depth from absolute pressure)."""
@@ -223,15 +226,16 @@ class DepthAutopilot:
         None when they were this core's (a caller that sends neutral planes while it
         does not control must say so, or the servo observer sees a jam).
         """
+        # Plain floats for the 2- and 3-element vectors: numpy's per-call cost dominates.
         u_applied = (
-            np.append(self._planes, self._tank)
+            [*self._planes, self._tank]
             if applied is None
-            else np.array(applied, dtype=float)  # a copy: a lost plane's entry is replaced
+            else np.asarray(applied, dtype=float).tolist()  # a new list: a lost plane's entry
         )
         reports = plane_reports or (None, None)
-        measured = [None if reports[i] == "lost" else float(u_applied[i]) for i in range(2)]
-        sent = self._planes if commanded is None else np.asarray(commanded, dtype=float)
-        decision = self.planes.update(sent.tolist(), measured, reports)
+        measured = [None if reports[i] == "lost" else u_applied[i] for i in range(2)]
+        sent = self._planes if commanded is None else np.asarray(commanded, dtype=float).tolist()
+        decision = self.planes.update(sent, measured, reports)
         for i, state in enumerate(decision.states):
             if state == "lost":  # no measurement: the servo model's angle acts on the boat
                 u_applied[i] = decision.held[i]
@@ -239,19 +243,17 @@ class DepthAutopilot:
         if hold is not None:
             hold(decision.held)
         est = self.estimator.update(self.measurement(sample), u_applied)
-        self._x_hat = np.asarray(est.x_hat, dtype=float)
+        self._x_hat = est.x_hat
         events = self._servo_loss(decision) + self._depth_sensor(est.depth_trusted)
         ref = self.guidance.step(self.dt)
-        tank_now = float(u_applied[vehicle.TANK])
+        tank_now = u_applied[vehicle.TANK]
         out = self.controller.step(est.x_hat, ref, np.array([tank_now]))
-        planes = np.asarray(out.u, dtype=float)
-        if decision.held:
-            planes = planes.copy()
-            for i, angle in decision.commands.items():
-                planes[i] = angle  # jammed: where it is; lost: the failsafe angle
+        planes = np.asarray(out.u, dtype=float).tolist()
+        for i, angle in decision.commands.items():
+            planes[i] = angle  # jammed: where it is; lost: the failsafe angle
         self._planes = planes
         offset = self.planes.update_tank(out.telemetry.get("pitch_ref_rad", 0.0), self.dt)
-        b_tank = float(vehicle.B_THESIS[0, vehicle.TANK])
+        b_tank = _B_TANK
         load = self._net_heave_load(out.telemetry, est.disturbance_hat, tank_now)
         trim = self.trim.update(load - b_tank * offset if offset else load, self.dt)
         self._tank = self._tank_command(trim, offset)
@@ -262,11 +264,11 @@ class DepthAutopilot:
         telemetry["planes_held"] = float(len(decision.held))
         telemetry["depth_degraded"] = float(not est.depth_trusted)
         return AutopilotOutput(
-            planes_rad=self._planes.copy(),
+            planes_rad=np.array(planes),
             tank_slug=self._tank,
             reference=ref,
-            x_hat=np.asarray(est.x_hat, dtype=float),
-            disturbance_hat=np.asarray(est.disturbance_hat, dtype=float),
+            x_hat=est.x_hat,
+            disturbance_hat=est.disturbance_hat,
             telemetry=telemetry,
             events=decision.announcements + events,
         )

@@ -57,6 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from autopilot import vehicle
 from autopilot.linear_model import LinearModel, all_finite, discretise
+from autopilot.small_linalg import floats
 
 Array = NDArray[np.float64]
 
@@ -133,6 +134,13 @@ def _check_input(u: ArrayLike, n: int) -> Array:
     if not all_finite(arr):
         raise ValueError(f"applied input must be finite, got {arr}")
     return arr
+
+
+def _zeros(n: int) -> Array:
+    """A read-only n-vector of zeros (shared: what an estimator does not estimate)."""
+    z = np.zeros(n)
+    z.setflags(write=False)
+    return z
 
 
 class StateEstimator(ABC):
@@ -494,24 +502,28 @@ class PassThroughEstimator(StateEstimator):
     ``rejected_total`` when non-finite), so the loop keeps running.
     """
 
+    _NO_DISTURBANCE = _zeros(N_STATES - N_VEHICLE)
+    _NO_COVARIANCE = _zeros(N_VEHICLE)
+
     def __init__(self) -> None:
         self.reset(np.zeros(N_VEHICLE))
 
     def reset(self, x0: ArrayLike) -> None:
-        self._x = _check_state(x0)
+        self._x = _check_state(x0).tolist()
         self.rejected_total = 0
 
     def update(self, meas: Measurement, u_applied: ArrayLike) -> EstimatorOutput:
-        _check_input(u_applied, N_INPUTS)
+        floats(u_applied, N_INPUTS, "applied input [dB, dS, M_e]")
         readings, rejected = _finite_readings(meas)
         self.rejected_total += rejected
+        x = self._x
         for i, value in enumerate(readings):
             if value is not None:
-                self._x[i] = value
+                x[i] = value
         return EstimatorOutput(
-            x_hat=self._x.copy(),
-            disturbance_hat=np.zeros(N_STATES - N_VEHICLE),
-            covariance_diag=np.zeros(N_VEHICLE),
+            x_hat=np.array(x),
+            disturbance_hat=self._NO_DISTURBANCE,
+            covariance_diag=self._NO_COVARIANCE,
             rejected_total=self.rejected_total,
         )
 

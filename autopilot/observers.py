@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -469,9 +469,8 @@ class FaultEvent:
         return self.kind if self.component is None else f"{self.kind} {self.component}"
 
 
-@dataclass(frozen=True)
-class Detection:
-    """Verdict of one residual evaluation.
+class Detection(NamedTuple):
+    """Verdict of one residual evaluation (a named tuple: one is made every tick).
 
     ``level`` is the fault statistic over its threshold (>= 1 means over it);
     ``since`` the time (s) of the first sample of the exceedance that raised the
@@ -572,12 +571,13 @@ class ResidualEvaluator:
         for i, (latch, ratio) in enumerate(zip(self._comp, ratios, strict=True)):
             if latch.update(ratio, t):
                 events.append(FaultEvent(t, "isolated" if latch.active else "cleared", i))
+        fault = self._fault.active
         return Detection(
-            fault=self._fault.active,
-            isolated=tuple(latch.active for latch in self._comp),
-            since=self._fault.onset if self._fault.active else None,
-            level=level,
-            events=tuple(events),
+            fault,
+            tuple([latch.active for latch in self._comp]),
+            self._fault.onset if fault else None,
+            level,
+            tuple(events),
         )
 
 
@@ -812,12 +812,7 @@ class ObserverDisturbanceEstimator(DisturbanceObserver):
             self.observer.reset(y)
         r = list(self.observer.step_floats(y, u, w))
         rf = list(self.extractor.step_floats(r))  # C = I: e = r
-        self.detection = self.evaluator.evaluate_floats([abs(v) for v in r], self._k * self.dt)
+        detection = self.evaluator.evaluate_floats([abs(v) for v in r], self._k * self.dt)
+        self.detection = detection
         self._k += 1
-        return DisturbanceEstimate(
-            Rf=np.array(rf),
-            residual=np.array(r),
-            detected=self.detection.fault,
-            isolated=self.detection.isolated,
-            level=float(self.detection.level),
-        )
+        return DisturbanceEstimate(rf, r, detection.fault, detection.isolated, detection.level)

@@ -58,8 +58,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Literal, NamedTuple
 
 from autopilot import vehicle
 from autopilot.modes import INFO, WARNING, Event
@@ -210,16 +211,15 @@ class ReconfigurationConfig:
             )
 
 
-@dataclass(frozen=True)
-class PlaneDecision:
+class PlaneDecision(NamedTuple):
     """One tick's verdict: each plane's state, the held angles (rad, known inputs) and
     what to command the held planes (rad) by input index, and the transitions as
-    (severity, text) to announce."""
+    (severity, text) to announce (a named tuple: one is made every tick)."""
 
     states: tuple[PlaneState, PlaneState]
     held: Mapping[int, float]
     announcements: tuple[Event, ...] = ()
-    commands: Mapping[int, float] = field(default_factory=dict)
+    commands: Mapping[int, float] = MappingProxyType({})
 
     @property
     def all_lost(self) -> bool:

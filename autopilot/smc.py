@@ -753,12 +753,11 @@ class SlidingModeController(Controller):
         """observer.update with the previous interval's inputs; Rf checked to be an n-vector."""
         est = observer.update(x, *self.previous_inputs(known))
         self._residual_level = float(est.level)
-        rf = np.asarray(est.Rf, dtype=float)
-        if rf.shape != (self.model.n_states,):
-            raise ValueError(
-                f"observer returned Rf of shape {rf.shape}, expected ({self.model.n_states},)"
-            )
-        return est, rf.tolist()
+        n, rf = self.model.n_states, est.Rf
+        shape = (len(rf),) if type(rf) is list else np.shape(rf)
+        if shape != (n,):
+            raise ValueError(f"observer returned Rf of shape {shape}, expected ({n},)")
+        return est, rf if type(rf) is list else np.asarray(rf, dtype=float).tolist()
 
 
 class StandardSMC(SlidingModeController):

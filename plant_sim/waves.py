@@ -409,6 +409,8 @@ def _memo_by_time(fn: Callable[[float], _T]) -> Callable[[float], _T]:
 #: Grid points between two anchors of ``GridPhasors``: the recurrence's rounding grows
 #: by ~2e-16 per product, so 1000 products stay below 1e-12 (tests/test_waves.py).
 ANCHOR_STEPS = 1000
+#: Grid points whose phasors ``GridPhasors`` keeps.
+_RECENT = 4
 #: A time within this many float64 ulps (relative 2^-52) of a grid point is that point.
 GRID_ULPS = 16
 #: 2 pi as a double-double (hi + lo) and Veltkamp's splitting constant 2^27 + 1.
@@ -461,6 +463,9 @@ class GridPhasors:
         self._rotation = np.cos(theta) + 1j * np.sin(theta)
         self._m: int | None = None
         self._z = self._rotation
+        #: The last grid points' phasors (a caller stepping back a little, e.g. the
+        #: plant's truth after an RK4 step, finds them here), oldest first.
+        self._recent: dict[int, NDArray[np.complex128]] = {}
 
     def index(self, t: float) -> int | None:
         """The grid index of t (s), or None when t is not on the grid (within GRID_ULPS)."""
@@ -475,15 +480,19 @@ class GridPhasors:
     def at(self, m: int) -> NDArray[np.complex128]:
         """z at grid point m (cos of (2.9)'s argument in .real, sin in .imag)."""
         if m != self._m:
-            if self._m is not None and m == self._m + 1 and m % ANCHOR_STEPS:
-                self._z = self._z * self._rotation
-            else:
-                base = m - m % ANCHOR_STEPS
-                z = self._anchor(base)
-                for _ in range(m - base):
-                    z = z * self._rotation
-                self._z = z
-            self._m = m
+            z = self._recent.get(m)
+            if z is None:
+                if self._m is not None and m == self._m + 1 and m % ANCHOR_STEPS:
+                    z = self._z * self._rotation
+                else:  # a jump: from the anchor, as the walk would have come
+                    base = m - m % ANCHOR_STEPS
+                    z = self._anchor(base)
+                    for _ in range(m - base):
+                        z = z * self._rotation
+                self._recent[m] = z
+                if len(self._recent) > _RECENT:
+                    del self._recent[next(iter(self._recent))]
+            self._m, self._z = m, z
         return self._z
 
 
