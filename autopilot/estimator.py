@@ -49,7 +49,7 @@ import math
 from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass, fields
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -69,9 +69,9 @@ _HEAVE_STATES = (vehicle.W, vehicle.H, A_W)
 N_VEHICLE, N_STATES, N_INPUTS = 4, 6, 3
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """One tick of sensor readings; ``None`` (or NaN/inf) means not available.
+class Measurement(NamedTuple):
+    """One tick of sensor readings; ``None`` (or NaN/inf) means not available (a named
+    tuple: one is made every tick).
 
     depth_ft: from the pressure sensor (ft, positive down); pitch_rad and
     pitch_rate_rad_s: from the gyroscopic system; heave_velocity_ft_s: only in

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from operator import mul
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -530,6 +531,10 @@ class ResidualEvaluator:
         self.config = config
         self.size = size
         self._phi = np.broadcast_to(phi, (size,)).tolist()
+        # What the tick asks of the configuration, looked up once.
+        self._per_component = isinstance(config.thresholds, tuple)
+        self._inf_norm = config.norm == "inf"
+        self._threshold = float(np.max(phi))  # the scalar one when not per component
         self.reset()
 
     def reset(self) -> None:
@@ -560,24 +565,25 @@ class ResidualEvaluator:
         """``update`` on |r| as a checked list of floats (kept: not to be modified after)."""
         a = self._filtered(r_abs, t)
         ratios = [ai / phi for ai, phi in zip(a, self._phi, strict=True)]
-        if isinstance(self.config.thresholds, tuple):
+        if self._per_component:
             level = max(ratios)
         else:
-            norm = max(a) if self.config.norm == "inf" else math.sqrt(sum(ai * ai for ai in a))
-            level = norm / self.config.thresholds
-        events: list[FaultEvent] = []
-        if self._fault.update(level, t):
-            events.append(FaultEvent(t, "detected" if self._fault.active else "cleared"))
-        for i, (latch, ratio) in enumerate(zip(self._comp, ratios, strict=True)):
-            if latch.update(ratio, t):
-                events.append(FaultEvent(t, "isolated" if latch.active else "cleared", i))
-        fault = self._fault.active
+            norm = max(a) if self._inf_norm else math.sqrt(sum(map(mul, a, a)))
+            level = norm / self._threshold
+        events: tuple[FaultEvent, ...] = ()
+        latch = self._fault
+        if latch.update(level, t):
+            events = (FaultEvent(t, "detected" if latch.active else "cleared"),)
+        for i, (comp, ratio) in enumerate(zip(self._comp, ratios, strict=True)):
+            if comp.update(ratio, t):
+                events += (FaultEvent(t, "isolated" if comp.active else "cleared", i),)
+        fault = latch.active
         return Detection(
             fault,
-            tuple([latch.active for latch in self._comp]),
-            self._fault.onset if fault else None,
+            tuple([comp.active for comp in self._comp]),
+            latch.onset if fault else None,
             level,
-            tuple(events),
+            events,
         )
 
 

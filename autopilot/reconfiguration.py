@@ -142,8 +142,10 @@ class ServoObserver:
         # One-sided: a plane farther from its command than the model is at fault; one
         # nearer is a faster servo than (2.20)-(2.21), not a fault (a test rig's servo
         # that follows at once, a real one quicker than the thesis's filter).
-        behind = abs(command_prev - measured) - abs(command_prev - self._hat)
-        detection = self._evaluator.update([max(behind, 0.0)], self._k * self.dt)
+        behind = max(abs(command_prev - measured) - abs(command_prev - self._hat), 0.0)
+        if not math.isfinite(behind):
+            raise ValueError(f"servo residual must be finite, got {behind}")
+        detection = self._evaluator.evaluate_floats([behind], self._k * self.dt)
         self._k += 1
         return detection.fault
 

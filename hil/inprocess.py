@@ -79,25 +79,15 @@ class RunRecord:
 
 
 def simulate(spec: SimulationSpec, progress: bool = False) -> RunRecord:
-    """Run ``spec`` and record every tick."""
+    """Run ``spec`` and record every tick (collected per tick, made arrays at the end)."""
     plant = Plant(spec.plant)
     ap = DepthAutopilot(spec.autopilot)
     ap.reset(spec.plant.initial_depth_ft)
     dt = ap.dt
     n = round(spec.duration_s / dt)
     commands = sorted(spec.commands, key=lambda c: c.time_s)
-    rec = {
-        "state": np.empty((n, 4)),
-        "x_hat": np.empty((n, 4)),
-        "depth_ref_ft": np.empty(n),
-        "planes_cmd_rad": np.empty((n, 2)),
-        "actuators": np.empty((n, 3)),
-        "tank_cmd_slug": np.empty(n),
-        "wave_load": np.empty((n, 2)),
-        "elevation_ft": np.empty(n),
-        "at_surface": np.empty(n, dtype=bool),
-    }
-    telemetry: dict[str, Array] = {}
+    columns: dict[str, list[object]] = {name: [] for name in _COLUMNS}
+    telemetry_rows: list[dict[str, float]] = []
     next_cmd = 0
     for k in tqdm(range(n), disable=not progress, unit="tick", leave=False):
         t = k * dt
@@ -106,20 +96,59 @@ def simulate(spec: SimulationSpec, progress: bool = False) -> RunRecord:
             next_cmd += 1
         truth = plant.truth()
         out = ap.tick(plant.sense(), truth.actuators)
-        rec["state"][k] = truth.state
-        rec["x_hat"][k] = out.x_hat
-        rec["depth_ref_ft"][k] = out.reference.x_d[3]
-        rec["planes_cmd_rad"][k] = out.planes_rad
-        rec["actuators"][k] = truth.actuators
-        rec["tank_cmd_slug"][k] = out.tank_slug
-        rec["wave_load"][k] = truth.wave_load
-        rec["elevation_ft"][k] = truth.elevation_ft
-        rec["at_surface"][k] = truth.at_surface
-        for key, value in out.telemetry.items():
-            if key not in telemetry:
-                telemetry[key] = np.full(n, np.nan)
-            telemetry[key][k] = value
-        plant.advance(np.append(out.planes_rad, out.tank_slug), dt)
+        for name, value in (
+            ("state", truth.state),
+            ("x_hat", out.x_hat),
+            ("depth_ref_ft", out.reference.x_d[3]),
+            ("planes_cmd_rad", out.planes_rad),
+            ("actuators", truth.actuators),
+            ("tank_cmd_slug", out.tank_slug),
+            ("wave_load", truth.wave_load),
+            ("elevation_ft", truth.elevation_ft),
+            ("at_surface", truth.at_surface),
+        ):
+            columns[name].append(value)
+        telemetry_rows.append(out.telemetry)
+        plant.advance([*out.planes_rad.tolist(), out.tank_slug], dt)
+    rec = {name: np.array(values, dtype=_COLUMNS[name]) for name, values in columns.items()}
+    for name, width in (("state", 4), ("x_hat", 4), ("planes_cmd_rad", 2), ("actuators", 3)):
+        rec[name] = rec[name].reshape(n, width)
+    rec["wave_load"] = rec["wave_load"].reshape(n, 2)
     return RunRecord(
-        dt=dt, t=np.arange(n) * dt, telemetry=telemetry, transitions=plant.transitions, **rec
+        dt=dt,
+        t=np.arange(n) * dt,
+        telemetry=_telemetry_columns(telemetry_rows),
+        transitions=plant.transitions,
+        **rec,  # type: ignore[arg-type]
     )
+
+
+#: The per-tick columns of a RunRecord and their dtypes.
+_COLUMNS: dict[str, type] = {
+    "state": float,
+    "x_hat": float,
+    "depth_ref_ft": float,
+    "planes_cmd_rad": float,
+    "actuators": float,
+    "tank_cmd_slug": float,
+    "wave_load": float,
+    "elevation_ft": float,
+    "at_surface": bool,
+}
+
+
+def _telemetry_columns(rows: list[dict[str, float]]) -> dict[str, Array]:
+    """One array per telemetry key (in the order the keys first appear), NaN where a
+    tick did not report it."""
+    if not rows:
+        return {}
+    first = list(rows[0])
+    if all(list(row) == first for row in rows):  # the same keys in the same order
+        table = np.array([list(row.values()) for row in rows], dtype=float)
+        return {key: table[:, j].copy() for j, key in enumerate(first)}
+    keys: dict[str, None] = {}
+    for row in rows:
+        keys.update(dict.fromkeys(row))
+    return {
+        key: np.fromiter((row.get(key, np.nan) for row in rows), float, len(rows)) for key in keys
+    }

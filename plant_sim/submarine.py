@@ -22,6 +22,7 @@ above, the depth is held at 0 and the vertical velocity is removed
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -105,16 +106,21 @@ class Submarine:
         u_bow, u_stern, u_tank = np.asarray(u, dtype=float).tolist()
         return [b0 * u_bow + b1 * u_stern + b2 * u_tank for b0, b1, b2 in self._b_rows]
 
-    def _rates(self, x: list[float], forced: list[float], d: Sequence[float]) -> list[float]:
-        """[w', Q', theta', h']: x' = A x + B u + R d (2.5), then h' of (5.9); ``forced`` = B u."""
+    def _rates(self, x: Sequence[float], forced: list[float], d: Sequence[float]) -> list[float]:
+        """[w', Q', theta', h']: x' = A x + B u + R d (2.5), then h' = w cos(theta) -
+        U sin(theta) of (5.9); ``forced`` = B u. Written out: this runs four times a step."""
         w, q, theta = x[W], x[Q], x[THETA]
         z_wave, m_wave = d
-        rates = [
-            (a0 * w + a1 * q + a2 * theta) + bu + (r0 * z_wave + r1 * m_wave)
-            for (a0, a1, a2, r0, r1), bu in zip(self._ar_rows, forced, strict=True)
+        (a00, a01, a02, r00, r01), (a10, a11, a12, r10, r11), (a20, a21, a22, r20, r21) = (
+            self._ar_rows
+        )
+        f0, f1, f2 = forced
+        return [
+            (a00 * w + a01 * q + a02 * theta) + f0 + (r00 * z_wave + r01 * m_wave),
+            (a10 * w + a11 * q + a12 * theta) + f1 + (r10 * z_wave + r11 * m_wave),
+            (a20 * w + a21 * q + a22 * theta) + f2 + (r20 * z_wave + r21 * m_wave),
+            w * math.cos(theta) - self.speed_ft_s * math.sin(theta),
         ]
-        rates.append(depth_rate(w, theta, self.speed_ft_s))
-        return rates
 
     def step(
         self,
@@ -129,15 +135,17 @@ class Submarine:
         The disturbance sees each stage state as a list of floats [w, Q, theta, h].
         """
         forced = self._forced(u)
+        rates = self._rates
         half = 0.5 * dt
         x1 = np.asarray(x, dtype=float).tolist()
-        k1 = self._rates(x1, forced, disturbance(t, x1))
-        x2 = [xi + half * ki for xi, ki in zip(x1, k1, strict=True)]
-        k2 = self._rates(x2, forced, disturbance(t + half, x2))
-        x3 = [xi + half * ki for xi, ki in zip(x1, k2, strict=True)]
-        k3 = self._rates(x3, forced, disturbance(t + half, x3))
-        x4 = [xi + dt * ki for xi, ki in zip(x1, k3, strict=True)]
-        k4 = self._rates(x4, forced, disturbance(t + dt, x4))
+        w, q, th, h = x1
+        k1 = rates(x1, forced, disturbance(t, x1))
+        x2 = [w + half * k1[0], q + half * k1[1], th + half * k1[2], h + half * k1[3]]
+        k2 = rates(x2, forced, disturbance(t + half, x2))
+        x3 = [w + half * k2[0], q + half * k2[1], th + half * k2[2], h + half * k2[3]]
+        k3 = rates(x3, forced, disturbance(t + half, x3))
+        x4 = [w + dt * k3[0], q + dt * k3[1], th + dt * k3[2], h + dt * k3[3]]
+        k4 = rates(x4, forced, disturbance(t + dt, x4))
         sixth = dt / 6.0
         x_next = np.array(
             [

@@ -413,6 +413,7 @@ ANCHOR_STEPS = 1000
 _RECENT = 4
 #: A time within this many float64 ulps (relative 2^-52) of a grid point is that point.
 GRID_ULPS = 16
+_GRID_RELATIVE = GRID_ULPS * 2.0**-52
 #: 2 pi as a double-double (hi + lo) and Veltkamp's splitting constant 2^27 + 1.
 _TWO_PI_HI = 6.283185307179586
 _TWO_PI_LO = 2.4492935982947064e-16
@@ -469,9 +470,9 @@ class GridPhasors:
 
     def index(self, t: float) -> int | None:
         """The grid index of t (s), or None when t is not on the grid (within GRID_ULPS)."""
-        m = round(t / self.step_s)
-        tolerance = GRID_ULPS * 2.0**-52 * max(abs(t), self.step_s)
-        return m if abs(t - m * self.step_s) <= tolerance else None
+        step = self.step_s
+        m = round(t / step)
+        return m if abs(t - m * step) <= _GRID_RELATIVE * max(abs(t), step) else None
 
     def _anchor(self, m: int) -> NDArray[np.complex128]:
         arg = grid_arguments(self._omega_e, self._phase, self.step_s, m)
@@ -687,6 +688,7 @@ class SeaSchedule:
         self._start_list = starts
         self.crossfade_s = float(crossfade_s)
         self.loads: list[WaveLoads] = [make_wave_loads(cfg, grid_step_s) for _, cfg in events]
+        self._single = self.loads[0] if len(self.loads) == 1 else None
 
     @classmethod
     def from_config(cls, cfg: SeaScheduleConfig, grid_step_s: float | None = None) -> SeaSchedule:
@@ -719,6 +721,8 @@ class SeaSchedule:
     def load(self, t: float, x: Sequence[float]) -> tuple[float, float]:
         """(Z_wave lbf, M_wave lbf ft) of the active sea, cross-faded after a switch:
         alpha L_k + (1 - alpha) L_(k-1) (alpha = 1: L_k alone)."""
+        if self._single is not None:  # one sea: no schedule to look up
+            return self._single.load(t, x)
         k, alpha = self._weight(t)
         z, m = self.loads[k].load(t, x)
         if alpha < 1.0:
