@@ -194,11 +194,12 @@ class DepthTargetFilter:
 
     def step(self, dt: float) -> Reference:
         """Advance by ``dt`` (s) and return the reference at the new time."""
-        _require_positive(dt=dt)
+        if not (math.isfinite(dt) and dt > 0.0):
+            _require_positive(dt=dt)  # raises, naming it
         n = max(1, math.ceil(dt / self.config.max_substep_s - 1e-9))
         for _ in range(n):
             self._substep(dt / n)
-        return self.reference()
+        return depth_reference(self._h, self._v, self._a)
 
     def _substep(self, dt: float) -> None:
         c = self.config

@@ -545,12 +545,14 @@ class ResidualEvaluator:
         self._t: float | None = None
 
     def _filtered(self, r: list[float], t: float) -> list[float]:
-        if self._t is not None and not t > self._t:
-            raise ValueError(f"time must increase between updates: {t} after {self._t}")
-        if self.config.tau_lp == 0:
+        last = self._t
+        if last is not None and not t > last:
+            raise ValueError(f"time must increase between updates: {t} after {last}")
+        tau = self.config.tau_lp
+        if tau == 0:
             self._level = r
-        elif self._t is not None:  # |r| held over the elapsed interval; the filter starts at rest
-            alpha = math.exp(-(t - self._t) / self.config.tau_lp)
+        elif last is not None:  # |r| held over the elapsed interval; the filter starts at rest
+            alpha = math.exp(-(t - last) / tau)
             self._level = [
                 alpha * a + (1 - alpha) * ri for a, ri in zip(self._level, r, strict=True)
             ]

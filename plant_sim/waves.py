@@ -513,32 +513,32 @@ class WaveLoads(Protocol):
 
 
 class _FieldLoads(ABC):
-    """What both load models share: the wave field's sines and cosines at a scalar time,
-    by phasor recurrence on the grid of step ``grid_step_s`` (s) when one is given, else
-    by the direct sum (memoised by time), and the elevation (2.9) from them."""
+    """What both load models share: the wave field's phasors at a scalar time, by
+    recurrence on the grid of step ``grid_step_s`` (s) when one is given, else by the
+    direct sum (memoised by time), and the elevation (2.9) from them."""
 
     def __init__(self, field: WaveField, grid_step_s: float | None = None) -> None:
         self.field = field
         self._grid = (
             None if grid_step_s is None or not field.omega.size else GridPhasors(field, grid_step_s)
         )
-        self._sin_cos_direct = _memo_by_time(self._sin_cos)
+        self._direct = _memo_by_time(self._direct_phasors)
         self._elevation_m: int | None = None
         self._elevation = 0.0
 
-    def _sin_cos(self, t: float) -> tuple[Array, Array]:
-        """(sin, cos) of w_e,i t + phase_i at a scalar time t (s), by the direct sum."""
+    def _direct_phasors(self, t: float) -> NDArray[np.complex128]:
+        """exp(i (w_e,i t + phase_i)) at a scalar time t (s), by a cosine and a sine each."""
         arg = self.field.arguments(t)
-        return np.sin(arg), np.cos(arg)
+        return np.cos(arg) + 1j * np.sin(arg)
 
-    def sin_cos(self, t: float) -> tuple[Array, Array]:
-        """(sin, cos) of w_e,i t + phase_i at a scalar time t (s); not to be modified."""
+    def phasors(self, t: float) -> NDArray[np.complex128]:
+        """exp(i (w_e,i t + phase_i)) at a scalar time t (s): cos of (2.9)'s argument in
+        .real, sin in .imag; not to be modified."""
         if self._grid is not None:
             m = self._grid.index(t)
             if m is not None:
-                z = self._grid.at(m)
-                return z.imag, z.real
-        return self._sin_cos_direct(t)
+                return self._grid.at(m)
+        return self._direct(t)
 
     def elevation_ft(self, t: ArrayLike) -> Array:
         """v(t) of (2.9) at the vehicle, ft; t scalar or array (s)."""
@@ -557,7 +557,7 @@ class _FieldLoads(ABC):
                     self._elevation = float(grid.at(m).imag @ self.field.amplitude_ft)
                     self._elevation_m = m
                 return self._elevation
-        return float(self._sin_cos_direct(t)[0] @ self.field.amplitude_ft)
+        return float(self.field.elevation_ft(t))
 
     def __call__(self, t: float, x: Array) -> Array:
         """[Z_wave lbf, M_wave lbf ft] at time t and state x = [w, Q, theta, h]."""
@@ -596,7 +596,10 @@ class FullWaveLoads(_FieldLoads):
     """(2.11)-(2.17) with depth attenuation F_1i(h) = A_i w_i^2 exp(-k_i h).
 
     The double sum of (2.13) is the square of the single sum of F_1i sin(...),
-    so it is evaluated in O(N).
+    so it is evaluated in O(N). The sums of F_1i(h) sin and F_1i(h) cos are the
+    imaginary and real parts of one complex sum, sum (F_1i(0) z_i) exp(-k_i h), with
+    the phasors z_i of the components (``GridPhasors``): F_1i(0) z_i is formed once
+    per time, the attenuation once per RK4 stage (its depth).
     """
 
     def __init__(self, field: WaveField, cfg: SeaConfig, grid_step_s: float | None = None) -> None:
@@ -605,17 +608,27 @@ class FullWaveLoads(_FieldLoads):
         self._m2_per_rad = -cfg.c_m2 * HULL_LENGTH_FT
         self._f_surface = field.amplitude_ft * field.omega**2
         self._minus_k = -field.wavenumber_per_ft
+        self._weighted_t: float | None = None
+        self._weighted = np.zeros(field.omega.size, dtype=complex)
+
+    def _surface_phasors(self, t: float) -> NDArray[np.complex128]:
+        """F_1i(0) exp(i (w_e,i t + phase_i)) at a scalar time t (s), kept for the last t."""
+        if t != self._weighted_t:
+            self._weighted = self._f_surface * self.phasors(t)
+            self._weighted_t = t
+        return self._weighted
 
     def parts(self, t: float, x: Sequence[float]) -> LoadParts:
         """Z1 (2.12), Z2 (2.13), M1 (2.16), M2 (2.17) at time t and state x = [w, Q, theta, h]."""
-        sin_arg, cos_arg = self.sin_cos(float(t))
-        f = self._f_surface * np.exp(self._minus_k * max(float(x[H]), 0.0))
-        first_sin = float(f @ sin_arg)
-        z2 = -self.gains.z2 * first_sin**2
+        first = complex(
+            self._surface_phasors(float(t)) @ np.exp(self._minus_k * max(float(x[H]), 0.0))
+        )
+        gains = self.gains
+        z2 = -gains.z2 * first.imag**2
         return LoadParts(
-            z1=self.gains.z1 * first_sin,
+            z1=gains.z1 * first.imag,
             z2=z2,
-            m1=self.gains.m1 * float(f @ cos_arg),
+            m1=gains.m1 * first.real,
             m2=self._m2_per_rad * float(x[THETA]) * z2,
         )
 
