@@ -80,7 +80,11 @@ def variant(
     autopilot_core: Mapping[str, Any] | None = None,
 ) -> Scenario:
     """``scenario`` with its run length or control rate changed, and tables merged in
-    (``plant`` into [plant], ``autopilot_core`` into [autopilot.core], one level deep)."""
+    (``plant`` into [plant], ``autopilot_core`` into [autopilot.core], one level deep).
+
+    The variant has no ``[expect]``: the scenario's bounds were measured on the
+    scenario as written (a 60 s cut of the 600 s dive ends mid-dive, its planes
+    saturated), and a benchmark needs the run, not its verdict."""
     duration = scenario.run.duration_s if duration_s is None else duration_s
     run = dataclasses.replace(
         scenario.run,
@@ -97,6 +101,7 @@ def variant(
         run=run,
         plant=_merged(scenario.plant, plant or {}),
         autopilot=autopilot,
+        expect=(),
     )
 
 
