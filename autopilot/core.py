@@ -147,7 +147,7 @@ class DepthAutopilot:
         self._surfacing = False
         self._depth_distrusted = False
         self._tank = self.trim.command
-        self._planes = np.zeros(2)
+        self._planes = [0.0, 0.0]
         self._x_hat = x0
         self.ticks = 0
 
@@ -243,15 +243,16 @@ class DepthAutopilot:
         None when they were this core's (a caller that sends neutral planes while it
         does not control must say so, or the servo observer sees a jam).
         """
+        # Plain floats for the 2- and 3-element vectors: numpy's per-call cost dominates.
         u_applied = (
-            np.append(self._planes, self._tank)
+            [*self._planes, self._tank]
             if applied is None
-            else np.array(applied, dtype=float)  # a copy: a lost plane's entry is replaced
+            else np.asarray(applied, dtype=float).tolist()  # a new list: a lost plane's entry
         )
         reports = plane_reports or (None, None)
-        measured = [None if reports[i] == "lost" else float(u_applied[i]) for i in range(2)]
-        sent = self._planes if commanded is None else np.asarray(commanded, dtype=float)
-        decision = self.planes.update(sent.tolist(), measured, reports)
+        measured = [None if reports[i] == "lost" else u_applied[i] for i in range(2)]
+        sent = self._planes if commanded is None else np.asarray(commanded, dtype=float).tolist()
+        decision = self.planes.update(sent, measured, reports)
         for i, state in enumerate(decision.states):
             if state == "lost":  # no measurement: the servo model's angle acts on the boat
                 u_applied[i] = decision.held[i]
@@ -259,16 +260,14 @@ class DepthAutopilot:
         if hold is not None:
             hold(decision.held)
         est = self.estimator.update(self.measurement(sample), u_applied)
-        self._x_hat = np.asarray(est.x_hat, dtype=float)
+        self._x_hat = est.x_hat
         events = self._servo_loss(decision) + self._depth_sensor(est.depth_trusted)
         ref = self.guidance.step(self.dt)
-        tank_now = float(u_applied[vehicle.TANK])
+        tank_now = u_applied[vehicle.TANK]
         out = self.controller.step(est.x_hat, ref, np.array([tank_now]))
-        planes = np.asarray(out.u, dtype=float)
-        if decision.held:
-            planes = planes.copy()
-            for i, angle in decision.commands.items():
-                planes[i] = angle  # jammed: where it is; lost: the failsafe angle
+        planes = np.asarray(out.u, dtype=float).tolist()
+        for i, angle in decision.commands.items():
+            planes[i] = angle  # jammed: where it is; lost: the failsafe angle
         self._planes = planes
         offset = self.planes.update_tank(out.telemetry.get("pitch_ref_rad", 0.0), self.dt)
         b_tank = self._tank_gain
@@ -282,11 +281,11 @@ class DepthAutopilot:
         telemetry["planes_held"] = float(len(decision.held))
         telemetry["depth_degraded"] = float(not est.depth_trusted)
         return AutopilotOutput(
-            planes_rad=self._planes.copy(),
+            planes_rad=np.array(planes),
             tank_slug=self._tank,
             reference=ref,
-            x_hat=np.asarray(est.x_hat, dtype=float),
-            disturbance_hat=np.asarray(est.disturbance_hat, dtype=float),
+            x_hat=est.x_hat,
+            disturbance_hat=est.disturbance_hat,
             telemetry=telemetry,
             events=decision.announcements + events,
         )

@@ -58,8 +58,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Literal, NamedTuple
 
 from autopilot import vehicle
 from autopilot.modes import INFO, WARNING, Event
@@ -146,8 +147,10 @@ class ServoObserver:
         # One-sided: a plane farther from its command than the model is at fault; one
         # nearer is a faster servo than (2.20)-(2.21), not a fault (a test rig's servo
         # that follows at once, a real one quicker than the thesis's filter).
-        behind = abs(command_prev - measured) - abs(command_prev - self._hat)
-        detection = self._evaluator.update([max(behind, 0.0)], self._k * self.dt)
+        behind = max(abs(command_prev - measured) - abs(command_prev - self._hat), 0.0)
+        if not math.isfinite(behind):
+            raise ValueError(f"servo residual must be finite, got {behind}")
+        detection = self._evaluator.evaluate_floats([behind], self._k * self.dt)
         self._k += 1
         return detection.fault
 
@@ -209,16 +212,15 @@ class ReconfigurationConfig:
             )
 
 
-@dataclass(frozen=True)
-class PlaneDecision:
+class PlaneDecision(NamedTuple):
     """One tick's verdict: each plane's state, the held angles (rad, known inputs) and
     what to command the held planes (rad) by input index, and the transitions as
-    (severity, text) to announce."""
+    (severity, text) to announce (a named tuple: one is made every tick)."""
 
     states: tuple[PlaneState, PlaneState]
     held: Mapping[int, float]
     announcements: tuple[Event, ...] = ()
-    commands: Mapping[int, float] = field(default_factory=dict)
+    commands: Mapping[int, float] = MappingProxyType({})
 
     @property
     def all_lost(self) -> bool:
