@@ -105,7 +105,8 @@ def run_cases(todo: Sequence[Case]) -> list[Row]:
 
 
 def key(row: Mapping[str, Any]) -> Key:
-    return (row["setting"], int(row["sea_state"]), row["controller"])
+    """(setting, sea state, controller) of a run's row or a summary's."""
+    return (setting_of(row), int(row["sea_state"]), row["controller"])
 
 
 def setting_of(row: Mapping[str, Any]) -> str:
