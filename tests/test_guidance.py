@@ -185,3 +185,104 @@ def test_filter_config_validation_and_toml() -> None:
     assert cfg.max_depth_ft == 150.0 and cfg.out_of_envelope == "raise"
     with pytest.raises(ConfigError, match="out_of_envelope"):
         from_mapping(DepthFilterConfig, {"out_of_envelope": "wrap"})
+
+
+@pytest.mark.parametrize(
+    "name", ["max_speed_ft_s", "max_accel_ft_s2", "approach_gain_per_s", "max_substep_s"]
+)
+@pytest.mark.parametrize("value", [0.0, -1.0, math.nan, math.inf])
+def test_a_limit_that_is_not_positive_and_finite_is_refused_by_name(
+    name: str, value: float
+) -> None:
+    with pytest.raises(ValueError, match=f"^{name} must be "):
+        DepthFilterConfig(**{name: value})
+
+
+def test_the_envelope_and_the_braking_fraction_are_checked_at_their_edges() -> None:
+    for name in ("min_depth_ft", "max_depth_ft"):
+        with pytest.raises(ValueError, match=f"^{name} must be finite"):
+            DepthFilterConfig(**{name: math.nan})
+    with pytest.raises(ValueError, match="braking_fraction"):
+        DepthFilterConfig(braking_fraction=0.0)
+    assert DepthFilterConfig(braking_fraction=1.0).braking_fraction == 1.0
+    with pytest.raises(ValueError, match="empty depth envelope"):
+        DepthFilterConfig(min_depth_ft=10.0, max_depth_ft=10.0)
+
+
+def test_set_limits_keeps_the_motion_and_moves_the_target_into_the_new_envelope() -> None:
+    f = DepthTargetFilter(initial_depth_ft=50.0)
+    f.set_target(80.0)
+    before = f.step(20.0)
+    narrow = DepthFilterConfig(max_depth_ft=60.0)
+    f.set_limits(narrow)
+    assert f.config is narrow
+    assert f.target_ft == 60.0
+    after = f.reference()  # no jump in the reference
+    np.testing.assert_array_equal(after.x_d, before.x_d)
+    f.set_limits(DepthFilterConfig(min_depth_ft=70.0, max_depth_ft=100.0))
+    assert f.target_ft == 70.0
+
+
+def test_reset_rests_at_the_depth_with_no_rate_acceleration_or_clip_flag() -> None:
+    f = DepthTargetFilter()
+    f.set_target(500.0)  # clipped to 300 ft
+    f.step(30.0)
+    assert f.target_clipped and f.reference().xdot_d[0] != 0.0
+    f.reset(20.0)
+    ref = f.reference()
+    np.testing.assert_array_equal(ref.x_d, [0.0, 0.0, 0.0, 20.0])
+    np.testing.assert_array_equal(ref.xdot_d, [0.0, 0.0, 0.0, 0.0])
+    assert f.target_ft == 20.0 and f.target_clipped is False
+
+
+def test_reference_is_the_last_step_s_depth_rate_and_acceleration() -> None:
+    f = DepthTargetFilter()
+    f.set_target(30.0)
+    stepped = f.step(12.3)
+    ref = f.reference()
+    np.testing.assert_array_equal(ref.x_d, stepped.x_d)
+    np.testing.assert_array_equal(ref.xdot_d, stepped.xdot_d)
+    h, v, a = ref.x_d[3], ref.x_d[0], ref.xdot_d[0]
+    assert 0.0 < h < 30.0 and 0.0 < v <= 0.25 and abs(a) <= 0.005
+    np.testing.assert_array_equal(ref.x_d, depth_reference(h, v, a).x_d)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.1, math.nan, math.inf])
+def test_step_refuses_a_dt_that_is_not_positive_and_finite(dt: float) -> None:
+    f = DepthTargetFilter()
+    with pytest.raises(ValueError, match=r"^dt must be "):
+        f.step(dt)
+
+
+def test_a_long_step_is_its_equal_substeps() -> None:
+    cfg = DepthFilterConfig(max_substep_s=0.25)
+    one, four = DepthTargetFilter(cfg), DepthTargetFilter(cfg)
+    one.set_target(30.0)
+    four.set_target(30.0)
+    for _ in range(40):  # past the start, where the command changes every substep
+        long = one.step(1.0)
+        for _ in range(4):
+            short = four.step(0.25)
+    np.testing.assert_array_equal(long.x_d, short.x_d)
+    # 0.5 s with 0.05 s substeps is ten of them, not one.
+    coarse, fine = DepthTargetFilter(), DepthTargetFilter()
+    coarse.set_target(30.0)
+    fine.set_target(30.0)
+    for _ in range(10):
+        fine.step(0.05)
+    np.testing.assert_array_equal(coarse.step(0.5).x_d, fine.reference().x_d)
+
+
+def test_the_rate_never_exceeds_the_braking_curve_ahead() -> None:
+    # Each substep aims at the rate the braking law allows where it ends: following it,
+    # the rate stays on or under the curve of the remaining distance.
+    f = DepthTargetFilter()
+    f.set_target(30.0)
+    c = f.config
+    a_brake = c.braking_fraction * c.max_accel_ft_s2
+    worst = -math.inf
+    for _ in range(4000):
+        r = f.step(0.1)
+        h, v = r.x_d[3], r.x_d[0]
+        worst = max(worst, v - braking_speed(abs(30.0 - h), a_brake, c.approach_gain_per_s))
+    assert worst <= 1e-12

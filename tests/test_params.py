@@ -29,25 +29,61 @@ def _registry() -> ParameterRegistry:
 
 
 @pytest.mark.parametrize(
-    "kwargs",
+    ("kwargs", "message"),
     [
-        dict(name="smc_eta", default=0.0, minimum=0.0, maximum=1.0),
-        dict(name="A" * 17, default=0.0, minimum=0.0, maximum=1.0),
-        dict(name="", default=0.0, minimum=0.0, maximum=1.0),
-        dict(name="X", default=0.0, minimum=2.0, maximum=1.0),
-        dict(name="X", default=5.0, minimum=0.0, maximum=1.0),
-        dict(name="X", default=math.nan, minimum=0.0, maximum=1.0),
-        dict(name="X", default=0.5, minimum=0.0, maximum=1.0, kind="int"),
-        dict(name="X", default=0, minimum=0, maximum=2, kind="bool"),
-        dict(name="X", default=0, minimum=0, maximum=2, kind="enum"),
-        dict(name="X", default=2, minimum=0, maximum=2, kind="enum", choices={0: "a", 1: "b"}),
-        dict(name="X", default=0, minimum=0, maximum=2, choices={0: "a"}),
-        dict(name="X", default=0, minimum=0, maximum=2, kind="double"),
+        (dict(name="smc_eta", default=0.0, minimum=0.0, maximum=1.0), "must be 1-16 char"),
+        (dict(name="A" * 17, default=0.0, minimum=0.0, maximum=1.0), "must be 1-16 char"),
+        (dict(name="", default=0.0, minimum=0.0, maximum=1.0), "must be 1-16 char"),
+        (dict(name="X", default=0.0, minimum=2.0, maximum=1.0), "^X: minimum 2.0 > maximum"),
+        (dict(name="X", default=5.0, minimum=0.0, maximum=1.0), "^X: default 5 is out of range"),
+        (dict(name="X", default=math.nan, minimum=0.0, maximum=1.0), "^X: default and range"),
+        (dict(name="X", default=0.5, minimum=0, maximum=1, kind="int"), "not an integer"),
+        (dict(name="X", default=0, minimum=0, maximum=2, kind="bool"), "^X: a bool parameter"),
+        (dict(name="X", default=0, minimum=0, maximum=2, kind="enum"), "^X: an enum parameter"),
+        (
+            dict(name="X", default=2, minimum=0, maximum=2, kind="enum", choices={0: "a", 1: "b"}),
+            "^X: default 2 is not one of: 0 a, 1 b$",
+        ),
+        (dict(name="X", default=0, minimum=0, maximum=2, choices={0: "a"}), "^X: only enum"),
+        (dict(name="X", default=0, minimum=0, maximum=2, kind="double"), "^X: kind 'double'"),
     ],
 )
-def test_bad_definitions_are_refused(kwargs: dict) -> None:
-    with pytest.raises(ParameterError):
+def test_bad_definitions_are_refused_saying_why(kwargs: dict, message: str) -> None:
+    with pytest.raises(ParameterError, match=message):
         ParamSpec(**kwargs)
+
+
+def test_a_one_value_range_is_a_definition() -> None:
+    assert ParamSpec("FIXED", 3.0, 3.0, 3.0).refusal(3.0) is None
+
+
+def test_an_enum_keeps_its_own_copy_of_the_choices() -> None:
+    given_choices = {0: "off", 1: "on"}
+    spec = ParamSpec("MODE", 0, 0, 2, kind="enum", choices=given_choices)
+    given_choices[2] = "later"
+    assert spec.choices == {0: "off", 1: "on"} and type(spec.choices) is dict
+    assert spec.refusal(2) == "2 is not one of: 0 off, 1 on"
+
+
+def test_a_bool_is_not_a_number_for_any_kind() -> None:
+    for spec in _registry():
+        assert spec.refusal(True) == "True is not a number", spec.name
+
+
+def test_lookups_by_name_and_index() -> None:
+    reg = _registry()
+    assert reg.spec("DEPTH_MAX").maximum == 300.0
+    assert reg.by_index(2).name == "LOOP_DIV"
+    with pytest.raises(ParameterError, match=r"^parameter index 5 outside 0\.\.4$"):
+        reg.by_index(5)
+
+
+def test_a_refused_set_says_so_exactly() -> None:
+    reg = _registry()
+    unknown = reg.set("NOPE", 1.0)
+    assert unknown.accepted is False and unknown.value_now is None
+    refused = reg.set("DEPTH_MAX", 999.0)
+    assert refused.accepted is False and refused.value_now == 60.0
 
 
 def test_sixteen_character_name_is_the_limit() -> None:
@@ -132,7 +168,7 @@ def test_on_change_sees_new_value_and_may_refuse() -> None:
     assert seen == []  # not called for the default
     assert reg.set("GAIN", 3).accepted
     result = reg.set("GAIN", 8)
-    assert not result.accepted and "unstable above 5" in result.reason
+    assert result.accepted is False and "unstable above 5" in result.reason
     assert result.value_now == 3 and reg.get("GAIN") == 3
     reg.set("GAIN", 11)  # out of range: refused before the hook
     assert seen == [3, 8]
@@ -176,14 +212,22 @@ def test_file_problems_are_reported_and_the_rest_applied(tmp_path) -> None:
         "LOOP_DIV,4\n"
         "TANK_ENABLE yes\n"
         "FS_ACTION 1 extra\n"
+        "FS_ACTION 4 # the last line # still applied\n"
     )
     reg = _registry()
     problems = reg.load(path)
     assert [p.line for p in problems] == [4, 5, 7, 8]
+    assert [p.text for p in problems] == [
+        "NOPE 1",
+        "DEPTH_MAX 999",
+        "TANK_ENABLE yes",
+        "FS_ACTION 1 extra",
+    ]
     assert "unknown parameter" in problems[0].reason
     assert "out of range" in problems[1].reason
     assert "not a number" in problems[2].reason
-    assert "NAME VALUE" in problems[3].reason
+    assert problems[3].reason == "expected NAME VALUE"
+    assert reg.get("FS_ACTION") == 4
     assert reg.get("SMC_ETA") == 0.2
     assert reg.get("LOOP_DIV") == 4
     assert reg.get("DEPTH_MAX") == 60.0 and reg.get("TANK_ENABLE") == 1
