@@ -13,6 +13,7 @@ import pytest
 
 from hil.config import ConfigError
 from hil.inprocess import simulate
+from hil.scenario import inprocess_spec
 from tools.campaign import identity
 from tools.campaign.aggregate import cell_stats
 from tools.campaign.execution import run_one
@@ -137,6 +138,14 @@ def test_the_code_version_covers_every_package_a_run_imports() -> None:
     }
     assert "vehicles" in packages
     assert packages - {"tests", ".venv"} <= set(identity.SOURCE_PACKAGES)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "campaigns").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_campaign_expands_into_distinct_runs_the_plant_accepts(path: Path) -> None:
+    runs = expand(load_campaign(path), "v")
+    assert runs and len({r.key for r in runs}) == len(runs)
+    for run in runs[:: max(1, len(runs) // 12)]:  # the plant's and autopilot's loaders
+        inprocess_spec(run.scenario)
 
 
 def test_thesis_ch5_campaign_is_the_chapter5_table() -> None:
