@@ -1,8 +1,9 @@
 """Campaigns on Dask, end to end (python -m tools.campaign's main): the smoke campaign
 gives the same rows on a LocalCluster of one worker process, of two, and on a
-``dask scheduler`` with two ``dask worker`` processes started as separate commands;
-a stopped campaign keeps its rows and --resume runs only what is missing; a failed run
-is a row."""
+``dask scheduler`` with two ``dask worker`` processes started as separate commands
+(its two HIL twins included: lockstep repeats on any worker); the twins agree with
+their in-process runs; a stopped campaign keeps its rows and --resume runs only what is
+missing; a failed run is a row."""
 
 from __future__ import annotations
 
@@ -68,8 +69,10 @@ def test_smoke_rows_equal_on_one_and_two_workers(
     printed = capsys.readouterr().out
     assert "LocalCluster tcp://127.0.0.1:" in printed and "1 worker(s)" in printed
     rows = _rows(tmp_path)
-    assert len(rows) == 8 and rows["ok"].all() and rows["error"].isna().all()
+    assert len(rows) == 10 and rows["ok"].all() and rows["error"].isna().all()
     pd.testing.assert_frame_equal(rows, _rows(two_workers), check_like=True)
+    rows = rows[rows["engine"] == "inprocess"]
+    assert list(rows["index"]) == list(range(8))
     # Each row is the run its labels name, and the seed reaches the sea.
     for _, r in rows.iterrows():
         config = json.loads(r["config"])
@@ -94,6 +97,40 @@ def test_smoke_rows_equal_on_one_and_two_workers(
     assert "## max_depth_error_ft" in report and "8 ok, 0 failed" in report
     assert "![max_depth_error_ft](figures/max_depth_error_ft.png)" in report
     assert (tmp_path / "figures" / "max_depth_error_ft.png").stat().st_size > 1000
+
+
+def test_the_hil_twins_agree_with_their_in_process_runs(two_workers: Path) -> None:
+    """The first and the last run flown again over the HIL processes: the same scenario,
+    its logs kept, and the depth and pitch metrics within what the HIL path's
+    quantisation (0.01 deg planes, float32 sensors) and start may move them by: 0.02 ft
+    and 0.05 deg, as test_hil_e2e states it."""
+    rows = _rows(two_workers)
+    twins = rows[rows["engine"] == "hil"].set_index("config")
+    runs = rows[rows["engine"] == "inprocess"].set_index("config")
+    assert list(twins["index"]) == [8, 9] and twins["ok"].all()
+    for config, twin in twins.iterrows():
+        run = runs.loc[config]  # the twin flies its run's scenario
+        assert run["index"] in (0, 7)
+        assert (twin["controller"], twin["sea_state"], twin["seed"]) == (
+            run["controller"],
+            run["sea_state"],
+            run["seed"],
+        )
+        assert twin["run_key"] != run["run_key"]
+        logs = two_workers / twin["log_dir"]
+        assert (logs / "truth.tlog").stat().st_size > 0 and (logs / "summary.json").exists()
+        assert twin["ticks"] == 200 and twin["failsafes"] == 0
+        for metric in ("max_depth_error_ft", "rms_depth_error_ft", "mean_depth_offset_ft"):
+            assert twin[metric] == pytest.approx(run[metric], abs=0.02), metric
+        assert twin["max_pitch_error_deg"] == pytest.approx(run["max_pitch_error_deg"], abs=0.05)
+    # At sea state 6 the depth error is ft, not the calm's hundredths: the comparison
+    # means something there.
+    assert twins["max_depth_error_ft"].max() > 1.0
+    report = (two_workers / "report.md").read_text()
+    assert "## In process against HIL" in report
+    assert "10 of 10 toleranced comparisons agree" in report
+    table = pd.read_csv(two_workers / "twins.csv")
+    assert set(table["metric"]) >= {"max_depth_error_ft", "plane_saturation_pct"}
 
 
 def _child_pids(pid: int) -> list[int]:
@@ -132,14 +169,14 @@ def test_a_stopped_campaign_keeps_its_rows_and_resume_runs_the_rest(
         log.close()
     wait_for(lambda: not any(alive(p) for p in workers), 20, "the workers' end")
     kept = RowStore(tmp_path).read()
-    assert 2 <= len(kept) < 8 and kept["ok"].all()
+    assert 2 <= len(kept) < 10 and kept["ok"].all()
     assert main([SMOKE, "--out", str(tmp_path)]) == 2  # rows there and no --resume
     capsys.readouterr()
     with _in_process_cluster() as cluster:
         args = [SMOKE, "--out", str(tmp_path), "--resume", "--scheduler", cluster.scheduler_address]
         assert main(args) == 0
     done = len(kept)
-    assert f"8 runs, {done} already done, {8 - done} to run" in capsys.readouterr().out
+    assert f"10 runs, {done} already done, {10 - done} to run" in capsys.readouterr().out
     pd.testing.assert_frame_equal(_rows(tmp_path), _rows(two_workers), check_like=True)
     # Everything there: nothing to run, no cluster needed.
     assert main([SMOKE, "--out", str(tmp_path), "--resume"]) == 0
@@ -148,9 +185,11 @@ def test_a_stopped_campaign_keeps_its_rows_and_resume_runs_the_rest(
 
 
 def test_a_failed_run_is_a_row(tmp_path: Path) -> None:
+    """A run that raises, and the HIL twin of one that the processes refuse."""
     campaign = tmp_path / "fail.toml"
     campaign.write_text(
         f'[campaign]\nname = "fail"\nbase = "{ROOT / "scenarios" / "ss1_dive.toml"}"\n'
+        "hil_sample = 2\n"
         '[set]\n"run.duration_s" = 10.0\n"run.settle_s" = 2.0\n"run.rate_hz" = 10.0\n'
         '[[axes]]\nname = "controller"\nkey = "autopilot.core.control.kind"\n'
         'values = ["approach2", "no_such_controller"]\n'
@@ -161,13 +200,18 @@ def test_a_failed_run_is_a_row(tmp_path: Path) -> None:
             main([str(campaign), "--out", str(out), "--scheduler", cluster.scheduler_address]) == 1
         )
     rows = RowStore(out).read()
-    good, bad = rows.iloc[0], rows.iloc[1]
+    good, bad, good_twin, bad_twin = (rows.iloc[i] for i in range(4))
     assert good["ok"] and good["max_depth_error_ft"] > 0
     assert not bad["ok"] and "no_such_controller" in bad["error"]
     assert math.isnan(bad["max_depth_error_ft"]) and bad["wall_s"] >= 0
+    assert good_twin["engine"] == bad_twin["engine"] == "hil"
+    assert good_twin["ok"] and good_twin["max_depth_error_ft"] > 0
+    assert not bad_twin["ok"] and "no_such_controller" in bad_twin["error"]
     report = (out / "report.md").read_text()
     assert "1 ok, 1 failed" in report and "## Failed runs" in report
     assert "no_such_controller" in report
+    assert "2 run(s) flown again over the HIL processes in lockstep (1 ok" in report
+    assert "- twin controller=no_such_controller failed: " in report
 
 
 def test_external_scheduler_and_two_workers_give_the_local_rows(

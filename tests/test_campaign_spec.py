@@ -18,7 +18,8 @@ from tools.campaign import identity
 from tools.campaign.aggregate import cell_stats
 from tools.campaign.execution import run_one
 from tools.campaign.identity import code_version, run_key
-from tools.campaign.spec import configure, expand, load_campaign, points
+from tools.campaign.spec import configure, expand, hil_sample, load_campaign, points
+from tools.campaign.twins import compare
 from tools.metrics import wave_band_cutoff_hz
 from tools.reproduce import chapter5, robustness
 
@@ -56,6 +57,74 @@ def test_grid_order_labels_and_overrides(tmp_path: Path) -> None:
     # The key follows the configuration and the code version, nothing else.
     assert expand(c, "v1")[4].key == runs[4].key
     assert expand(c, "v2")[4].key != runs[4].key
+
+
+def test_hil_twins_are_evenly_spaced_copies_with_their_own_keys(tmp_path: Path) -> None:
+    assert hil_sample(8, 2) == [0, 7]
+    assert hil_sample(9, 3) == [0, 4, 8]
+    assert hil_sample(8, 1) == [0] and hil_sample(8, 0) == []
+    assert hil_sample(4, 4) == [0, 1, 2, 3]
+    c = load_campaign(
+        _write(
+            tmp_path, 'hil_sample = 2\n[[axes]]\nname = "seed"\nkey = "run.seed"\nrange = [1, 5]\n'
+        )
+    )
+    runs = expand(c, "v1")
+    assert [(r.index, r.engine, r.labels["seed"]) for r in runs] == [
+        *((i, "inprocess", i + 1) for i in range(5)),
+        (5, "hil", 1),
+        (6, "hil", 5),
+    ]
+    assert runs[5].scenario == runs[0].scenario and runs[6].scenario == runs[4].scenario
+    assert len({r.key for r in runs}) == 7  # the engine is in the key
+
+
+def test_twins_are_compared_metric_by_metric_against_the_tolerance() -> None:
+    rows = pd.DataFrame(
+        [
+            {
+                "config": "a",
+                "ok": True,
+                "seed": 1,
+                "max_depth_error_ft": 1.00,
+                "hf_power_ratio": 0.1,
+            },
+            {
+                "config": "b",
+                "ok": True,
+                "seed": 2,
+                "max_depth_error_ft": 2.00,
+                "hf_power_ratio": 0.2,
+            },
+        ]
+    )
+    twins = pd.DataFrame(
+        [
+            {
+                "config": "a",
+                "ok": True,
+                "seed": 1,
+                "max_depth_error_ft": 1.01,
+                "hf_power_ratio": 0.3,
+            },
+            {
+                "config": "b",
+                "ok": True,
+                "seed": 2,
+                "max_depth_error_ft": 1.97,
+                "hf_power_ratio": 0.2,
+            },
+        ]
+    )
+    table = compare(rows, twins, ["seed"], ["hf_power_ratio"])
+    depth = table[table["metric"] == "max_depth_error_ft"].set_index("seed")
+    assert depth.loc[1, "difference"] == pytest.approx(0.01) and depth.loc[1, "agree"]
+    assert depth.loc[2, "difference"] == pytest.approx(-0.03) and not depth.loc[2, "agree"]
+    hf = table[table["metric"] == "hf_power_ratio"]
+    assert hf["agree"].isna().all() and hf["tolerance"].isna().all()  # shown, not judged
+    # A failed twin, or one whose run is missing, is not compared.
+    twins.loc[0, "ok"] = False
+    assert set(compare(rows, twins, ["seed"], [])["seed"]) == {2}
 
 
 def test_variants_apply_in_axis_order(tmp_path: Path) -> None:
@@ -111,6 +180,8 @@ def test_random_sample_is_seeded_and_without_repetition(tmp_path: Path) -> None:
         ('[[axes]]\nname = "x"\nkey = "run.seed"\nuniform = [0.0, 1.0]\n', "random"),
         ('[[axes]]\nname = "x"\nkey = "run.seed"\nvalues = [1]\nstep = 2\n', "step"),
         ('[[axes]]\nname = "x"\nkey = "plant.faults"\nvalues = [[]]\n', "variants"),
+        ('hil_sample = -1\n[[axes]]\nname = "x"\nkey = "run.seed"\nrange = [1, 2]\n', ">= 0"),
+        ('hil_sample = 3\n[[axes]]\nname = "x"\nkey = "run.seed"\nrange = [1, 2]\n', "2 runs"),
     ],
 )
 def test_bad_campaign_is_a_clear_error(tmp_path: Path, text: str, message: str) -> None:

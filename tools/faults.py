@@ -112,11 +112,18 @@ def hil_run(scenario: Scenario, out_dir: Path | None) -> FaultRun:
         t = np.array([r.time_s for r in rows])
         depth = np.array([r.depth_ft for r in rows])
         error = depth - reference_depth(scenario, t, float(depth[0]))
-        texts = [e for e in read_events(out / GCS_TLOG) if e.kind == "text"]
+        flag_t, flag = hil_fault_flag(out)
+    return FaultRun(t, error, flag_t, flag)
+
+
+def hil_fault_flag(out_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The fault flag of a HIL run from its ground-station log: (times s, values), raised
+    at each of the vehicle's HIL_FAULT_TEXTS and lowered just after, so that each text is
+    one rising edge (tools.metrics.detection_delay, false_alarms)."""
+    texts = [e for e in read_events(out_dir / GCS_TLOG) if e.kind == "text"]
     hits = [e.time_s for e in texts if any(k in e.text for k in HIL_FAULT_TEXTS)]
-    # Each text raises the flag; it is lowered just after, so each text is one edge.
     flag_t = np.repeat(np.asarray(hits, dtype=float), 2) + np.tile([0.0, 1e-6], len(hits))
-    return FaultRun(t, error, flag_t, np.tile([True, False], len(hits)))
+    return flag_t, np.tile([True, False], len(hits))
 
 
 def fault_row(path: str, hil: bool = False, out_dir: str | None = None) -> dict[str, object]:

@@ -2,7 +2,9 @@
 
 Runs every run of the campaign (tools.campaign.spec) in process on dask.distributed,
 writes the rows to DIR/rows/*.parquet as they come, then the per-cell statistics
-(DIR/aggregates.csv) and the report (DIR/report.md, DIR/figures/). Exit code 0 when
+(DIR/aggregates.csv) and the report (DIR/report.md, DIR/figures/). The campaign's
+``hil_sample`` runs fly a second time over the HIL processes (logs in DIR/hil/), and the
+report sets them beside their in-process runs (DIR/twins.csv). Exit code 0 when
 every run of the campaign succeeded, 1 when some failed (their rows say why), 2 for a
 bad campaign file or output directory, 128 + the signal when stopped (the rows so far
 are kept: --resume goes on from them).
@@ -64,10 +66,13 @@ def main(argv: list[str] | None = None) -> int:
         resamples=campaign.report.bootstrap_resamples,
         seed=campaign.report.bootstrap_seed,
     )
-    report = write_report(campaign, outcome.rows, stats, args.out, outcome.code_version)
+    report = write_report(
+        campaign, outcome.rows, stats, args.out, outcome.code_version, outcome.twins
+    )
+    twins = f" and {len(outcome.twins)} HIL twin(s)" if not outcome.twins.empty else ""
     print(
-        f"{outcome.ran} run(s) in {outcome.wall_s:.1f} s; campaign: {len(outcome.rows)} rows, "
-        f"{outcome.failed} failed; report {report}"
+        f"{outcome.ran} run(s) in {outcome.wall_s:.1f} s; campaign: {len(outcome.rows)} rows"
+        f"{twins}, {outcome.failed} failed; report {report}"
     )
     return 1 if outcome.failed else 0
 

@@ -5,7 +5,7 @@ The directory is locked for the campaign (hil.lifecycle.DirLock); rows already i
 kept, and with ``resume`` the runs whose key is among them are skipped (the key hashes
 the run's configuration and the code version, tools.campaign.identity, so a kept row is
 what the run would give again). The rows are written as they come (tools.campaign.store),
-also when the campaign is stopped.
+also when the campaign is stopped. The HIL twins' logs go to ``DIR/hil/run-NNNNN``.
 """
 
 from __future__ import annotations
@@ -27,9 +27,11 @@ from tools.campaign.store import RowStore
 
 @dataclass(frozen=True)
 class Outcome:
-    """A campaign's rows (its runs only, in run order) and what this call ran."""
+    """A campaign's rows (its runs only, in run order): the in-process runs' and their HIL
+    twins' apart; and what this call ran."""
 
     rows: pd.DataFrame
+    twins: pd.DataFrame
     runs: list[Run]
     ran: int
     wall_s: float
@@ -37,7 +39,9 @@ class Outcome:
 
     @property
     def failed(self) -> int:
-        return int((~self.rows["ok"].astype(bool)).sum()) if not self.rows.empty else 0
+        return sum(
+            int((~r["ok"].astype(bool)).sum()) for r in (self.rows, self.twins) if not r.empty
+        )
 
 
 def run_campaign(
@@ -76,6 +80,7 @@ def run_campaign(
                         campaign.name,
                         version,
                         store.add,
+                        hil_dir=out / "hil",
                         done_before=len(runs) - len(todo),
                         total=len(runs),
                     )
@@ -83,7 +88,14 @@ def run_campaign(
                     store.flush()
         wall = time.monotonic() - start
         rows = store.read()
-    keys = {r.key for r in runs}
-    if not rows.empty:
-        rows = rows[rows["run_key"].isin(keys)].reset_index(drop=True)
-    return Outcome(rows, runs, len(todo), wall, version)
+    return Outcome(
+        _of(rows, runs, "inprocess"), _of(rows, runs, "hil"), runs, len(todo), wall, version
+    )
+
+
+def _of(rows: pd.DataFrame, runs: list[Run], engine: str) -> pd.DataFrame:
+    """The rows of ``runs`` flown by ``engine``, in run order."""
+    keys = {r.key for r in runs if r.engine == engine}
+    if rows.empty:
+        return rows
+    return rows[rows["run_key"].isin(keys)].reset_index(drop=True)

@@ -8,6 +8,17 @@ window, as hil.runner.summarize computes them), the fault figures
 of tools.faults) and the run's wall time; any exception is the row's ``error``, never
 the campaign's end.
 
+A HIL twin (``engine = "hil"``) is the same scenario in lockstep over the HIL processes
+(hil.runner.run_scenario, the logs in the row's ``log_dir`` under the campaign's output
+directory, their start stamp fixed so
+that the twin repeats byte for byte): its row holds every number of the run's
+summary.json (the same metrics from the truth log, and the HIL's own: ticks, failsafes,
+unscripted changes, CRITICAL texts) and the fault figures from the vehicle's
+STATUSTEXTs (tools.faults.hil_fault_flag). The scenario's ``[expect]`` bounds are left
+out (a campaign moves the scenario away from what they were set for, and the in-process
+row is not judged by them either); the twin is ok when its verdict on the rest is
+(hil.verdict: the processes' exits, no unscripted change, failsafe or CRITICAL text).
+
 The cluster is a dask.distributed LocalCluster of worker processes (one thread each)
 bound to 127.0.0.1, or an existing scheduler given by its address.
 """
@@ -15,24 +26,27 @@ bound to 127.0.0.1, or an existing scheduler given by its address.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import importlib.util
 import logging
 import math
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 from distributed import Client, LocalCluster, as_completed
 from tqdm import tqdm
 
 from hil.inprocess import RunRecord, simulate
-from hil.runner import sea_state_of
+from hil.runner import run_scenario, sea_state_of
 from hil.scenario import Scenario, inprocess_spec
 from tools.campaign.identity import scenario_config
-from tools.campaign.spec import Run
-from tools.faults import fault_flag
+from tools.campaign.spec import RESERVED_COLUMNS, Run
+from tools.faults import HIL_LOG_START_USEC, fault_flag, hil_fault_flag
 from tools.metrics import detection_delay, false_alarms, wave_band_cutoff_hz
 
 Row = dict[str, Any]
@@ -54,27 +68,64 @@ def run_metrics(scenario: Scenario, rec: RunRecord, speed_ft_s: float) -> dict[s
     m: dict[str, float | bool] = dict(
         rec.metrics(settle_s=scenario.run.settle_s, hf_cutoff_hz=cutoff)
     )
-    faults = scenario.plant.get("faults", [])
-    windows = [
-        (float(f["start_s"]), float(f.get("end_s", scenario.run.duration_s))) for f in faults
-    ]
-    flag = fault_flag(rec)
-    start = min((w[0] for w in windows), default=math.nan)
-    m["fault_detection_delay_s"] = detection_delay(rec.t, flag, start) if windows else math.nan
-    m["fault_false_alarms"] = float(false_alarms(rec.t, flag, windows, FALSE_ALARM_GRACE_S))
+    m.update(fault_figures(scenario, rec.t, fault_flag(rec)))
     m["simulated_s"] = float(rec.t.size * rec.dt)
     return m
 
 
-def run_one(run: Run, campaign: str, code_version: str) -> Row:
-    """Fly ``run`` in process; its row (``ok`` False and ``error`` set if it raised)."""
+def fault_figures(scenario: Scenario, t_flag: Any, flag: Any) -> dict[str, float]:
+    """``fault_detection_delay_s`` (from the first fault's start; nan without faults) and
+    ``fault_false_alarms`` of the fault flag ``flag`` at times ``t_flag`` s."""
+    faults = scenario.plant.get("faults", [])
+    windows = [
+        (float(f["start_s"]), float(f.get("end_s", scenario.run.duration_s))) for f in faults
+    ]
+    start = min((w[0] for w in windows), default=math.nan)
+    return {
+        "fault_detection_delay_s": detection_delay(t_flag, flag, start) if windows else math.nan,
+        "fault_false_alarms": float(false_alarms(t_flag, flag, windows, FALSE_ALARM_GRACE_S)),
+    }
+
+
+def hil_metrics(scenario: Scenario, out_dir: Path) -> tuple[dict[str, Any], list[str]]:
+    """Fly ``scenario`` in lockstep over the HIL processes, logs to ``out_dir``: every
+    number of its summary, the fault figures, and its verdict's failures (none: ok)."""
+    unjudged = dataclasses.replace(scenario, expect=())
+    summary = run_scenario(unjudged, out_dir, log_start_usec=HIL_LOG_START_USEC).summary
+    m: dict[str, Any] = {
+        k: v
+        for k, v in summary.items()
+        if isinstance(v, bool | int | float) and k not in RESERVED_COLUMNS
+    }
+    m.update(fault_figures(scenario, *hil_fault_flag(out_dir)))
+    # The truth log's ticks, as the in-process row counts them (not its first-to-last span).
+    m["simulated_s"] = float(summary.get("ticks", 0)) / scenario.run.rate_hz
+    return m, list(summary.get("verdict", ["no verdict in summary.json"]))
+
+
+def run_one(run: Run, campaign: str, code_version: str, hil_dir: str | None = None) -> Row:
+    """Fly ``run`` in process, or over the HIL processes with its logs in ``hil_dir``/
+    ``run-NNNNN`` (a twin); its row (``ok`` False and ``error`` set if it raised or, for
+    a twin, if its verdict failed)."""
     row = _row_head(run, campaign, code_version)
     start = time.perf_counter()
     try:
-        spec = inprocess_spec(run.scenario)
-        rec = simulate(spec)
-        row.update(run_metrics(run.scenario, rec, spec.plant.truth_vehicle().speed_ft_s))
-        row["ok"], row["error"] = True, None
+        if run.engine == "hil":
+            if hil_dir is None:
+                raise ValueError("a HIL twin needs a directory for its logs")
+            name = f"run-{run.index:05d}"
+            out = Path(hil_dir) / name
+            shutil.rmtree(out, ignore_errors=True)  # a resumed twin's earlier, partial logs
+            out.mkdir(parents=True)
+            metrics, failures = hil_metrics(run.scenario, out)
+            row.update(metrics)
+            row["log_dir"] = f"{Path(hil_dir).name}/{name}"  # in the campaign's directory
+            row["ok"], row["error"] = not failures, "; ".join(failures) or None
+        else:
+            spec = inprocess_spec(run.scenario)
+            rec = simulate(spec)
+            row.update(run_metrics(run.scenario, rec, spec.plant.truth_vehicle().speed_ft_s))
+            row["ok"], row["error"] = True, None
     except Exception as exc:  # a failed run is a row
         row["ok"], row["error"] = False, f"{type(exc).__name__}: {exc}"
     row["wall_s"] = time.perf_counter() - start
@@ -95,6 +146,7 @@ def _row_head(run: Run, campaign: str, code_version: str) -> Row:
         "run_key": run.key,
         "code_version": code_version,
         "campaign": campaign,
+        "engine": run.engine,
         "scenario": run.scenario.name,
         **run.labels,
     }
@@ -143,13 +195,20 @@ def execute(
     code_version: str,
     on_row: Callable[[Row], None],
     *,
+    hil_dir: Path | None = None,
     done_before: int = 0,
     total: int | None = None,
 ) -> int:
-    """Every run of ``runs`` on ``client``'s cluster, each row to ``on_row`` as it comes;
-    a progress bar on a terminal. The number of failed runs."""
+    """Every run of ``runs`` on ``client``'s cluster (the HIL twins' logs under
+    ``hil_dir``), each row to ``on_row`` as it comes; a progress bar on a terminal. The
+    number of failed runs."""
     futures = client.map(
-        run_one, list(runs), campaign=campaign, code_version=code_version, pure=False
+        run_one,
+        list(runs),
+        campaign=campaign,
+        code_version=code_version,
+        hil_dir=None if hil_dir is None else str(hil_dir.resolve()),
+        pure=False,
     )
     by_key = {f.key: r for f, r in zip(futures, runs, strict=True)}
     failed = 0

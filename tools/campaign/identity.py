@@ -1,7 +1,8 @@
 """A run's key: a hash of its full configuration and of the code that computes it.
 
 ``--resume`` skips a run whose key is already in the store, so the key changes with
-anything that could change the run's row: the resolved scenario (its ``[run]``,
+anything that could change the run's row: how it is flown (in process or over the HIL
+processes), the resolved scenario (its ``[run]``,
 ``[plant]`` and ``[autopilot]`` tables and ground-station actions) and the code
 version (the package's version plus a hash of the sources of autopilot/, plant_sim/,
 vehicles/, hil/ and tools/, which hold the simulation, the vehicle data and the metrics).
@@ -51,7 +52,7 @@ def scenario_config(scenario: Scenario) -> str:
     return json.dumps(config, sort_keys=True, separators=(",", ":"))
 
 
-def run_key(scenario: Scenario, version: str) -> str:
-    """The run's key: 20 hex of sha256 over its configuration and the code version."""
-    text = f"{version}\n{scenario_config(scenario)}"
+def run_key(scenario: Scenario, version: str, engine: str = "inprocess") -> str:
+    """The run's key: 20 hex of sha256 over its engine, configuration and the code version."""
+    text = f"{version}\n{engine}\n{scenario_config(scenario)}"
     return hashlib.sha256(text.encode()).hexdigest()[:20]

@@ -1,6 +1,7 @@
 """The campaign's report: the per-cell tables (aggregate.cell_stats), a box plot per
-metric, and the markdown that shows them (``DIR/report.md``, ``DIR/figures/*.png``,
-``DIR/aggregates.csv``)."""
+metric, the HIL twins beside their in-process runs (twins.compare), and the markdown
+that shows them (``DIR/report.md``, ``DIR/figures/*.png``, ``DIR/aggregates.csv``,
+``DIR/twins.csv``)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import pandas as pd
 
 from tools.campaign.aggregate import CONFIDENCE, STATISTICS
 from tools.campaign.spec import Campaign
+from tools.campaign.twins import compare
 from tools.reproduce.report import format_table, new_figure, save_figure
 
 #: Distinct failure messages the report lists at most.
@@ -48,10 +50,67 @@ def box_plot(rows: pd.DataFrame, axes: list[str], metric: str, directory: Path) 
     return save_figure(fig, directory, metric)
 
 
+def twins_section(
+    campaign: Campaign, rows: pd.DataFrame, twins: pd.DataFrame, out: Path
+) -> list[str]:
+    """The markdown of the HIL twins against their in-process runs (``out/twins.csv``)."""
+    if twins.empty:
+        return []
+    labels = [a.name for a in campaign.axes]
+    table = compare(rows, twins, labels, campaign.report.metrics)
+    table.to_csv(out / "twins.csv", index=False)
+    ok = int(twins["ok"].astype(bool).sum())
+    lines = [
+        "## In process against HIL",
+        "",
+        f"{len(twins)} run(s) flown again over the HIL processes in lockstep ({ok} ok; "
+        "logs in `hil/`), each beside the in-process run of the same scenario. "
+        "Tolerances (tools.campaign.twins.AGREEMENT) bound what the HIL path's "
+        "quantisation and start may move a metric by.",
+        "",
+    ]
+    for twin in twins[~twins["ok"].astype(bool)].to_dict("records"):
+        lines.append(f"- twin {cell_label(pd.Series(twin), labels)} failed: {twin['error']}")
+    if not table.empty:
+        judged = table[table["agree"].notna()]
+        outside = judged[~judged["agree"].astype(bool)]
+        lines += [
+            f"- {len(judged) - len(outside)} of {len(judged)} toleranced comparisons agree"
+            + (
+                ": outside, "
+                + ", ".join(f"{cell_label(r, labels)} {r['metric']}" for _, r in outside.iterrows())
+                if len(outside)
+                else ""
+            ),
+            "",
+        ]
+        cells = [
+            {
+                "run": cell_label(r, labels),
+                "metric": r["metric"],
+                "in process": _num(r["inprocess"]),
+                "HIL": _num(r["hil"]),
+                "HIL - in process": _num(r["difference"]),
+                "tolerance": "" if math.isnan(r["tolerance"]) else _num(r["tolerance"]),
+                "agree": {True: "yes", False: "**no**"}.get(r["agree"], ""),
+            }
+            for _, r in table.iterrows()
+        ]
+        cols = ["run", "metric", "in process", "HIL", "HIL - in process", "tolerance", "agree"]
+        lines += [format_table(cells, cols), ""]
+    return lines
+
+
 def write_report(
-    campaign: Campaign, rows: pd.DataFrame, stats: pd.DataFrame, out: Path, code_version: str
+    campaign: Campaign,
+    rows: pd.DataFrame,
+    stats: pd.DataFrame,
+    out: Path,
+    code_version: str,
+    twins: pd.DataFrame | None = None,
 ) -> Path:
-    """``out/report.md`` (and its figures, ``out/aggregates.csv``); its path."""
+    """``out/report.md`` (and its figures, ``out/aggregates.csv``, ``out/twins.csv``);
+    its path. ``rows``: the in-process runs; ``twins``: their HIL twins."""
     axes = campaign.cell_axes
     stats.to_csv(out / "aggregates.csv", index=False)
     ok = int(rows["ok"].astype(bool).sum()) if not rows.empty else 0
@@ -95,6 +154,7 @@ def write_report(
         figure = box_plot(rows, axes, metric, out / "figures")
         if figure is not None:
             lines += [f"![{metric}](figures/{figure.name})", ""]
+    lines += twins_section(campaign, rows, pd.DataFrame() if twins is None else twins, out)
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path

@@ -11,6 +11,7 @@ the scenario's ``[run]``, ``[plant]`` and ``[autopilot]`` tables)::
     sample = "grid"                       # every combination; "random": `runs` draws
     runs = 20                             # random only
     sample_seed = 1                       # random only: the draws are repeatable
+    hil_sample = 2                        # this many runs also fly over the HIL processes
 
     [set]                                 # every run
     "run.duration_s" = 30.0
@@ -36,6 +37,13 @@ the scenario's ``[run]``, ``[plant]`` and ``[autopilot]`` tables)::
 Overrides apply in order: ``[set]`` first, then the axes as listed (a later one wins on
 the same key). An axis with ``uniform = [lo, hi]`` (random sampling only) draws a float.
 The *cell* of a run is its labels on the axes that are not replicates.
+
+``hil_sample = N`` picks N of the runs, evenly spaced through the run order (so the
+first axis, the slowest, is met level by level), and flies each a second time over the
+HIL processes in lockstep (hil.runner: the plant and autopilot processes, CAN and
+MAVLink): a *twin* of the in-process run with the same scenario, its own key and
+``engine = "hil"``. Twins are not samples of a cell; the report sets them beside their
+in-process runs (tools.campaign.report).
 """
 
 from __future__ import annotations
@@ -63,13 +71,17 @@ RESERVED_COLUMNS = (
     "run_key",
     "code_version",
     "campaign",
+    "engine",
     "scenario",
     "config",
     "ok",
     "error",
     "wall_s",
     "simulated_s",
+    "log_dir",
 )
+#: How a run is flown: in process, or over the HIL processes (a twin).
+Engine = Literal["inprocess", "hil"]
 #: The report's metrics when the campaign does not name them.
 DEFAULT_REPORT_METRICS = (
     "max_depth_error_ft",
@@ -182,6 +194,7 @@ class CampaignHeader:
     sample: Literal["grid", "random"] = "grid"
     runs: int | None = None
     sample_seed: int = 0
+    hil_sample: int = 0
 
 
 @dataclass(frozen=True)
@@ -194,6 +207,7 @@ class Campaign:
     sample: Literal["grid", "random"] = "grid"
     runs: int | None = None
     sample_seed: int = 0
+    hil_sample: int = 0
     report: ReportSettings = field(default_factory=ReportSettings)
     source: Path | None = None
 
@@ -204,12 +218,14 @@ class Campaign:
 
 @dataclass(frozen=True)
 class Run:
-    """One run of a campaign: its place, its labels, the scenario it flies, its key."""
+    """One run of a campaign: its place, its labels, the scenario it flies, its key, and
+    how it is flown."""
 
     index: int
     labels: Mapping[str, Any]
     scenario: Scenario
     key: str
+    engine: Engine = "inprocess"
 
 
 def check_key(dotted: str, where: str) -> None:
@@ -242,6 +258,8 @@ def load_campaign(path: str | Path) -> Campaign:
             raise ConfigError(f"axes: names repeat: {names}")
         if head.sample == "random" and (head.runs is None or head.runs < 1):
             raise ConfigError("campaign.runs: a random sample needs runs >= 1")
+        if head.hil_sample < 0:
+            raise ConfigError("campaign.hil_sample: expected a number of runs >= 0")
         report = from_mapping(ReportSettings, data.get("report"), "report")
     except ConfigError as exc:
         raise ConfigError(f"{p}: {exc}") from exc
@@ -257,6 +275,7 @@ def load_campaign(path: str | Path) -> Campaign:
         sample=head.sample,
         runs=head.runs,
         sample_seed=head.sample_seed,
+        hil_sample=head.hil_sample,
         report=report,
         source=p,
     )
@@ -309,8 +328,18 @@ def points(campaign: Campaign) -> list[tuple[dict[str, Any], dict[str, Any]]]:
     return [point(grid[i]) for i in sorted(rng.choice(len(grid), n, replace=False))]
 
 
+def hil_sample(n_runs: int, k: int) -> list[int]:
+    """The indices of ``k`` of ``n_runs`` runs, evenly spaced from the first to the last."""
+    if k > n_runs:
+        raise ConfigError(f"campaign.hil_sample = {k} is more than the campaign's {n_runs} runs")
+    if k == 0:
+        return []
+    return sorted({round(i * (n_runs - 1) / max(k - 1, 1)) for i in range(k)})
+
+
 def expand(campaign: Campaign, code_version: str) -> list[Run]:
-    """The campaign's runs, each with its scenario and key."""
+    """The campaign's runs, each with its scenario and key: the in-process runs in order,
+    then the HIL twins of ``hil_sample`` of them."""
     runs = []
     for i, (labels, overrides) in enumerate(points(campaign)):
         try:
@@ -318,4 +347,8 @@ def expand(campaign: Campaign, code_version: str) -> list[Run]:
         except ConfigError as exc:
             raise ConfigError(f"{campaign.source}: run {i} {labels}: {exc}") from exc
         runs.append(Run(i, labels, scenario, run_key(scenario, code_version)))
-    return runs
+    twins = [
+        Run(len(runs) + j, r.labels, r.scenario, run_key(r.scenario, code_version, "hil"), "hil")
+        for j, r in enumerate(runs[i] for i in hil_sample(len(runs), campaign.hil_sample))
+    ]
+    return runs + twins
