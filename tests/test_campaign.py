@@ -124,8 +124,11 @@ def test_the_hil_twins_agree_with_their_in_process_runs(two_workers: Path) -> No
             assert twin[metric] == pytest.approx(run[metric], abs=0.02), metric
         assert twin["max_pitch_error_deg"] == pytest.approx(run["max_pitch_error_deg"], abs=0.05)
     # At sea state 6 the depth error is ft, not the calm's hundredths: the comparison
-    # means something there.
-    assert twins["max_depth_error_ft"].max() > 1.0
+    # means something there; and the base scenario's [expect], set for the calm, says so
+    # in the twin's verdict, which is not its ok.
+    rough = twins[twins["sea_state"] == 6].iloc[0]
+    assert rough["max_depth_error_ft"] > 1.0
+    assert "max_depth_error_ft = " in rough["verdict"] and rough["ok"]
     report = (two_workers / "report.md").read_text()
     assert "## In process against HIL" in report
     assert "10 of 10 toleranced comparisons agree" in report

@@ -14,10 +14,10 @@ directory, their start stamp fixed so
 that the twin repeats byte for byte): its row holds every number of the run's
 summary.json (the same metrics from the truth log, and the HIL's own: ticks, failsafes,
 unscripted changes, CRITICAL texts) and the fault figures from the vehicle's
-STATUSTEXTs (tools.faults.hil_fault_flag). The scenario's ``[expect]`` bounds are left
-out (a campaign moves the scenario away from what they were set for, and the in-process
-row is not judged by them either); the twin is ok when its verdict on the rest is
-(hil.verdict: the processes' exits, no unscripted change, failsafe or CRITICAL text).
+STATUSTEXTs (tools.faults.hil_fault_flag), and ``verdict``: what ``hil run`` would say of
+the scenario (hil.verdict under its own ``[expect]``, which a campaign that moves the
+scenario may well fail: informative, not the row's ``ok``). A twin is ok, as an
+in-process run is, when it ran: both processes exited with 0 and the truth log is whole.
 
 The cluster is a dask.distributed LocalCluster of worker processes (one thread each)
 bound to 127.0.0.1, or an existing scheduler given by its address.
@@ -26,7 +26,6 @@ bound to 127.0.0.1, or an existing scheduler given by its address.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import importlib.util
 import logging
 import math
@@ -89,9 +88,10 @@ def fault_figures(scenario: Scenario, t_flag: Any, flag: Any) -> dict[str, float
 
 def hil_metrics(scenario: Scenario, out_dir: Path) -> tuple[dict[str, Any], list[str]]:
     """Fly ``scenario`` in lockstep over the HIL processes, logs to ``out_dir``: every
-    number of its summary, the fault figures, and its verdict's failures (none: ok)."""
-    unjudged = dataclasses.replace(scenario, expect=())
-    summary = run_scenario(unjudged, out_dir, log_start_usec=HIL_LOG_START_USEC).summary
+    number of its summary, the fault figures and its ``verdict`` (hil.verdict's failures
+    under the scenario's own ``[expect]``, joined; None when it passed); and why the run
+    itself failed (a process's exit code, a truncated truth log; none: it ran)."""
+    summary = run_scenario(scenario, out_dir, log_start_usec=HIL_LOG_START_USEC).summary
     m: dict[str, Any] = {
         k: v
         for k, v in summary.items()
@@ -100,13 +100,17 @@ def hil_metrics(scenario: Scenario, out_dir: Path) -> tuple[dict[str, Any], list
     m.update(fault_figures(scenario, *hil_fault_flag(out_dir)))
     # The truth log's ticks, as the in-process row counts them (not its first-to-last span).
     m["simulated_s"] = float(summary.get("ticks", 0)) / scenario.run.rate_hz
-    return m, list(summary.get("verdict", ["no verdict in summary.json"]))
+    m["verdict"] = "; ".join(summary.get("verdict", [])) or None
+    failed = [f"{n} exited with code {c}" for n, c in summary["exit_codes"].items() if c != 0]
+    if summary.get("truth_log_truncated", True):
+        failed.append("the truth log is missing or truncated")
+    return m, failed
 
 
 def run_one(run: Run, campaign: str, code_version: str, hil_dir: str | None = None) -> Row:
     """Fly ``run`` in process, or over the HIL processes with its logs in ``hil_dir``/
     ``run-NNNNN`` (a twin); its row (``ok`` False and ``error`` set if it raised or, for
-    a twin, if its verdict failed)."""
+    a twin, if a process failed)."""
     row = _row_head(run, campaign, code_version)
     start = time.perf_counter()
     try:

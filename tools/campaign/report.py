@@ -69,8 +69,12 @@ def twins_section(
         "quantisation and start may move a metric by.",
         "",
     ]
-    for twin in twins[~twins["ok"].astype(bool)].to_dict("records"):
-        lines.append(f"- twin {cell_label(pd.Series(twin), labels)} failed: {twin['error']}")
+    for twin in twins.to_dict("records"):
+        name = cell_label(pd.Series(twin), labels)
+        if not twin["ok"]:
+            lines.append(f"- twin {name} failed: {twin['error']}")
+        elif twin.get("verdict"):
+            lines.append(f"- twin {name}: the scenario's verdict: {twin['verdict']}")
     if not table.empty:
         judged = table[table["agree"].notna()]
         outside = judged[~judged["agree"].astype(bool)]

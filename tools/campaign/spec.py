@@ -79,6 +79,7 @@ RESERVED_COLUMNS = (
     "wall_s",
     "simulated_s",
     "log_dir",
+    "verdict",
 )
 #: How a run is flown: in process, or over the HIL processes (a twin).
 Engine = Literal["inprocess", "hil"]
