@@ -301,10 +301,12 @@ class DepthSensorMonitor:
 
     def reset(self) -> None:
         self._dead_reckoned = 0.0
-        self._history: deque[float] = deque(maxlen=self._size + 1)
-        self._pitch: deque[float] = deque(maxlen=self._size + 1)
+        # (tick, value) of the readings over the last window, plus the one just before
+        # it: the window is time (ticks), whatever the sensors' rates.
+        self._history: deque[tuple[int, float]] = deque()
+        self._pitch: deque[tuple[int, float]] = deque()
         self._last_reading: float | None = None
-        self._unchanged = 0
+        self._changed_k = 0
         self._k = self._last_k = 0
         self._over = 0
         self.residual = 0.0
@@ -341,24 +343,26 @@ class DepthSensorMonitor:
         self._dead_reckoned += predicted_ft
         self._k += 1
         if pitch_rad is not None:
-            self._pitch.append(pitch_rad)
+            self._window(self._pitch, pitch_rad)
         if self.faulty or depth_ft is None:
             return None
         corrected = depth_ft - self.bias_ft
         if depth_hat < cfg.depth_monitor_min_depth_ft:
             self._history.clear()
-            self._over = self._unchanged = 0
+            self._over = 0
+            self._changed_k = self._k
             return corrected
         if self._k - self._last_k > self._size:  # a gap longer than the window: restart
             self._history.clear()
-            self._unchanged = 0
+            self._changed_k = self._k
         self._last_k = self._k
-        self._history.append(corrected - self._dead_reckoned)
-        self._unchanged = self._unchanged + 1 if depth_ft == self._last_reading else 0
+        self._window(self._history, corrected - self._dead_reckoned)
+        if depth_ft != self._last_reading:
+            self._changed_k = self._k
         self._last_reading = depth_ft
-        if len(self._history) <= self._size:
+        if self._k - self._history[0][0] < self._size:
             return corrected
-        self.residual = self._history[-1] - self._history[0]
+        self.residual = self._history[-1][1] - self._history[0][1]
         self._over = self._over + 1 if abs(self.residual) > cfg.depth_monitor_threshold_ft else 0
         if self._frozen():
             self.faulty = True
@@ -373,15 +377,23 @@ class DepthSensorMonitor:
             return depth_ft - self.bias_ft
         return corrected
 
+    def _window(self, history: deque[tuple[int, float]], value: float) -> None:
+        """Append ``value`` at this tick; keep the readings of the last window (ticks) and
+        the latest one at or before its start, so that ``history[0]`` is a window ago."""
+        history.append((self._k, value))
+        while len(history) > 1 and self._k - history[1][0] >= self._size:
+            history.popleft()
+
     def _frozen(self) -> bool:
         """A stuck reading the filter would follow: the filter explains a constant
         depth with its heave velocity, so r stays small. A depth reading unchanged to
         the last bit over a window while the pitch moved (by more than
         ``depth_monitor_pitch_motion_deg``) has not been measuring: sensor noise alone
         changes it, and a pitching boat changes depth (5.9)."""
-        if self._unchanged < self._size or len(self._pitch) < 2:
+        if self._k - self._changed_k < self._size or len(self._pitch) < 2:
             return False
-        spread = max(self._pitch) - min(self._pitch)
+        pitch = [v for _, v in self._pitch]
+        spread = max(pitch) - min(pitch)
         return spread > math.radians(self.config.depth_monitor_pitch_motion_deg)
 
 

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from autopilot import vehicle
 from autopilot.core import AutopilotConfig, DepthAutopilot
+from hil.sensor_link import fresh_sample
 from plant_sim.events import EventTransition
 from plant_sim.plant import Plant, PlantConfig
 from tools.metrics import depth_run_metrics
@@ -97,7 +98,7 @@ def simulate(spec: SimulationSpec, progress: bool = False) -> RunRecord:
             ap.set_depth_target(commands[next_cmd].depth_ft)
             next_cmd += 1
         truth = plant.truth()
-        out = ap.tick(plant.sense(), truth.actuators)
+        out = ap.tick(fresh_sample(plant.sense(), round(t * 1e6)), truth.actuators)
         for name, value in (
             ("state", truth.state),
             ("x_hat", out.x_hat),

@@ -118,20 +118,29 @@ def _time_boot_ms(time_usec: int) -> int:
     return ms
 
 
-def _fresh(value: float | None, fresh: bool) -> float | None:
-    return value if fresh else None
-
-
 # -- plant side -------------------------------------------------------------------------------
+def fresh_sample(reading: SensorReading, time_usec: int) -> SensorSample:
+    """What of ``reading`` reaches the autopilot: the values sampled this tick, None for
+    the held ones (a 20 Hz pressure sensor on a 50 Hz loop gives a depth on two ticks in
+    five). The sensor link carries this (``encode_sensors``), and the in-process loop
+    (hil.inprocess) hands it to the core, so that both see the same readings."""
+    return SensorSample(
+        time_usec,
+        reading.pressure_pa if reading.pressure_fresh else None,
+        reading.pitch_rad if reading.pitch_fresh else None,
+        reading.pitch_rate_rad_s if reading.pitch_rate_fresh else None,
+        reading.heave_velocity_ft_s if reading.heave_velocity_fresh else None,
+    )
+
+
 def encode_sensors(
     mav: mavlink.MAVLink, reading: SensorReading, time_usec: int
 ) -> list[mavlink.MAVLink_message]:
     """The tick's sensor messages (module docstring), HIL_SENSOR last; not yet packed."""
     time_ms = _time_boot_ms(time_usec)
-    pressure = _fresh(reading.pressure_pa, reading.pressure_fresh)
-    pitch = _fresh(reading.pitch_rad, reading.pitch_fresh)
-    rate = _fresh(reading.pitch_rate_rad_s, reading.pitch_rate_fresh)
-    heave = _fresh(reading.heave_velocity_ft_s, reading.heave_velocity_fresh)
+    fresh = fresh_sample(reading, time_usec)
+    pressure, pitch = fresh.pressure_pa, fresh.pitch_rad
+    rate, heave = fresh.pitch_rate_rad_s, fresh.heave_velocity_ft_s
     messages: list[Message] = []
     if pitch is not None:
         pitchspeed = math.nan if rate is None else rate

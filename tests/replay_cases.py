@@ -8,6 +8,12 @@ realistic sensors (the reconfiguration path) and a sea that changes state (the
 schedule's cross-fade, two wave fields). ``sampled`` keeps every ``STRIDE_S`` of a
 run's per-tick arrays: a change anywhere in a closed loop shows in what follows it.
 
+The plant's readings reach the core fresh only (a held value as None, what the sensor
+link carries): ``hil.inprocess.simulate`` has done so since its sensors were found to
+give the core a 20 Hz depth on every 50 Hz tick (the bow jam's realistic sensors), and
+``record`` makes the reference code, from before that, do the same, so that the two
+per-tick paths are compared on the same readings.
+
     python -m tests.replay_cases OUT.npz   # record the cases with the code checked out
 """
 
@@ -16,12 +22,14 @@ from __future__ import annotations
 import dataclasses
 import sys
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hil.inprocess import RunRecord, SimulationSpec, simulate
 from hil.scenario import inprocess_spec, load_scenario
+from plant_sim.plant import Plant
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
 from tools.bench import REPO, ss6_dive
 from tools.reproduce.chapter5 import Case, spec_for
@@ -70,9 +78,25 @@ def sampled(rec: RunRecord) -> dict[str, NDArray[np.float64]]:
     return {name: np.asarray(getattr(rec, name), dtype=float)[::stride] for name in FIELDS}
 
 
+def _fresh_only(reading: Any) -> Any:
+    """The plant's reading with its held values None (idempotent)."""
+    return dataclasses.replace(
+        reading,
+        pressure_pa=reading.pressure_pa if reading.pressure_fresh else None,
+        pitch_rad=reading.pitch_rad if reading.pitch_fresh else None,
+        pitch_rate_rad_s=reading.pitch_rate_rad_s if reading.pitch_rate_fresh else None,
+        heave_velocity_ft_s=reading.heave_velocity_ft_s if reading.heave_velocity_fresh else None,
+    )
+
+
 def record(name: str) -> dict[str, NDArray[np.float64]]:
-    """Case ``name`` run through ``simulate``, sampled."""
-    return sampled(simulate(CASES[name]()))
+    """Case ``name`` run through ``simulate`` on fresh readings only, sampled."""
+    sense = Plant.sense
+    Plant.sense = lambda self: _fresh_only(sense(self))  # type: ignore[method-assign]
+    try:
+        return sampled(simulate(CASES[name]()))
+    finally:
+        Plant.sense = sense  # type: ignore[method-assign]
 
 
 def main(out: str) -> None:

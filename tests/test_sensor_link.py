@@ -391,3 +391,43 @@ def test_truth_named_values_of_another_tick_are_not_used() -> None:
 def test_truth_with_a_non_finite_state_is_refused() -> None:
     with pytest.raises(ValueError, match="finite"):
         encode_truth(_mav(), _truth(state=np.array([0.0, 0.0, math.nan, 1.0])), 0)
+
+
+def test_the_in_process_core_gets_what_the_sensor_link_carries() -> None:
+    """hil.inprocess hands the core the fresh values only, as the link does: on the bow
+    jam's 50 Hz loop the realistic 20 Hz pressure sensor gives a depth on 20 ticks of
+    each 50, and every value the core gets is the one the HIL decoder would give."""
+    from autopilot.core import DepthAutopilot
+    from hil.inprocess import simulate
+    from hil.scenario import inprocess_spec, load_scenario
+
+    spec = inprocess_spec(load_scenario(Path("scenarios/ss6_bow_jam.toml")))
+    spec = replace(spec, duration_s=2.0)
+    seen, sensed = [], []
+    tick, sense = DepthAutopilot.tick, Plant.sense
+
+    def record_tick(self: DepthAutopilot, sample: object, applied: object) -> object:
+        seen.append(sample)
+        return tick(self, sample, applied)  # type: ignore[arg-type]
+
+    def record_sense(self: Plant) -> SensorReading:
+        sensed.append(sense(self))
+        return sensed[-1]
+
+    DepthAutopilot.tick = record_tick  # type: ignore[method-assign,assignment]
+    Plant.sense = record_sense  # type: ignore[method-assign]
+    try:
+        simulate(spec)
+    finally:
+        DepthAutopilot.tick, Plant.sense = tick, sense  # type: ignore[method-assign]
+    assert len(seen) == len(sensed) == 100
+    depths = [s.pressure_pa is not None for s in seen]  # type: ignore[attr-defined]
+    assert sum(depths[:50]) == sum(depths[50:]) == 20  # 20 Hz on 50 Hz ticks
+    decoder, mav = SensorDecoder(), _mav()
+    for k, (sample, reading) in enumerate(zip(seen, sensed, strict=True)):
+        wire = _decode(encode_sensors(mav, reading, 20_000 * k), decoder)
+        for name in ("pressure_pa", "pitch_rad", "pitch_rate_rad_s", "heave_velocity_ft_s"):
+            got, carried = getattr(sample, name), getattr(wire, name)
+            assert (got is None) == (carried is None), (k, name)
+            if got is not None:  # float32 on the wire
+                assert got == pytest.approx(carried, abs=_f32_tol(got)), (k, name)

@@ -26,10 +26,10 @@ from autopilot.observers import LuenbergerObserver
 from hil.can_db import PLANE_CMD, CommandMode, FrameEncoder
 from hil.inprocess import SimulationSpec
 from hil.scenario import Scenario, inprocess_spec
+from hil.sensor_link import SensorSample, fresh_sample
 from hil.units import rad_to_deg
 from plant_sim.plant import Plant
 from plant_sim.runtime import load_plant_config
-from plant_sim.sensors import SensorReading
 from tools.bench import variant
 
 #: What the control-step benchmark replays: the dive with the Kalman estimator.
@@ -62,8 +62,8 @@ def control_spec(scenario: Scenario, ticks: int) -> SimulationSpec:
     return inprocess_spec(s)
 
 
-def record_inputs(spec: SimulationSpec) -> list[tuple[SensorReading, np.ndarray]]:
-    """The closed loop of ``spec`` run once: each tick's sensor reading and measured
+def record_inputs(spec: SimulationSpec) -> list[tuple[SensorSample, np.ndarray]]:
+    """The closed loop of ``spec`` run once: each tick's fresh sensor values and measured
     actuators [bow rad, stern rad, tank slug], the inputs of ``DepthAutopilot.tick``."""
     plant = Plant(spec.plant)
     ap = DepthAutopilot(spec.autopilot)
@@ -74,14 +74,15 @@ def record_inputs(spec: SimulationSpec) -> list[tuple[SensorReading, np.ndarray]
     for k in range(n):
         while commands and commands[0].time_s <= k * ap.dt + 1e-9:
             ap.set_depth_target(commands.pop(0).depth_ft)
-        reading, applied = plant.sense(), plant.truth().actuators.copy()
+        reading = fresh_sample(plant.sense(), round(k * ap.dt * 1e6))
+        applied = plant.truth().actuators.copy()
         out = ap.tick(reading, applied)
         inputs.append((reading, applied))
         plant.advance(np.append(out.planes_rad, out.tank_slug), ap.dt)
     return inputs
 
 
-def control_step_fn(spec: SimulationSpec) -> Callable[[SensorReading, np.ndarray], object]:
+def control_step_fn(spec: SimulationSpec) -> Callable[[SensorSample, np.ndarray], object]:
     """One control step of a fresh autopilot: tick, then the PLANE_CMD frame."""
     ap = DepthAutopilot(spec.autopilot)
     ap.reset(spec.plant.initial_depth_ft)
@@ -89,7 +90,7 @@ def control_step_fn(spec: SimulationSpec) -> Callable[[SensorReading, np.ndarray
         ap.set_depth_target(c.depth_ft)
     encoder = FrameEncoder()
 
-    def step(reading: SensorReading, applied: np.ndarray) -> object:
+    def step(reading: SensorSample, applied: np.ndarray) -> object:
         out = ap.tick(reading, applied)
         bow, stern = (rad_to_deg(float(a)) for a in out.planes_rad)
         return encoder.encode(
@@ -131,8 +132,8 @@ def bench_control_step(scenario: Scenario, ticks: int, rounds: int = 3) -> StepT
 
 
 def _replay(
-    step: Callable[[SensorReading, np.ndarray], object],
-    inputs: list[tuple[SensorReading, np.ndarray]],
+    step: Callable[[SensorSample, np.ndarray], object],
+    inputs: list[tuple[SensorSample, np.ndarray]],
 ) -> np.ndarray:
     """Per-call times of ``step`` over ``inputs``, ns."""
     times = np.empty(len(inputs))
