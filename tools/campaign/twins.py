@@ -7,11 +7,12 @@ them. The HIL path quantises the plane commands and statuses to the DBC's 0.01 d
 carries the sensors as float32 (MAVLink HIL_SENSOR), and starts the way the processes do
 (planes neutral until the auto-arm, the core reset at the first measured depth).
 AGREEMENT bounds what that may move a run's depth and pitch metrics by (absolute, in the
-metric's unit): on the chapter-5 dive at sea state 6 the twins of approach 2 and PID
-differ by under 1e-3 ft and 1e-4 deg (campaigns/smoke.toml). A controller that is
-chaotic in the rounding (self-tuning and LQI at sea states 3-6, docs/results.md) can
-exceed them without anything being wrong in either path: the report shows the numbers
-and says which pairs are outside.
+metric's unit): the smoke campaign's twins (approach 2 at sea state 1, PID at sea state
+6, 20 s at 10 Hz) differ by under 3e-4 ft and 1e-4 deg. A controller that is chaotic in
+the rounding (self-tuning and LQI at sea states 3-6, docs/results.md) can exceed them
+without anything being wrong in either path, and so can a long run whose start matters
+(the trim tank remembers it for minutes): the report shows the numbers and says which
+pairs are outside, and docs/campaigns.md what the shipped campaigns' twins show.
 """
 
 from __future__ import annotations
