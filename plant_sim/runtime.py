@@ -342,6 +342,9 @@ class PlantCounters:
     lockstep_wait_total_s: float = 0.0
     lockstep_wait_max_s: float = 0.0
     lockstep_timeouts: int = 0
+    #: Wall time of the loop (first tick to the end), s: the run's own speed is
+    #: ``sim_time_s`` over this; a lockstep log's stamps are simulation time.
+    loop_wall_s: float = 0.0
     last_bus_error: str | None = None
 
 
@@ -460,7 +463,9 @@ class PlantProcess:
             cfg.sensor_link.port,
         )
         loop = self._run_lockstep if cfg.clock == "lockstep" else self._run_realtime
+        start = time.monotonic()
         outcome, message = loop(stop)
+        self.counters.loop_wall_s = time.monotonic() - start
         self.result = RunResult(outcome, self.counters.ticks, message)
         _log.info(
             "plant stopped (%s) after %d ticks, t = %.3f s",

@@ -9,6 +9,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from plant_sim.waves import SeaConfig, WaveField
 from tools.bench import Check, ss6_dive, variant
 from tools.bench.floor import bare_closed_loop, feedback_gain
 from tools.bench.realtime import Answers
+from tools.bench.transports import bench_lockstep
 from vehicles import THESIS_SUBMARINE
 
 REPO = Path(__file__).resolve().parents[1]
@@ -112,3 +114,17 @@ def test_the_floors_feedback_regulates_depth_in_calm_water() -> None:
     )  # fmt: skip
     assert np.all(np.abs(states[-500:, 3] - 30.0) < 0.05)  # the last 10 s
     assert np.abs(states[:, 2]).max() < 0.15  # pitch, rad: the planes did not lose it
+
+
+def test_lockstep_speed_is_the_loops_wall_time_not_the_logs_stamps(tmp_path: Path) -> None:
+    """A lockstep run's logs are stamped with simulation time, so a speed taken from their
+    span reads 1x whatever the run did. The loop's wall time is part of the whole call's,
+    which this test times itself; 30 s simulated run faster than real time end to end on
+    any host that runs the suite, so a span of simulation time would exceed it."""
+    t0 = time.perf_counter()
+    result, _rss = bench_lockstep(variant(ss6_dive(), duration_s=30.0), tmp_path)
+    outside = time.perf_counter() - t0
+    assert result.ok
+    assert result.simulated_s == pytest.approx(30.0, abs=0.05)
+    assert 0.0 < result.loop_wall_s < result.total_wall_s <= outside
+    assert result.speedup > result.end_to_end_speedup

@@ -329,6 +329,8 @@ def test_status_file_has_the_counters(lockstep_run: Run) -> None:
     assert s["lockstep_timeouts"] == 0
     assert s["sim_time_s"] == pytest.approx(2.0)
     assert s["lockstep_wait_max_s"] <= s["lockstep_wait_total_s"]
+    # The waits are part of the loop (and the loop's time is wall time, not simulated).
+    assert s["lockstep_wait_total_s"] <= s["loop_wall_s"]
     assert s["nodes"]["BOW_SERVO"]["accepted"] == 100
     assert s["nodes"]["STERN_SERVO"]["accepted"] == 100
     assert s["nodes"]["BOW_SERVO"]["rejected_total"] == 0

@@ -1,11 +1,12 @@
 """Lockstep HIL speed over the real transports, the transports' own limit, the
 in-process speed of the same scenario, and the processes' peak memory.
 
-Lockstep speed is simulated time over the wall time of the plant's loop: the
-span between the first and the last frame of the run's candump log (stamped
-with wall time as the hub delivers them), so process start-up and the
-summary's computation are not counted; the end-to-end figure (the whole
-``run_scenario`` call) is reported beside it.
+Lockstep speed is simulated time over the wall time of the plant's loop, from
+its first tick to its last (``loop_wall_s`` of the plant's status file), so
+process start-up and the summary's computation are not counted; the end-to-end
+figure (the whole ``run_scenario`` call) is reported beside it. (The run's
+candump log cannot give it: in lockstep its stamps are the run's start plus the
+simulation time.)
 
 The transport limit is a ping-pong with no work attached: a CAN frame over the
 bus to an echo process, a UDP MAVLink message back, one at a time. A lockstep
@@ -18,6 +19,7 @@ otherwise; ``bench_ping_pong_by_hub`` measures the ping-pong over every hub
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import tempfile
@@ -25,7 +27,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import get_args
+from typing import Any, get_args
 
 import can
 import psutil
@@ -33,7 +35,7 @@ import psutil
 from hil.can_transport import DEFAULT_HUB, CanHub, HubInterface, open_bus
 from hil.inprocess import simulate
 from hil.mavlink import MavEndpoint
-from hil.runner import CAN_LOG, run_scenario
+from hil.runner import run_scenario
 from hil.scenario import Scenario, inprocess_spec
 from tools.bench import variant
 from tools.bench.peers import STOP
@@ -68,11 +70,11 @@ class LockstepResult:
         return self.ticks / self.loop_wall_s
 
 
-def candump_span_s(path: Path) -> float:
-    """Wall time between the first and the last frame of a candump .log, s."""
-    lines = path.read_text().splitlines()
-    stamps = [float(line.split(")", 1)[0].lstrip("(")) for line in (lines[0], lines[-1])]
-    return stamps[1] - stamps[0]
+def loop_wall_s(summary: dict[str, Any]) -> float:
+    """Wall time of the plant's loop in a run's summary (its status file), s; NaN if the
+    plant wrote none."""
+    status = summary.get("plant_status")
+    return float(status["loop_wall_s"]) if isinstance(status, dict) else math.nan
 
 
 class PeakRss:
@@ -129,7 +131,7 @@ def bench_lockstep(
         total = time.perf_counter() - t0
     result = LockstepResult(
         simulated_s=float(outcome.summary.get("simulated_s", float("nan"))),
-        loop_wall_s=candump_span_s(out_dir / CAN_LOG),
+        loop_wall_s=loop_wall_s(outcome.summary),
         total_wall_s=total,
         ticks=int(outcome.summary.get("ticks", 0)),
         ok=outcome.ok,
