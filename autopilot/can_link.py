@@ -47,6 +47,7 @@ from hil.can_db import (
     cycle_time_s,
     message,
 )
+from hil.can_transport import send_frames
 from hil.clock import TickSchedule
 from hil.secoc import SecOcKey
 from hil.units import deg_to_rad, rad_to_deg
@@ -273,16 +274,27 @@ class VehicleCan:
         )
 
     # -- transmission -------------------------------------------------------------------------
-    def _send(self, name: str, values: Mapping[str, float]) -> None:
+    def _frame(self, name: str, values: Mapping[str, float]) -> can.Message | None:
+        """The frame of message ``name``, stamped; None if it cannot be encoded (counted)."""
         try:
             frame = self._encoder.encode(name, values)
-            if self._stamp_s is not None:
-                frame.timestamp = self._stamp_s()
-            self.bus.send(frame)
-            self.frames_sent += 1
-        except (can.CanError, OSError, ValueError) as exc:
+        except (can.CanError, ValueError) as exc:
             self.send_errors += 1
-            log.debug("CAN send of %s failed: %s", name, exc)
+            log.debug("CAN encoding of %s failed: %s", name, exc)
+            return None
+        if self._stamp_s is not None:
+            frame.timestamp = self._stamp_s()
+        return frame
+
+    def _send(self, frames: list[can.Message]) -> None:
+        """A tick's frames, in order (one datagram per receiver on the UDP bus)."""
+        try:
+            send_frames(self.bus, frames)
+        except (can.CanError, OSError, ValueError) as exc:
+            self.send_errors += len(frames)
+            log.debug("CAN send of %s failed: %s", frames, exc)
+        else:
+            self.frames_sent += len(frames)
 
     def _checked(self, value: float, limits: tuple[float, float]) -> float:
         """``value`` clipped to a signal's DBC range; a non-finite one is 0 (counted)."""
@@ -294,19 +306,21 @@ class VehicleCan:
     def send_commands(
         self, now_s: float, planes_rad: np.ndarray, tank_slug: float, tank_position: bool
     ) -> None:
-        """TRIM_CMD when its cycle is due, PLANE_CMD (POSITION), the heartbeat when due."""
+        """TRIM_CMD when its cycle is due, PLANE_CMD (POSITION), the heartbeat when due: in
+        that order, sent together."""
+        frames = []
         if self._trim_ticks.take(now_s) is not None:
             tank_mode = CommandMode.POSITION if tank_position else CommandMode.HOLD
             tank = self._checked(tank_slug, _TANK_CMD_SLUG)
-            self._send(TRIM_CMD, {"TankContentCmd": tank, "Mode": tank_mode})
+            frames.append(self._frame(TRIM_CMD, {"TankContentCmd": tank, "Mode": tank_mode}))
         bow, stern = (self._checked(rad_to_deg(float(a)), _PLANE_CMD_DEG) for a in planes_rad)
-        self._send(
-            PLANE_CMD, {"BowAngleCmd": bow, "SternAngleCmd": stern, "Mode": CommandMode.POSITION}
-        )
+        values = {"BowAngleCmd": bow, "SternAngleCmd": stern, "Mode": CommandMode.POSITION}
+        frames.append(self._frame(PLANE_CMD, values))
         if self._heartbeat_ticks.take(now_s) is not None:
             uptime = min(max(0, math.floor(now_s)), _UPTIME_MAX_S)
             values = {STATE_SIGNAL: NodeState.OPERATIONAL, "Uptime": uptime}
-            self._send(HEARTBEATS[AUTOPILOT], values)
+            frames.append(self._frame(HEARTBEATS[AUTOPILOT], values))
+        self._send([frame for frame in frames if frame is not None])
 
     def stats(self) -> dict[str, Any]:
         return {

@@ -34,7 +34,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -223,6 +223,27 @@ def open_bus(cfg: CanConfig) -> can.BusABC:
                 f"socketcan on {cfg.channel}: {reason}; {_VCAN_HINT.format(cfg.channel)}"
             )
     return can.Bus(interface=cfg.interface, channel=cfg.channel)
+
+
+def send_frames(
+    bus: can.BusABC, frames: Sequence[can.Message], listeners_later: bool = False
+) -> None:
+    """Send ``frames`` in order: on the UDP bus what goes to one member as one datagram,
+    its listeners' (recorders, viewers) held until ``flush_bus`` with
+    ``listeners_later`` (``hil.udp_can.UdpCanBus.send_batch``); on any other bus one
+    ``send`` each. Raises what the bus's send raises."""
+    if isinstance(bus, udp_can.UdpCanBus):
+        bus.send_batch(frames, listeners_later)
+        return
+    for frame in frames:
+        bus.send(frame)
+
+
+def flush_bus(bus: can.BusABC) -> None:
+    """Send what ``send_frames(..., listeners_later=True)`` held (nothing on a bus that
+    holds nothing)."""
+    if isinstance(bus, udp_can.UdpCanBus):
+        bus.flush()
 
 
 def close_bus(bus: can.BusABC) -> str | None:

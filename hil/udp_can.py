@@ -22,6 +22,26 @@ layout on every little-endian host), then the frame's timestamp::
                  simulation time), else the wall time it sent the frame; ns since
                  the epoch
 
+What one ``send_batch`` sends to one receiver goes as one datagram (a frame
+alone goes as above): ``FRAMES`` datagrams, version ``BATCH_VERSION``, hold 2 to
+``MAX_BATCH_FRAMES`` frames in the order they were given::
+
+    4s  magic    b"UCAN"
+    u8  opcode   FRAMES (4)
+    u8  version  BATCH_VERSION (1)
+    u8  count    frames that follow, 2..MAX_BATCH_FRAMES
+    u8  pad      zero when sent, ignored when received
+    count x (struct can_frame, u64 stamp_ns), as in a frame datagram
+
+Its length must be exactly 8 + 24 * count; a wrong version, count or length, or
+any record that is not a frame, makes the whole datagram malformed (dropped and
+counted once: none of its frames is delivered). A receiver hands the frames out
+one ``recv`` at a time, so python-can's filters, ``can.Notifier``, the candump
+recorder and cantools see single frames as before. Batching only packs the
+transport: each frame keeps its own counter, MAC and CRC (hil.can_db, hil.secoc)
+and is checked on its own. A lockstep tick's frames to one receiver so cost one
+``sendto`` instead of one per frame, and arrive together.
+
 Every receiver so sees the same timestamp for the same frame, as every socket
 on a vcan interface does (a stamp taken by each receiver would differ between
 members by however long each took to read it, and the candump log and the live
@@ -57,12 +77,15 @@ reading past frames it has not received yet.
   It sends each frame first to the members it has received frames from (the
   bus's nodes), then to those that have sent it none (recorders, viewers): a
   datagram to a sleeping listener costs the sender ~0.1 ms, which must not
-  delay a node's frame (PLANE_CMD to the servos).
+  delay a node's frame (PLANE_CMD to the servos). ``send_batch(frames,
+  listeners_later=True)`` holds the listeners' datagram until ``flush()`` (or
+  the next send), so a lockstep process can send what wakes its peer first.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import ipaddress
 import json
@@ -73,6 +96,7 @@ import struct
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 from urllib.parse import urlsplit
@@ -103,6 +127,15 @@ MAGIC: Final = b"UCAN"
 JOIN: Final = 1
 MEMBERS: Final = 2
 LEAVE: Final = 3
+#: Several frames in one datagram (module docstring).
+FRAMES: Final = 4
+BATCH_VERSION: Final = 1
+#: magic, opcode FRAMES, version, count, pad.
+_BATCH: Final = struct.Struct("<4sBBBx")
+BATCH_HEADER_BYTES: Final = _BATCH.size
+#: At most this many frames in one FRAMES datagram (1544 bytes: below ``_RECV_BYTES``,
+#: so a longer datagram shows as too long); a longer batch goes as several.
+MAX_BATCH_FRAMES: Final = 64
 _CONTROL: Final = struct.Struct("<4sBB")
 CONTROL_BYTES: Final = _CONTROL.size
 #: One member in a MEMBERS datagram: IPv4 address (network order), port.
@@ -198,6 +231,46 @@ def frame_datagram(msg: can.Message, stamp_ns: int) -> bytes:
     """The datagram of ``msg`` sent at ``stamp_ns`` (ns since the epoch); ValueError as
     ``encode_frame``."""
     return encode_frame(msg) + _STAMP.pack(stamp_ns)
+
+
+def batch_datagrams(records: list[bytes]) -> list[bytes]:
+    """The datagrams carrying frame ``records`` (each a frame datagram, ``frame_datagram``)
+    in order: a lone frame as itself, more in FRAMES datagrams of up to
+    ``MAX_BATCH_FRAMES``."""
+    datagrams = []
+    for start in range(0, len(records), MAX_BATCH_FRAMES):
+        chunk = records[start : start + MAX_BATCH_FRAMES]
+        if len(chunk) == 1:
+            datagrams.append(chunk[0])
+        else:
+            header = _BATCH.pack(MAGIC, FRAMES, BATCH_VERSION, len(chunk))
+            datagrams.append(header + b"".join(chunk))
+    return datagrams
+
+
+def decode_datagram(datagram: bytes, channel: str) -> list[can.Message] | None:
+    """The frames of a frame or FRAMES datagram, in order, on ``channel``; None if the
+    datagram is neither (or any of its records is not a frame)."""
+    if len(datagram) == FRAME_DATAGRAM_BYTES:
+        msg = decode_frame(datagram, channel)
+        return None if msg is None else [msg]
+    if len(datagram) < BATCH_HEADER_BYTES + 2 * FRAME_DATAGRAM_BYTES:
+        return None
+    magic, op, version, count = _BATCH.unpack_from(datagram)
+    if (magic, op, version) != (MAGIC, FRAMES, BATCH_VERSION) or not (
+        2 <= count <= MAX_BATCH_FRAMES
+    ):
+        return None
+    if len(datagram) != BATCH_HEADER_BYTES + count * FRAME_DATAGRAM_BYTES:
+        return None
+    frames = []
+    for k in range(count):
+        start = BATCH_HEADER_BYTES + k * FRAME_DATAGRAM_BYTES
+        msg = decode_frame(datagram[start : start + FRAME_DATAGRAM_BYTES], channel)
+        if msg is None:
+            return None
+        frames.append(msg)
+    return frames
 
 
 def unpack_frame(frame: bytes) -> tuple[int, int, bytes] | None:
@@ -509,8 +582,13 @@ class UdpCanBus(can.BusABC):
         self._ever: set[Address] = set()
         #: members this one has received frames from, in the order they first sent
         self._talkers: dict[Address, None] = {}
-        #: where a frame goes, in order: the talkers, then the others
-        self._targets: tuple[Address, ...] = ()
+        #: where a frame goes, in order: the talkers, then the others (the listeners)
+        self._talking: tuple[Address, ...] = ()
+        self._listening: tuple[Address, ...] = ()
+        #: datagrams held for the listeners until ``flush`` (send_batch's listeners_later)
+        self._held: list[tuple[bytes, tuple[Address, ...]]] = []
+        #: frames of a FRAMES datagram not handed out yet (recv returns one at a time)
+        self._pending: collections.deque[can.Message] = collections.deque()
         self._lists = threading.Lock()  # one thread at a time takes the hub's lists
         #: when (monotonic s) a list last came, the control socket was last read, and
         #: this member last asked to join again
@@ -586,38 +664,79 @@ class UdpCanBus(can.BusABC):
     def targets(self) -> list[Address]:
         """Where a frame sent now goes, in order: the members that have sent this one
         frames (in the order they first did), then the others (in the hub's order)."""
-        return list(self._targets)
+        return [*self._talking, *self._listening]
 
     def _order_targets(self) -> None:
         # Snapshots: a Notifier's thread may add a talker while another takes a list.
         members, talkers = self._members, list(self._talkers)
         first = [m for m in talkers if m in members]
-        self._targets = (*first, *(m for m in members if m not in first))
+        self._talking = tuple(first)
+        self._listening = tuple(m for m in members if m not in first)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Send ``msg`` to every member (UDP to loopback does not block: ``timeout`` is
-        unused); CanOperationError if a send failed (the others still went)."""
-        try:
-            # A stamp the sender set (a lockstep process: its log clock) goes as it is.
-            stamp_ns = round(msg.timestamp * 1e9) if msg.timestamp > 0 else time.time_ns()
-            datagram = frame_datagram(msg, stamp_ns)
-        except ValueError as exc:
-            raise can.CanOperationError(f"cannot send 0x{msg.arbitration_id:X}: {exc}") from exc
-        self._take_lists()  # a sender that never receives still learns who joined
-        failed = []
-        for member in self._targets:
+        unused); CanOperationError as ``send_batch``."""
+        self.send_batch([msg])
+
+    def send_batch(self, msgs: Sequence[can.Message], listeners_later: bool = False) -> None:
+        """Send ``msgs`` to every member in order, one datagram per member where they fit
+        (module docstring). CanOperationError if a frame cannot be sent (then none is)
+        or a send failed (the others still went). ``listeners_later``: the members
+        that have sent this one no frames (recorders, viewers) get theirs at the next
+        ``flush()`` or send, so what the talkers are waiting for goes out first."""
+        records = []
+        for msg in msgs:
             try:
-                self._sock.sendto(datagram, member)
-            except OSError as exc:  # not seen on loopback (a full kernel buffer, ENOBUFS)
-                failed.append(f"{member[0]}:{member[1]}: {exc}")
+                # A stamp the sender set (a lockstep process: its log clock) goes as it is.
+                stamp_ns = round(msg.timestamp * 1e9) if msg.timestamp > 0 else time.time_ns()
+                records.append(frame_datagram(msg, stamp_ns))
+            except ValueError as exc:
+                raise can.CanOperationError(f"cannot send 0x{msg.arbitration_id:X}: {exc}") from exc
+        if not records:
+            return
+        self._take_lists()  # a sender that never receives still learns who joined
+        datagrams = batch_datagrams(records)
+        # The listeners' held datagrams first: every member gets a sender's frames in order.
+        failed = self._flush()
+        failed += self._deliver(datagrams, self._talking)
+        if listeners_later:
+            self._held.extend((datagram, self._listening) for datagram in datagrams)
+        else:
+            failed += self._deliver(datagrams, self._listening)
         if failed:
-            raise can.CanOperationError(
-                f"0x{msg.arbitration_id:X} did not reach {'; '.join(failed)}"
-            )
+            ids = ", ".join(f"0x{msg.arbitration_id:X}" for msg in msgs)
+            raise can.CanOperationError(f"{ids} did not reach {'; '.join(failed)}")
+
+    def flush(self) -> None:
+        """Send the datagrams ``send_batch`` held for the listeners; CanOperationError if
+        a send failed (the others still went)."""
+        failed = self._flush()
+        if failed:
+            raise can.CanOperationError(f"held frames did not reach {'; '.join(failed)}")
+
+    def _flush(self) -> list[str]:
+        held, self._held = self._held, []
+        failed = []
+        for datagram, members in held:
+            failed += self._deliver([datagram], members)
+        return failed
+
+    def _deliver(self, datagrams: list[bytes], members: tuple[Address, ...]) -> list[str]:
+        """Send each datagram to each member; what failed, as text."""
+        failed = []
+        for member in members:
+            for datagram in datagrams:
+                try:
+                    self._sock.sendto(datagram, member)
+                except OSError as exc:  # not seen on loopback (a full kernel buffer, ENOBUFS)
+                    failed.append(f"{member[0]}:{member[1]}: {exc}")
+        return failed
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         """The next frame within ``timeout`` s (None: wait for ever); other datagrams are
         counted (``malformed``, ``strangers``) and the wait goes on."""
+        if self._pending:  # the rest of a FRAMES datagram, from a sender already checked
+            return self._pending.popleft(), False
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             if time.monotonic() - self._looked_s > REFRESH_S:
@@ -634,8 +753,8 @@ class UdpCanBus(can.BusABC):
                 raise can.CanOperationError(
                     f"receive on the UDP CAN bus {self.channel} failed: {exc}"
                 ) from exc
-            msg = decode_frame(datagram, self.channel)
-            if msg is None:
+            frames = decode_datagram(datagram, self.channel)
+            if frames is None:
                 self.malformed += 1
                 continue
             if sender not in self._ever:
@@ -646,8 +765,9 @@ class UdpCanBus(can.BusABC):
             if sender not in self._talkers:
                 self._talkers[sender] = None
                 self._order_targets()
-            self._ancillary = ancillary  # parsed only when asked for
-            return msg, False
+            self._ancillary = ancillary  # parsed only when asked for (the same for its frames)
+            self._pending.extend(frames[1:])
+            return frames[0], False
 
     @property
     def arrival_s(self) -> float | None:
@@ -665,6 +785,8 @@ class UdpCanBus(can.BusABC):
         if self._is_shutdown:
             return
         super().shutdown()
+        with contextlib.suppress(can.CanOperationError):  # as a failed send: not fatal here
+            self.flush()
         with contextlib.suppress(OSError):  # the hub is gone: nothing to leave
             self._control.send(_LEAVE_DATAGRAM)
         self._sock.close()

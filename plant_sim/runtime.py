@@ -73,7 +73,7 @@ from typing import Any, Final, Literal, TypeVar, get_args
 import can
 
 from hil.can_db import PLANE_CMD_ID, decode
-from hil.can_transport import CanConfig, close_bus, open_bus
+from hil.can_transport import CanConfig, close_bus, flush_bus, open_bus, send_frames
 from hil.clock import (
     REALTIME_NICE,
     ClockError,
@@ -570,13 +570,13 @@ class PlantProcess:
     # -- one tick's pieces --------------------------------------------------------------
     def _emit(self, t: float) -> None:
         """Steps 1-3 of a tick at ``t`` s: status frames, sensor messages, then (off the
-        autopilot's path) the truth."""
+        autopilot's path) the bus's listeners' copy of the frames and the truth."""
         assert self._link is not None
-        for frame in self.nodes.due_frames(t):
-            self._send(frame)
+        self._send(self.nodes.due_frames(t), listeners_later=True)
         usec = self.sim_clock.now_usec
         self._link.send_all(encode_sensors(self._link.mav, self.plant.sense(), usec))
         self.sensors_sent_s = self._link.sent_at_s
+        self._flush()
         if self._truth_tlog is not None:
             truth = encode_truth(
                 self._truth_mav, self.plant.truth(), usec, self.plant.hull.speed_ft_s
@@ -613,18 +613,33 @@ class PlantProcess:
             _log.warning("CAN %s failed: %s", what, failure)
         self._bus_failed = self.counters.last_bus_error
 
-    def _send(self, frame: can.Message) -> None:
+    def _send(self, frames: list[can.Message], listeners_later: bool = False) -> None:
+        """Send a tick's ``frames``: one datagram per receiver on the UDP bus, the
+        listeners' (the recorder's) held until ``_flush`` with ``listeners_later``."""
         assert self._bus is not None
+        if not frames:
+            return
         if self.config.clock == "lockstep":
-            frame.timestamp = self._log_usec() / 1e6  # the logs' time base (udp_can carries it)
+            stamp = self._log_usec() / 1e6  # the logs' time base (udp_can carries it)
+            for frame in frames:
+                frame.timestamp = stamp
         try:
-            self._bus.send(frame)
+            send_frames(self._bus, frames, listeners_later)
         # python-can interfaces raise CanError, OSError or their own (can_remote: WebsocketClosed).
         except Exception as exc:
-            self.counters.can_send_errors += 1
+            self.counters.can_send_errors += len(frames)
             self._bus_error("send", f"{type(exc).__name__}: {exc}")
         else:
-            self.counters.can_sent += 1
+            self.counters.can_sent += len(frames)
+
+    def _flush(self) -> None:
+        """Send what ``_send`` held for the bus's listeners."""
+        assert self._bus is not None
+        try:
+            flush_bus(self._bus)
+        except Exception as exc:  # as in _send
+            self.counters.can_send_errors += 1
+            self._bus_error("send", f"{type(exc).__name__}: {exc}")
 
     def receive(self, timeout_s: float) -> can.Message | None:
         """The next CAN frame, waiting at most ``timeout_s`` s; None if none came or the
@@ -731,8 +746,7 @@ class PlantProcess:
         result = self.result
         if result is None or result.outcome not in (Outcome.DURATION, Outcome.STOPPED):
             return
-        for frame in self.nodes.shutdown_frames(self.sim_clock.now_s):
-            self._send(frame)
+        self._send(self.nodes.shutdown_frames(self.sim_clock.now_s))
 
     def _shutdown(self, bus: can.BusABC) -> None:
         """Shut ``bus`` down; one whose peer is gone (the hub died) cannot: counted, no error."""

@@ -24,19 +24,24 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil.can_db import PLANE_CMD, FrameEncoder
+from hil.can_db import PLANE_CMD, Accepted, FrameEncoder, FrameValidator, Rejected, RejectReason
 from hil.can_transport import BusRecorder, CanConfig, CanHub, CanTransportError, open_bus
 from hil.config import ConfigError, from_mapping
+from hil.secoc import SecOcKey
 from hil.udp_can import (
     FRAME_BYTES,
     FRAME_DATAGRAM_BYTES,
+    MAX_BATCH_FRAMES,
     MAX_MEMBERS,
     REFRESH_S,
     UdpCanBus,
     UdpCanError,
     UdpCanHub,
+    batch_datagrams,
+    decode_datagram,
     decode_frame,
     encode_frame,
+    frame_datagram,
     join_datagram,
     members_datagram,
     parse_channel,
@@ -220,6 +225,57 @@ def test_what_classic_can_cannot_carry_is_refused(msg: can.Message) -> None:
 def test_what_is_not_a_frame_datagram_does_not_decode(datagram: bytes) -> None:
     assert len(_stamped(bytes(16))) == FRAME_DATAGRAM_BYTES
     assert decode_frame(datagram, "c") is None
+
+
+def _batch_bytes(records: list[bytes], version: int = 1, count: int | None = None) -> bytes:
+    """A FRAMES datagram written out by hand: magic, opcode 4, version, count, pad, then
+    the frame datagrams."""
+    n = len(records) if count is None else count
+    return MAGIC + bytes([4, version, n, 0]) + b"".join(records)
+
+
+def _records(n: int) -> list[bytes]:
+    return [
+        _stamped(_frame_bytes(0x100 + k, 2, bytes([k & 0xFF, 0x5A])), 1000 + k) for k in range(n)
+    ]
+
+
+@given(n=st.integers(1, 3 * MAX_BATCH_FRAMES + 1))
+def test_a_batch_is_frames_datagrams_of_whole_frames_and_decodes_back(n: int) -> None:
+    frames = [f for _ in range(n // 20 + 1) for f in _variety()][:n]
+    records = [frame_datagram(f, 5_000_000_000 + k) for k, f in enumerate(frames)]
+    datagrams = batch_datagrams(records)
+    # Hand-written layout: up to MAX_BATCH_FRAMES per datagram, a lone frame as itself.
+    chunks = [records[i : i + MAX_BATCH_FRAMES] for i in range(0, n, MAX_BATCH_FRAMES)]
+    expected = [c[0] if len(c) == 1 else _batch_bytes(c) for c in chunks]
+    assert datagrams == expected
+    decoded = [m for d in datagrams for m in (decode_datagram(d, "c") or [])]
+    assert len(decoded) == n
+    assert all(_same(got, f) for got, f in zip(decoded, frames, strict=True))
+    assert [round(m.timestamp * 1e9) for m in decoded] == [5_000_000_000 + k for k in range(n)]
+
+
+@pytest.mark.parametrize(
+    "datagram",
+    [
+        _batch_bytes(_records(2), version=2),  # a version this receiver does not know
+        _batch_bytes(_records(2), version=0),
+        _batch_bytes(_records(1)),  # a batch of one is sent as the frame itself
+        _batch_bytes(_records(3), count=2),  # a record more than the count
+        _batch_bytes(_records(2), count=3),  # a record less
+        _batch_bytes(_records(2))[:-1],  # cut short
+        _batch_bytes(_records(2)) + b"\0",  # a byte over
+        _batch_bytes(_records(MAX_BATCH_FRAMES + 1)),  # over the limit
+        _batch_bytes([_records(1)[0], _stamped(_frame_bytes(0x100, 9, b""))]),  # a bad record
+        _batch_bytes([_records(1)[0], _stamped(_frame_bytes(0x800, 0, b""))]),
+        MAGIC + bytes([3, 1, 2, 0]) + b"".join(_records(2)),  # a LEAVE's opcode
+        b"UCAB" + bytes([4, 1, 2, 0]) + b"".join(_records(2)),
+        MAGIC + bytes([4, 1, 0, 0]),  # empty
+    ],
+)
+def test_what_is_not_a_frames_datagram_does_not_decode(datagram: bytes) -> None:
+    assert decode_datagram(_batch_bytes(_records(2)), "c") is not None
+    assert decode_datagram(datagram, "c") is None
 
 
 @pytest.mark.parametrize(
@@ -540,6 +596,94 @@ def test_malformed_datagrams_and_strangers_at_a_member_are_dropped_and_counted()
         assert fake_hub.recvfrom(64)[0] == MAGIC + bytes([3, 0])  # it left
 
 
+def test_a_batch_reaches_a_member_frame_by_frame_and_a_bad_one_is_dropped_whole() -> None:
+    """A fake hub lists a bare-socket peer; the peer sends batches, good and bad, and a
+    datagram longer than any the bus sends; a stranger sends a good batch."""
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake_hub,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
+    ):
+        for sock in (fake_hub, peer, stranger):
+            sock.bind(("127.0.0.1", 0))
+        fake_hub.settimeout(WAIT_S)
+        result: list[UdpCanBus] = []
+        joiner = threading.Thread(
+            target=lambda: result.append(UdpCanBus(f"udp://127.0.0.1:{fake_hub.getsockname()[1]}"))
+        )
+        joiner.start()
+        join, control = fake_hub.recvfrom(64)
+        data_port = int.from_bytes(join[6:], "little")
+        fake_hub.sendto(_members_bytes(peer.getsockname()[1], data_port), control)
+        joiner.join(WAIT_S)
+        (bus,) = result
+        try:
+            member = ("127.0.0.1", data_port)
+            good = _records(5)
+            bad = [*good[:2], _stamped(_frame_bytes(0x100, 9, b"")), *good[3:]]
+            for datagram in (
+                _batch_bytes(bad),
+                _batch_bytes(good, version=2),
+                _batch_bytes(_records(40)) + bytes(2048),  # longer than the read: cut, refused
+            ):
+                peer.sendto(datagram, member)
+            stranger.sendto(_batch_bytes(good), member)
+            peer.sendto(_batch_bytes(good), member)
+            got = [bus.recv(WAIT_S) for _ in range(5)]
+            assert [m.arbitration_id for m in got if m] == [0x100 + k for k in range(5)]
+            assert [m.timestamp for m in got if m] == [(1000 + k) * 1e-9 for k in range(5)]
+            assert bus.recv(QUIET_S) is None
+            assert (bus.malformed, bus.strangers) == (3, 1)
+        finally:
+            bus.shutdown()
+
+
+def test_send_batch_delivers_in_order_with_one_arrival_and_holds_the_listeners(
+    clients: list[UdpCanBus],
+) -> None:
+    listener, a, b = clients
+    b.send(can.Message(arbitration_id=0x60, data=b"", is_extended_id=False))  # b talks to a
+    assert _wait_for(lambda: (m := a.recv(0.0)) is not None and m.arbitration_id == 0x60)
+    assert listener.recv(WAIT_S) is not None
+    frames = [
+        can.Message(arbitration_id=0x70 + k, data=bytes([k]), is_extended_id=False, timestamp=7.0)
+        for k in range(3)
+    ]
+    a.send_batch(frames, listeners_later=True)
+    got = [b.recv(WAIT_S) for _ in frames]
+    assert all(m is not None and _same(m, f) for m, f in zip(got, frames, strict=True))
+    assert {m.arbitration_id: m.timestamp for m in got if m} == {0x70: 7.0, 0x71: 7.0, 0x72: 7.0}
+    assert len({b.arrival_s}) == 1 and b.arrival_s is not None  # one datagram, one arrival
+    assert listener.recv(QUIET_S) is None  # held
+    a.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))  # sends the held first
+    got = [listener.recv(WAIT_S) for _ in range(4)]
+    assert [m.arbitration_id for m in got if m] == [0x70, 0x71, 0x72, 0x80]
+    a.send_batch(frames[:2], listeners_later=True)
+    a.flush()
+    assert [m.arbitration_id for m in (listener.recv(WAIT_S) for _ in range(2)) if m] == [
+        0x70,
+        0x71,
+    ]
+
+
+def test_authenticated_frames_in_one_batch_are_checked_each_on_its_own(
+    clients: list[UdpCanBus],
+) -> None:
+    """Batching packs the transport only: a forged frame between authentic ones in one
+    datagram is rejected, the authentic ones around it accepted."""
+    key = SecOcKey(bytes(range(32)))
+    values = {"BowAngleCmd": 1.5, "SternAngleCmd": -2.0, "Mode": 1}
+    authentic = FrameEncoder(key)
+    frames = [authentic.encode(PLANE_CMD, values) for _ in range(2)]
+    forged = FrameEncoder(SecOcKey(bytes(32))).encode(PLANE_CMD, values)
+    sender, receiver, _ = clients
+    sender.send_batch([frames[0], forged, frames[1]])
+    validator = FrameValidator([PLANE_CMD], key)
+    verdicts = [validator.validate(receiver.recv(WAIT_S), 0.02 * k) for k in range(3)]
+    assert isinstance(verdicts[0], Accepted) and isinstance(verdicts[2], Accepted)
+    assert isinstance(verdicts[1], Rejected) and verdicts[1].reason is RejectReason.MAC
+
+
 def test_leave_and_dead_members_are_removed(hub: UdpCanHub, clients: list[UdpCanBus]) -> None:
     a, b, c = clients
     assert len(hub.members) == 3
@@ -628,8 +772,9 @@ def test_hub_process_refuses_a_non_loopback_host() -> None:
     assert "loopback" in out.stderr and "0.0.0.0" in out.stderr
 
 
+@pytest.mark.parametrize("batched", [False, True])
 def test_recorder_on_the_hub_process_writes_a_log_python_can_and_cantools_read(
-    tmp_path: Path,
+    tmp_path: Path, batched: bool
 ) -> None:
     log = tmp_path / "udp.log"
     encoder = FrameEncoder()
@@ -641,8 +786,12 @@ def test_recorder_on_the_hub_process_writes_a_log_python_can_and_cantools_read(
     with CanHub() as hub:
         assert hub.config.interface == "udp" and hub.url.startswith("udp://127.0.0.1:")
         with BusRecorder(hub.config, log) as recorder, open_bus(hub.config) as sender:
-            for frame in sent:
-                sender.send(frame)
+            if batched:
+                assert isinstance(sender, UdpCanBus)
+                sender.send_batch(sent)
+            else:
+                for frame in sent:
+                    sender.send(frame)
             assert _wait_for(lambda: recorder.frames == len(sent))
     logged = list(can.LogReader(log))
     assert len(logged) == len(sent)
