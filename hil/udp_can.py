@@ -133,9 +133,10 @@ BATCH_VERSION: Final = 1
 #: magic, opcode FRAMES, version, count, pad.
 _BATCH: Final = struct.Struct("<4sBBBx")
 BATCH_HEADER_BYTES: Final = _BATCH.size
-#: At most this many frames in one FRAMES datagram (1544 bytes: below ``_RECV_BYTES``,
-#: so a longer datagram shows as too long); a longer batch goes as several.
-MAX_BATCH_FRAMES: Final = 64
+#: At most this many frames in one FRAMES datagram (61: 1472 bytes, ``hil.net.MAX_UDP_PAYLOAD``,
+#: below ``_RECV_BYTES``, so a longer datagram shows as too long); a longer batch goes
+#: as several.
+MAX_BATCH_FRAMES: Final = (MAX_UDP_PAYLOAD - BATCH_HEADER_BYTES) // FRAME_DATAGRAM_BYTES
 _CONTROL: Final = struct.Struct("<4sBB")
 CONTROL_BYTES: Final = _CONTROL.size
 #: One member in a MEMBERS datagram: IPv4 address (network order), port.
