@@ -284,6 +284,35 @@ def rejected_frames_max(name: str) -> int:
 
 
 @functools.cache
+def signal_ranges(name: str) -> Mapping[str, tuple[float, float]]:
+    """(min, max) of each signal of message ``name`` in the DBC, +-inf where it gives none."""
+    return MappingProxyType(
+        {
+            signal.name: (
+                -math.inf if signal.minimum is None else signal.minimum,
+                math.inf if signal.maximum is None else signal.maximum,
+            )
+            for signal in message(name).signals
+        }
+    )
+
+
+def _plainly_encodable(name: str, values: Mapping[str, float | str]) -> bool:
+    """Every signal of message ``name`` given, and nothing else, each a number within its
+    DBC [min, max]: values cantools' strict check passes. Deciding that from a cached
+    table costs ~1 us where the check costs ~12 us a frame; anything else still goes
+    through the check, which raises its own error."""
+    ranges = signal_ranges(name)
+    if len(values) != len(ranges):
+        return False
+    for key, value in values.items():
+        limits = ranges.get(key)
+        if limits is None or isinstance(value, str) or not limits[0] <= value <= limits[1]:
+            return False
+    return True
+
+
+@functools.cache
 def _ranges(name: str) -> tuple[tuple[str, float, float], ...]:
     """(signal, min, max) of message ``name``, widened by half a step for the rounding
     of raw * scale."""
@@ -346,8 +375,9 @@ class FrameEncoder:
             if protected
             else dict(values)
         )
+        strict = not _plainly_encodable(name, full)
         try:
-            data = bytearray(msg.encode(full, scaling=True, padding=False, strict=True))
+            data = bytearray(msg.encode(full, scaling=True, padding=False, strict=strict))
         except (cantools.database.EncodeError, ValueError) as exc:
             raise CanEncodeError(f"{name}: {exc}") from exc
         if protected:

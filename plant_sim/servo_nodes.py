@@ -54,7 +54,6 @@ Assumptions (the thesis describes no servo electronics):
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 from abc import ABC, abstractmethod
@@ -89,7 +88,7 @@ from hil.can_db import (
     command_timeout_s,
     cycle_time_s,
     frame_id,
-    message,
+    signal_ranges,
 )
 from hil.clock import TICK_EPS_S, TickSchedule
 from hil.secoc import SecOcKey
@@ -146,23 +145,9 @@ class BankStats:
     last_error: str | None
 
 
-@functools.cache
-def _signal_ranges(name: str) -> Mapping[str, tuple[float, float]]:
-    """(min, max) of each signal of message ``name`` in the DBC, +-inf where it gives none."""
-    return MappingProxyType(
-        {
-            signal.name: (
-                -math.inf if signal.minimum is None else signal.minimum,
-                math.inf if signal.maximum is None else signal.maximum,
-            )
-            for signal in message(name).signals
-        }
-    )
-
-
 def _saturated(name: str, values: Mapping[str, float]) -> dict[str, float]:
     """``values`` clipped to the [min, max] of their signals in message ``name``."""
-    ranges = _signal_ranges(name)  # looked up once per message: this runs for every status frame
+    ranges = signal_ranges(name)  # looked up once per message: this runs for every status frame
     out = {}
     for key, value in values.items():
         low, high = ranges[key]

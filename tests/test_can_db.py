@@ -461,3 +461,39 @@ def test_watchdog_refuses_time_going_backwards() -> None:
     dog.feed(1.0)
     with pytest.raises(ValueError, match="backwards"):
         dog.poll(0.5)
+
+
+@st.composite
+def _signal_values(draw: st.DrawFn) -> tuple[str, dict[str, float | str]]:
+    """A message and values for it: mostly in range, sometimes just outside or far out,
+    a choice name, a signal left out or one too many."""
+    msg = draw(st.sampled_from(can_db.DATABASE.messages))
+    values: dict[str, float | str] = {}
+    for sig in msg.signals:
+        low, high = float(sig.minimum), float(sig.maximum)
+        pick = draw(st.integers(0, 29))
+        if pick == 0:
+            values[sig.name] = draw(st.sampled_from([low - abs(sig.scale) * 1e-7, high + 1.0]))
+        elif pick == 1 and sig.choices:
+            values[sig.name] = str(draw(st.sampled_from(list(sig.choices.values()))))
+        elif pick == 2 and draw(st.booleans()):
+            continue  # left out
+        else:
+            values[sig.name] = draw(st.floats(low, high))
+    if draw(st.integers(0, 9)) == 0:
+        values["NotASignal"] = 0.0
+    return msg.name, values
+
+
+@given(_signal_values())
+def test_the_encoders_shortcut_is_taken_only_where_cantools_strict_check_passes(
+    case: tuple[str, dict[str, float | str]],
+) -> None:
+    """``FrameEncoder`` skips cantools' strict check when its cached table says the values
+    pass it: they must, and the bytes must be those of the strict encode."""
+    name, values = case
+    msg = can_db.message(name)
+    if not can_db._plainly_encodable(name, values):
+        return
+    strict = msg.encode(values, scaling=True, padding=False, strict=True)  # does not raise
+    assert msg.encode(values, scaling=True, padding=False, strict=False) == strict
