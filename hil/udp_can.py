@@ -684,7 +684,8 @@ class UdpCanBus(can.BusABC):
         (module docstring). CanOperationError if a frame cannot be sent (then none is)
         or a send failed (the others still went). ``listeners_later``: the members
         that have sent this one no frames (recorders, viewers) get theirs at the next
-        ``flush()`` or send, so what the talkers are waiting for goes out first."""
+        ``flush()`` or send, so what the talkers are waiting for goes out first (for a
+        bus that one thread sends on: the held datagrams are not shared safely)."""
         records = []
         for msg in msgs:
             try:
