@@ -4,6 +4,7 @@ on the MIMO example (3.28)/(3.29), reaching, anti-windup, limits, gain schedulin
 from __future__ import annotations
 
 from collections.abc import Callable
+from itertools import product
 
 import numpy as np
 import pytest
@@ -54,6 +55,7 @@ class KnownRf(DisturbanceObserver):
     def __init__(self, n: int = 2) -> None:
         self.rf = np.zeros(n)
         self.detected = False
+        self.level = float("nan")
         self.calls: list[tuple[Array, Array, Array | None]] = []
         self.resets = 0
 
@@ -64,7 +66,9 @@ class KnownRf(DisturbanceObserver):
         self, y: Array, u_prev: Array, known_prev: Array | None = None
     ) -> DisturbanceEstimate:
         self.calls.append((np.copy(y), np.copy(u_prev), known_prev))
-        return DisturbanceEstimate(Rf=self.rf.copy(), residual=np.zeros(2), detected=self.detected)
+        return DisturbanceEstimate(
+            Rf=self.rf.copy(), residual=np.zeros(2), detected=self.detected, level=self.level
+        )
 
 
 def sine_ref(t: float) -> Reference:
@@ -386,10 +390,13 @@ def test_approach1_gain_is_abs_rf_plus_eta_only_when_flagged() -> None:
     np.testing.assert_allclose(out.u, std.step(x, ref).u, rtol=1e-12)
 
 
-def test_observer_is_updated_first_with_the_previous_command_and_known_input() -> None:
+@pytest.mark.parametrize("cls", [Approach1SMC, Approach2SMC, SwitchedGainSMC])
+def test_observer_is_updated_first_with_the_previous_command_and_known_input(
+    cls: type[SlidingModeController],
+) -> None:
     model = LinearModel(A=A_MIMO, B=B_MIMO, F=[[0.4], [-1.5]])
     obs = KnownRf()
-    ctrl = Approach2SMC(model, DT, obs)
+    ctrl = cls(model, DT, obs)  # type: ignore[call-arg]
     ref = Reference.hold(np.zeros(2))
     states = [np.array([0.1, 0.2]), np.array([0.3, -0.1]), np.array([-0.2, 0.4])]
     knowns = [np.array([1.0]), np.array([2.0]), np.array([3.0])]
@@ -519,3 +526,210 @@ def test_allocation_of_three_inputs_beats_clipping_each_input() -> None:
 
         assert np.all(np.abs(u) <= 1.0 + 1e-12)
         assert cost(u) <= cost(limits.clip(c)) + 1e-9
+
+
+# --------------------------------------------------------------------------- the law's parts
+
+
+def test_switching_kinds_on_arrays_and_on_floats() -> None:
+    s = np.array([0.5, -0.02])
+    # sgn (4.12) is +-1 away from 0, whatever phi (sat(s/1) would give 0.5 and -0.02)
+    np.testing.assert_array_equal(Switching("sign", 1.0)(s), [1.0, -1.0])
+    np.testing.assert_allclose(Switching("tanh", 0.1)(s), [np.tanh(5.0), np.tanh(-0.2)])
+    # one phi shared by every surface
+    assert Switching("sat", 0.1).floats([0.05, -0.5]) == pytest.approx([0.5, -1.0])
+    tanh_floats = Switching("tanh", 0.1).floats([0.05, -0.5])
+    assert tanh_floats == pytest.approx([np.tanh(0.5), np.tanh(-5.0)])
+
+
+def test_blocked_sigma_increments_are_dropped_by_their_sign() -> None:
+    surf = SlidingSurface(np.eye(2), np.zeros(2), dt=0.1)
+    surf.advance(np.array([1.0, 1.0]))
+    # trapezoid step 0.05 (1 + 1) = 0.1 on both; sigma_0 may not grow
+    surf.advance(np.array([1.0, 1.0]), block_up=np.array([True, False]))
+    np.testing.assert_allclose(surf.sigma, [0.0, 0.1])
+    surf.advance(np.array([-1.0, -1.0]))  # step 0.05 (1 - 1) = 0
+    # step -0.1 on both; sigma_1 may not shrink, and block_up does not stop a decrease
+    both = np.array([True, True])
+    surf.advance(np.array([-1.0, -1.0]), block_up=both, block_down=np.array([False, True]))
+    np.testing.assert_allclose(surf.sigma, [-0.1, 0.1])
+
+
+def test_measured_integral_replaces_the_integration_of_sigma() -> None:
+    surf = SlidingSurface(np.array([[2.0, 1.0]]), np.array([0.5]), dt=0.1)
+    # s = S x_tilde + Lambda sigma = 2 (0.3) - 0.4 + 0.5 (1.2) = 0.8
+    assert surf.hold_measured(np.array([0.3, -0.4]), np.array([1.2])) == pytest.approx([0.8])
+    np.testing.assert_array_equal(surf.sigma, [1.2])
+    # integration resumes from the held sigma and the held e = 0.2 (trapezoid):
+    # sigma = 1.2 + 0.05 (0.2 + 0.2) = 1.22, s = 0.2 + 0.5 (1.22)
+    assert surf.advance(np.array([0.1, 0.0])) == pytest.approx([0.81])
+    assert surf.sigma == pytest.approx([1.22])
+
+
+def test_law_command_with_a_known_input_and_a_measured_sigma_rate() -> None:
+    F = np.array([[0.4], [-1.5]])
+    lam = np.array([2.0, 3.0])
+    law = SlidingModeLaw(LinearModel(A=A_MIMO, B=B_MIMO, F=F), SlidingSurface(np.eye(2), lam, DT))
+    x, xd, xd_dot = np.array([0.3, -0.2]), np.array([0.1, 0.4]), np.array([0.5, -0.6])
+    w, rf = np.array([2.0]), np.array([0.7, -0.3])
+    k, switched, rate = np.array([1.5, 0.5]), np.array([0.2, -1.0]), np.array([0.05, -0.08])
+    ref = Reference(xd, xd_dot)
+    # S = I, G = B: u = B^-1 [xdot_d - A x - F w - Rf - Lambda sigma' - k switch(s)] (5.14)
+    rest = xd_dot - A_MIMO @ x - F[:, 0] * w - rf - k * switched
+    np.testing.assert_allclose(
+        law.command(x, ref, w, rf, k, switched, rate),
+        np.linalg.solve(B_MIMO, rest - lam * rate),
+        rtol=1e-12,
+    )
+    # without a measured sigma' it is its definition, S x_tilde
+    np.testing.assert_allclose(
+        law.command(x, ref, w, rf, k, switched),
+        np.linalg.solve(B_MIMO, rest - lam * (x - xd)),
+        rtol=1e-12,
+    )
+
+
+def test_step_with_a_measured_integral() -> None:
+    lam, k, phi = np.array([2.0, 3.0]), np.array([1.5, 0.5]), 1.0
+    cfg = SMCConfig(lambda_diag=tuple(lam), switching="sat", phi=phi, k_nom=tuple(k))
+    ctrl = StandardSMC(MIMO, DT, cfg)
+    x, xd = np.array([0.3, -0.2]), np.array([0.1, 0.4])
+    sigma, rate = np.array([0.1, -0.05]), np.array([0.05, -0.08])
+    out = ctrl.step(x, Reference.hold(xd), measured_integral=(sigma, rate))
+    s = (x - xd) + lam * sigma  # (4.26) with the measured sigma
+    np.testing.assert_allclose([out.telemetry["s_0"], out.telemetry["s_1"]], s, rtol=1e-12)
+    expected = np.linalg.solve(B_MIMO, -A_MIMO @ x - lam * rate - k * np.clip(s / phi, -1, 1))
+    np.testing.assert_allclose(out.u, expected, rtol=1e-12)
+    np.testing.assert_array_equal(ctrl.sigma, sigma)
+
+
+def test_a_held_input_is_pinned_and_the_free_one_solves_the_law_in_least_squares() -> None:
+    # G = S B = [[1, 2], [0, 1]]: input 1 acts on both surfaces.
+    model = LinearModel(A=A_MIMO, B=[[1.0, 2.0], [0.0, 1.0]])
+    # Lambda = 0: sigma leaves the law, so every tick at x asks the same u
+    cfg = SMCConfig(lambda_diag=0.0, k_nom=0.5, phi=1.0)
+    x, ref = np.array([0.2, -0.1]), Reference.hold(np.zeros(2))
+    c = StandardSMC(model, DT, cfg).step(x, ref).u  # the law's u, unlimited
+    limits = InputLimits(lower=np.array([-3.0, -0.5]), upper=np.array([3.0, 0.5]))
+    for held, pinned in ((0.3, 0.3), (0.9, 0.5)):  # 0.9 is beyond the limit: pinned at 0.5
+        ctrl = StandardSMC(model, DT, cfg, limits)
+        ctrl.hold_inputs({1: held})
+        assert ctrl.held_inputs == {1: held}
+        out = ctrl.step(x, ref)
+        # G u = G c with u_1 = v: (u_0 + 2 v - c_0 - 2 c_1)^2 + (v - c_1)^2 is least
+        # (unit weights) at u_0 = c_0 + 2 (c_1 - v)
+        u0 = c[0] + 2.0 * (c[1] - pinned)
+        assert abs(u0) < 3.0  # inside its range: the box does not act on it
+        np.testing.assert_allclose(out.u, [u0, pinned], rtol=1e-12, atol=1e-15)
+        assert out.telemetry["sat_1"] == 0.0  # pinned, not saturated
+    ctrl.hold_inputs({0: -0.2})
+    out = ctrl.step(x, ref)
+    # u_0 = v: (v - c_0 + 2 (u_1 - c_1))^2 + (u_1 - c_1)^2 is least at
+    # u_1 = c_1 - 2 (v - c_0) / 5
+    np.testing.assert_allclose(out.u, [-0.2, c[1] - 2.0 * (-0.2 - c[0]) / 5.0], rtol=1e-12)
+    ctrl.hold_inputs({})
+    np.testing.assert_allclose(ctrl.step(x, ref).u, c, rtol=1e-12)
+
+
+def test_held_inputs_are_checked() -> None:
+    unlimited = StandardSMC(MIMO, DT)
+    unlimited.hold_inputs({})  # nothing held: no limits needed
+    with pytest.raises(ValueError, match="holding inputs needs input limits"):
+        unlimited.hold_inputs({0: 0.1})
+    ctrl = StandardSMC(MIMO, DT, limits=InputLimits.symmetric(1.0, 2))
+    ctrl.hold_inputs({0: 0.1})
+    for bad in (-1, 2):
+        with pytest.raises(ValueError, match=f"no input {bad}: the model has 2"):
+            ctrl.hold_inputs({bad: 0.0})
+
+
+def _box_lsq_by_active_sets(M: Array, c: Array, lo: Array, hi: Array) -> Array:
+    """min |M (u - c)| over lo <= u <= hi by trying every active set (test-side: each
+    input at its lower bound, its upper bound or free, the free ones by least squares)."""
+    n = len(c)
+    best, best_cost = None, np.inf
+    for pattern in product((0, 1, 2), repeat=n):
+        u = np.where(np.array(pattern) == 0, lo, hi).astype(float)
+        free = [i for i in range(n) if pattern[i] == 2]
+        if free:
+            fixed = [i for i in range(n) if pattern[i] != 2]
+            rhs = M @ c - M[:, fixed] @ u[fixed]
+            u[free] = np.linalg.lstsq(M[:, free], rhs, rcond=None)[0]
+        if np.all(u >= lo - 1e-12) and np.all(u <= hi + 1e-12):
+            cost = float(np.sum((M @ (u - c)) ** 2))
+            if cost < best_cost:
+                best, best_cost = u, cost
+    assert best is not None
+    return best
+
+
+def test_three_input_allocation_is_the_bounded_least_squares() -> None:
+    from autopilot.smc import Allocator
+
+    G = np.array([[2.0, 0.5, 0.0], [0.0, 1.0, 0.3], [0.2, 0.0, 1.5]])
+    w = np.array([1.0, 2.0, 0.5])
+    M = np.diag(w) @ G
+    limits = InputLimits(lower=np.array([-1.0, -0.5, -1.0]), upper=np.array([1.0, 0.5, 0.2]))
+    alloc = Allocator(G, limits, w)
+    lo, hi = limits.lower, limits.upper
+    for c in (np.array([3.0, -2.0, 1.0]), np.array([0.3, 0.9, -0.4])):
+        np.testing.assert_allclose(alloc(c), _box_lsq_by_active_sets(M, c, lo, hi), atol=1e-6)
+        # input 1 held at 0.4, then beyond its range (pinned at 0.5)
+        for held, pinned in ((0.4, 0.4), (3.0, 0.5)):
+            lo_h, hi_h = lo.copy(), hi.copy()
+            lo_h[1] = hi_h[1] = pinned
+            np.testing.assert_allclose(
+                alloc(c, {1: held}), _box_lsq_by_active_sets(M, c, lo_h, hi_h), atol=1e-6
+            )
+    np.testing.assert_allclose(alloc(c, {0: 0.1, 1: -2.0, 2: 0.5}), [0.1, -0.5, 0.2])
+
+
+def test_two_input_allocation_with_an_uneven_box_and_a_held_input() -> None:
+    from autopilot.smc import Allocator
+
+    G = np.array([[1.0, 2.0], [0.5, 2.0]])
+    w = np.array([1.0, 3.0])
+    limits = InputLimits(lower=np.array([-1.0, -0.2]), upper=np.array([1.0, 0.5]))
+    alloc = Allocator(G, limits, w)
+    # inside the box: delivered as wanted (c_0 below lo_1, then above hi_1)
+    for c in ([-0.5, 0.0], [0.8, 0.0]):
+        np.testing.assert_array_equal(alloc(np.array(c)), c)
+    M = np.diag(w) @ G
+    Q = M.T @ M
+    c = np.array([0.3, 0.6])
+    np.testing.assert_allclose(
+        alloc(c), _box_lsq_by_active_sets(M, c, limits.lower, limits.upper), atol=1e-9
+    )
+    # u_0 held at v: d/du_1 of (u - c)^T Q (u - c) = 0 gives u_1 = c_1 - Q_01 (v - c_0) / Q_11
+    for held, pinned in ((0.9, 0.9), (4.0, 1.0)):
+        u1 = c[1] - Q[0, 1] * (pinned - c[0]) / Q[1, 1]
+        assert -0.2 < u1 < 0.5
+        np.testing.assert_allclose(alloc(c, {0: held}), [pinned, u1], rtol=1e-12)
+
+
+def test_switched_gain_detector_sees_the_state_and_the_previous_inputs() -> None:
+    model = LinearModel(A=A_MIMO, B=B_MIMO, F=[[0.4], [-1.5]])
+    seen: list[tuple[list[float], list[float], list[float]]] = []
+
+    def detector(x: Array, u: Array, w: Array | None) -> bool:
+        seen.append((list(x), list(u), list(w)))  # type: ignore[arg-type]
+        return False
+
+    limits = InputLimits.symmetric(0.01, 2)
+    ctrl = SwitchedGainSMC(model, DT, detector, SMCConfig(k_nom=5.0), limits)
+    ref = Reference.hold(np.zeros(2))
+    first = ctrl.step(np.array([0.5, -0.4]), ref, np.array([1.0])).u
+    np.testing.assert_allclose(np.abs(first), 0.01)  # the limits are the detector's too
+    ctrl.step(np.array([0.1, 0.2]), ref, np.array([2.0]))
+    assert seen[0] == ([0.5, -0.4], [0.0, 0.0], [1.0])
+    assert seen[1] == ([0.1, 0.2], first.tolist(), [1.0])
+    with pytest.raises(ValueError, match="detector must be a DisturbanceObserver or a callable"):
+        SwitchedGainSMC(MIMO, DT, 3.0)  # type: ignore[arg-type]
+
+
+def test_observer_level_is_in_the_telemetry() -> None:
+    obs = KnownRf()
+    obs.level = 0.7
+    x, ref = np.zeros(2), Reference.hold(np.zeros(2))
+    assert Approach2SMC(MIMO, DT, obs).step(x, ref).telemetry["residual"] == 0.7
+    assert "residual" not in StandardSMC(MIMO, DT).step(x, ref).telemetry  # no observer
