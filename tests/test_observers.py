@@ -555,3 +555,182 @@ def test_isolation_rule_and_dos_checks() -> None:
             0.01,
             ResidualEvaluatorConfig(1.0),
         )
+
+
+# ----------------------------------------------------------------- design checks and timing
+
+
+def test_uio_design_checks_name_the_condition() -> None:
+    with pytest.raises(UIODoesNotExist, match=r"condition \(i\) after \(3\.17\)"):
+        design_uio(UIO_A, [[1.0, 0.0, 0.0]], UIO_E, [-5.0, -6.0, -7.0])
+    with pytest.raises(ObserverDesignError, match=r"E must be 3 x q with q >= 1, got \(2, 1\)"):
+        design_uio(UIO_A, UIO_C, [[0.0], [1.0]], [-5.0, -6.0])
+    # the unobservable mode, to 6 decimals, and the step it fails
+    with pytest.raises(UIODoesNotExist, match=r"modes \[2\.\] are not stable \(step \(iii\)"):
+        design_uio([[-1.0, 1.0], [0.5, 2.0000004]], [[1.0, 0.0]], [[1.0], [0.0]], [-4.0])
+    # stable means Re < 0 for a continuous design and |z| < 1 for a discrete one
+    for pole in (0.0, 0.5):
+        with pytest.raises(ObserverDesignError, match="UIO poles must be stable"):
+            design_uio(UIO_A, UIO_C, UIO_E, [-5.0, pole])
+    Ad = 0.1 * UIO_A  # a z-plane A whose fixed mode, -0.3, is inside the unit circle
+    for z in (1.0, 1.5):
+        with pytest.raises(ObserverDesignError, match="UIO poles must be stable"):
+            design_uio(Ad, UIO_C, UIO_E, [0.5, z], discrete=True)
+    d = design_uio(Ad, UIO_C, UIO_E, [0.5, 0.6], discrete=True)
+    assert_same_set(np.linalg.eigvals(d.F), np.array([0.5, 0.6, -0.3]), 1e-9)
+
+
+def test_uio_design_matrices_and_the_full_spectrum_rule() -> None:
+    # n poles for a pair with a fixed mode (-3, x3 unobservable through (C, A1)): the one
+    # nearest -3 (here -3.2, not the largest, -1) is dropped, the others placed.
+    d = design_uio(UIO_A, UIO_C, UIO_E, [-5.0, -3.2, -1.0])
+    assert_same_set(np.linalg.eigvals(d.F), np.array([-5.0, -1.0, -3.0]), 1e-9)
+    np.testing.assert_allclose(d.A1, d.T @ UIO_A, atol=1e-12)  # (ii)
+    np.testing.assert_allclose(d.F, d.A1 - d.K1 @ UIO_C, atol=1e-12)  # (iv)
+    np.testing.assert_allclose(d.K, d.K1 + d.F @ d.H, atol=1e-12)
+    # T = I - e2 e2^T keeps rows 1 and 3 of A: C A1 sees x3 through a13 = 1, so (C, A1) is
+    # observable though C alone does not see x3; every pole is placed.
+    A = np.array([[-1.0, 0.0, 1.0], [0.0, -2.0, 1.0], [1.0, 1.0, -3.0]])
+    d = design_uio(A, UIO_C, UIO_E, [-5.0, -6.0, -7.0])
+    assert_same_set(np.linalg.eigvals(d.F), np.array([-5.0, -6.0, -7.0]), 1e-6)
+    # two unknown inputs, three outputs: rank(CE) = rank(E) = 2
+    E2 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    d = design_uio(UIO_A, np.eye(3), E2, [-5.0, -6.0, -7.0])
+    np.testing.assert_allclose((d.H - E2 @ np.linalg.pinv(E2)) @ np.eye(3), 0.0, atol=1e-12)
+
+
+def test_uio_with_a_known_input_and_its_start() -> None:
+    F = np.array([[0.5], [0.0], [-1.0]])
+    model = LinearModel(A=UIO_A, B=UIO_B, C=UIO_C, F=F, R=UIO_E)
+    dt = 0.05
+    uio = UnknownInputObserver(model, [-5.0, -6.0], dt)
+    np.testing.assert_array_equal(uio.x_hat, np.zeros(3))  # x0 defaults to zero
+    Phi, Gam = zoh_step(UIO_A, np.hstack([UIO_B, F, UIO_E]), dt)
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=3)
+    # the first update starts the estimate at x0 = 0: r_0 = y_0 - C 0
+    np.testing.assert_allclose(uio.update(UIO_C @ x, [0.0], [0.0]), UIO_C @ x, rtol=1e-12)
+    uio.reset(x)
+    np.testing.assert_array_equal(uio.x_hat, x)
+    u, w = np.zeros(1), np.zeros(1)
+    for _ in range(30):  # matched model: blind to d, and the known input w is accounted for
+        r = uio.update(UIO_C @ x, u, w)
+        assert np.abs(r).max() <= 1e-9 * (1 + np.abs(x).max())
+        u, w, d = rng.normal(size=1), rng.normal(size=1), rng.normal(scale=10.0, size=1)
+        x = Phi @ x + Gam @ np.concatenate([u, w, d])
+    for args, match in (
+        (([1.0], [0.0], [0.0]), "y must have 2"),
+        (([1.0, 0.0], [0.0, 0.0], [0.0]), "u_prev must have 1"),
+        (([1.0, 0.0], [0.0], None), "w_prev is required"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            uio.update(*args)
+    with pytest.raises(ValueError, match="x0 must have 3"):
+        uio.reset([0.0])
+    with pytest.raises(ObserverDesignError, match=r"model\.R \(E of \(3\.12\)\) has no columns"):
+        UnknownInputObserver(LinearModel(A=UIO_A, B=UIO_B, C=UIO_C), [-5.0, -6.0], dt)
+
+
+def test_estimator_with_a_known_input_reports_the_verdict_it_computed() -> None:
+    # One state: x' = a x + b u + f w. Matched: no residual whatever u and w.
+    a, b, f, dt, phi = -1.0, 2.0, 0.5, 0.1, 0.01
+    model = LinearModel(A=[[a]], B=[[b]], F=[[f]])
+    est = ObserverDisturbanceEstimator(model, dt, ResidualEvaluatorConfig(phi), poles=[-4.0])
+    ad, gd = math.exp(a * dt), (math.exp(a * dt) - 1.0) / a  # ZOH of the scalar plant
+    x, u, w = 1.0, 0.3, -0.8
+    assert est.update([x], [0.0], [0.0]).residual == [0.0]  # starts at the measurement
+    x_next = ad * x + gd * (b * u + f * w)
+    out = est.update([x_next], [u], [w])
+    assert abs(out.residual[0]) < 1e-12 and not out.detected and out.isolated == (False,)
+    # a reading 0.05 off the prediction: r = 0.05, level = |r| / phi = 5
+    x_pred = ad * x_next + gd * (b * u + f * w)
+    out = est.update([x_pred + 0.05], [u], [w])
+    assert out.residual[0] == pytest.approx(0.05, rel=1e-9)
+    assert out.detected and out.isolated == (True,)
+    assert out.level == pytest.approx(5.0, rel=1e-9)
+    with pytest.raises(ValueError, match="u_prev must have 1"):
+        est.update([0.0], [0.0, 0.0], [0.0])
+    with pytest.raises(ValueError, match="known_prev is required"):
+        est.update([0.0], [0.0])
+
+
+def test_extraction_is_the_sampled_model_inversion() -> None:
+    # With C = I, rho_k = Gd^-1 (e_k - Phi_e e_(k-1)) with Phi_e = expm((A - L) dt) and
+    # Gd = int_0^dt expm(A s) ds (tau_f = 0); zeros on the first update.
+    dt = 0.01
+    model = LinearModel(A=MIMO_A, B=MIMO_B)
+    est = ObserverDisturbanceEstimator(model, dt, ResidualEvaluatorConfig(1.0), poles=[-5, -6])
+    L = est.observer.L
+    Phi_e = expm((MIMO_A - L) * dt)
+    _, Gd = zoh_step(MIMO_A, np.eye(2), dt)
+    e0, e1 = np.array([0.2, -0.1]), np.array([0.5, 0.3])
+    np.testing.assert_array_equal(est.extractor.update(e0), [0.0, 0.0])
+    np.testing.assert_allclose(
+        est.extractor.update(e1), np.linalg.solve(Gd, e1 - Phi_e @ e0), rtol=1e-9
+    )
+    with pytest.raises(ValueError, match="e must have 2"):
+        est.extractor.update([0.0])
+    cfg = DisturbanceEstimatorConfig(poles=(-5.0, -6.0), evaluator=ResidualEvaluatorConfig(1.0))
+    assert ObserverDisturbanceEstimator.from_config(model, dt, cfg).extractor.tau_f == 0.0
+    cfg = DisturbanceEstimatorConfig((-5.0, -6.0), ResidualEvaluatorConfig(1.0), tau_f=0.3)
+    assert ObserverDisturbanceEstimator.from_config(model, dt, cfg).extractor.tau_f == 0.3
+
+
+def test_low_pass_of_the_residual_is_exact_for_the_elapsed_time() -> None:
+    tau, dt = 2.0, 0.5
+    ev = ResidualEvaluator(ResidualEvaluatorConfig(thresholds=10.0, tau_lp=tau), 1)
+    assert ev.update([4.0], 0.0).level == 0.0  # the filter starts at rest
+    alpha = math.exp(-dt / tau)
+    lv = (1 - alpha) * 4.0
+    assert ev.update([4.0], dt).level == pytest.approx(lv / 10.0, rel=1e-12)
+    lv = alpha * lv + (1 - alpha) * 1.0
+    assert ev.update([-1.0], 2 * dt).level == pytest.approx(lv / 10.0, rel=1e-12)
+    with pytest.raises(ValueError, match="residual must have 1"):
+        ev.update([0.0, 0.0], 3 * dt)
+
+
+def test_latch_counts_from_the_sample_that_changed_it() -> None:
+    cfg = ResidualEvaluatorConfig(thresholds=1.0, on_samples=3, off_samples=2, release_ratio=0.5)
+    # on at the third of three over, off at the second of two under, on again three after
+    dets = _run(ResidualEvaluator(cfg, 1), [2.0] * 3 + [0.0] * 2 + [2.0] * 3)
+    assert [d.fault for d in dets] == [False, False, True, True, False, False, False, True]
+    assert dets[7].since == pytest.approx(0.5)  # the first sample of the new exceedance
+    # a level exactly at the release ratio does not count towards clearing
+    dets = _run(ResidualEvaluator(cfg, 1), [2.0] * 3 + [0.5] * 4)
+    assert all(d.fault for d in dets[2:])
+    one = ResidualEvaluatorConfig(thresholds=1.0, off_samples=3, release_ratio=0.5)
+    dets = _run(ResidualEvaluator(one, 1), [2.0] + [0.1] * 4)
+    assert [d.fault for d in dets] == [True, True, True, False, False]
+
+
+def test_dos_times_its_detections_and_passes_the_known_input() -> None:
+    dt = 0.01
+    F = np.array([[0.0], [1.0], [0.5]])
+    model = LinearModel(A=DOS_A, B=DOS_B, F=F)
+    cfg = ResidualEvaluatorConfig(thresholds=(0.02,) * 3, on_samples=2)
+    dos = DedicatedObserverScheme(model, [-4.0, -5.0, -6.0], dt, cfg)
+    Phi, Gam = zoh_step(DOS_A, np.hstack([DOS_B, F]), dt)
+    x, u, w = np.zeros(3), np.ones(1), np.ones(1)
+    for k in range(60):
+        y = x.copy()
+        if k >= 40:
+            y[0] += 0.2
+        out = dos.update(y, u, w)
+        if k < 40:  # matched, with the known input: nothing flagged
+            assert not any(d.fault for d in out.detections) and out.faulty_sensors == ()
+        x = Phi @ x + Gam @ np.concatenate([u, w])
+    assert len(out.detections) == 3
+    # the bias appears at t = 40 dt; two samples over it the flag is up since then
+    assert out.detections[1].since == pytest.approx(40 * dt)
+    dos.reset()
+    out = dos.update(np.zeros(3), u, w)
+    assert out.detections[0].level == 0.0
+    with pytest.raises(ValueError, match="y must have 3"):
+        dos.update([0.0], u, w)
+    with pytest.raises(ValueError, match="needs at least two outputs"):
+        DedicatedObserverScheme(LinearModel(A=[[-1.0]], B=[[1.0]]), [-5.0], dt, cfg)
+
+
+def test_isolation_rule_rejects_a_non_square_pattern() -> None:
+    with pytest.raises(ValueError, match=r"flags must be m x m with m >= 2, got \(2, 3\)"):
+        isolate_sensor_faults([[False, True, False], [True, False, True]])
