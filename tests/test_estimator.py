@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from autopilot import vehicle
 from autopilot.estimator import (
+    DepthSensorMonitor,
     EstimatorConfig,
     KalmanEstimator,
     Measurement,
@@ -26,7 +27,7 @@ from autopilot.estimator import (
 from autopilot.linear_model import is_observable
 from hil.config import ConfigError, from_mapping
 from plant_sim.submarine import Submarine
-from vehicles import THESIS_SUBMARINE
+from vehicles import THESIS_SUBMARINE, load_vehicle
 
 DT = 0.1
 #: Sensor noise of the simulated sensors (the estimator's default noise model).
@@ -454,3 +455,131 @@ def test_sequential_correction_is_the_batch_joseph_update(
         np.testing.assert_allclose(out.disturbance_hat, ref.z[4:], rtol=1e-7, atol=1e-9)
         np.testing.assert_allclose(out.covariance_diag, np.diag(ref.P), rtol=1e-6, atol=1e-12)
     assert np.all(np.linalg.eigvalsh(ref.P) > 0) and np.all(out.covariance_diag > 0)
+
+
+# --------------------------------------------------------------------------- depth monitor
+
+
+def _monitor(samples: int = 4, threshold_ft: float = 0.5) -> DepthSensorMonitor:
+    """dt 0.5 s over a 2 s window: 4 intervals, 5 readings (module docstring)."""
+    cfg = EstimatorConfig(
+        depth_monitor=True,
+        depth_monitor_window_s=2.0,
+        depth_monitor_samples=samples,
+        depth_monitor_threshold_ft=threshold_ft,
+    )
+    return DepthSensorMonitor(cfg, 0.5)
+
+
+def test_depth_monitor_takes_out_a_bias_step_and_its_clearing() -> None:
+    mon = _monitor()
+    assert mon.residual == 0.0 and mon.bias_ft == 0.0
+    # The boat sinks 0.25 ft per tick as the model predicts; the reading gains a 1 ft bias
+    # over ticks 6-13. r_k = (y_k - y_(k-4)) - (predicted change) is 1 ft while the
+    # window holds the step: four ticks (6-9), the fourth of them the detection.
+    # After it the window restarts; the clearing at tick 14 is found at tick 17.
+    bias_after = {9: 1.0, 17: 0.0}  # the bias taken out from each detection on
+    taken = 0.0
+    for k in range(1, 21):
+        pitch = 0.01 * (k % 2)  # a pitching boat: the reading is not stuck
+        reading = 20.0 + 0.25 * k + (1.0 if 6 <= k <= 13 else 0.0)
+        taken = bias_after.get(k, taken)
+        # depth_hat at the monitor's minimum depth: it watches there
+        assert mon.update(0.25, reading, 5.0, pitch) == pytest.approx(reading - taken)
+        if k == 6:
+            assert mon.residual == pytest.approx(1.0) and mon.steps == 0
+        if k == 9:
+            assert (mon.bias_ft, mon.steps) == (pytest.approx(1.0), 1)
+    assert (mon.bias_ft, mon.steps, mon.faulty) == (pytest.approx(0.0), 2, False)
+
+
+def test_depth_monitor_threshold_is_exceeded_not_reached() -> None:
+    mon = _monitor(threshold_ft=1.0)
+    for k in range(1, 12):  # a 1 ft step on a 1 ft threshold: never a bias
+        assert mon.update(0.25, 20.0 + 0.25 * k + (1.0 if k >= 6 else 0.0), 30.0) is not None
+    assert mon.steps == 0
+    assert mon.residual == pytest.approx(0.0)  # the step has left the 5-reading window
+
+
+@pytest.mark.parametrize("shallow_first", [False, True])
+def test_depth_monitor_counts_from_its_first_full_window(shallow_first: bool) -> None:
+    """A step in the first window: two readings over the threshold make a bias, counted
+    from the fifth reading below the minimum depth (the shallow one is not watched)."""
+    mon = _monitor(samples=2)
+    if shallow_first:
+        assert mon.update(0.0, 3.0, 3.0) == 3.0  # above 5 ft: passed through, not watched
+    steps = []
+    for i in range(1, 8):  # deep readings, the 4th and later biased by 1 ft
+        mon.update(0.0, 30.0 + (1.0 if i >= 4 else 0.0), 30.0, 0.01 * (i % 2))
+        steps.append(mon.steps)
+    # windows of 5 readings: r = 1 at readings 5 and 6, the bias found at the 6th
+    assert steps == [0, 0, 0, 0, 0, 1, 1]
+
+
+@pytest.mark.parametrize(("gap", "restarts"), [(3, False), (4, True)])
+def test_depth_monitor_restarts_after_a_gap_longer_than_its_window(
+    gap: int, restarts: bool
+) -> None:
+    mon = _monitor()
+    k = 0
+    for k in range(1, 7):
+        mon.update(0.25, 20.0 + 0.25 * k, 30.0, 0.01 * (k % 2))
+    for k in range(7, 7 + gap):  # no depth: dead reckoning goes on
+        assert mon.update(0.25, None, 30.0, 0.01 * (k % 2)) is None
+    k += 1
+    mon.update(0.25, 21.0 + 0.25 * k, 30.0)  # a 1 ft step on the first reading back
+    # within the window the step shows at once; after a longer gap the window restarts
+    assert mon.residual == pytest.approx(0.0 if restarts else 1.0)
+
+
+def _stuck_run(pitches: list[float], readings: list[float]) -> list[bool]:
+    mon = _monitor()
+    out = []
+    for pitch, reading in zip(pitches, readings, strict=True):
+        mon.update(0.0, reading, 30.0, pitch)
+        out.append(mon.faulty)
+    return out
+
+
+def test_depth_monitor_finds_a_stuck_sensor_by_the_pitch_it_missed() -> None:
+    r = math.radians(EstimatorConfig().depth_monitor_pitch_motion_deg)
+    stuck = [30.0, 30.1] + [30.2] * 8  # unchanged from the 3rd reading on
+    # pitching by 2x the motion threshold: stuck once 4 readings repeat the 3rd (the 7th)
+    assert _stuck_run([2 * r * (k % 2) for k in range(10)], stuck).index(True) == 6
+    # a steady pitch (even far from level), or one moving by exactly the threshold: not
+    assert not any(_stuck_run([0.05] * 10, stuck))
+    assert not any(_stuck_run([r * (k % 2) for k in range(10)], stuck))
+    # the pitch moved once: seen while it is among the last 5 readings (a spike at the 4th
+    # is, at the 7th; one at the 2nd is not)
+    spike = [0.0] * 10
+    spike[3] = 2 * r
+    assert _stuck_run(spike, stuck).index(True) == 6
+    spike = [0.0] * 10
+    spike[1] = 2 * r
+    assert not any(_stuck_run(spike, stuck))
+
+
+def test_depth_monitor_keeps_the_slow_mean_of_the_heave_load() -> None:
+    mon = _monitor()
+    mon.track_heave_load(0.3)  # the first value is taken as it is
+    assert mon.mean_heave_load == 0.3
+    alpha = 1.0 - math.exp(-0.5 / EstimatorConfig().depth_monitor_load_s)  # exact low-pass
+    mon.track_heave_load(0.5)
+    assert mon.mean_heave_load == pytest.approx(0.3 + alpha * 0.2, rel=1e-12)
+
+
+def test_pass_through_counts_every_bad_sample_and_checks_the_input() -> None:
+    est = PassThroughEstimator()
+    est.update(Measurement(depth_ft=math.nan), np.zeros(3))
+    out = est.update(Measurement(pitch_rad=math.inf), np.zeros(3))
+    assert out.rejected_total == 2
+    np.testing.assert_array_equal(out.covariance_diag, np.zeros(4))
+    with pytest.raises(ValueError, match=r"applied input \[dB, dS, M_e\] must have 3"):
+        est.update(Measurement(), np.zeros(2))
+
+
+def test_build_estimator_designs_on_the_given_vehicle() -> None:
+    auv = load_vehicle("nps_auv2")
+    est = build_estimator(EstimatorConfig(), 0.1, auv)
+    expected = augmented_model(vehicle.full_model(auv), auv.speed_ft_s)
+    np.testing.assert_array_equal(est.model.A, expected.A)  # type: ignore[attr-defined]
