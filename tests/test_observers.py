@@ -734,3 +734,109 @@ def test_dos_times_its_detections_and_passes_the_known_input() -> None:
 def test_isolation_rule_rejects_a_non_square_pattern() -> None:
     with pytest.raises(ValueError, match=r"flags must be m x m with m >= 2, got \(2, 3\)"):
         isolate_sensor_faults([[False, True, False], [True, False, True]])
+
+
+# ----------------------------------------------------------------- what the designs reject
+
+
+def test_place_observer_gain_rejects_bad_shapes_and_poles() -> None:
+    shape = r"A must be n x n and C m x n, got \(2, 3\) and \(1, 2\)"
+    with pytest.raises(ObserverDesignError, match=shape):
+        place_observer_gain(np.zeros((2, 3)), [[1.0, 0.0]], [-1.0, -2.0])
+    with pytest.raises(ObserverDesignError, match="A must be n x n and C m x n"):
+        place_observer_gain(SERVO_A, [[1.0, 0.0, 0.0]], [-1.0, -2.0])
+    thesis = r"\(eigenvalues of A - L C; the thesis's '14 and 100' mean -14 and -100\)$"
+    for poles in ([-5.0, 0.0], [-5.0, 0.5]):  # on the axis or right of it, below 1
+        with pytest.raises(ObserverDesignError, match=thesis):
+            place_observer_gain(SERVO_A, SERVO_C, poles)
+    with pytest.raises(ObserverDesignError, match="observer poles must be finite"):
+        place_observer_gain(SERVO_A, SERVO_C, [-5.0, -np.inf])
+
+
+def test_discrete_gain_rejects_an_error_that_would_not_decay() -> None:
+    model = LinearModel(A=[[0.0]], B=[[1.0]])
+    for gain in (0.0, -0.123456):  # A - L C = 0, then 0.123456, rounded to 4 decimals
+        with pytest.raises(
+            ObserverDesignError,
+            match=r"eigenvalues \[0\.(1235)?\] with non-negative real part: "
+            r"the observer error would not decay$",
+        ):
+            LuenbergerObserver(model, [[gain]], 0.1)
+    with pytest.raises(ObserverDesignError, match=r"observer gain must be 1 x 1, got \(1, 2\)"):
+        LuenbergerObserver(model, [[1.0, 2.0]], 0.1)
+    for dt in (0.0, -0.1, np.inf, np.nan):
+        with pytest.raises(ValueError, match="sample time dt must be a positive number"):
+            LuenbergerObserver(model, [[2.0]], dt)
+
+
+def test_luenberger_with_a_known_input_and_its_argument_checks() -> None:
+    F = np.array([[0.5], [-1.0]])
+    model = LinearModel(A=MIMO_A, B=MIMO_B, F=F)
+    dt = 0.01
+    Phi, Gam = zoh_step(MIMO_A, np.hstack([MIMO_B, F]), dt)
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=2)
+    obs = LuenbergerObserver(model, place_observer_gain(MIMO_A, np.eye(2), [-5, -6]), dt, x0=x)
+    np.testing.assert_array_equal(obs.x_hat, x)  # x0 given at construction
+    u, w = np.zeros(2), np.zeros(1)
+    for _ in range(20):  # started on the state, matched, w accounted for: no error
+        obs.update(x, u, w)
+        assert np.abs(obs.error(x)).max() <= 1e-9 * (1 + np.abs(x).max())
+        u, w = rng.normal(size=2), rng.normal(size=1)
+        x = Phi @ x + Gam @ np.concatenate([u, w])
+    for args, match in (
+        (([1.0], [0.0, 0.0], [0.0]), "y must have 2"),
+        (([1.0, 0.0], [0.0], [0.0]), "u_prev must have 2"),
+        (([1.0, 0.0], [0.0, 0.0], None), "w_prev is required"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            obs.update(*args)
+    with pytest.raises(ValueError, match="x must have 2"):
+        obs.error([0.0])
+    with pytest.raises(ValueError, match="x0 must have 2"):
+        obs.reset([0.0])
+
+
+def test_extraction_rejects_what_it_cannot_invert() -> None:
+    cfg = ResidualEvaluatorConfig(1.0)
+    with pytest.raises(ValueError, match=r"^the extraction \(4\.25\) assumes C = I \(full"):
+        ObserverDisturbanceEstimator(
+            LinearModel(A=MIMO_A, B=MIMO_B, C=2.0 * np.eye(2)), 0.01, cfg, poles=[-5, -6]
+        )
+    with pytest.raises(ValueError, match="tau_f must be >= 0 s, got -1"):
+        ObserverDisturbanceEstimator(
+            LinearModel(A=MIMO_A, B=MIMO_B), 0.01, cfg, poles=[-5, -6], tau_f=-1
+        )
+    with pytest.raises(ValueError, match=r"^give exactly one of L \(observer gain\) or poles$"):
+        ObserverDisturbanceEstimator(
+            LinearModel(A=MIMO_A, B=MIMO_B), 0.01, cfg, L=np.eye(2), poles=[-1, -2]
+        )
+    est = ObserverDisturbanceEstimator(LinearModel(A=MIMO_A, B=MIMO_B), 0.01, cfg, poles=[-5, -6])
+    assert est.detection is None  # nothing evaluated yet
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"thresholds": ((1.0, 2.0), (3.0, 4.0))}, "thresholds must be positive numbers"),
+        ({"thresholds": ()}, "thresholds must be positive numbers"),
+        ({"thresholds": (1.0, 0.0)}, "thresholds must be positive numbers"),
+        ({"thresholds": 1.0, "norm": "max"}, "norm must be 'l2' or 'inf', got 'max'"),
+        ({"thresholds": 1.0, "on_samples": 0}, "on_samples and off_samples must be >= 1, got 0, 1"),
+        ({"thresholds": 1.0, "off_samples": 0}, "on_samples and off_samples must be >= 1"),
+        ({"thresholds": 1.0, "release_ratio": 0.0}, r"release_ratio must be in \(0, 1\]"),
+        ({"thresholds": 1.0, "tau_lp": -0.5}, "tau_lp must be >= 0 s, got -0.5"),
+    ],
+)
+def test_evaluator_config_rejects(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        ResidualEvaluatorConfig(**kwargs)
+
+
+def test_evaluator_config_normalises_thresholds_and_times_component_events() -> None:
+    assert ResidualEvaluatorConfig([0.1, 2]).thresholds == (0.1, 2.0)  # type: ignore[arg-type]
+    assert type(ResidualEvaluatorConfig(1).thresholds) is float
+    ev = ResidualEvaluator(ResidualEvaluatorConfig(thresholds=(1.0,)), 1)
+    ev.update([2.0], 0.0)
+    events = ev.update([0.0], 0.5).events
+    assert [(str(e), e.t) for e in events] == [("cleared", 0.5), ("cleared 0", 0.5)]
