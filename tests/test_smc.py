@@ -290,8 +290,10 @@ def test_reaching_condition(margin: float, reaches: bool) -> None:
             assert first == len(t) or not stays
 
 
-def test_anti_windup_stops_sigma_while_saturated() -> None:
-    """Unreachable set point with tight limits for 2 s, then a reachable one."""
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_anti_windup_stops_sigma_while_saturated(sign: float) -> None:
+    """Unreachable set point with tight limits for 2 s, then a reachable one (above the
+    start, so sigma would wind down, and below it, so it would wind up)."""
     model = LinearModel(A=np.diag([-1.0, -2.0]), B=np.eye(2))
     plant = discretise(model, DT)
     limits = InputLimits.symmetric(1.0, 2)
@@ -301,7 +303,7 @@ def test_anti_windup_stops_sigma_while_saturated() -> None:
         ctrl = StandardSMC(model, DT, cfg, limits)
         x, errors = np.zeros(2), []
         for i in range(5000):
-            x_d = np.array([5.0, 5.0]) if i < 2000 else np.array([0.5, 0.25])
+            x_d = sign * (np.array([5.0, 5.0]) if i < 2000 else np.array([0.5, 0.25]))
             out = ctrl.step(x, Reference.hold(x_d))
             if i == 1999:
                 sigma_saturated = ctrl.sigma
@@ -310,7 +312,7 @@ def test_anti_windup_stops_sigma_while_saturated() -> None:
             x = plant.Ad @ x + plant.Bd @ out.u
         results[aw] = (sigma_saturated, np.abs(np.array(errors[3000:])).max())
     np.testing.assert_allclose(results[True][0], 0.0, atol=1e-12)
-    assert np.all(results[False][0] < -5.0)  # ~ -4.5 per second of saturation
+    assert np.all(sign * results[False][0] < -5.0)  # ~ 4.5 per second of saturation
     assert results[True][1] < 0.05 < 0.2 < results[False][1]
 
 
@@ -634,7 +636,9 @@ def test_a_held_input_is_pinned_and_the_free_one_solves_the_law_in_least_squares
 def test_held_inputs_are_checked() -> None:
     unlimited = StandardSMC(MIMO, DT)
     unlimited.hold_inputs({})  # nothing held: no limits needed
-    with pytest.raises(ValueError, match="holding inputs needs input limits"):
+    with pytest.raises(
+        ValueError, match=r"^holding inputs needs input limits \(the allocation's box\)$"
+    ):
         unlimited.hold_inputs({0: 0.1})
     ctrl = StandardSMC(MIMO, DT, limits=InputLimits.symmetric(1.0, 2))
     ctrl.hold_inputs({0: 0.1})
