@@ -583,3 +583,24 @@ def test_build_estimator_designs_on_the_given_vehicle() -> None:
     est = build_estimator(EstimatorConfig(), 0.1, auv)
     expected = augmented_model(vehicle.full_model(auv), auv.speed_ft_s)
     np.testing.assert_array_equal(est.model.A, expected.A)  # type: ignore[attr-defined]
+
+
+def test_heave_blind_correction_is_the_joseph_form_at_its_gain() -> None:
+    """Depth distrusted: a pitch reading corrects with the gain K = p_m / s, p_m = P e_i
+    without its heave entries (w, h, a_w), and P becomes the Joseph form at that gain,
+    (I - K e_i^T) P (I - K e_i^T)^T + K r_i K^T (worked here with full matrices)."""
+    est = KalmanEstimator(DT, EstimatorConfig(depth_monitor=True))
+    rng = np.random.default_rng(8)
+    G = rng.normal(size=(6, 6))
+    P = G @ G.T + 6.0 * np.eye(6)
+    z = rng.normal(size=6)
+    i, y = vehicle.THETA, 0.3
+    r = EstimatorConfig().pitch_noise_rad ** 2
+    K = P[:, i] / (P[i, i] + r)
+    K[[vehicle.W, vehicle.H, 4]] = 0.0  # 4: a_w
+    J = np.eye(6) - np.outer(K, np.eye(6)[i])
+    z_new, P_new = est._correct(z, P, i, y, heave_blind=True)
+    np.testing.assert_allclose(z_new, z + K * (y - z[i]), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(P_new, J @ P @ J.T + r * np.outer(K, K), rtol=1e-10, atol=1e-12)
+    for j in (vehicle.W, vehicle.H, 4):  # the heave side runs on the model
+        assert z_new[j] == z[j]
