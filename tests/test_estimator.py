@@ -497,8 +497,9 @@ def test_depth_monitor_threshold_is_exceeded_not_reached() -> None:
     mon = _monitor(threshold_ft=1.0)
     for k in range(1, 12):  # a 1 ft step on a 1 ft threshold: never a bias
         assert mon.update(0.25, 20.0 + 0.25 * k + (1.0 if k >= 6 else 0.0), 30.0) is not None
+        if k >= 10:  # the window of 5 readings no longer holds the step's first side
+            assert mon.residual == pytest.approx(0.0)
     assert mon.steps == 0
-    assert mon.residual == pytest.approx(0.0)  # the step has left the 5-reading window
 
 
 @pytest.mark.parametrize("shallow_first", [False, True])
@@ -604,3 +605,10 @@ def test_heave_blind_correction_is_the_joseph_form_at_its_gain() -> None:
     np.testing.assert_allclose(P_new, J @ P @ J.T + r * np.outer(K, K), rtol=1e-10, atol=1e-12)
     for j in (vehicle.W, vehicle.H, 4):  # the heave side runs on the model
         assert z_new[j] == z[j]
+
+
+def test_kalman_sample_time_is_checked_and_kept() -> None:
+    for dt in (0.0, -0.1, math.inf, math.nan):
+        with pytest.raises(ValueError, match="sample time must be positive and finite"):
+            KalmanEstimator(dt)
+    assert KalmanEstimator(0.25).dt == 0.25
