@@ -461,6 +461,14 @@ def test_members_join_a_restarted_hub_again_and_reach_those_that_joined_it() -> 
                     return len(second.members) == 3
 
                 assert _wait_for(all_rejoined)
+
+                def sender_knows_all() -> bool:
+                    # The hub's list of three reaches old_a after the hub has it (a busy
+                    # host can take its time): until then old_a's sends miss ``new``.
+                    old_a.recv(0.0)
+                    return len(old_a.targets) == 2
+
+                assert _wait_for(sender_knows_all)
                 while new.recv(0.0) is not None:  # what came while it waited
                     pass
                 old_a.send(probe)
