@@ -2,6 +2,8 @@
 
     sensor sample --(pressure -> depth)--> Measurement
         -> state estimator (Kalman / pass-through)          autopilot.estimator
+        -> plane faults: jam, lost status, stern effectiveness
+                                     autopilot.reconfiguration, autopilot.stern_effectiveness
         -> guidance: rate/accel-limited depth reference     autopilot.guidance
         -> depth/pitch controller (reconfiguring SMC, ...)  autopilot.depth_control
         -> trim tank                                        autopilot.trim
@@ -26,13 +28,14 @@ from autopilot.controller import Array, Controller, Reference
 from autopilot.depth_control import DepthControlConfig, build_depth_controller
 from autopilot.estimator import EstimatorConfig, Measurement, StateEstimator, build_estimator
 from autopilot.guidance import DepthFilterConfig, DepthTargetFilter
-from autopilot.modes import CRITICAL, Event
+from autopilot.modes import CRITICAL, INFO, WARNING, Event
 from autopilot.reconfiguration import (
     PlaneDecision,
     PlaneReconfiguration,
     PlaneReport,
     ReconfigurationConfig,
 )
+from autopilot.stern_effectiveness import SternEffectivenessMonitor
 from autopilot.trim import Trim, TrimConfig
 from hil.units import P_ATM_PA, pressure_to_depth_ft
 from vehicles import DEFAULT_VEHICLE, Vehicle, load_vehicle
@@ -53,6 +56,8 @@ class SensorSample(Protocol):
 
 #: STATUSTEXT (<= 50 characters) when the depth sensor is distrusted.
 DEPTH_DEGRADED = "Depth sensor fault: depth degraded"
+#: STATUSTEXT (<= 50 characters) when the stern's loss of effectiveness is detected.
+STERN_INEFFECTIVE = "Stern plane lost effectiveness"
 
 
 @dataclass(frozen=True)
@@ -105,7 +110,8 @@ class AutopilotOutput:
     x_hat: Array  # [w ft/s, Q rad/s, theta rad, h ft]
     disturbance_hat: Array  # [a_w ft/s^2, a_q rad/s^2] from the estimator
     telemetry: dict[str, float]
-    #: (severity, text) to announce: planes taken out or back, servo loss.
+    #: (severity, text) to announce: planes taken out or back, servo loss, the depth
+    #: sensor distrusted, the stern's loss of effectiveness.
     events: tuple[Event, ...] = ()
 
 
@@ -133,6 +139,9 @@ class DepthAutopilot:
         self.controller = build_depth_controller(cfg.control, self.dt, design, cfg.trim.sea_state)
         self.trim = Trim(cfg.trim, design)
         self.planes = PlaneReconfiguration(cfg.faults, self.dt, design)
+        self.stern_monitor = SternEffectivenessMonitor(
+            cfg.faults.stern_effectiveness, self.dt, design
+        )
         self._tank_gain = vehicle.tank_gain(design)
         self.reset()
 
@@ -144,6 +153,7 @@ class DepthAutopilot:
         self.controller.reset()
         self.trim.reset()
         self.planes.reset()
+        self.stern_monitor.reset()
         self._surfacing = False
         self._depth_distrusted = False
         self._tank = self.trim.command
@@ -262,6 +272,7 @@ class DepthAutopilot:
         est = self.estimator.update(self.measurement(sample), u_applied)
         self._x_hat = est.x_hat
         events = self._servo_loss(decision) + self._depth_sensor(est.depth_trusted)
+        events += self._stern_effectiveness(est.x_hat, u_applied, decision)
         ref = self.guidance.step(self.dt)
         tank_now = u_applied[vehicle.TANK]
         out = self.controller.step(est.x_hat, ref, np.array([tank_now]))
@@ -280,6 +291,8 @@ class DepthAutopilot:
         telemetry["depth_ref_ft"] = float(ref.x_d[vehicle.H])
         telemetry["planes_held"] = float(len(decision.held))
         telemetry["depth_degraded"] = float(not est.depth_trusted)
+        telemetry["stern_ineffective"] = float(self.stern_monitor.detected)
+        telemetry["stern_k_ratio"] = self.stern_monitor.ratio
         return AutopilotOutput(
             planes_rad=np.array(planes),
             tank_slug=self._tank,
@@ -304,6 +317,36 @@ class DepthAutopilot:
             return ()
         self._depth_distrusted = True
         return ((CRITICAL, DEPTH_DEGRADED),)
+
+    def _stern_effectiveness(
+        self, x_hat: Array, applied: list[float], decision: PlaneDecision
+    ) -> tuple[Event, ...]:
+        """The stern effectiveness monitor's tick (autopilot.stern_effectiveness): on a
+        detection, announce, and (``reconfigure``, faults enabled, a controller that takes
+        it) scale the stern's column of the allocation by the monitor's estimate; on the
+        clearing, announce and restore it. Not run while a plane is held: a held plane's
+        angle is the known input of (5.6) then, not the stern's work the test weighs."""
+        cfg = self.config.faults
+        monitor = self.stern_monitor
+        if not cfg.stern_effectiveness.enabled:
+            return ()
+        if decision.held:
+            monitor.pause()
+            return ()
+        was = monitor.detected
+        now = monitor.update(x_hat.tolist(), applied)
+        if now == was:
+            return ()
+        scale = getattr(self.controller, "set_effectiveness", None)
+        act = cfg.enabled and cfg.stern_effectiveness.reconfigure and scale is not None
+        if now:
+            if act:
+                scale((1.0, monitor.estimate))
+            text = f"{STERN_INEFFECTIVE}: reconfigured" if act else STERN_INEFFECTIVE
+            return ((WARNING, text),)
+        if act:
+            scale(None)
+        return ((INFO, "Stern plane effectiveness back: cleared"),)
 
     def _servo_loss(self, decision: PlaneDecision) -> tuple[Event, ...]:
         """The servo-loss action: with no plane left to command, surface on the tank."""

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -234,6 +234,11 @@ class ReducedModelController(Controller):
         """Planes (input index -> angle, rad) the law treats as known inputs from the
         next tick (SlidingModeController.hold_inputs)."""
         self.inner.hold_inputs(held)
+
+    def set_effectiveness(self, factors: Sequence[float] | None) -> None:
+        """The planes' known effectiveness [bow, stern] in (0, 1] from the next tick
+        (SlidingModeController.set_effectiveness); None: both 1."""
+        self.inner.set_effectiveness(factors)
 
     def step(self, x: Array, ref: Reference, known: Array | None = None) -> ControlOutput:
         # Plain floats throughout: numpy's per-call cost dominates at this size.

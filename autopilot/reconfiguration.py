@@ -58,13 +58,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Literal, NamedTuple
 
 from autopilot import vehicle
 from autopilot.modes import INFO, WARNING, Event
 from autopilot.observers import ResidualEvaluator, ResidualEvaluatorConfig
+from autopilot.stern_effectiveness import SternEffectivenessConfig
 from vehicles import Vehicle
 from vehicles.description import Planes
 
@@ -186,6 +187,8 @@ class ReconfigurationConfig:
     enabled: bool = True
     tank_compensation: bool = True
     servo_observer: ServoObserverConfig = ServoObserverConfig()
+    #: The stern's loss of effectiveness from the residuals (autopilot.stern_effectiveness).
+    stern_effectiveness: SternEffectivenessConfig = field(default_factory=SternEffectivenessConfig)
     servo_loss_action: Literal["none", "surface"] = "surface"
     #: Where a plane whose status stopped is commanded and modelled to go, deg (the
     #: servo nodes' command-timeout failsafe angle), or None: to its mean angle over

@@ -402,26 +402,36 @@ class Allocator:
         return np.array(self.allocate(np.asarray(u_wanted, dtype=float).tolist(), held))
 
     def allocate(
-        self, u_wanted: list[float], held: Mapping[int, float] | None = None
+        self,
+        u_wanted: list[float],
+        held: Mapping[int, float] | None = None,
+        box: tuple[list[float], list[float]] | None = None,
     ) -> list[float]:
-        """``__call__`` on a list of floats (two inputs: all in floats)."""
+        """``__call__`` on a list of floats (two inputs: all in floats); ``box``: the
+        (lower, upper) limits in place of the configured ones (inputs of reduced
+        effectiveness, ``SlidingModeController.set_effectiveness``)."""
         if self._two is not None:
             q00, q01, q11, lower, upper = self._two
+            if box is not None:
+                lower, upper = box
             lo, hi = lower, upper
             if held:
                 lo, hi = list(lower), list(upper)
                 for i, value in held.items():
                     lo[i] = hi[i] = min(max(value, lower[i]), upper[i])
             return _box_least_squares_2(q00, q01, q11, lo, hi, u_wanted)
-        return self._allocate_lsq(np.array(u_wanted), held).tolist()
+        limits = self.limits if box is None else InputLimits(np.array(box[0]), np.array(box[1]))
+        return self._allocate_lsq(np.array(u_wanted), held, limits).tolist()
 
-    def _allocate_lsq(self, u_wanted: Array, held: Mapping[int, float] | None) -> Array:
+    def _allocate_lsq(
+        self, u_wanted: Array, held: Mapping[int, float] | None, limits: InputLimits
+    ) -> Array:
         """The allocation by scipy.optimize.lsq_linear (more than two inputs)."""
-        lo, hi = self.limits.lower, self.limits.upper
+        lo, hi = limits.lower, limits.upper
         if held:
             lo, hi = lo.copy(), hi.copy()
             for i, value in held.items():
-                lo[i] = hi[i] = min(max(value, self.limits.lower[i]), self.limits.upper[i])
+                lo[i] = hi[i] = min(max(value, limits.lower[i]), limits.upper[i])
         M = self._M
         if held:  # lsq_linear wants lo < hi: solve on the free columns
             free = [i for i in range(M.shape[1]) if i not in held]
@@ -430,7 +440,7 @@ class Allocator:
                 rhs = M @ u_wanted - M[:, list(held)] @ u[list(held)]
                 u[free] = lsq_linear(M[:, free], rhs, bounds=(lo[free], hi[free])).x
             return np.minimum(np.maximum(u, lo), hi)
-        return self.limits.clip(lsq_linear(M, M @ u_wanted, bounds=(lo, hi)).x)
+        return limits.clip(lsq_linear(M, M @ u_wanted, bounds=(lo, hi)).x)
 
 
 def _box_least_squares_2(
@@ -640,6 +650,8 @@ class SlidingModeController(Controller):
         self._saturation = [0.0] * self.model.n_inputs
         self._started = False
         self._held: dict[int, float] = {}
+        self._effectiveness: list[float] | None = None
+        self._effective_box = self._box
 
     def previous_inputs(self, known: list[float] | None) -> tuple[list[float], list[float] | None]:
         """The command and known input applied over the interval that just ended (floats).
@@ -704,20 +716,54 @@ class SlidingModeController(Controller):
         u = self.law.command_floats(
             x, x_d, xdot_d, known, rf, plan.k, self.switching.floats(s), sigma_rate
         )
+        effect = self._effectiveness
         if self._box is not None:
-            lower, upper = self._box
+            box = self._box if effect is None else self._effective_box
+            lower, upper = box
             clipped = [min(max(v, lo), hi) for v, lo, hi in zip(u, lower, upper, strict=True)]
             # +1 above, -1 below its range
             self._saturation = [float((v > c) - (v < c)) for v, c in zip(u, clipped, strict=True)]
+            allocation_box = None if effect is None else box
             if self._held and self._held_allocator is not None:  # set whenever held
-                for i in self._held:
+                held = self._held
+                if effect is not None:  # the held angles as effective inputs
+                    held = {i: effect[i] * v for i, v in held.items()}
+                for i in held:
                     self._saturation[i] = 0.0  # pinned, not saturated
-                clipped = self._held_allocator.allocate(u, self._held)
+                clipped = self._held_allocator.allocate(u, held, allocation_box)
             elif self._allocator is not None and any(self._saturation):
-                clipped = self._allocator.allocate(u)
+                clipped = self._allocator.allocate(u, box=allocation_box)
             u = clipped
         self._u_prev, self._known_prev, self._started = u, known, True
+        if effect is not None:  # effective inputs -> the actuators' commands
+            u = [v / e for v, e in zip(u, effect, strict=True)]
         return ControlOutput(u=np.array(u), telemetry=self._telemetry(s, plan))
+
+    def set_effectiveness(self, factors: Sequence[float] | None) -> None:
+        """Each input's known effectiveness in (0, 1] from the next tick (None: all 1).
+
+        The loss of effectiveness of (3.4)-(3.5) made known: B_fault = B diag(factors),
+        Delta B = B (diag(factors) - I). The law (5.14) and its allocation work on the
+        effective inputs v = factors .* u, what the design model's columns of B
+        deliver, within the limits scaled by the factors (an input at half its
+        effectiveness delivers half its range); the command is v / factors. The
+        observer's previous input (5.2)-(5.4) is v, so a loss it is told of is no longer
+        extracted as a disturbance Rf."""
+        if factors is None:
+            self._effectiveness = None
+            return
+        effect = [float(f) for f in factors]
+        if len(effect) != self.model.n_inputs or not all(0.0 < f <= 1.0 for f in effect):
+            raise ValueError(
+                f"effectiveness must be {self.model.n_inputs} factors in (0, 1], got {factors!r}"
+            )
+        self._effectiveness = effect
+        if self._box is not None:
+            lower, upper = self._box
+            self._effective_box = (
+                [lo * f for lo, f in zip(lower, effect, strict=True)],
+                [hi * f for hi, f in zip(upper, effect, strict=True)],
+            )
 
     def _checked(
         self, x: Array, ref: Reference, known: Array | None

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.core import DEPTH_DEGRADED
+from autopilot.core import DEPTH_DEGRADED, STERN_INEFFECTIVE
 from hil.inprocess import RunRecord, simulate
 from hil.runner import GCS_TLOG, TRUTH_TLOG, reference_depth, run_scenario
 from hil.scenario import Scenario, inprocess_spec, load_scenario
@@ -40,10 +40,10 @@ from tools.events import read_events
 from tools.metrics import detection_delay, false_alarms
 
 #: Core telemetry that says a fault was detected and the core reconfigured.
-FAULT_FLAGS = ("planes_held", "depth_degraded")
+FAULT_FLAGS = ("planes_held", "depth_degraded", "stern_ineffective")
 #: What the vehicle says, in HIL, when the core reconfigures for a fault (a plane held,
-#: autopilot.reconfiguration; the depth degraded, autopilot.core).
-HIL_FAULT_TEXTS = ("reconfigured without it", DEPTH_DEGRADED)
+#: autopilot.reconfiguration; the depth degraded, the stern ineffective, autopilot.core).
+HIL_FAULT_TEXTS = ("reconfigured without it", DEPTH_DEGRADED, STERN_INEFFECTIVE)
 #: The lockstep logs' start stamp of the HIL runs (us since the epoch), fixed so that a
 #: run repeats byte for byte.
 HIL_LOG_START_USEC = 1_800_000_000_000_000
