@@ -31,8 +31,13 @@ falling below ``ratio_threshold`` for ``on_s`` (the persistence of (3.19),
 ``release_ratio`` for ``off_s``. A tick is used (learnt, tested) only while the stern
 works: its weighted mean square angle over the memory, as an rms angle
 sqrt(S_pp) / |W b_S|, at least ``min_stern_rms_deg``. A quiet stern carries no
-information on its effectiveness (and a loss costs little there): in sea states 1-3 the
-stern swings by 0.6-2 deg and k_hat wanders by +-50 % about its level.
+information on its effectiveness (and a loss costs little there): in the sea state 1-3
+holds the stern swings by 0.6-2 deg rms and the test never runs.
+
+The defaults are from seeds 1-10 of scenarios/ss6_stern_loe.toml and its fault-free
+twin (docs/faults.md): with a 40 s memory, a 50 s level and a 0.7 threshold three of the
+ten fault-free holds raised an alarm (their ratio fell to 0.53); with 80 s, 80 s and
+0.6 none did (lowest ratio 0.72) and every fault was found, 23-56 s into it.
 
 On detection the core announces it. With ``reconfigure`` it also hands the controller
 q averaged over the persistence window, not below ``min_effectiveness``, as the stern's
@@ -42,9 +47,9 @@ in sea state 6), and an allocation told of a weaker stern than there is over-dri
 That is off by default because it was measured not to help (docs/faults.md, seeds 1-10
 of scenarios/ss6_stern_loe.toml): approach 2's extraction (5.4) already cancels the
 missing force as a disturbance (the fault costs 1.03 x the fault-free run's max depth
-error, median), and a change of the law's model 13-29 s into the fault, when the
-relative test has seen it, is a transient the extraction must unlearn (1.35 x median
-with the estimate, 1.15 x with the factor kept >= 0.8).
+error, median), and a change of the law's model 23-56 s into the fault, when the
+relative test has seen it, is a transient the extraction must unlearn (1.14 x median
+and 2.07 x on the worst seed with the reconfiguration, against 1.03 x and 1.85 x).
 """
 
 from __future__ import annotations
@@ -62,9 +67,10 @@ class SternEffectivenessConfig:
     """The stern effectiveness monitor (module docstring); times in s.
 
     ``enabled``: watch at all; ``reconfigure``: hand the estimate to the controller on
-    detection (False, the default: detect and announce only; module docstring). ``memory_s``: the forgetting's time
-    constant, lambda = exp(-dt / memory_s) per tick. ``settle_s``: from the core's reset
-    to the start of learning; ``learn_s``: excited time over which k_ref is learnt.
+    detection (False, the default: detect and announce only; module docstring).
+    ``memory_s``: the forgetting's time constant, lambda = exp(-dt / memory_s) per tick.
+    ``settle_s``: from the core's reset to the start of learning; ``learn_s``: excited
+    time over which k_ref is learnt.
     ``ratio_threshold``, ``on_s``: q below it for that long is a fault;
     ``release_ratio``, ``off_s``: q above it for that long clears it.
     ``min_stern_rms_deg``: the stern's activity a tick needs to be used.
@@ -74,10 +80,10 @@ class SternEffectivenessConfig:
 
     enabled: bool = True
     reconfigure: bool = False
-    memory_s: float = 40.0
-    settle_s: float = 60.0
-    learn_s: float = 50.0
-    ratio_threshold: float = 0.7
+    memory_s: float = 80.0
+    settle_s: float = 30.0
+    learn_s: float = 80.0
+    ratio_threshold: float = 0.6
     on_s: float = 3.0
     release_ratio: float = 0.85
     off_s: float = 10.0
