@@ -44,12 +44,14 @@ q averaged over the persistence window, not below ``min_effectiveness``, as the 
 factor (its column of the allocation scaled, ``SlidingModeController.set_effectiveness``):
 q is biased low under the fault as k_hat is high without one (0.40 for a stern at 0.5
 in sea state 6), and an allocation told of a weaker stern than there is over-drives it.
-That is off by default because it was measured not to help (docs/faults.md, seeds 1-10
-of scenarios/ss6_stern_loe.toml): approach 2's extraction (5.4) already cancels the
-missing force as a disturbance (the fault costs 1.03 x the fault-free run's max depth
-error, median), and a change of the law's model 23-56 s into the fault, when the
-relative test has seen it, is a transient the extraction must unlearn (1.14 x median
-and 2.07 x on the worst seed with the reconfiguration, against 1.03 x and 1.85 x).
+That is off by default because it was measured to give no clear gain (docs/faults.md,
+seeds 1-10 of scenarios/ss6_stern_loe.toml): approach 2's extraction (5.4) already
+cancels the missing force as a disturbance (the fault costs 1.03 x the fault-free
+run's max depth error over the fault, median), and a change of the law's model 23-56 s
+into the fault, when the relative test has seen it, is a transient the extraction must
+unlearn (over the fault, 1.14 x median and 2.07 x on the worst seed with the
+reconfiguration, against 1.03 x and 1.85 x; over the whole run better on the worst seed
+and in saturation, worse in the median).
 """
 
 from __future__ import annotations
