@@ -189,6 +189,7 @@ class DepthAutopilot:
         initial command."""
         if parts.controller is not None:
             self.controller = parts.controller
+            self._scale_stern()  # a detected loss carries over to the new law
         if parts.estimator is not None:
             parts.estimator.reset(self._x_hat)
             self.estimator = parts.estimator
@@ -337,16 +338,23 @@ class DepthAutopilot:
         now = monitor.update(x_hat.tolist(), applied)
         if now == was:
             return ()
-        scale = getattr(self.controller, "set_effectiveness", None)
-        act = cfg.enabled and cfg.stern_effectiveness.reconfigure and scale is not None
+        acted = self._scale_stern()
         if now:
-            if act:
-                scale((1.0, monitor.estimate))
-            text = f"{STERN_INEFFECTIVE}: reconfigured" if act else STERN_INEFFECTIVE
+            text = f"{STERN_INEFFECTIVE}: reconfigured" if acted else STERN_INEFFECTIVE
             return ((WARNING, text),)
-        if act:
-            scale(None)
         return ((INFO, "Stern plane effectiveness back: cleared"),)
+
+    def _scale_stern(self) -> bool:
+        """Tell the controller the stern's effectiveness as the monitor has it (1 when
+        not detected), if it reconfigures (``reconfigure``, faults enabled, a controller
+        that takes it); whether it does."""
+        cfg = self.config.faults
+        scale = getattr(self.controller, "set_effectiveness", None)
+        if not (cfg.enabled and cfg.stern_effectiveness.reconfigure and scale is not None):
+            return False
+        monitor = self.stern_monitor
+        scale((1.0, monitor.estimate) if monitor.detected else None)
+        return True
 
     def _servo_loss(self, decision: PlaneDecision) -> tuple[Event, ...]:
         """The servo-loss action: with no plane left to command, surface on the tank."""
