@@ -42,7 +42,7 @@ ten fault-free holds raised an alarm (their ratio fell to 0.53); with 80 s, 80 s
 On detection the core announces it. With ``reconfigure`` it also hands the controller
 q averaged over the persistence window, not below ``min_effectiveness``, as the stern's
 factor (its column of the allocation scaled, ``SlidingModeController.set_effectiveness``):
-q is biased low under the fault as k_hat is high without one (0.40 for a stern at 0.5
+q is biased low under the fault as k_hat is high without one (0.46-0.59 for a stern at 0.5
 in sea state 6), and an allocation told of a weaker stern than there is over-drives it.
 That is off by default because it was measured to give no clear gain (docs/faults.md,
 seeds 1-10 of scenarios/ss6_stern_loe.toml): approach 2's extraction (5.4) already
