@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -17,9 +18,12 @@ from plant_sim.actuators import (
     ActuatorSet,
     Pump,
     PumpConfig,
+    PumpStatus,
     Servo,
     ServoConfig,
+    ServoStatus,
 )
+from vehicles import load_vehicle
 
 DEG = math.pi / 180.0
 #: A servo whose rate limit never binds, to see the lag alone.
@@ -233,3 +237,123 @@ def test_config_loads_from_toml_table() -> None:
     assert cfg.pump.limit_slug == 300.0
     with pytest.raises(ConfigError, match="limit_deg"):
         from_mapping(ActuatorConfig, {"bow": {"limit_deg": -3.0}})
+
+
+# -- status flags, fault set/clear, edges of the accepted ranges, error texts ----------
+# (mutation testing, docs/testing.md: each pins a behaviour the tests above leave open)
+
+CLEAN = ServoStatus(jammed=False, over_limit=False, bias_active=False, effectiveness=1.0)
+
+
+def test_reset_clears_every_fault_and_flag() -> None:
+    servo = Servo()
+    servo.jam(0.1)
+    servo.set_bias(0.05)
+    servo.set_effectiveness(0.5)
+    servo.set_status_lost(obeys=False)
+    servo.step(1.0, 0.1)  # beyond the 30 deg limit: over-limit
+    assert servo.status != CLEAN
+    servo.reset(0.2)
+    assert servo.status == CLEAN
+    assert servo.position == 0.2
+
+
+def test_clearing_each_fault_gives_the_clean_status() -> None:
+    servo = Servo()
+    servo.jam()
+    servo.release_jam()
+    servo.set_bias(0.05)
+    servo.clear_bias()
+    assert servo.status == CLEAN
+    servo.set_status_lost(obeys=True)
+    assert servo.status == ServoStatus(False, False, False, 1.0, status_lost=True, obeys=True)
+    servo.clear_status_lost()
+    servo.set_status_lost(obeys=False)
+    assert servo.status == ServoStatus(False, False, False, 1.0, status_lost=True, obeys=False)
+    servo.clear_status_lost()
+    assert servo.status == CLEAN
+
+
+def test_angles_at_the_limit_and_full_ranges_are_accepted() -> None:
+    limit = math.radians(30.0)  # section 2.4
+    servo = Servo()
+    servo.reset(limit)
+    assert servo.position == pytest.approx(limit)
+    servo.jam(-limit)
+    assert servo.position == pytest.approx(-limit)
+    servo.set_effectiveness(0.0)
+    assert servo.effective == 0.0
+    servo.set_effectiveness(1.0)
+    assert servo.effective == pytest.approx(-limit)
+    assert ServoConfig(limit_deg=30.0, failsafe_deg=-30.0).failsafe_deg == -30.0
+
+
+@pytest.mark.parametrize(
+    ("call", "text"),
+    [
+        (lambda s: s.reset(math.nan), "initial angle must be finite"),
+        (lambda s: s.reset(1.0), "initial angle 1.0 rad is outside"),
+        (lambda s: s.jam(1.0), "jam angle 1.0 rad is outside"),
+        (lambda s: s.set_bias(math.inf), "servo bias must be finite"),
+        (lambda s: s.step(math.nan, 0.1), "servo command must be finite"),
+    ],
+)
+def test_servo_errors_name_the_quantity(call: Callable[[Servo], object], text: str) -> None:
+    with pytest.raises(ActuatorError, match="^" + text):
+        call(Servo())
+
+
+def test_pump_reset_clears_its_flags_and_accepts_the_limit() -> None:
+    pump = Pump(PumpConfig(rate_slug_s=3.0, limit_slug=500.0))
+    pump.set_stuck()
+    pump.step(600.0, 0.1)  # over the 500 slug limit, and stuck: the content stays
+    assert pump.status == PumpStatus(stuck=True, over_limit=True)
+    pump.reset(500.0)
+    assert pump.status == PumpStatus(stuck=False, over_limit=False)
+    assert pump.content == 500.0
+    pump.set_stuck()
+    pump.clear_stuck()
+    assert pump.status == PumpStatus(stuck=False, over_limit=False)
+    assert pump.step(0.0, 1.0) == pytest.approx(497.0)  # 3 slug/s for 1 s, unstuck
+
+
+@pytest.mark.parametrize(
+    ("call", "text"),
+    [
+        (lambda p: p.reset(math.nan), "tank content must be finite"),
+        (lambda p: p.reset(-501.0), "tank content -501.0 slug is outside"),
+        (lambda p: p.step(math.inf, 0.1), "tank command must be finite"),
+    ],
+)
+def test_pump_errors_name_the_quantity(call: Callable[[Pump], object], text: str) -> None:
+    with pytest.raises(ActuatorError, match="^" + text):
+        call(Pump(PumpConfig(limit_slug=500.0)))
+
+
+def test_pump_config_takes_any_positive_rate_and_refuses_zero() -> None:
+    assert PumpConfig(rate_slug_s=0.5, limit_slug=0.5).rate_slug_s == 0.5
+    with pytest.raises(ValueError, match="rate_slug_s"):
+        PumpConfig(rate_slug_s=0.0)
+
+
+def test_set_uses_its_configured_devices() -> None:
+    bow = ServoConfig(limit_deg=10.0)
+    pump = PumpConfig(rate_slug_s=1.0, limit_slug=5.0)
+    acts = ActuatorSet(ActuatorConfig(bow=bow, pump=pump))
+    assert acts.bow.config is bow and acts.pump.config is pump
+    # 1 rad commanded everywhere: the bow clips at 10 deg, the stern (default) at 30 deg
+    acts.bow.reset(math.radians(10.0))
+    out = acts.step([1.0, 0.0, 100.0], 1.0)
+    assert out[0] == pytest.approx(math.radians(10.0))
+    assert out[2] == pytest.approx(1.0)  # 1 slug/s for 1 s
+
+
+def test_of_vehicle_takes_the_descriptions_planes_and_tank() -> None:
+    # vehicles/nps_auv2.toml: pole 0.606531 per 0.1 s (T = -0.1 / ln(pole) = 0.2 s),
+    # +-20 deg, 20 deg/s; tank 0.05 slug/s, +-2 slug.
+    cfg = ActuatorConfig.of_vehicle(load_vehicle("nps_auv2"))
+    for servo in (cfg.bow, cfg.stern):
+        assert servo.time_constant_s == pytest.approx(-0.1 / math.log(0.606531))
+        assert servo.limit_deg == 20.0
+        assert servo.rate_limit_deg_s == 20.0
+    assert cfg.pump == PumpConfig(rate_slug_s=0.05, limit_slug=2.0)
