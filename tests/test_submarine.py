@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -183,3 +185,67 @@ def test_matrices_of_the_wrong_shape_are_refused() -> None:
         Submarine(R=np.zeros((3, 3)))
     with pytest.raises(ValueError, match="must be finite"):
         Submarine(A=np.full((3, 3), np.nan))
+
+
+# -- overridden matrices, RK4's stage depths, the surface offset, error texts ----------
+# (mutation testing, docs/testing.md: each pins a behaviour the tests above leave open)
+
+
+def test_derivative_is_a_x_plus_b_u_plus_r_d_for_any_matrices() -> None:
+    # (2.5) with full matrices (the thesis's third row, theta' = Q, hides most terms)
+    rng = np.random.default_rng(7)
+    A, B, R = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=(3, 2))
+    sub = Submarine(A=A, B=B, R=R)
+    assert np.array_equal(sub.B, B)
+    x, u, d = np.array([0.3, -0.02, 0.05, 40.0]), rng.normal(size=3), rng.normal(size=2)
+    expected_h = x[W] * np.cos(x[THETA]) - THESIS_SUBMARINE.speed_ft_s * np.sin(x[THETA])
+    expected = np.concatenate([A @ x[:3] + B @ u + R @ d, [expected_h]])
+    np.testing.assert_allclose(sub.derivative(x, u, d), expected, rtol=1e-12)
+
+
+def test_rk4_stages_see_the_depth_a_depth_dependent_load_feels() -> None:
+    # w' = k h (a load proportional to depth), h' = w at theta = 0: the linear system
+    # z' = M z on z = (w, h), for which one RK4 step is the degree-4 Taylor polynomial
+    # of exp(M dt), sum_n (M dt)^n / n!.
+    k, dt = -0.3, 0.5
+    A, B = np.zeros((3, 3)), np.zeros((3, 3))
+    R = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    sub = Submarine(SubmarineParams(free_surface=False), A=A, B=B, R=R)
+    M = np.array([[0.0, k], [1.0, 0.0]])
+    z0 = np.array([0.4, 20.0])
+    taylor = sum(np.linalg.matrix_power(M * dt, n) / math.factorial(n) for n in range(5))
+    x = sub.step(
+        np.array([z0[0], 0.0, 0.0, z0[1]]), np.zeros(3), lambda _t, s: (k * s[H], 0.0), 0.0, dt
+    )
+    np.testing.assert_allclose([x[W], x[H]], taylor @ z0, rtol=1e-12)
+
+
+def test_free_surface_holds_the_hull_at_a_surface_depth_below_zero() -> None:
+    # surface at 2 ft: rising at 4 ft/s from 2.5 ft crosses it within 0.5 s, not 0 ft
+    sub = Submarine(SubmarineParams(surface_depth_ft=2.0), A=np.zeros((3, 3)))
+    x = sub.step(np.array([-4.0, 0.0, 0.0, 2.5]), np.zeros(3), no_disturbance, 0.0, 0.5)
+    assert x[H] == 2.0 and x[W] == 0.0
+    assert sub.at_surface(x)
+
+
+def test_a_downward_velocity_above_the_surface_is_kept() -> None:
+    # h' = 0.5 ft/s (down) at theta = 0: only the height is clipped
+    y = apply_free_surface(np.array([0.5, 0.0, 0.0, -0.1]), THESIS_SUBMARINE.speed_ft_s)
+    assert y.tolist() == [0.5, 0.0, 0.0, 0.0]
+
+
+def test_at_surface_within_its_tolerance_and_never_without_a_surface() -> None:
+    sub = Submarine()
+    assert sub.at_surface(Submarine.initial_state(depth_ft=1e-9))
+    assert not sub.at_surface(Submarine.initial_state(depth_ft=0.5))
+    assert not Submarine(SubmarineParams(free_surface=False)).at_surface(Submarine.initial_state())
+
+
+def test_initial_state_defaults_to_rest_at_the_surface() -> None:
+    assert Submarine.initial_state().tolist() == [0.0, 0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("name", ["A", "B"])
+def test_a_bad_matrix_is_named(name: str) -> None:
+    with pytest.raises(ValueError, match=f"^{name} of \\(2.4\\) must have shape"):
+        Submarine(**{name: np.zeros((2, 3))})
