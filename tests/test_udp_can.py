@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
@@ -558,55 +559,26 @@ def test_malformed_datagrams_at_the_hub_are_dropped_and_counted(
         stranger.close()
 
 
-def test_malformed_datagrams_and_strangers_at_a_member_are_dropped_and_counted() -> None:
-    """A fake hub (a bare socket) answers JOIN with a list that names a fake member;
-    garbage, and a frame from an address not on the list, come between good frames."""
-    with (
-        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake_hub,
-        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer,
-        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
-    ):
-        for sock in (fake_hub, peer, stranger):
-            sock.bind(("127.0.0.1", 0))
-        fake_hub.settimeout(WAIT_S)
-        peer_port = peer.getsockname()[1]
-        result: list[UdpCanBus] = []
-        joiner = threading.Thread(
-            target=lambda: result.append(UdpCanBus(f"udp://127.0.0.1:{fake_hub.getsockname()[1]}"))
-        )
-        joiner.start()
-        join, control = fake_hub.recvfrom(64)
-        assert join[:6] == MAGIC + bytes([1, 0]) and len(join) == 8
-        data_port = int.from_bytes(join[6:], "little")
-        fake_hub.sendto(_members_bytes(peer_port, data_port), control)
-        joiner.join(WAIT_S)
-        (bus,) = result
-        try:
-            assert bus.targets == [("127.0.0.1", peer_port)]
-            fake_hub.sendto(MAGIC + bytes([2, 0, 1]), control)  # a list cut short
-            member = ("127.0.0.1", data_port)
-            for datagram in (
-                bytes(3),
-                _stamped(_frame_bytes(0x7FF, 12, b"")),
-                _frame_bytes(0x43, 1, b"\x2b"),  # no stamp
-                b"\xff" * 24 + b"\x00",
-            ):
-                peer.sendto(datagram, member)
-            stranger.sendto(_stamped(_frame_bytes(0x41, 1, b"\x29")), member)
-            peer.sendto(_stamped(_frame_bytes(0x42, 1, b"\x2a"), 3_000_000_000), member)
-            got = bus.recv(WAIT_S)
-            assert got is not None and (got.arbitration_id, bytes(got.data)) == (0x42, b"\x2a")
-            assert got.timestamp == 3.0
-            assert bus.recv(QUIET_S) is None
-            assert (bus.malformed, bus.strangers) == (5, 1)
-        finally:
-            bus.shutdown()
-        assert fake_hub.recvfrom(64)[0] == MAGIC + bytes([3, 0])  # it left
+@dataclass
+class FakeHubMember:
+    """A bus that joined a fake hub (a bare socket) whose list names one bare-socket
+    peer; a stranger socket the list does not name."""
+
+    bus: UdpCanBus
+    fake_hub: socket.socket
+    control: tuple[str, int]
+    peer: socket.socket
+    stranger: socket.socket
+    join: bytes
+
+    @property
+    def member(self) -> tuple[str, int]:
+        """Where the bus's frames arrive."""
+        return ("127.0.0.1", int.from_bytes(self.join[6:], "little"))
 
 
-def test_a_batch_reaches_a_member_frame_by_frame_and_a_bad_one_is_dropped_whole() -> None:
-    """A fake hub lists a bare-socket peer; the peer sends batches, good and bad, and a
-    datagram longer than any the bus sends; a stranger sends a good batch."""
+@contextlib.contextmanager
+def _member_of_a_fake_hub() -> Iterator[FakeHubMember]:
     with (
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake_hub,
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer,
@@ -626,24 +598,56 @@ def test_a_batch_reaches_a_member_frame_by_frame_and_a_bad_one_is_dropped_whole(
         joiner.join(WAIT_S)
         (bus,) = result
         try:
-            member = ("127.0.0.1", data_port)
-            good = _records(5)
-            bad = [*good[:2], _stamped(_frame_bytes(0x100, 9, b"")), *good[3:]]
-            for datagram in (
-                _batch_bytes(bad),
-                _batch_bytes(good, version=2),
-                _batch_bytes(_records(40)) + bytes(2048),  # longer than the read: cut, refused
-            ):
-                peer.sendto(datagram, member)
-            stranger.sendto(_batch_bytes(good), member)
-            peer.sendto(_batch_bytes(good), member)
-            got = [bus.recv(WAIT_S) for _ in range(5)]
-            assert [m.arbitration_id for m in got if m] == [0x100 + k for k in range(5)]
-            assert [m.timestamp for m in got if m] == [(1000 + k) * 1e-9 for k in range(5)]
-            assert bus.recv(QUIET_S) is None
-            assert (bus.malformed, bus.strangers) == (3, 1)
+            yield FakeHubMember(bus, fake_hub, control, peer, stranger, join)
         finally:
             bus.shutdown()
+
+
+def test_malformed_datagrams_and_strangers_at_a_member_are_dropped_and_counted() -> None:
+    """A fake hub (a bare socket) answers JOIN with a list that names a fake member;
+    garbage, and a frame from an address not on the list, come between good frames."""
+    with _member_of_a_fake_hub() as m:
+        assert m.join[:6] == MAGIC + bytes([1, 0]) and len(m.join) == 8
+        bus, peer = m.bus, m.peer
+        assert bus.targets == [("127.0.0.1", peer.getsockname()[1])]
+        m.fake_hub.sendto(MAGIC + bytes([2, 0, 1]), m.control)  # a list cut short
+        for datagram in (
+            bytes(3),
+            _stamped(_frame_bytes(0x7FF, 12, b"")),
+            _frame_bytes(0x43, 1, b"\x2b"),  # no stamp
+            b"\xff" * 24 + b"\x00",
+        ):
+            peer.sendto(datagram, m.member)
+        m.stranger.sendto(_stamped(_frame_bytes(0x41, 1, b"\x29")), m.member)
+        peer.sendto(_stamped(_frame_bytes(0x42, 1, b"\x2a"), 3_000_000_000), m.member)
+        got = bus.recv(WAIT_S)
+        assert got is not None and (got.arbitration_id, bytes(got.data)) == (0x42, b"\x2a")
+        assert got.timestamp == 3.0
+        assert bus.recv(QUIET_S) is None
+        assert (bus.malformed, bus.strangers) == (5, 1)
+        bus.shutdown()  # (again on the way out: a no-op)
+        assert m.fake_hub.recvfrom(64)[0] == MAGIC + bytes([3, 0])  # it left
+
+
+def test_a_batch_reaches_a_member_frame_by_frame_and_a_bad_one_is_dropped_whole() -> None:
+    """A fake hub lists a bare-socket peer; the peer sends batches, good and bad, and a
+    datagram longer than any the bus sends; a stranger sends a good batch."""
+    with _member_of_a_fake_hub() as m:
+        good = _records(5)
+        bad = [*good[:2], _stamped(_frame_bytes(0x100, 9, b"")), *good[3:]]
+        for datagram in (
+            _batch_bytes(bad),
+            _batch_bytes(good, version=2),
+            _batch_bytes(_records(40)) + bytes(2048),  # longer than the read: cut, refused
+        ):
+            m.peer.sendto(datagram, m.member)
+        m.stranger.sendto(_batch_bytes(good), m.member)
+        m.peer.sendto(_batch_bytes(good), m.member)
+        got = [m.bus.recv(WAIT_S) for _ in range(5)]
+        assert [f.arbitration_id for f in got if f] == [0x100 + k for k in range(5)]
+        assert [f.timestamp for f in got if f] == [(1000 + k) * 1e-9 for k in range(5)]
+        assert m.bus.recv(QUIET_S) is None
+        assert (m.bus.malformed, m.bus.strangers) == (3, 1)
 
 
 def test_send_batch_delivers_in_order_with_one_arrival_and_holds_the_listeners(
