@@ -143,7 +143,6 @@ class SternEffectivenessMonitor:
         self._settle_ticks = round(config.settle_s / dt)
         self._learn_ticks = max(1, round(config.learn_s / dt))
         on = max(1, round(config.on_s / dt))
-        self._on_ticks = on
         self._evaluator = ResidualEvaluator(
             ResidualEvaluatorConfig(
                 thresholds=1.0 - config.ratio_threshold,
