@@ -363,15 +363,18 @@ def test_raise_priority_never_lowers_it_and_says_why_it_cannot() -> None:
     with pytest.raises(ValueError, match=r"nice must be in -20\.\.19"):
         raise_priority(-21)
     # In a child, so this process keeps its priority: a nicer request changes nothing,
-    # and going below 0 as a user without CAP_SYS_NICE is refused with the reason.
+    # and going below 0 as a user without CAP_SYS_NICE is refused with the reason. The
+    # child's niceness is taken relative to the one it inherits (the suite may run under
+    # `nice`).
     code = (
         "import os; from hil.clock import raise_priority\n"
-        "os.nice(5)\n"
-        "assert raise_priority(10) is None and os.getpriority(os.PRIO_PROCESS, 0) == 5\n"
+        "mine = os.nice(5)\n"
+        "assert raise_priority(min(mine + 5, 19)) is None\n"
+        "assert os.getpriority(os.PRIO_PROCESS, 0) == mine\n"
         "why = raise_priority(-10)\n"
         "now = os.getpriority(os.PRIO_PROCESS, 0)\n"
         "refused = why is not None and why.startswith('cannot set nice -10')\n"
-        "assert (why is None and now == -10) or (refused and now == 5)\n"
+        "assert (why is None and now == -10) or (refused and now == mine)\n"
         "print(why is None)\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
