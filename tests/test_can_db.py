@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import hmac
+import re
 import subprocess
 import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import can
 import cantools
@@ -31,6 +35,7 @@ from hil.can_db import (
     UnknownFrameError,
     WatchdogEvent,
 )
+from hil.secoc import SecOcKey
 
 MESSAGE_NAMES = sorted(m.name for m in DATABASE.messages)
 PROTECTED_NAMES = [n for n in MESSAGE_NAMES if can_db.is_protected(n)]
@@ -497,3 +502,414 @@ def test_the_encoders_shortcut_is_taken_only_where_cantools_strict_check_passes(
         return
     strict = msg.encode(values, scaling=True, padding=False, strict=True)  # does not raise
     assert msg.encode(values, scaling=True, padding=False, strict=False) == strict
+
+
+# --- exact layouts, texts and edges (written against the mutants of hil/can_db.py) --------
+
+#: The DBC read by the tests themselves, not through hil.can_db.
+OWN_DB = cantools.database.load_file(can_db.DBC_PATH)
+KEY_BYTES = bytes(range(32))
+KEY = SecOcKey(KEY_BYTES)
+
+
+def _exact(text: str) -> str:
+    """A pytest ``match`` pattern for exactly ``text``."""
+    return f"^{re.escape(text)}$"
+
+
+def _reference_mac(key: bytes, can_id: int, authentic: bytes, freshness: int) -> bytes:
+    """The DBC's comment: the first 24 bits of HMAC-SHA256 over the CAN ID (two bytes,
+    low first), data bytes 0..3 and the full freshness value (8 bytes, big-endian)."""
+    covered = can_id.to_bytes(2, "little") + authentic + freshness.to_bytes(8, "big")
+    return hmac.digest(key, covered, "sha256")[:3]
+
+
+def _plane_bytes_0_to_3(counter: int) -> bytes:
+    """PLANE (5.0 deg, -7.5 deg, POSITION) laid out by hand from the DBC's little-endian
+    signals: BowAngleCmd 0|13 (500 hundredths), SternAngleCmd 13|13 (-750 as 13-bit
+    two's complement), Mode 26|2, Counter 28|4."""
+    raw = 500 | ((1 << 13) - 750) << 13 | 1 << 26 | counter << 28
+    return raw.to_bytes(4, "little")
+
+
+def test_keyless_plane_frames_are_the_hand_computed_bytes() -> None:
+    encoder = FrameEncoder()
+    for counter in range(17):
+        frame = encoder.encode(PLANE_CMD, PLANE)
+        head = _plane_bytes_0_to_3(counter % 16) + b"\x00\x00\x00"  # Mac = 0 without a key
+        assert bytes(frame.data) == head + bytes([_crc8_sae_j1850(b"\x00\x01" + head)])
+        assert frame.arbitration_id == 0x100 and frame.is_extended_id is False
+
+
+def test_trim_command_leaves_its_unused_bits_zero() -> None:
+    """TRIM_CMD: TankContentCmd 0|16 (-1.5 slug = -15 tenths), Mode 16|8, Counter 24|4;
+    bits 28..31 belong to no signal and stay 0 (no padding with ones)."""
+    encoder = FrameEncoder()
+    for counter in range(2):
+        frame = encoder.encode(TRIM_CMD, {"TankContentCmd": -1.5, "Mode": "POSITION"})
+        head = bytes([0xF1, 0xFF, 0x01, counter]) + b"\x00\x00\x00"
+        assert bytes(frame.data) == head + bytes([_crc8_sae_j1850(b"\x01\x01" + head)])
+
+
+def test_keyed_frames_carry_the_truncated_mac_of_the_full_freshness() -> None:
+    encoder = FrameEncoder(KEY)
+    for freshness in range(18):  # 16 and 17 carry counters 0 and 1 but other MACs
+        data = bytes(encoder.encode(PLANE_CMD, PLANE).data)
+        authentic = _plane_bytes_0_to_3(freshness % 16)
+        assert data[:4] == authentic
+        assert data[4:7] == _reference_mac(KEY_BYTES, 0x100, authentic, freshness)
+        assert data[7] == _crc8_sae_j1850(b"\x00\x01" + data[:7])
+    encoder.reset()
+    assert bytes(encoder.encode(PLANE_CMD, PLANE).data)[4:7] == _reference_mac(
+        KEY_BYTES, 0x100, _plane_bytes_0_to_3(0), 0
+    )
+
+
+def test_the_crc_table_is_the_register_after_each_byte() -> None:
+    def register(byte: int) -> int:  # poly 0x1D from a zero register, no final xor
+        reg = byte
+        for _ in range(8):
+            reg = ((reg << 1) ^ 0x1D) & 0xFF if reg & 0x80 else (reg << 1) & 0xFF
+        return reg
+
+    assert can_db._crc8_table() == tuple(register(b) for b in range(256))
+
+
+@pytest.mark.filterwarnings("ignore:cantools.database.diagnostics.Database is deprecated")
+def test_the_database_loads_strictly_and_only_as_a_can_database(tmp_path: Path) -> None:
+    assert [m.name for m in can_db._load_database(can_db.DBC_PATH).messages] == [
+        m.name for m in OWN_DB.messages
+    ]
+    overlapping = tmp_path / "overlapping.dbc"
+    text = can_db.DBC_PATH.read_text()
+    overlapping.write_text(text.replace("SG_ Mode : 26|2@1+", "SG_ Mode : 25|2@1+", 1))
+    with pytest.raises(cantools.database.UnsupportedDatabaseFormatError, match="overlapping"):
+        can_db._load_database(overlapping)
+    diagnostics = tmp_path / "ecu.cdd"
+    diagnostics.write_text(
+        '<?xml version="1.0" encoding="utf-8"?><CANDELA dtdvers="1.0"><ECUDOC>'
+        "<DATATYPES></DATATYPES><ECU><VAR><DIAGINST></DIAGINST></VAR></ECU></ECUDOC></CANDELA>"
+    )
+    with pytest.raises(can_db.DatabaseError, match=_exact(f"{diagnostics} is not a CAN database")):
+        can_db._load_database(diagnostics)
+
+
+def test_an_unknown_message_name_lists_the_known_ones() -> None:
+    known = sorted(m.name for m in OWN_DB.messages)
+    text = f"no message 'PLANE_COMMAND' in vehicle.dbc; known: {known}"
+    with pytest.raises(can_db.UnknownMessageError, match=_exact(text)):
+        can_db.message("PLANE_COMMAND")
+
+
+def _reid(text: str, old: int, new: int) -> str:
+    """The DBC text with message ``old`` moved to ID ``new`` (its BO_, SG_ comments, BA_, VAL_)."""
+    return re.sub(rf"\b(BO_|SG_|VAL_) {old}\b", lambda m: f"{m.group(1)} {new}", text)
+
+
+def _db(text: str, *, strict: bool = True) -> cantools.database.can.Database:
+    db = cantools.database.load_string(text, database_format="dbc", strict=strict)
+    assert isinstance(db, cantools.database.can.Database)
+    return db
+
+
+_DBC = can_db.DBC_PATH.read_text()
+
+
+def test_database_check_passes_the_dbc_and_an_11_bit_id_at_its_top() -> None:
+    can_db._check_database(_db(_DBC))
+    can_db._check_database(_db(_reid(_DBC, 256, 0x7FF)))
+
+
+def _edited(attribute: str, value: object) -> cantools.database.can.Database:
+    db = _db(_DBC)
+    setattr(db.get_message_by_name(PLANE_CMD), attribute, value)
+    return db
+
+
+@pytest.mark.parametrize(
+    ("db", "text"),
+    [
+        pytest.param(
+            lambda: _db(_reid(_DBC, 256, 0x80000100)),
+            "vehicle.dbc: PLANE_CMD: only classic CAN with 11-bit IDs is supported",
+            id="extended",
+        ),
+        pytest.param(
+            lambda: _edited("frame_id", 0x800),
+            "vehicle.dbc: PLANE_CMD: only classic CAN with 11-bit IDs is supported",
+            id="12-bit",
+        ),
+        pytest.param(
+            lambda: _edited("is_fd", True),
+            "vehicle.dbc: PLANE_CMD: only classic CAN with 11-bit IDs is supported",
+            id="fd",
+        ),
+        pytest.param(
+            lambda: _db(_DBC.replace("SG_ Mode : 26|2@1+", "SG_ Mode : 26|2@0+"), strict=False),
+            "vehicle.dbc: PLANE_CMD: signals must be little-endian",
+            id="big-endian",
+        ),
+        pytest.param(
+            lambda: _db(_DBC.replace(_TRIM_CRC + "\n", "", 1)),
+            "vehicle.dbc: TRIM_CMD: needs both Counter and Crc, or none",
+            id="no-crc",
+        ),
+        pytest.param(
+            lambda: _db(_DBC.replace(" SG_ Counter : 24|4@1+", " SG_ Counter : 24|3@1+", 1)),
+            "vehicle.dbc: TRIM_CMD: Counter must have 4 bits",
+            id="3-bit-counter",
+        ),
+        pytest.param(
+            lambda: _db(_DBC.replace('VAL_ 257 Mode 0 "HOLD"', 'VAL_ 257 Mode 0 "STOP"')),
+            "vehicle.dbc: TRIM_CMD: VAL_ of Mode differ from CommandMode",
+            id="mode-names",
+        ),
+        pytest.param(
+            lambda: _db(_DBC.replace('VAL_ 1793 State 0 "BOOT" 4', 'VAL_ 1793 State 0 "BOOT" 3')),
+            "vehicle.dbc: AUTOPILOT_HEARTBEAT: VAL_ of State differ from NodeState",
+            id="state-values",
+        ),
+        pytest.param(
+            lambda: _db(_reid(_DBC, 1794, 0x708)),
+            "BOW_SERVO_HEARTBEAT must be sent by BOW_SERVO on 0x700 + 2",
+            id="heartbeat-id",
+        ),
+        pytest.param(
+            lambda: _db(
+                _DBC.replace(
+                    "BO_ 1795 STERN_SERVO_HEARTBEAT: 8 STERN_SERVO",
+                    "BO_ 1795 STERN_SERVO_HEARTBEAT: 8 BOW_SERVO",
+                )
+            ),
+            "STERN_SERVO_HEARTBEAT must be sent by STERN_SERVO on 0x700 + 3",
+            id="heartbeat-sender",
+        ),
+        pytest.param(
+            lambda: _db(_DBC.replace("TRIM_PUMP_HEARTBEAT", "PUMP_HEARTBEAT")),
+            "TRIM_PUMP_HEARTBEAT must be sent by TRIM_PUMP on 0x700 + 4",
+            id="heartbeat-missing",
+        ),
+    ],
+)
+def test_database_check_names_what_the_dbc_breaks(
+    db: Callable[[], cantools.database.can.Database], text: str
+) -> None:
+    with pytest.raises(can_db.DatabaseError, match=_exact(text)):
+        can_db._check_database(db())
+
+
+_LOGGER = """
+BO_ 512 LOGGER_STATUS: 2 AUTOPILOT
+ SG_ Depth : 0|16@1+ (0.1,0) [0|1000] "ft" BOW_SERVO
+"""
+
+
+@pytest.fixture
+def with_unprotected_message(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
+    """The DBC plus LOGGER_STATUS, a message without Counter, Mac and Crc and without a
+    cycle time (a plain status a logger might read)."""
+    db = _db(_DBC.replace('\n\nCM_ "', _LOGGER + '\n\nCM_ "', 1))
+    can_db._check_database(db)
+    monkeypatch.setattr(can_db, "DATABASE", db)
+    yield "LOGGER_STATUS"
+    for cached in (can_db.is_protected, can_db.signal_ranges, can_db._ranges):
+        cached.cache_clear()
+
+
+def test_an_unprotected_message_is_encoded_and_accepted_as_it_is(
+    with_unprotected_message: str,
+) -> None:
+    name = with_unprotected_message
+    assert not can_db.is_protected(name)
+    encoder = FrameEncoder(KEY)
+    frames = [encoder.encode(name, {"Depth": 12.3}) for _ in range(2)]
+    assert [bytes(f.data) for f in frames] == [b"\x7b\x00"] * 2  # 123 tenths, no counter
+    validator = FrameValidator([name], key=KEY)
+    for frame in frames:  # no counter, so no repeat
+        verdict = validator.validate(frame, 0.0)
+        assert verdict == Accepted(name, {"Depth": pytest.approx(12.3)})
+    with pytest.raises(CanEncodeError) as refused:
+        encoder.encode(name, {"Depth": 1.0, "Counter": 1})
+    # Not a signal of this message: cantools refuses it, not the encoder's reserved check.
+    assert isinstance(refused.value.__cause__, cantools.database.EncodeError)
+    with pytest.raises(
+        can_db.DatabaseError, match=_exact(f"message {name} has no GenMsgCycleTime")
+    ):
+        can_db.cycle_time_s(name)
+
+
+def _own_signal(name: str, signal: str) -> cantools.database.can.Signal:
+    return OWN_DB.get_message_by_name(name).get_signal_by_name(signal)
+
+
+def test_the_shortcut_takes_every_signal_at_its_range_edges_and_nothing_else() -> None:
+    for edge in ("minimum", "maximum"):
+        values = {s.name: getattr(s, edge) for s in OWN_DB.get_message_by_name(PLANE_CMD).signals}
+        assert can_db._plainly_encodable(PLANE_CMD, values), edge
+    full = {s.name: 0 for s in OWN_DB.get_message_by_name(PLANE_CMD).signals}
+    assert not can_db._plainly_encodable(PLANE_CMD, {**full, "Mode": "HOLD"})
+    assert not can_db._plainly_encodable(PLANE_CMD, {k: v for k, v in full.items() if k != "Mode"})
+    assert not can_db._plainly_encodable(PLANE_CMD, {**full, "Rudder": 0})
+    high = _own_signal(PLANE_CMD, "BowAngleCmd").maximum
+    assert not can_db._plainly_encodable(PLANE_CMD, {**full, "BowAngleCmd": high + 0.01})
+
+
+def test_received_values_may_round_half_a_step_past_the_range() -> None:
+    """Mode of PLANE_CMD: [0, 2] in steps of 1, so [-0.5, 2.5] passes (binary-exact edges)."""
+    sig = _own_signal(PLANE_CMD, "Mode")
+    low, high = sig.minimum - sig.scale / 2, sig.maximum + sig.scale / 2
+    assert (low, high) == (-0.5, 2.5)
+    assert can_db.out_of_range(PLANE_CMD, {"Mode": low}) is None
+    assert can_db.out_of_range(PLANE_CMD, {"Mode": high}) is None
+    assert can_db.out_of_range(PLANE_CMD, {"Mode": 2.5000001}) == (
+        "PLANE_CMD.Mode = 2.5 outside the DBC's range"
+    )
+    assert can_db.out_of_range(PLANE_CMD, {"Mode": -0.75}) == (
+        "PLANE_CMD.Mode = -0.75 outside the DBC's range"
+    )
+
+
+def test_a_choice_name_for_a_signal_the_message_lacks_is_refused() -> None:
+    text = "PLANE_CMD.Rudder: 'HOLD' is not one of []"
+    with pytest.raises(CanEncodeError, match=_exact(text)):
+        FrameEncoder().encode(PLANE_CMD, {**PLANE, "Rudder": "HOLD"})
+
+
+def test_frames_that_are_not_standard_data_frames_are_named() -> None:
+    frame = FrameEncoder().encode(PLANE_CMD, PLANE)
+    remote = can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=8)
+    error = can.Message(arbitration_id=0x100, is_extended_id=False, is_error_frame=True)
+    validator = FrameValidator([PLANE_CMD])
+    for odd in (remote, error):
+        with pytest.raises(UnknownFrameError, match=_exact(f"not a standard data frame: {odd}")):
+            can_db.decode(odd)
+        assert validator.validate(odd) is None
+    with pytest.raises(UnknownFrameError, match=_exact("no message with ID 0x555")):
+        can_db.decode(_with_data(frame, bytes(frame.data), arbitration_id=0x555))
+    assert validator.rejected_total == 0
+
+
+def test_a_dlc_that_disagrees_with_the_data_is_a_length_error() -> None:
+    frame = FrameEncoder().encode(PLANE_CMD, PLANE)
+    short_dlc = can.Message(arbitration_id=0x100, data=frame.data, dlc=7, is_extended_id=False)
+    text = "PLANE_CMD: 8 data bytes (DLC 7), the DBC says 8"
+    with pytest.raises(LengthError, match=_exact(text)):
+        can_db.decode(short_dlc)
+    assert FrameValidator().validate(short_dlc) == Rejected(PLANE_CMD, RejectReason.LENGTH, text)
+
+
+def test_a_bad_crc_is_reported_with_the_expected_one() -> None:
+    data = bytearray(FrameEncoder().encode(PLANE_CMD, PLANE).data)
+    good = _crc8_sae_j1850(b"\x00\x01" + bytes(data[:7]))
+    data[7] = good ^ 0x5A
+    bad = can.Message(arbitration_id=0x100, data=data, is_extended_id=False)
+    text = f"PLANE_CMD: CRC 0x{good ^ 0x5A:02X}, expected 0x{good:02X}"
+    with pytest.raises(CrcError, match=_exact(text)):
+        can_db.decode(bad)
+    assert FrameValidator().validate(bad) == Rejected(PLANE_CMD, RejectReason.CRC, text)
+
+
+def test_rejections_name_the_message_and_say_why() -> None:
+    raw = {"MeasuredAngle": 8191, "Ok": 1}
+    assert FrameValidator([BOW_STATUS]).validate(_crafted(BOW_STATUS, raw)) == Rejected(
+        BOW_STATUS, RejectReason.RANGE, "BOW_STATUS.MeasuredAngle = 81.91 outside the DBC's range"
+    )
+    validator = FrameValidator([PLANE_CMD])
+    f0, _f1, f2, f3 = _plane_frames(4)
+    assert validator.validate(f0) == Accepted(PLANE_CMD, _plane_fields(bytes(f0.data), 0))
+    assert validator.validate(f0) == Rejected(
+        PLANE_CMD, RejectReason.COUNTER_REPEAT, "counter 0 again"
+    )
+    assert validator.validate(f2) == Rejected(
+        PLANE_CMD, RejectReason.COUNTER_SKIP, "counter 2 after 0"
+    )
+    # The skip resynchronised on counter 2: it is now the last one, and a repeat.
+    assert validator.validate(f2) == Rejected(
+        PLANE_CMD, RejectReason.COUNTER_REPEAT, "counter 2 again"
+    )
+    verdict = validator.validate(f3)
+    assert isinstance(verdict, Accepted) and verdict.name == PLANE_CMD
+
+
+def test_intrusions_are_counted_and_the_last_one_is_described() -> None:
+    validator = FrameValidator([PLANE_CMD])
+    assert validator.last_intrusion is None and validator.intrusions == 0
+    genuine, spoofer = FrameEncoder(), FrameEncoder()
+    validator.validate(genuine.encode(PLANE_CMD, PLANE))
+    for _ in range(2):  # counter 0 again with other data, twice
+        validator.validate(spoofer.encode(PLANE_CMD, {**PLANE, "Mode": 2}))
+        spoofer.reset()
+    assert validator.intrusions == 2
+    assert validator.last_intrusion == "PLANE_CMD: a repeated counter with other data"
+
+
+def test_resetting_a_message_never_seen_is_harmless_and_an_unknown_one_is_refused() -> None:
+    validator = FrameValidator([PLANE_CMD])
+    validator.reset(TRIM_CMD)
+    validator.reset(PLANE_CMD)
+    with pytest.raises(can_db.UnknownMessageError):
+        validator.reset("PLANE_COMMAND")
+
+
+def _plane_fields(data: bytes, counter: int) -> dict[str, object]:
+    return {
+        "BowAngleCmd": pytest.approx(5.0),
+        "SternAngleCmd": pytest.approx(-7.5),
+        "Mode": 1,
+        "Counter": counter,
+        "Mac": int.from_bytes(data[4:7], "little"),
+        "Crc": data[7],
+    }
+
+
+def test_a_keyed_validator_accepts_the_genuine_frames_and_names_replays_and_forgeries() -> None:
+    genuine, forger = FrameEncoder(KEY), FrameEncoder(SecOcKey(bytes(32)))
+    validator = FrameValidator([PLANE_CMD], key=KEY)
+    assert validator.authenticating
+    f0, f1, f2 = (genuine.encode(PLANE_CMD, PLANE) for _ in range(3))
+    assert validator.validate(f0, 0.0) == Accepted(PLANE_CMD, _plane_fields(bytes(f0.data), 0))
+    assert validator.validate(f0, 0.01) == Rejected(
+        PLANE_CMD, RejectReason.REPLAY, "freshness 0 already accepted"
+    )
+    assert (validator.intrusions, validator.last_intrusion) == (1, "PLANE_CMD: a replayed frame")
+    assert validator.validate(f1, 0.02) == Accepted(PLANE_CMD, _plane_fields(bytes(f1.data), 1))
+    forger.encode(PLANE_CMD, PLANE)
+    forger.encode(PLANE_CMD, PLANE)
+    forged = forger.encode(PLANE_CMD, PLANE)  # freshness 2, a good CRC, another key's MAC
+    assert validator.validate(forged, 0.04) == Rejected(
+        PLANE_CMD, RejectReason.MAC, "no freshness in the window verifies the MAC"
+    )
+    assert (validator.intrusions, validator.last_intrusion) == (2, "PLANE_CMD: a MAC failure")
+    assert isinstance(validator.validate(f2, 0.06), Accepted)
+    validator.reset()  # the freshness survives a reset: f2 stays a replay
+    verdict = validator.validate(f2, 0.08)
+    assert isinstance(verdict, Rejected) and verdict.reason is RejectReason.REPLAY
+    assert validator.rejections == {
+        reason: {RejectReason.REPLAY: 2, RejectReason.MAC: 1}.get(reason, 0)
+        for reason in RejectReason
+    }
+
+
+def test_the_freshness_window_grows_with_the_time_since_the_last_accepted_frame() -> None:
+    """hil.secoc's window: 1 + ceil(4 frames per 20 ms cycle elapsed / 16) epochs of 16
+    freshness values past the last accepted one. Freshness 80 (counter 0) is 5 epochs on."""
+    encoder = FrameEncoder(KEY)
+    sent = [encoder.encode(PLANE_CMD, PLANE) for _ in range(81)]
+    soon, later, clockless = (FrameValidator([PLANE_CMD], key=KEY) for _ in range(3))
+    for validator in (soon, later, clockless):
+        assert isinstance(
+            validator.validate(sent[0], None if validator is clockless else 0.0), Accepted
+        )
+    verdict = soon.validate(sent[80], 0.02)  # 4 frames: 2 epochs, freshness 16 and 32
+    assert isinstance(verdict, Rejected) and verdict.reason is RejectReason.MAC
+    assert isinstance(later.validate(sent[80], 0.4), Accepted)  # 80 frames: 6 epochs, up to 96
+    assert isinstance(clockless.validate(sent[80]), Accepted)  # no clock: the widest window
+
+
+def test_the_watchdog_states_are_booleans_and_a_nan_time_is_refused() -> None:
+    dog = CommandWatchdog(0.1)
+    assert dog.timed_out is True
+    dog.feed(0.0)
+    assert dog.timed_out is False
+    with pytest.raises(ValueError, match=_exact("time must be finite, got nan")):
+        dog.poll(float("nan"))
