@@ -423,3 +423,249 @@ def test_max_depth_failsafe_surfaces_warns_or_disarms() -> None:
     assert not disarm.armed
     with pytest.raises(ValueError):
         FailsafeConfig(max_depth="explode")  # type: ignore[arg-type]
+
+
+# -- exact texts, severities and the edges of the comparisons ---------------------------------
+# ArduSub's mode numbers (SUB_MODE), written out so that the messages are checked against them.
+ARDUSUB_MODES = "19 MANUAL, 0 STABILIZE, 2 ALT_HOLD, 9 SURFACE, 3 AUTO"
+SUPPORTED = "MANUAL, STABILIZE, ALT_HOLD, SURFACE, AUTO"
+
+
+def test_mission_items_at_the_surface_and_at_time_zero_are_valid() -> None:
+    assert MissionItem(0.0, 0.0) == MissionItem(0.0, 0.0)  # the surface, at the start
+    assert MissionItem(0.0, 0.5).depth_ft == 0.5  # half a foot down
+    for bad_time in (float("inf"), -0.01):
+        with pytest.raises(ValueError, match=r"mission time_s must be finite and >= 0 s"):
+            MissionItem(bad_time, 1.0)
+    with pytest.raises(ValueError, match=r"mission depth_ft must be finite and >= 0 ft"):
+        MissionItem(1.0, float("inf"))
+
+
+def test_failsafe_config_names_the_allowed_values_and_the_bad_one() -> None:
+    with pytest.raises(ValueError) as pilot:
+        FailsafeConfig(pilot_input="surface")  # type: ignore[arg-type]
+    assert str(pilot.value) == "pilot_input must be one of ('disabled', 'warn', 'disarm')"
+    with pytest.raises(ValueError) as depth:
+        FailsafeConfig(max_depth="explode")  # type: ignore[arg-type]
+    assert str(depth.value) == "max_depth must be one of ('disabled', 'warn', 'disarm', 'surface')"
+    for bad in (0.0, float("inf")):
+        with pytest.raises(ValueError) as timeout:
+            FailsafeConfig(pilot_timeout_s=bad)
+        assert str(timeout.value) == f"pilot_timeout_s must be positive, got {bad!r}"
+        with pytest.raises(ValueError) as max_depth:
+            FailsafeConfig(max_depth_ft=bad)
+        assert str(max_depth.value) == f"max_depth_ft must be positive, got {bad!r}"
+    small = FailsafeConfig(pilot_timeout_s=0.5, max_depth_ft=0.5)  # positive, under 1
+    assert (small.pilot_timeout_s, small.max_depth_ft) == (0.5, 0.5)
+
+
+def test_a_bad_initial_mode_lists_the_modes_by_number() -> None:
+    with pytest.raises(ValueError) as bad:
+        ModeMachine(initial_mode=mavlink.SUB_MODE_ACRO)
+    assert str(bad.value) == f"initial mode 1 is not one of {ARDUSUB_MODES}"
+
+
+def test_a_new_machine_is_disarmed_and_flies_nothing() -> None:
+    m = ModeMachine(initial_mode=MODE_ALT_HOLD)
+    # booleans, not merely falsy: the runtime reports them (the status report's "armed")
+    assert m.armed is False
+    assert m.controlling is False and m.pilot_flies is False
+    assert m.failsafes == frozenset() and m.pop_events() == []
+
+
+def test_refusals_name_every_reason_in_full() -> None:
+    m = ModeMachine()
+    assert m.arm(True, False, snap(health=Health())).reason == (
+        "Arm: depth sensor unhealthy, attitude unhealthy, "
+        "bow servo not reporting, stern servo not reporting"
+    )
+    assert m.set_mode(mavlink.SUB_MODE_ACRO, snap()).reason == (
+        f"ACRO not supported (modes: {SUPPORTED})"
+    )
+    assert m.set_mode(42, snap()).reason == f"mode 42 not supported (modes: {SUPPORTED})"
+    no_attitude = Health(depth_ok=True, attitude_ok=False, bow=SERVO_OK, stern=SERVO_OK)
+    assert m.set_mode(MODE_STABILIZE, snap(health=no_attitude)).reason == (
+        "STABILIZE needs a healthy attitude sensor"
+    )
+    assert m.set_mode(MODE_ALT_HOLD, snap(health=NO_DEPTH)).reason == (
+        "ALT_HOLD needs a healthy depth sensor"
+    )
+    assert m.set_mode(MODE_AUTO, snap()).reason == (
+        "AUTO needs a mission (none uploaded or configured)"
+    )
+    assert m.mode == MODE_MANUAL and m.pop_events() == []
+
+
+def test_a_forced_arm_lists_every_bypassed_check() -> None:
+    m = ModeMachine()
+    no_sensors = Health(depth_ok=False, attitude_ok=False, bow=SERVO_OK, stern=SERVO_OK)
+    assert m.arm(True, True, snap(health=no_sensors)).accepted
+    assert m.pop_events() == [
+        (WARNING, "Armed (forced, checks bypassed: depth sensor unhealthy, attitude unhealthy)")
+    ]
+
+
+def test_requested_changes_are_info_and_failsafe_actions_critical() -> None:
+    m = ModeMachine()
+    m.arm(True, False, snap())
+    m.set_mode(MODE_ALT_HOLD, snap())
+    m.arm(False, False, snap())
+    assert m.pop_events() == [(INFO, "Armed"), (INFO, "Mode ALT_HOLD"), (INFO, "Disarmed")]
+    assert m.arm(False, False, snap()).accepted  # disarming disarmed: nothing to say
+    assert m.pop_events() == []
+    m.arm(True, False, snap())
+    m.pop_events()
+    m.gcs_failsafe(True, FS_GCS_SURFACE, snap())
+    assert m.pop_events() == [(CRITICAL, "GCS failsafe: mode SURFACE")]
+    m.gcs_failsafe(True, FS_GCS_SURFACE, snap())  # already surfacing: nothing more
+    m.gcs_failsafe(True, FS_GCS_DISARM, snap())
+    assert m.pop_events() == [(CRITICAL, "GCS failsafe: disarmed")]
+    m.arm(True, False, snap())
+    m.pop_events()
+    m.gcs_failsafe(True, FS_GCS_DEPTH_HOLD, snap(health=NO_DEPTH))
+    assert m.pop_events() == [(CRITICAL, "GCS failsafe: no depth sensor for ALT_HOLD, disarmed")]
+
+
+def test_the_gcs_failsafe_disarmed_is_recorded_but_not_acted_on() -> None:
+    m = ModeMachine(initial_mode=MODE_ALT_HOLD)
+    m.gcs_failsafe(True, FS_GCS_SURFACE, snap())
+    assert m.mode == MODE_ALT_HOLD and m.failsafes == {"gcs"} and m.pop_events() == []
+    assert m.system_state == mavlink.MAV_STATE_CRITICAL
+
+
+def test_auto_arm_arms_once() -> None:
+    m = ModeMachine(initial_mode=MODE_ALT_HOLD, auto_arm=True)
+    m.tick(snap(0.0))
+    assert m.pop_events() == [(INFO, "Armed (auto-arm)")]
+    m.tick(snap(0.02))
+    assert m.pop_events() == []  # armed already: no second arming
+    m.gcs_failsafe(True, FS_GCS_DISARM, snap(0.04))
+    m.pop_events()
+    m.tick(snap(0.06))
+    assert not m.armed and m.pop_events() == []  # a failsafe's disarm is not undone
+
+
+def test_depth_loss_outside_a_depth_mode_is_reported_once_and_keeps_the_mode() -> None:
+    m = armed_in(MODE_MANUAL)
+    m.pop_events()
+    m.tick(snap(1.0, health=NO_DEPTH))
+    assert m.pop_events() == [(CRITICAL, "Depth sensor lost")]
+    assert m.mode == MODE_MANUAL and m.armed and m.failsafes == {"depth"}
+    m.tick(snap(1.02, health=NO_DEPTH))
+    assert m.pop_events() == []
+    m.tick(snap(1.04))
+    assert m.pop_events() == [(INFO, "Depth sensor recovered")]
+    assert m.failsafes == frozenset()
+
+
+def test_a_cleared_servo_fault_is_info() -> None:
+    m = ModeMachine()
+    jammed = ServoReport(reporting=True, jammed=True, ever_reported=True)
+    m.tick(snap(health=Health(True, True, SERVO_OK, jammed)))
+    m.pop_events()
+    m.tick(snap())
+    assert m.pop_events() == [(INFO, "Stern plane fault cleared")]
+
+
+def test_pilot_input_is_lost_only_after_more_than_the_timeout() -> None:
+    m = armed_in(MODE_MANUAL)
+    m.failsafes_config = FailsafeConfig(pilot_input="disarm", pilot_timeout_s=1.5)
+    m.pop_events()
+    m.tick(_pilot(10.0, 1.5))  # FS_PILOT_TIMEOUT itself: not yet lost
+    assert not m.pilot_lost and m.armed
+    m.tick(_pilot(10.0, 1.52))
+    assert m.pilot_lost
+    assert m.pop_events() == [
+        (CRITICAL, "Lost manual control"),
+        (CRITICAL, "Pilot input failsafe: disarmed"),
+    ]
+    m.tick(_pilot(10.0, 0.0))
+    m.tick(_pilot(10.0, 2.0))  # disarmed already: the loss is reported, nothing to disarm
+    assert m.pop_events() == [(CRITICAL, "Lost manual control")]
+
+
+def test_max_depth_trips_deeper_than_the_maximum_and_clears_shallower_than_1_ft_above() -> None:
+    m = armed_in(MODE_ALT_HOLD)
+    m.failsafes_config = FailsafeConfig(max_depth_ft=50.0)
+    m.pop_events()
+    m.tick(snap(depth_ft=50.0))  # at the maximum, not deeper
+    assert m.failsafes == frozenset() and m.mode == MODE_ALT_HOLD
+    m.tick(snap(depth_ft=50.3))
+    assert m.pop_events() == [
+        (CRITICAL, "Max depth failsafe: 50.3 ft > 50 ft"),
+        (CRITICAL, "Max depth failsafe: mode SURFACE"),
+    ]
+    m.tick(snap(depth_ft=49.0))  # 1 ft above it: not yet shallower than that
+    assert m.failsafes == {"max_depth"}
+    m.tick(snap(depth_ft=48.96))
+    assert m.pop_events() == [(INFO, "Max depth failsafe cleared")]
+    m.tick(snap(depth_ft=55.0))  # in SURFACE already: the event, no mode change
+    assert m.pop_events() == [(CRITICAL, "Max depth failsafe: 55.0 ft > 50 ft")]
+
+
+def test_max_depth_disarm_is_critical_and_disarmed_it_is_only_reported() -> None:
+    m = armed_in(MODE_ALT_HOLD)
+    m.failsafes_config = FailsafeConfig(max_depth="disarm", max_depth_ft=20.0)
+    m.pop_events()
+    m.tick(snap(depth_ft=25.0))
+    assert m.pop_events() == [
+        (CRITICAL, "Max depth failsafe: 25.0 ft > 20 ft"),
+        (CRITICAL, "Max depth failsafe: disarmed"),
+    ]
+    idle = ModeMachine(initial_mode=MODE_ALT_HOLD)
+    idle.failsafes_config = FailsafeConfig(max_depth_ft=20.0)  # surface, but disarmed
+    idle.tick(snap(depth_ft=25.0))
+    assert idle.failsafes == {"max_depth"} and idle.mode == MODE_ALT_HOLD
+    assert idle.pop_events() == [(CRITICAL, "Max depth failsafe: 25.0 ft > 20 ft")]
+
+
+def test_max_depth_ignores_an_unhealthy_depth_sensor_and_clears_when_disabled() -> None:
+    m = ModeMachine(initial_mode=MODE_ALT_HOLD)  # disarmed: no depth failsafe either
+    m.failsafes_config = FailsafeConfig(max_depth_ft=20.0)
+    m.tick(snap(depth_ft=400.0, health=NO_DEPTH))  # the estimate of a failed sensor
+    assert m.failsafes == frozenset() and m.pop_events() == []
+    m.tick(snap(depth_ft=400.0))
+    assert m.failsafes == {"max_depth"}
+    m.pop_events()
+    m.failsafes_config = FailsafeConfig(max_depth="disabled", max_depth_ft=20.0)
+    m.tick(snap(depth_ft=400.0))  # still deep, but FS_DEPTH_ENABLE 0 ends it
+    assert m.failsafes == frozenset()
+    assert m.pop_events() == [(INFO, "Max depth failsafe cleared")]
+
+
+def test_timed_mission_items_are_info_events() -> None:
+    m = armed_in(MODE_MANUAL, mission=MISSION)
+    m.pop_events()
+    m.set_mode(MODE_AUTO, snap(25.0))  # late: only the latest item due is flown
+    assert m.pop_events() == [(INFO, "Mode AUTO"), (INFO, "Mission item 2/3: 50 ft")]
+    m.tick(snap(30.0))
+    assert m.pop_events() == [(INFO, "Mission item 3/3: 5 ft")]
+
+
+def test_mission_items_are_due_at_their_time_up_to_the_clocks_rounding() -> None:
+    # Entering AUTO at an item's time takes that item.
+    m = armed_in(MODE_MANUAL, mission=MISSION)
+    m.set_mode(MODE_AUTO, snap(20.0))
+    assert m.take_target() == 50.0
+    # A clock summed from 0.02 s ticks is 0.19999999999999998 at the 10th: the item of
+    # 0.2 s is due then, entering AUTO there or ticking there.
+    item = (MissionItem(0.2, 7.0),)
+    now = 0.0
+    for _ in range(10):
+        now += 0.02
+    assert now < 0.2
+    entered = armed_in(MODE_MANUAL, mission=item)
+    entered.set_mode(MODE_AUTO, snap(now))
+    assert entered.take_target() == 7.0
+    ticked = armed_in(MODE_MANUAL, mission=item)
+    ticked.set_mode(MODE_AUTO, snap(0.0))
+    ticked.take_target()
+    ticked.tick(snap(now))
+    assert ticked.take_target() == 7.0
+    # The slack is 1e-9 s: a clock 1e-9 s early still takes the item (1.0 - 1e-9 + 1e-9
+    # is 1.0 in floating point).
+    edge = armed_in(MODE_MANUAL, mission=(MissionItem(1.0, 9.0),))
+    edge.set_mode(MODE_AUTO, snap(0.0))
+    edge.take_target()
+    edge.tick(snap(1.0 - 1e-9))
+    assert edge.take_target() == 9.0
