@@ -16,6 +16,7 @@ from autopilot.modes import (
     MODE_AUTO,
     Health,
     MissionItem,
+    MissionRunner,
     ModeMachine,
     ServoReport,
     Snapshot,
@@ -118,7 +119,8 @@ def test_a_mode_change_stops_and_auto_resumes_the_item_it_was_flying() -> None:
     assert b.m.plan.current == 2
     b.texts()
     b.arm_auto()
-    assert "Mission: 2 LOITER_TIME" in b.texts()
+    # MIS_RESTART 0 (its default, the runner's before any registry): item 2 again, not 1
+    assert b.texts() == ["Mode AUTO", "Mission: 2 LOITER_TIME"]
     b.tick(9.0)
     assert b.m.plan.current == 2  # the loiter restarted from its beginning
     b.tick(1.1)
@@ -222,3 +224,122 @@ def test_auto_needs_a_mission_of_one_source() -> None:
     assert not result.accepted and "none uploaded or configured" in result.reason
     b.m.plan.load((home_command(),))  # home alone: nothing to fly
     assert not b.m.set_mode(MODE_AUTO, b.snap()).accepted
+
+
+def test_no_mission_is_no_items_and_a_loaded_one_waits_at_item_0() -> None:
+    runner = MissionRunner()
+    assert runner.items == () and runner.mission_state == MISSION_STATE_NO_MISSION
+    runner.load(PLAN)
+    # current is 0 before the first item; MISSION_CURRENT says NOT_STARTED
+    assert (runner.current, runner.mission_state) == (0, MISSION_STATE_NOT_STARTED)
+    assert len(runner.items) == len(PLAN) and runner.items[0] == home_command()
+    assert runner.clear()
+    assert runner.items == ()  # MISSION_COUNT 0 (docs/missions.md), not home alone
+
+
+def test_a_mission_loaded_after_completion_waits_to_start_again() -> None:
+    b = Boat((home_command(), wp(30.0)))
+    b.arm_auto()
+    b.tick(depth=30.0)
+    assert b.m.plan.state == "complete"
+    b.m.set_mode(MODE_ALT_HOLD, b.snap())
+    b.m.plan.load((home_command(), wp(40.0), wp(50.0)))
+    assert b.m.mission_current() == (0, MISSION_STATE_NOT_STARTED, 0)
+
+
+def test_the_default_acceptance_is_1_ft_inclusive() -> None:
+    b = Boat((home_command(), wp(30.0), wp(40.0)))  # no registry: MIS_ACCEPT_FT's default
+    assert b.m.arm(True, False, b.snap()).accepted
+    assert b.m.set_mode(MODE_AUTO, b.snap()).accepted
+    target = b.m.take_target()  # item 1's depth, as handed to the guidance
+    assert target == pytest.approx(30.0)
+    b.tick(depth=target - 1.5)
+    assert b.m.plan.current == 1
+    depth = target - 1.0
+    assert target - depth == 1.0  # exactly MIS_ACCEPT_FT away
+    b.tick(depth=depth)
+    assert b.m.plan.pop_reached() == [1]
+
+
+def test_a_hold_completes_at_its_time_up_to_the_clocks_rounding() -> None:
+    b = Boat((home_command(), wp(30.0, 2.0), wp(40.0)))
+    b.now = 10.0
+    b.arm_auto()
+    b.tick(0.0, depth=30.0)  # reached at 10 s: hold 2 s
+    b.tick(2.0 - 2e-9)
+    assert b.m.plan.current == 1
+    b.now = 12.0 - 1e-9  # within the 1e-9 s slack of 12 s: (12 - 1e-9) - 10 + 1e-9 == 2
+    b.tick(0.0)
+    assert b.m.plan.pop_reached() == [1]
+
+
+def test_a_completed_mission_restarts_at_item_1_not_at_its_last() -> None:
+    b = Boat((home_command(), wp(30.0), wp(40.0)))
+    b.arm_auto()
+    b.tick(depth=30.0)
+    b.tick(depth=40.0)
+    assert b.m.mission_current() == (2, MISSION_STATE_COMPLETE, 1)
+    b.m.set_mode(MODE_ALT_HOLD, b.snap())
+    b.texts()
+    b.depth = 10.0
+    b.arm_auto()
+    assert b.texts() == ["Mode AUTO", "Mission: 1 WAYPOINT"]
+
+
+def test_set_current_0_or_1_is_item_1_and_marks_a_completed_mission_not_started() -> None:
+    b = Boat((home_command(), wp(30.0), wp(40.0)))
+    b.arm_auto()
+    b.tick(depth=30.0)
+    b.tick(depth=40.0)
+    b.m.set_mode(MODE_ALT_HOLD, b.snap())
+    assert b.m.set_current_item(1)
+    assert b.m.mission_current() == (1, MISSION_STATE_NOT_STARTED, 0)
+    assert b.m.set_current_item(0)
+    assert b.m.plan.current == 1
+
+
+def test_a_set_current_item_is_resumed_even_with_mis_restart() -> None:
+    b = Boat()
+    params = ParameterRegistry()
+    b.m.plan.register_params(params)
+    assert params.set("MIS_RESTART", 1).accepted
+    assert b.m.set_current_item(3)
+    b.arm_auto()
+    assert b.m.plan.current == 3
+    assert b.texts()[-1] == "Mission: 3 WAYPOINT"
+
+
+def test_a_mission_shortened_in_flight_completes_at_its_new_last_item() -> None:
+    b = Boat()
+    b.arm_auto()
+    assert b.m.set_current_item(3)
+    b.tick()
+    assert b.m.plan.current == 3
+    b.m.plan.load((home_command(), wp(50.0), wp(60.0)))  # item 3 is gone
+    b.texts()
+    b.tick()
+    assert b.m.mission_current() == (2, MISSION_STATE_COMPLETE, 1)
+    assert b.texts() == ["Mission complete"]
+
+
+def test_a_mission_emptied_in_flight_completes_at_item_0() -> None:
+    b = Boat()
+    b.arm_auto()
+    b.m.plan.load(())  # an upload of no items while flying
+    b.tick()
+    assert (b.m.plan.current, b.m.plan.state) == (0, "complete")
+
+
+def test_resuming_past_the_end_of_a_shortened_mission_holds_the_depth() -> None:
+    b = Boat()
+    b.arm_auto()
+    assert b.m.set_current_item(3)
+    b.tick()
+    b.m.plan.load((home_command(), wp(50.0), wp(60.0)))
+    b.m.set_mode(MODE_ALT_HOLD, b.snap())  # left before a tick saw the new mission
+    b.m.take_target()
+    b.texts()
+    b.depth = 33.0
+    assert b.m.set_mode(MODE_AUTO, b.snap()).accepted
+    assert b.texts() == ["Mode AUTO", "Mission complete"]
+    assert b.m.take_target() == 33.0  # the stopping point, as ArduSub loiters there
