@@ -631,6 +631,8 @@ def test_max_depth_ignores_an_unhealthy_depth_sensor_and_clears_when_disabled() 
     m.tick(snap(depth_ft=400.0))  # still deep, but FS_DEPTH_ENABLE 0 ends it
     assert m.failsafes == frozenset()
     assert m.pop_events() == [(INFO, "Max depth failsafe cleared")]
+    m.tick(snap(depth_ft=400.0))  # and does not trip it again
+    assert m.failsafes == frozenset() and m.pop_events() == []
 
 
 def test_timed_mission_items_are_info_events() -> None:
@@ -643,29 +645,38 @@ def test_timed_mission_items_are_info_events() -> None:
 
 
 def test_mission_items_are_due_at_their_time_up_to_the_clocks_rounding() -> None:
-    # Entering AUTO at an item's time takes that item.
+    # Entering AUTO at an item's time takes that item, and only it.
     m = armed_in(MODE_MANUAL, mission=MISSION)
+    m.pop_events()
     m.set_mode(MODE_AUTO, snap(20.0))
     assert m.take_target() == 50.0
+    assert m.pop_events() == [(INFO, "Mode AUTO"), (INFO, "Mission item 2/3: 50 ft")]
     # A clock summed from 0.02 s ticks is 0.19999999999999998 at the 10th: the item of
     # 0.2 s is due then, entering AUTO there or ticking there.
-    item = (MissionItem(0.2, 7.0),)
+    items = (MissionItem(0.1, 3.0), MissionItem(0.2, 7.0))
     now = 0.0
     for _ in range(10):
         now += 0.02
     assert now < 0.2
-    entered = armed_in(MODE_MANUAL, mission=item)
+    entered = armed_in(MODE_MANUAL, mission=items)
+    entered.pop_events()
     entered.set_mode(MODE_AUTO, snap(now))
     assert entered.take_target() == 7.0
-    ticked = armed_in(MODE_MANUAL, mission=item)
-    ticked.set_mode(MODE_AUTO, snap(0.0))
+    assert entered.pop_events() == [(INFO, "Mode AUTO"), (INFO, "Mission item 2/2: 7 ft")]
+    ticked = armed_in(MODE_MANUAL, mission=items)
+    ticked.set_mode(MODE_AUTO, snap(0.1))
     ticked.take_target()
     ticked.tick(snap(now))
     assert ticked.take_target() == 7.0
     # The slack is 1e-9 s: a clock 1e-9 s early still takes the item (1.0 - 1e-9 + 1e-9
-    # is 1.0 in floating point).
-    edge = armed_in(MODE_MANUAL, mission=(MissionItem(1.0, 9.0),))
-    edge.set_mode(MODE_AUTO, snap(0.0))
+    # is 1.0 in floating point), entering AUTO or ticking.
+    edge_items = (MissionItem(0.5, 4.0), MissionItem(1.0, 9.0))
+    edge = armed_in(MODE_MANUAL, mission=edge_items)
+    edge.set_mode(MODE_AUTO, snap(0.5))
     edge.take_target()
     edge.tick(snap(1.0 - 1e-9))
     assert edge.take_target() == 9.0
+    late = armed_in(MODE_MANUAL, mission=edge_items)
+    late.pop_events()
+    late.set_mode(MODE_AUTO, snap(1.0 - 1e-9))
+    assert late.pop_events() == [(INFO, "Mode AUTO"), (INFO, "Mission item 2/2: 9 ft")]
