@@ -268,7 +268,13 @@ def test_unsigned_commands_are_refused_counted_and_announced_once(
                     1, 1, b"FS_GCS_ENABLE", 0, mavlink.MAV_PARAM_TYPE_INT32
                 )
             )
-        rig.tick(5)
+        # An untrusted source is parsed on a budget of wall time (hil.mavlink's input
+        # budget): on a loaded host the burst takes more ticks, never more than these
+        # 5 s, half the notice's interval.
+        for _ in range(250):
+            rig.tick()
+            if rig.runtime.gcs_endpoint.unsigned_refused >= 40:
+                break
     assert not rig.runtime.modes.armed
     assert rig.runtime.params.get("FS_GCS_ENABLE") != 0
     assert rig.runtime.gcs_endpoint.unsigned_refused == 40
