@@ -43,8 +43,10 @@ class RowStore:
         rows = pd.concat(frames, ignore_index=True)
         # A column some parts lack (a HIL twin's own, say) is NaN where they lack it and
         # None where a part has it unset: one missing value, whatever the batching.
-        for c in rows.select_dtypes(include="object").columns:
-            rows[c] = rows[c].where(rows[c].notna(), None)
+        # (Text columns are object in pandas 2 and StringDtype in pandas 3.)
+        for c in rows.columns:
+            if rows[c].dtype == object or isinstance(rows[c].dtype, pd.StringDtype):
+                rows[c] = rows[c].where(rows[c].notna(), None)
         rows = rows.drop_duplicates("run_key", keep="last")
         return rows.sort_values("index", kind="stable").reset_index(drop=True)
 
