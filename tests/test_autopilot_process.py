@@ -616,9 +616,10 @@ def test_samples_faster_than_the_rate_do_not_raise_the_tick_rate(
     rig = rt_rig(PROCESS_RATE_HZ)
     k, end = 0, time.monotonic() + 1.0
     while time.monotonic() < end:
-        rig.send_sample(k)  # a sensor at four times the control rate
-        k += 1
-        time.sleep(DT / 4)
+        for _ in range(4):  # a sensor at four times the control rate, in bursts of a period
+            rig.send_sample(k)  # (so a loaded host's longer sleeps keep four to a period)
+            k += 1
+        time.sleep(DT)
     report, span = rig.stop()
     ticks, samples = report["ticks"], report["sensor_link"]["samples"]
     assert samples == k

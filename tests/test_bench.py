@@ -46,7 +46,7 @@ def test_smoke_run_writes_every_key_as_a_number(tmp_path: Path) -> None:
         cwd=REPO,
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=300,  # a bound on a hang, not a timing: a loaded host is slow
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(out.read_text())

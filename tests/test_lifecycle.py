@@ -87,6 +87,7 @@ def test_a_child_whose_runner_died_before_it_looked_ends() -> None:
 
 # -- stop signals ---------------------------------------------------------------------------------
 def test_stop_signals_raise_outside_deferred_blocks_only() -> None:
+    before = signal.getsignal(signal.SIGTERM)  # SIG_DFL, or coverage's own under `make test`
     with StopSignals() as signals:
         with signals.deferred():
             os.kill(os.getpid(), signal.SIGHUP)
@@ -97,7 +98,7 @@ def test_stop_signals_raise_outside_deferred_blocks_only() -> None:
             time.sleep(1.0)
         assert caught.value.signum == signal.SIGTERM
         assert signals.received == signal.SIGHUP  # the first one stays
-    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    assert signal.getsignal(signal.SIGTERM) == before
 
 
 def _runner_into(out: Path, tmp_path: Path, *extra: str) -> subprocess.Popen[bytes]:

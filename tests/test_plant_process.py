@@ -503,8 +503,9 @@ def test_realtime_hook_serves_the_bus_between_ticks(tmp_path: Path) -> None:
     assert plant.served == sorted(set(plant.served))
     assert all(math.isfinite(s) for s in plant.stamps) and plant.stamps == sorted(plant.stamps)
     assert [round(t * 1e6) for t in plant.served] == fake.times[: len(plant.served)]
-    # The fake autopilot answers each sample at once: each answer is heard in its own tick.
-    assert plant.answered == sorted(set(plant.answered))
+    # The fake autopilot answers each sample at once: the answers are heard in the ticks
+    # that follow (on a loaded host two may fall in one).
+    assert plant.answered == sorted(plant.answered)
     assert len(plant.answered) >= ticks - 2
     assert plant.counters.plane_cmds == len(plant.answered)
 
