@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import warnings
 from decimal import Decimal, localcontext
 
 import numpy as np
@@ -20,6 +22,7 @@ from plant_sim.waves import (
     GridPhasors,
     SeaConfig,
     SeaConfigError,
+    SeaEvent,
     SeaSchedule,
     SeaScheduleConfig,
     WaveField,
@@ -84,6 +87,59 @@ def test_spectrum_rejects_bad_input() -> None:
     with pytest.raises(ValueError, match="spectrum form"):
         waves.pm_spectrum(1.0, 1.0, "jonswap")  # type: ignore[arg-type]
     assert np.all(waves.pm_spectrum([0.0, 1.0, 5.0], 0.0) == 0.0)
+
+
+@pytest.mark.parametrize("form", ["printed", "standard"])
+@pytest.mark.parametrize("hs", [1.0, 2.5])
+def test_cumulative_energy_closed_form(form: str, hs: float) -> None:
+    a = 8.1e-3 * (G_M**2 if form == "standard" else 1.0)
+    b = 3.11 / hs**2
+    w = np.array([0.3, 0.8, 1.0, 2.0])
+    expected = a / (4.0 * b) * np.exp(-b * w**-4)
+    got = waves.pm_cumulative_energy(w, hs, form)  # type: ignore[arg-type]
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+
+
+def test_cumulative_energy_of_a_calm_sea_and_below_zero_frequency_is_zero() -> None:
+    np.testing.assert_array_equal(waves.pm_cumulative_energy([0.5, 2.0], 0.0), [0.0, 0.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # w = 0: w^-4 is inf, exp(-inf) = 0, and no warning
+        np.testing.assert_array_equal(waves.pm_cumulative_energy([0.0], 1.0), [0.0])
+
+
+def test_spectrum_at_zero_and_at_integer_frequencies() -> None:
+    hs = 2.0
+    b = 3.11 / hs**2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s = waves.pm_spectrum([0, 1, 2], hs)  # S(0) = 0, the limit, without a warning
+    w = np.array([1.0, 2.0])
+    np.testing.assert_allclose(s, [0.0, *(8.1e-3 * w**-5 * np.exp(-b * w**-4))], rtol=1e-12)
+
+
+@pytest.mark.parametrize("omega", [[math.nan], [1.0, math.inf], [-0.5]])
+def test_spectrum_refuses_frequencies_that_are_not_finite_and_non_negative(omega: list) -> None:
+    with pytest.raises(ValueError, match=r"^omega must be finite and >= 0 rad/s$"):
+        waves.pm_spectrum(omega, 1.0)
+
+
+def test_energy_quantile_closed_form_and_edges() -> None:
+    # fraction = exp(-B w^-4): w = (B / -ln fraction)^(1/4), B = 3.11 / H_s^2.
+    assert float(waves.pm_energy_quantile(0.5, 1.0)) == pytest.approx(
+        (3.11 / math.log(2.0)) ** 0.25, rel=1e-12
+    )
+    with pytest.raises(
+        ValueError, match=r"^a sea with H_s = 0 has no energy to take quantiles of$"
+    ):
+        waves.pm_energy_quantile(0.5, 0.0)
+    for bad in (0.0, 1.0, 1.5, -0.1):
+        with pytest.raises(ValueError, match=r"^energy fractions must lie in \(0, 1\), got"):
+            waves.pm_energy_quantile([0.5, bad], 1.0)
+
+
+def test_bands_need_one_band() -> None:
+    with pytest.raises(ValueError, match=r"^need at least one frequency band, got 0$"):
+        waves.frequency_bands(1.0, 0)
 
 
 # --- wave field ------------------------------------------------------------------
@@ -212,6 +268,33 @@ def test_elevation_std_matches_the_spectrum_in_feet() -> None:
     assert np.std(v) == pytest.approx(1.5 * FT_PER_M, rel=0.1)
 
 
+@pytest.mark.parametrize(
+    ("omega", "omega_e"), [([-1.0, 1.0], [1.0, 1.0]), ([1.0, 1.0], [1.0, -1.0])]
+)
+def test_a_field_refuses_negative_frequencies(omega: list, omega_e: list) -> None:
+    with pytest.raises(ValueError, match=r"^wave and encounter frequencies must be >= 0$"):
+        WaveField(np.array(omega), np.array(omega_e), np.ones(2), np.zeros(2))
+
+
+def test_a_field_accepts_zero_frequencies() -> None:
+    # Following seas can meet a component at w_e = 0 (tests of the encounter frequency).
+    field = WaveField(np.zeros(1), np.zeros(1), np.ones(1), np.array([0.5]))
+    assert float(field.elevation_ft(3.0)) == pytest.approx(math.sin(0.5))
+
+
+def test_calm_water_has_no_components() -> None:
+    field = WaveField.from_config(SeaConfig(sea_state=0))
+    assert field.omega.shape == field.phase.shape == field.amplitude_ft.shape == (0,)
+
+
+def test_phases_fill_zero_to_two_pi() -> None:
+    # 1000 uniform phases on [0, 2 pi): the extremes lie within 1 % of both ends.
+    phase = WaveField.from_config(SeaConfig(sea_state=3, n_components=1000, seed=3)).phase
+    assert phase.min() < 0.01 * 2.0 * np.pi
+    assert phase.max() > 0.99 * 2.0 * np.pi
+    assert np.mean(phase) == pytest.approx(np.pi, rel=0.05)
+
+
 # --- phasors on the plant's grid ------------------------------------------------
 
 #: pi to 60 digits, for arguments reduced exactly in decimal arithmetic.
@@ -276,6 +359,81 @@ def test_grid_times_take_the_phasors_and_other_times_the_direct_sum() -> None:
     off = 12.345  # not a multiple of 0.01 s: the direct sum itself
     assert on_grid.elevation_at(off) == float(field.elevation_ft(off))
     assert on_grid.load(off, x) == direct.load(off, x)
+
+
+@pytest.mark.parametrize("step", [0.0, -0.01, math.inf, math.nan])
+def test_a_grid_step_must_be_positive_and_finite(step: float) -> None:
+    field = WaveField.from_config(SeaConfig(sea_state=3))
+    with pytest.raises(ValueError, match="grid step must be positive, got"):
+        GridPhasors(field, step)
+
+
+def test_grid_index_of_times_on_and_off_the_grid() -> None:
+    grid = GridPhasors(WaveField.from_config(SeaConfig(sea_state=3)), 0.01)
+    assert grid.index(12.34) == 1234
+    assert grid.index(0.0) == 0
+    assert grid.index(1e-20) == 0  # within the tolerance of a step at t = 0
+    assert grid.index(12.345) is None
+    assert grid.index(12.34 + 1e-9) is None
+    # GRID_ULPS = 16 ulps of t: a time 8 ulps off is on the grid, 32 ulps off is not.
+    ulp = math.ulp(1000.0)
+    assert grid.index(1000.0 + 8 * ulp) == 100_000
+    assert grid.index(1000.0 - 8 * ulp) == 100_000
+    assert grid.index(1000.0 + 32 * ulp) is None
+    # The tolerance is relative to |t| on either side of 0.
+    assert grid.index(-1000.0 + 1e-13) == -100_000
+
+
+def grid_and_direct(loads: waves.WaveLoads) -> tuple[float, float]:
+    """Worst phasor error at the hour (3600 s) against the exact argument, on the loads'
+    grid of 0.01 s and by the direct float64 sum."""
+    field = loads.field  # type: ignore[attr-defined]
+    exact = exact_phasors(field, 0.01, 360_000)
+    on_grid = loads.phasors(3600.0)  # type: ignore[attr-defined]
+    direct = np.exp(1j * (field.omega_e * 3600.0 + field.phase))
+    return float(np.max(np.abs(on_grid - exact))), float(np.max(np.abs(direct - exact)))
+
+
+@pytest.mark.parametrize("model", ["affine", "full"])
+def test_loads_on_a_grid_take_its_exact_phasors(model: str) -> None:
+    cfg = SeaConfig(sea_state=1, seed=1, load_model=model)  # type: ignore[arg-type]
+    grid_error, direct_error = grid_and_direct(waves.make_wave_loads(cfg, grid_step_s=0.01))
+    assert grid_error < 1e-12 < direct_error
+
+
+def test_a_schedule_passes_its_grid_to_every_sea() -> None:
+    seas = (SeaConfig(sea_state=1, seed=1), SeaConfig(sea_state=1, seed=1, load_model="full"))
+    built = [
+        SeaSchedule([(0.0, seas[0]), (10.0, seas[1])], 5.0, grid_step_s=0.01),
+        SeaSchedule.from_config(
+            SeaScheduleConfig(events=(SeaEvent(0.0, seas[0]), SeaEvent(10.0, seas[1]))),
+            grid_step_s=0.01,
+        ),
+    ]
+    for schedule in built:
+        for loads in schedule.loads:
+            grid_error, direct_error = grid_and_direct(loads)
+            assert grid_error < 1e-12 < direct_error
+
+
+def test_a_time_exactly_grid_ulps_from_zero_is_on_the_grid() -> None:
+    # "Within GRID_ULPS ulps" includes the edge: at t < step the tolerance is of the step.
+    grid = GridPhasors(WaveField.from_config(SeaConfig(sea_state=3)), 0.01)
+    assert grid.index(16 * 2.0**-52 * 0.01) == 0
+    assert grid.index(17 * 2.0**-52 * 0.01) is None
+
+
+def test_the_elevation_on_a_grid_is_the_exact_phasors_sum() -> None:
+    # (2.9) with the exactly reduced arguments at the hour: the grid's value is within
+    # 1e-14 of sum A_i, the float64 direct sum is not (its argument's rounding).
+    cfg = SeaConfig(sea_state=1, seed=2)
+    loads = waves.make_wave_loads(cfg, grid_step_s=0.01)
+    field = loads.field  # type: ignore[attr-defined]
+    exact = float(exact_phasors(field, 0.01, 360_000).imag @ field.amplitude_ft)
+    tolerance = 1e-14 * float(np.sum(field.amplitude_ft))
+    assert loads.elevation_at(3600.0) == pytest.approx(exact, abs=tolerance)
+    assert float(loads.elevation_ft(3600.0)) == pytest.approx(exact, abs=tolerance)
+    assert abs(float(field.elevation_ft(3600.0)) - exact) > tolerance
 
 
 # --- load models ---------------------------------------------------------------
@@ -390,6 +548,44 @@ def test_sea_state_zero_is_calm(model: str) -> None:
         assert float(loads.elevation_ft(t)) == 0.0
 
 
+@pytest.mark.parametrize("phi_deg", [0.0, 45.0, 60.0, 120.0, 150.0])
+@pytest.mark.parametrize("speed", [0.0, 8.43])
+def test_gains_follow_2_12_2_13_2_16_in_heading_and_speed(phi_deg: float, speed: float) -> None:
+    # Ratios to the head-sea, zero-speed gains leave only (2.12), (2.13), (2.16)'s
+    # heading and speed factors (the hull constants cancel).
+    phi = math.radians(phi_deg)
+    s, c = math.sin(phi), math.cos(phi)
+    ref = waves.load_gains(math.pi, 0.0)
+    g = waves.load_gains(phi, speed)
+    assert g.z1 / ref.z1 == pytest.approx((1.5 * s * s + 1.0) * (1.0 - 0.02 * speed * c))
+    assert g.z2 / ref.z2 == pytest.approx(
+        (3.0 + s * s) / (3.0 * 10.0 ** abs(s)) * (1.0 - 0.04 * speed * c)
+    )
+    assert g.m1 / ref.m1 == pytest.approx(-math.copysign(1.0, c) * (1.0 - 0.02 * speed * c))
+
+
+def test_gains_scale_with_the_vehicles_displacement_and_length() -> None:
+    bigger = dataclasses.replace(
+        THESIS_SUBMARINE,
+        displacement_ft3=2.0 * THESIS_SUBMARINE.displacement_ft3,
+        hull_length_ft=3.0 * THESIS_SUBMARINE.hull_length_ft,
+    )
+    base, big = waves.load_gains(math.pi, 8.43), waves.load_gains(math.pi, 8.43, bigger)
+    assert big.z1 == pytest.approx(2.0 * base.z1)
+    assert big.z2 == pytest.approx(2.0 * base.z2)
+    assert big.m1 == pytest.approx(6.0 * base.m1)  # mass and length
+    cfg = SeaConfig(sea_state=4, load_model="full", speed_ft_s=8.43)
+    field = WaveField.from_config(cfg)
+    assert FullWaveLoads(field, cfg, bigger).gains.z1 == pytest.approx(2.0 * base.z1)
+
+
+def test_a_vehicle_without_the_sea_states_loads_is_refused() -> None:
+    bare = dataclasses.replace(THESIS_SUBMARINE, sea_loads={})
+    with pytest.raises(SeaConfigError, match=r"has no sea_loads for sea state 3$"):
+        waves.affine_constants(bare, 3)
+    assert waves.affine_constants(bare, 0) == waves.CALM
+
+
 # --- schedule --------------------------------------------------------------------
 
 
@@ -453,6 +649,89 @@ def test_schedule_rejects_bad_events(events: list, fade: float, match: str) -> N
         SeaSchedule(events, fade)
 
 
+def test_a_schedule_fades_over_10_s_unless_told() -> None:
+    schedule = SeaSchedule([(0.0, SeaConfig(sea_state=1)), (100.0, SeaConfig(sea_state=3))])
+    assert schedule.crossfade_s == 10.0
+    _, alpha = schedule.weights(np.array([102.5, 110.0]))
+    np.testing.assert_allclose(alpha, [0.25, 1.0])
+
+
+@pytest.mark.parametrize(
+    ("events", "fade", "match"),
+    [
+        ([], 10.0, r"^a sea schedule needs at least one event$"),
+        ([(0.0, SeaConfig()), (math.nan, SeaConfig())], 1.0, r"^event start times must be finite"),
+        ([(0.0, SeaConfig()), (0.0, SeaConfig())], 0.0, r"^event start times must increase"),
+        ([(0.0, SeaConfig())], math.inf, r"^crossfade_s must be finite and >= 0"),
+    ],
+)
+def test_schedule_errors_say_what_is_wrong(events: list, fade: float, match: str) -> None:
+    with pytest.raises(SeaConfigError, match=match):
+        SeaSchedule(events, fade)
+
+
+def test_close_events_and_a_fade_as_long_as_the_gap_are_accepted() -> None:
+    schedule = SeaSchedule([(0.0, SeaConfig()), (0.5, SeaConfig(sea_state=2))], 0.5)
+    assert schedule.active(0.6) == 1
+    SeaSchedule([(0.0, SeaConfig()), (10.0, SeaConfig())], 10.0)
+
+
+def full_pair() -> tuple[SeaSchedule, list[waves.WaveLoads]]:
+    """Two full-model seas (the loads depend on x), switched at 100 s with a 10 s fade."""
+    cfgs = [
+        SeaConfig(sea_state=3, load_model="full", c_m2=0.2),
+        SeaConfig(sea_state=5, load_model="full", seed=2, c_m2=0.2),
+    ]
+    singles = [waves.make_wave_loads(c) for c in cfgs]
+    return SeaSchedule([(0.0, cfgs[0]), (100.0, cfgs[1])], 10.0), singles
+
+
+def test_a_single_sea_schedule_is_that_sea() -> None:
+    cfg = SeaConfig(sea_state=4, load_model="full", seed=5, c_m2=0.2)
+    schedule, single = SeaSchedule([(30.0, cfg)]), waves.make_wave_loads(cfg)
+    x = state(h=12.0, theta=0.03)
+    for t in (0.0, 31.7, 500.25):
+        assert schedule.load(t, x) == single.load(t, x)
+        np.testing.assert_array_equal(schedule(t, x), single(t, x))
+        assert schedule.elevation_at(t) == single.elevation_at(t)
+
+
+@pytest.mark.parametrize("t", [50.0, 100.0, 102.5, 107.5, 110.0, 150.0])
+def test_two_full_seas_blend_by_the_fade_weight(t: float) -> None:
+    schedule, singles = full_pair()
+    x = state(h=8.0, theta=0.04)
+    # From 100 s on the second sea, its weight (t - 100) / 10 within [0, 1].
+    alpha = 1.0 if t < 100.0 else min((t - 100.0) / 10.0, 1.0)
+    k = 0 if t < 100.0 else 1
+    expected = alpha * np.array(singles[k].load(t, x))
+    v = alpha * singles[k].elevation_at(t)
+    if k == 1:
+        expected = expected + (1.0 - alpha) * np.array(singles[0].load(t, x))
+        v = v + (1.0 - alpha) * singles[0].elevation_at(t)
+    np.testing.assert_allclose(schedule.load(t, x), expected, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(schedule(t, x), expected, rtol=1e-12, atol=1e-9)
+    assert schedule.elevation_at(t) == pytest.approx(v, rel=1e-12, abs=1e-12)
+    assert schedule.active(t) == k
+
+
+def test_a_one_second_fade_is_a_fade() -> None:
+    schedule = SeaSchedule([(0.0, SeaConfig(sea_state=1)), (100.0, SeaConfig(sea_state=6))], 1.0)
+    singles = [waves.make_wave_loads(c) for c in (SeaConfig(sea_state=1), SeaConfig(sea_state=6))]
+    x = state()
+    mid = 0.5 * (np.array(singles[0].load(100.5, x)) + np.array(singles[1].load(100.5, x)))
+    np.testing.assert_allclose(schedule.load(100.5, x), mid, rtol=1e-12)
+    _, alpha = schedule.weights(np.array([100.5]))
+    assert alpha[0] == pytest.approx(0.5)
+
+
+def test_scalar_and_array_elevations_have_float_types() -> None:
+    schedule, _ = full_pair()
+    assert isinstance(schedule.elevation_ft(105.0), float)
+    assert schedule.elevation_ft(np.array([5.0, 105.0])).dtype == np.float64
+    single = waves.make_wave_loads(SeaConfig(sea_state=3))
+    assert isinstance(single.elevation_ft(105.0), float)
+
+
 # --- configuration ---------------------------------------------------------------
 
 
@@ -485,6 +764,17 @@ def test_config_defaults_and_toml_loading() -> None:
     assert cfg == SeaConfig(sea_state=6, spectrum="standard", seed=4)
     with pytest.raises(ConfigError, match="sea state must be one of"):
         from_mapping(SeaConfig, {"sea_state": 9})
+
+
+def test_the_band_edges_of_hs() -> None:
+    # Table 2.2's bands are (lo, hi]; sea state 0 is H_s = 0 exactly.
+    assert SeaConfig(sea_state=0, hs_m=0.0).significant_height_m == 0.0
+    assert SeaConfig(sea_state=1, hs_m=0.05).significant_height_m == 0.05
+    assert SeaConfig(sea_state=4, hs_m=2.5).significant_height_m == 2.5
+    with pytest.raises(SeaConfigError, match=r"outside sea state 4's band \(1.25, 2.5\]"):
+        SeaConfig(sea_state=4, hs_m=1.25)
+    with pytest.raises(SeaConfigError, match=r"^c_m2 must be finite, got nan$"):
+        SeaConfig(c_m2=math.nan)
 
 
 # --- scalar paths and memoised values ---------------------------------------------
