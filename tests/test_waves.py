@@ -101,7 +101,9 @@ def test_cumulative_energy_closed_form(form: str, hs: float) -> None:
 
 
 def test_cumulative_energy_of_a_calm_sea_and_below_zero_frequency_is_zero() -> None:
-    np.testing.assert_array_equal(waves.pm_cumulative_energy([0.5, 2.0], 0.0), [0.0, 0.0])
+    calm = waves.pm_cumulative_energy([0.5, 2.0], 0.0)
+    assert calm.shape == (2,)
+    np.testing.assert_array_equal(calm, [0.0, 0.0])
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # w = 0: w^-4 is inf, exp(-inf) = 0, and no warning
         np.testing.assert_array_equal(waves.pm_cumulative_energy([0.0], 1.0), [0.0])
