@@ -17,6 +17,7 @@ from autopilot import vehicle
 from autopilot.estimator import (
     DepthSensorMonitor,
     EstimatorConfig,
+    EstimatorOutput,
     KalmanEstimator,
     Measurement,
     PassThroughEstimator,
@@ -612,3 +613,46 @@ def test_kalman_sample_time_is_checked_and_kept() -> None:
         with pytest.raises(ValueError, match="sample time must be positive and finite"):
             KalmanEstimator(dt)
     assert KalmanEstimator(0.25).dt == 0.25
+
+
+def _stuck_depth_run(config: EstimatorConfig, n: int) -> list[EstimatorOutput]:
+    """The Kalman filter at 30 ft with its depth reading stuck there while the pitch
+    swings by +-0.01 rad (period 4 s, rate readings to match), planes still."""
+    est = KalmanEstimator(DT, config)
+    est.reset([0.0, 0.0, 0.0, 30.0])
+    out = []
+    for k in range(n):
+        phase = 2.0 * math.pi * k * DT / 4.0
+        meas = Measurement(
+            depth_ft=30.0,
+            pitch_rad=0.01 * math.sin(phase),
+            pitch_rate_rad_s=0.01 * 2.0 * math.pi / 4.0 * math.cos(phase),
+        )
+        out.append(est.update(meas, np.zeros(3)))
+    return out
+
+
+def test_a_distrusted_depth_sensor_leaves_the_heave_load_at_its_slow_mean() -> None:
+    """Once the monitor distrusts the stuck sensor, a_w is its low-pass mean (time
+    constant depth_monitor_load_s) of the filter's a_w up to then, and stays there: a_w
+    is a random walk in the model and the pitch readings no longer correct it."""
+    out = _stuck_depth_run(EstimatorConfig(depth_monitor=True), 80)
+    trusted = [o.depth_trusted for o in out]
+    assert False in trusted
+    k_fault = trusted.index(False)
+    assert all(trusted[:k_fault]) and not any(trusted[k_fault:])
+    a_w = [float(o.disturbance_hat[0]) for o in out]
+    # The update at tick k >= 1 tracks its prediction of a_w, which is a_w of tick k - 1;
+    # the first value is taken as it is, then the exact low-pass over dt.
+    alpha = 1.0 - math.exp(-DT / EstimatorConfig().depth_monitor_load_s)
+    mean = a_w[0]
+    for k in range(2, k_fault):
+        mean += alpha * (a_w[k - 1] - mean)
+    assert a_w[k_fault] == pytest.approx(mean, rel=1e-12, abs=1e-15)
+    assert abs(a_w[k_fault - 1] - mean) > 1e3 * abs(a_w[k_fault] - mean)
+    assert all(v == a_w[k_fault] for v in a_w[k_fault:])
+
+
+def test_without_the_monitor_a_stuck_depth_sensor_stays_trusted() -> None:
+    assert KalmanEstimator(DT).depth_monitor is None
+    assert all(o.depth_trusted for o in _stuck_depth_run(EstimatorConfig(), 80))
