@@ -656,3 +656,21 @@ def test_a_distrusted_depth_sensor_leaves_the_heave_load_at_its_slow_mean() -> N
 def test_without_the_monitor_a_stuck_depth_sensor_stays_trusted() -> None:
     assert KalmanEstimator(DT).depth_monitor is None
     assert all(o.depth_trusted for o in _stuck_depth_run(EstimatorConfig(), 80))
+
+
+def test_the_filter_measures_the_four_vehicle_states_and_needs_the_3_state_model() -> None:
+    m = augmented_model(vehicle.full_model(THESIS_SUBMARINE), THESIS_SUBMARINE.speed_ft_s)
+    # Sensors read [w, Q, theta, h]; a_w and a_q are only estimated.
+    np.testing.assert_array_equal(m.C, np.eye(6)[:4])
+    with pytest.raises(
+        ValueError, match=r"^design model must have the 3 states of \(2.4\), got 2$"
+    ):
+        augmented_model(vehicle.reduced_model(THESIS_SUBMARINE), THESIS_SUBMARINE.speed_ft_s)
+
+
+def test_configuration_messages_and_the_monitor_sample_count_edge() -> None:
+    with pytest.raises(ValueError, match=r"^kind must be 'kalman' or 'pass_through', got 'ekf'$"):
+        EstimatorConfig(kind="ekf")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"^depth_monitor_samples must be >= 1, got 0$"):
+        EstimatorConfig(depth_monitor_samples=0)
+    assert EstimatorConfig(depth_monitor_samples=1).depth_monitor_samples == 1
