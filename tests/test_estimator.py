@@ -674,3 +674,51 @@ def test_configuration_messages_and_the_monitor_sample_count_edge() -> None:
     with pytest.raises(ValueError, match=r"^depth_monitor_samples must be >= 1, got 0$"):
         EstimatorConfig(depth_monitor_samples=0)
     assert EstimatorConfig(depth_monitor_samples=1).depth_monitor_samples == 1
+
+
+@pytest.mark.parametrize("away", ["gap", "shallow"])
+def test_a_reading_stuck_across_a_gap_or_a_shallow_spell_is_counted_from_its_return(
+    away: str,
+) -> None:
+    """The stuck check restarts like the window: after a gap longer than the window (5
+    ticks here, window 4) or readings above the minimum depth (2 ticks: shorter than the
+    window, so no gap), a reading unchanged since before is stuck a full window after its
+    return, at the 5th reading back, once the pitch moves."""
+    mon = _monitor()
+    r = math.radians(EstimatorConfig().depth_monitor_pitch_motion_deg)
+    for _ in range(3):  # stuck at 30 ft, but level: not yet seen
+        mon.update(0.0, 30.0, 30.0, 0.0)
+    for _ in range(5 if away == "gap" else 2):
+        if away == "gap":
+            mon.update(0.0, None, 30.0, 0.0)
+        else:
+            mon.update(0.0, 30.0, 3.0, 0.0)  # the filter's depth above 5 ft: not watched
+    faulty = []
+    for i in range(8):  # back, the same reading, pitching by twice the motion threshold
+        mon.update(0.0, 30.0, 30.0, 2.0 * r * (i % 2))
+        faulty.append(mon.faulty)
+    assert faulty.index(True) == 4
+
+
+def test_two_pitch_readings_a_window_apart_show_the_motion() -> None:
+    mon = _monitor()
+    r = math.radians(EstimatorConfig().depth_monitor_pitch_motion_deg)
+    pitch = {1: 0.0, 5: 2.0 * r}  # the attitude sensor heard twice only
+    faulty = []
+    for k in range(1, 8):
+        mon.update(0.0, 30.0, 30.0, pitch.get(k))
+        faulty.append(mon.faulty)
+    assert faulty.index(True) == 4  # the 5th tick: a window of unchanged readings
+
+
+def test_a_window_of_one_interval_compares_consecutive_readings() -> None:
+    cfg = EstimatorConfig(
+        depth_monitor=True,
+        depth_monitor_window_s=0.5,
+        depth_monitor_samples=1,
+        depth_monitor_threshold_ft=0.5,
+    )
+    mon = DepthSensorMonitor(cfg, 0.5)  # window = dt: two readings
+    mon.update(0.0, 30.0, 30.0, 0.0)
+    assert mon.update(0.0, 31.0, 30.0, 0.01) == pytest.approx(30.0)  # the 1 ft step found
+    assert (mon.steps, mon.bias_ft) == (1, pytest.approx(1.0))
