@@ -17,6 +17,7 @@ from autopilot import vehicle
 from autopilot.estimator import (
     DepthSensorMonitor,
     EstimatorConfig,
+    EstimatorOutput,
     KalmanEstimator,
     Measurement,
     PassThroughEstimator,
@@ -612,3 +613,112 @@ def test_kalman_sample_time_is_checked_and_kept() -> None:
         with pytest.raises(ValueError, match="sample time must be positive and finite"):
             KalmanEstimator(dt)
     assert KalmanEstimator(0.25).dt == 0.25
+
+
+def _stuck_depth_run(config: EstimatorConfig, n: int) -> list[EstimatorOutput]:
+    """The Kalman filter at 30 ft with its depth reading stuck there while the pitch
+    swings by +-0.01 rad (period 4 s, rate readings to match), planes still."""
+    est = KalmanEstimator(DT, config)
+    est.reset([0.0, 0.0, 0.0, 30.0])
+    out = []
+    for k in range(n):
+        phase = 2.0 * math.pi * k * DT / 4.0
+        meas = Measurement(
+            depth_ft=30.0,
+            pitch_rad=0.01 * math.sin(phase),
+            pitch_rate_rad_s=0.01 * 2.0 * math.pi / 4.0 * math.cos(phase),
+        )
+        out.append(est.update(meas, np.zeros(3)))
+    return out
+
+
+def test_a_distrusted_depth_sensor_leaves_the_heave_load_at_its_slow_mean() -> None:
+    """Once the monitor distrusts the stuck sensor, a_w is its low-pass mean (time
+    constant depth_monitor_load_s) of the filter's a_w up to then, and stays there: a_w
+    is a random walk in the model and the pitch readings no longer correct it."""
+    out = _stuck_depth_run(EstimatorConfig(depth_monitor=True), 80)
+    trusted = [o.depth_trusted for o in out]
+    assert False in trusted
+    k_fault = trusted.index(False)
+    assert all(trusted[:k_fault]) and not any(trusted[k_fault:])
+    a_w = [float(o.disturbance_hat[0]) for o in out]
+    # The update at tick k >= 1 tracks its prediction of a_w, which is a_w of tick k - 1;
+    # the first value is taken as it is, then the exact low-pass over dt.
+    alpha = 1.0 - math.exp(-DT / EstimatorConfig().depth_monitor_load_s)
+    mean = a_w[0]
+    for k in range(2, k_fault):
+        mean += alpha * (a_w[k - 1] - mean)
+    assert a_w[k_fault] == pytest.approx(mean, rel=1e-12, abs=1e-15)
+    assert abs(a_w[k_fault - 1] - mean) > 1e3 * abs(a_w[k_fault] - mean)
+    assert all(v == a_w[k_fault] for v in a_w[k_fault:])
+
+
+def test_without_the_monitor_a_stuck_depth_sensor_stays_trusted() -> None:
+    assert KalmanEstimator(DT).depth_monitor is None
+    assert all(o.depth_trusted for o in _stuck_depth_run(EstimatorConfig(), 80))
+
+
+def test_the_filter_measures_the_four_vehicle_states_and_needs_the_3_state_model() -> None:
+    m = augmented_model(vehicle.full_model(THESIS_SUBMARINE), THESIS_SUBMARINE.speed_ft_s)
+    # Sensors read [w, Q, theta, h]; a_w and a_q are only estimated.
+    np.testing.assert_array_equal(m.C, np.eye(6)[:4])
+    with pytest.raises(
+        ValueError, match=r"^design model must have the 3 states of \(2.4\), got 2$"
+    ):
+        augmented_model(vehicle.reduced_model(THESIS_SUBMARINE), THESIS_SUBMARINE.speed_ft_s)
+
+
+def test_configuration_messages_and_the_monitor_sample_count_edge() -> None:
+    with pytest.raises(ValueError, match=r"^kind must be 'kalman' or 'pass_through', got 'ekf'$"):
+        EstimatorConfig(kind="ekf")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"^depth_monitor_samples must be >= 1, got 0$"):
+        EstimatorConfig(depth_monitor_samples=0)
+    assert EstimatorConfig(depth_monitor_samples=1).depth_monitor_samples == 1
+
+
+@pytest.mark.parametrize("away", ["gap", "shallow"])
+def test_a_reading_stuck_across_a_gap_or_a_shallow_spell_is_counted_from_its_return(
+    away: str,
+) -> None:
+    """The stuck check restarts like the window: after a gap longer than the window (5
+    ticks here, window 4) or readings above the minimum depth (2 ticks: shorter than the
+    window, so no gap), a reading unchanged since before is stuck a full window after its
+    return, at the 5th reading back, once the pitch moves."""
+    mon = _monitor()
+    r = math.radians(EstimatorConfig().depth_monitor_pitch_motion_deg)
+    for _ in range(3):  # stuck at 30 ft, but level: not yet seen
+        mon.update(0.0, 30.0, 30.0, 0.0)
+    for _ in range(5 if away == "gap" else 2):
+        if away == "gap":
+            mon.update(0.0, None, 30.0, 0.0)
+        else:
+            mon.update(0.0, 30.0, 3.0, 0.0)  # the filter's depth above 5 ft: not watched
+    faulty = []
+    for i in range(8):  # back, the same reading, pitching by twice the motion threshold
+        mon.update(0.0, 30.0, 30.0, 2.0 * r * (i % 2))
+        faulty.append(mon.faulty)
+    assert faulty.index(True) == 4
+
+
+def test_two_pitch_readings_a_window_apart_show_the_motion() -> None:
+    mon = _monitor()
+    r = math.radians(EstimatorConfig().depth_monitor_pitch_motion_deg)
+    pitch = {1: 0.0, 5: 2.0 * r}  # the attitude sensor heard twice only
+    faulty = []
+    for k in range(1, 8):
+        mon.update(0.0, 30.0, 30.0, pitch.get(k))
+        faulty.append(mon.faulty)
+    assert faulty.index(True) == 4  # the 5th tick: a window of unchanged readings
+
+
+def test_a_window_of_one_interval_compares_consecutive_readings() -> None:
+    cfg = EstimatorConfig(
+        depth_monitor=True,
+        depth_monitor_window_s=0.5,
+        depth_monitor_samples=1,
+        depth_monitor_threshold_ft=0.5,
+    )
+    mon = DepthSensorMonitor(cfg, 0.5)  # window = dt: two readings
+    mon.update(0.0, 30.0, 30.0, 0.0)
+    assert mon.update(0.0, 31.0, 30.0, 0.01) == pytest.approx(30.0)  # the 1 ft step found
+    assert (mon.steps, mon.bias_ft) == (1, pytest.approx(1.0))
