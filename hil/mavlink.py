@@ -39,6 +39,10 @@ dialect module) and ``mavutil`` from here, never from pymavlink directly.
   wait in their queues (``recv`` waits for the refill no longer than its
   timeout). A udpin link answers only sources that sent a good (authenticated,
   on a signed link) message.
+- Sending packs with ``pack_message``: the bytes pymavlink's ``MAVLink.send`` would
+  write (signature included), from a per-type layout read off the dialect's generated
+  classes, without pymavlink's per-message header objects and CRC wrappers; a test
+  holds it to pymavlink's bytes for every message type of the dialect.
 - Sending never raises for a message that cannot be packed (a field out of its
   wire type's range): it is dropped, counted in ``unsendable`` and logged.
 - Signing (``signing_key_file``): MAVLink 2 signing as the standard specifies,
@@ -64,6 +68,7 @@ import collections
 import hashlib
 import logging
 import math
+import operator
 import os
 import secrets
 import select
@@ -71,7 +76,7 @@ import socket
 import stat
 import struct
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final, Literal, Protocol, get_args
@@ -115,6 +120,7 @@ __all__ = [
     "load_signing_key",
     "mavlink",
     "mavutil",
+    "pack_message",
     "unsigned_packet",
     "write_signing_key",
 ]
@@ -228,6 +234,87 @@ def unsigned_packet(buf: bytes | bytearray) -> bytes:
     return bytes(body) + struct.pack("<H", crc.crc)
 
 
+_HEADER_V2: Final = struct.Struct("<BBBBBBBHB")
+_CRC: Final = struct.Struct("<H")
+#: The signature block's link id and timestamp: "<BQ" cut to 7 bytes (a 48-bit timestamp).
+_SIGNATURE_HEAD: Final = struct.Struct("<BQ")
+_MARKER_V2: Final = mavlink.PROTOCOL_MARKER_V2
+_x25crc = mavlink.x25crc
+
+
+class _Layout:
+    """How one message type packs: its payload's struct, its field values in wire order
+    (as its generated ``pack`` reads them), its id and CRC extra byte."""
+
+    __slots__ = ("crc_extra", "msg_id", "payload", "values")
+
+    def __init__(self, msg_type: type[mavlink.MAVLink_message]) -> None:
+        types = dict(zip(msg_type.fieldnames, msg_type.fieldtypes, strict=True))
+        # A char field packs from its raw bytes ("_<name>_raw"), an array element by element.
+        names = [
+            f"_{name}_raw" if types[name] == "char" else name
+            for name in msg_type.ordered_fieldnames
+        ]
+        wire = zip(msg_type.ordered_fieldnames, msg_type.array_lengths, strict=True)
+        arrays = [length if types[name] != "char" else 0 for name, length in wire]
+        getter = operator.attrgetter(*names)  # one name: the value itself, not a tuple
+        fields: Callable[[mavlink.MAVLink_message], Sequence[object]] = (
+            getter if len(names) > 1 else lambda msg: (getter(msg),)
+        )
+        self.payload: Callable[..., bytes] = msg_type.unpacker.pack
+        self.values = (lambda msg: _flattened(fields(msg), arrays)) if any(arrays) else fields
+        self.msg_id: int = msg_type.id
+        self.crc_extra = bytes((msg_type.crc_extra,))
+
+
+def _flattened(values: Sequence[object], arrays: list[int]) -> list[object]:
+    """Field values with each array field's elements in its place (indexed as pymavlink's
+    ``pack`` indexes them: a short array raises IndexError, extra elements are ignored)."""
+    flat: list[object] = []
+    for value, length in zip(values, arrays, strict=True):
+        if length:
+            flat.extend([value[i] for i in range(length)])  # type: ignore[index]
+        else:
+            flat.append(value)
+    return flat
+
+
+_LAYOUTS: dict[type[mavlink.MAVLink_message], _Layout] = {}
+
+
+def pack_message(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> tuple[bytes, bytes]:
+    """``msg.pack(mav)`` as MAVLink 2 without pymavlink's per-message layers: the packet
+    (byte for byte what pymavlink packs: header with ``mav``'s sequence and ids, payload
+    with its trailing zeros cut, CRC with the CRC extra byte, and on a signing ``mav``
+    the signature block, stepping ``mav.signing.timestamp`` as pymavlink does), and the
+    same packet unsigned (``unsigned_packet`` of it; the packet itself when not signed).
+    The message's buffer (``get_msgbuf``) is set to the packet as pymavlink sets it.
+
+    Like ``msg.pack``, it leaves ``mav.seq`` alone and raises (struct.error,
+    OverflowError, TypeError, IndexError) for a value its wire type cannot hold,
+    before anything changes."""
+    layout = _LAYOUTS.get(type(msg))
+    if layout is None:
+        layout = _LAYOUTS[type(msg)] = _Layout(type(msg))
+    payload = layout.payload(*layout.values(msg))
+    # MAVLink 2 drops a payload's trailing zero bytes, keeping at least one.
+    payload = payload.rstrip(b"\0") or payload[:1]
+    signing, msg_id = mav.signing, layout.msg_id
+    ids = (mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
+    unsigned = _HEADER_V2.pack(_MARKER_V2, len(payload), 0, 0, *ids) + payload
+    unsigned += _CRC.pack(_x25crc(unsigned[1:] + layout.crc_extra).crc)
+    if not signing.sign_outgoing:
+        msg._msgbuf = bytearray(unsigned)
+        return unsigned, unsigned
+    packet = _HEADER_V2.pack(_MARKER_V2, len(payload), _SIGNED, 0, *ids) + payload
+    packet += _CRC.pack(_x25crc(packet[1:] + layout.crc_extra).crc)
+    packet += _SIGNATURE_HEAD.pack(signing.link_id, signing.timestamp)[:7]
+    packet += hashlib.sha256(signing.secret_key + packet).digest()[:6]
+    signing.timestamp += 1
+    msg._msgbuf = bytearray(packet)
+    return packet, unsigned
+
+
 def _check_signature(
     mav: mavlink.MAVLink, msgbuf: bytearray, src_system: int, src_component: int
 ) -> bool:
@@ -298,28 +385,21 @@ class UdpLinkConfig:
         _check_link_id(self.signing_link_id)
 
 
-class _Packets:
-    """Where pymavlink writes packed packets during ``send_all``, to be sent together."""
-
-    def __init__(self) -> None:
-        self.parts: list[bytes] = []
-
-    def write(self, buf: bytes | bytearray) -> None:
-        self.parts.append(bytes(buf))
-
-    def datagrams(self, limit: int) -> Iterator[bytes]:
-        """The packets joined in order into datagrams of at most ``limit`` bytes (a
-        longer packet alone)."""
-        batch: list[bytes] = []
-        size = 0
-        for part in self.parts:
-            if batch and size + len(part) > limit:
-                yield b"".join(batch)
-                batch, size = [], 0
-            batch.append(part)
-            size += len(part)
-        if batch:
-            yield b"".join(batch)
+def _datagrams(packets: list[bytes], limit: int) -> list[bytes]:
+    """``packets`` joined in order into datagrams of at most ``limit`` bytes (a longer
+    packet alone)."""
+    datagrams: list[bytes] = []
+    batch: list[bytes] = []
+    size = 0
+    for packet in packets:
+        if batch and size + len(packet) > limit:
+            datagrams.append(b"".join(batch))
+            batch, size = [], 0
+        batch.append(packet)
+        size += len(packet)
+    if batch:
+        datagrams.append(b"".join(batch))
+    return datagrams
 
 
 class _Inbox:
@@ -539,27 +619,29 @@ class MavEndpoint:
         self._check_open()
         if not self.peers:
             return 0
-        mav, packets = self._conn.mav, _Packets()
-        real_file, mav.file = mav.file, packets  # pymavlink's own send packs and counts
-        sent = []
-        try:
-            for msg in messages:
-                try:
-                    mav.send(msg)
-                except (struct.error, ValueError, OverflowError, TypeError) as exc:
-                    self.unsendable += 1
-                    log.warning("cannot pack %s: %s", msg.get_type(), exc)
-                    continue
-                sent.append(msg)
-        finally:
-            mav.file = real_file
+        mav = self._conn.mav
+        packets: list[bytes] = []
+        logged: list[bytes] = []
+        for msg in messages:
+            try:
+                packet, unsigned = pack_message(mav, msg)
+            except (struct.error, ValueError, OverflowError, TypeError) as exc:
+                self.unsendable += 1
+                log.warning("cannot pack %s: %s", msg.get_type(), exc)
+                continue
+            # What pymavlink's MAVLink.send does after packing.
+            mav.seq = (mav.seq + 1) % 256
+            mav.total_packets_sent += 1
+            mav.total_bytes_sent += len(packet)
+            packets.append(packet)
+            logged.append(unsigned)
         self.sent_at_s = time.time()
-        for datagram in packets.datagrams(MAX_DATAGRAM_BYTES):
+        for datagram in _datagrams(packets, MAX_DATAGRAM_BYTES):
             self._conn.write(datagram)
-        self.sent += len(sent)
-        if self._tlog is not None and sent:
-            self._tlog.write_records([self._logged(m) for m in sent], None)
-        return len(sent)
+        self.sent += len(packets)
+        if self._tlog is not None and logged:
+            self._tlog.write_records(logged, None)
+        return len(packets)
 
     def recv(self, timeout_s: float) -> mavlink.MAVLink_message | None:
         """The next good message, waiting at most ``timeout_s`` s; None if none came.

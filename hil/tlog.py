@@ -39,7 +39,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Final, NamedTuple
 
-from hil.mavlink import mavlink, mavutil
+from hil.mavlink import mavlink, mavutil, pack_message
 
 _STAMP: Final = struct.Struct(">Q")
 _MAX_STAMP_USEC: Final = 2**64 - 1
@@ -110,9 +110,9 @@ class TlogWriter:
         All are stamped ``time_usec`` (None: the clock, read per record). A message
         that fails to pack raises before any record of the call is written.
         """
-        packets = []
+        packets: list[mavlink.MAVLink_message | bytes | bytearray] = []
         for msg in messages:
-            packets.append(msg.pack(mav))
+            packets.append(pack_message(mav, msg)[0])  # msg.pack(mav), byte for byte
             # What MAVLink.send does after packing, so the log's sequence numbers run on.
             mav.seq = (mav.seq + 1) % 256
         self.write_records(packets, time_usec)
