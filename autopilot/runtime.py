@@ -139,7 +139,7 @@ from hil.gcs_endpoints import EndpointGroup, EndpointUrl, check_free, open_endpo
 from hil.mavlink import MavEndpoint, UdpLinkConfig
 from hil.secoc import load_key
 from hil.sensor_link import SensorDecoder, SensorSample
-from hil.tlog import TlogWriter, wall_clock_usec
+from hil.tlog import BATCHED_FLUSH_RECORDS, TlogWriter, wall_clock_usec
 from vehicles import DEFAULT_VEHICLE, load_vehicle
 
 log = logging.getLogger(__name__)
@@ -481,9 +481,14 @@ class AutopilotRuntime:
         tlog = None
         if tlog_path is not None:
             # Lockstep logs: the run's start plus the simulation clock (one time base for
-            # every log of the run, and two runs with one start give identical files).
-            clock = self._log_usec if self.config.clock == "lockstep" else wall_clock_usec
-            tlog = TlogWriter(tlog_path, clock_usec=clock)
+            # every log of the run, and two runs with one start give identical files),
+            # flushed in batches (read after the run).
+            if self.config.clock == "lockstep":
+                tlog = TlogWriter(
+                    tlog_path, clock_usec=self._log_usec, flush_every_records=BATCHED_FLUSH_RECORDS
+                )
+            else:
+                tlog = TlogWriter(tlog_path, clock_usec=wall_clock_usec)
             self._tlogs.append(tlog)
         if link.role == "udpin" and link.port:
             # pymavlink binds with SO_REUSEADDR: a port in use would be shared, not refused.

@@ -16,7 +16,8 @@ most one flush at its end, so the truth log costs one flush per tick, not one
 per record. With the default, every record has reached the operating system
 when the call that wrote it returns: a record per ``write``, a whole tick per
 ``write_messages``. A crash during a call can lose that call's records, never an
-earlier call's.
+earlier call's. Lockstep runs batch more (``BATCHED_FLUSH_RECORDS``): the same records,
+fewer write calls.
 What was flushed survives a crash of the process (not of the machine: there is
 no fsync). A crash can cut the last record short; ``read_tlog`` reads up to the
 damage and says where it stopped.
@@ -42,6 +43,11 @@ from typing import Final, NamedTuple
 from hil.mavlink import mavlink, mavutil, pack_message
 
 _STAMP: Final = struct.Struct(">Q")
+#: ``flush_every_records`` of a lockstep run's logs: they are read once the run is over, so
+#: they flush on ``flush_interval_s`` (or a full buffer) rather than at every tick's records,
+#: which cost each process a write call per tick on the lockstep path. A crash of the
+#: process can lose the records of the last interval (0.5 s of wall time by default).
+BATCHED_FLUSH_RECORDS: Final = 1 << 16
 _MAX_STAMP_USEC: Final = 2**64 - 1
 
 

@@ -86,7 +86,7 @@ from hil.gcs_sync import GcsSyncConfig, SyncClient, SyncTimeoutError
 from hil.mavlink import MavEndpoint, UdpLinkConfig, mavlink
 from hil.secoc import load_key
 from hil.sensor_link import encode_sensors, encode_truth
-from hil.tlog import TlogWriter, wall_clock_usec
+from hil.tlog import BATCHED_FLUSH_RECORDS, TlogWriter, wall_clock_usec
 from plant_sim.actuators import ActuatorConfig
 from plant_sim.events import EventTransition, faults_from_toml
 from plant_sim.plant import Plant, PlantConfig
@@ -427,8 +427,11 @@ class PlantProcess:
     def _open_tlog(self, path: str | None) -> TlogWriter | None:
         if path is None:
             return None
-        stamp = self._log_usec if self.config.clock == "lockstep" else wall_clock_usec
-        return TlogWriter(path, clock_usec=stamp)
+        if self.config.clock == "lockstep":
+            return TlogWriter(
+                path, clock_usec=self._log_usec, flush_every_records=BATCHED_FLUSH_RECORDS
+            )
+        return TlogWriter(path, clock_usec=wall_clock_usec)
 
     def _log_usec(self) -> int:
         """Lockstep log stamp: the run's start plus the simulation time (us)."""
