@@ -239,7 +239,16 @@ _CRC: Final = struct.Struct("<H")
 #: The signature block's link id and timestamp: "<BQ" cut to 7 bytes (a 48-bit timestamp).
 _SIGNATURE_HEAD: Final = struct.Struct("<BQ")
 _MARKER_V2: Final = mavlink.PROTOCOL_MARKER_V2
-_x25crc = mavlink.x25crc
+
+if mavlink.mcrf4xx is not None:  # fastcrc's C CRC, what pymavlink's x25crc calls when it has it
+
+    def _x25crc(data: bytes) -> int:
+        return int(mavlink.mcrf4xx(data, 0xFFFF))
+
+else:
+
+    def _x25crc(data: bytes) -> int:
+        return int(mavlink.x25crc(data).crc)
 
 
 class _Layout:
@@ -268,12 +277,16 @@ class _Layout:
 
 
 def _flattened(values: Sequence[object], arrays: list[int]) -> list[object]:
-    """Field values with each array field's elements in its place (indexed as pymavlink's
-    ``pack`` indexes them: a short array raises IndexError, extra elements are ignored)."""
+    """Field values with each array field's first elements in its place, as pymavlink's
+    ``pack`` reads them (element by element: a short array raises IndexError, extra
+    elements are ignored)."""
     flat: list[object] = []
     for value, length in zip(values, arrays, strict=True):
         if length:
-            flat.extend([value[i] for i in range(length)])  # type: ignore[index]
+            elements = value[:length]  # type: ignore[index]
+            if len(elements) < length:
+                raise IndexError(f"an array field of {len(elements)} elements, {length} needed")
+            flat.extend(elements)
         else:
             flat.append(value)
     return flat
@@ -302,12 +315,12 @@ def pack_message(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> tuple[by
     signing, msg_id = mav.signing, layout.msg_id
     ids = (mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
     unsigned = _HEADER_V2.pack(_MARKER_V2, len(payload), 0, 0, *ids) + payload
-    unsigned += _CRC.pack(_x25crc(unsigned[1:] + layout.crc_extra).crc)
+    unsigned += _CRC.pack(_x25crc(unsigned[1:] + layout.crc_extra))
     if not signing.sign_outgoing:
         msg._msgbuf = bytearray(unsigned)
         return unsigned, unsigned
     packet = _HEADER_V2.pack(_MARKER_V2, len(payload), _SIGNED, 0, *ids) + payload
-    packet += _CRC.pack(_x25crc(packet[1:] + layout.crc_extra).crc)
+    packet += _CRC.pack(_x25crc(packet[1:] + layout.crc_extra))
     packet += _SIGNATURE_HEAD.pack(signing.link_id, signing.timestamp)[:7]
     packet += hashlib.sha256(signing.secret_key + packet).digest()[:6]
     signing.timestamp += 1
