@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hil.mavlink import mavlink, mavutil
-from hil.tlog import TlogWriter, read_tlog
+from hil.tlog import BATCHED_FLUSH_RECORDS, TlogWriter, read_tlog
 
 WALL_LIKE_USEC = 1_700_000_000_123_457  # an epoch stamp whose float seconds are not exact
 
@@ -231,6 +231,28 @@ def test_batched_flushing_policy(tmp_path: Path) -> None:
     finally:
         log.close()
     assert len(list(read_tlog(path))) == 4
+
+
+def test_a_lockstep_log_flushes_on_its_interval_and_holds_the_same_bytes(tmp_path: Path) -> None:
+    """BATCHED_FLUSH_RECORDS (a lockstep run's logs): a tick's records stay in the writer
+    until the interval passes or the log closes, and the file is the one a writer that
+    flushes every call gives."""
+    per_call, batched = tmp_path / "per_call.tlog", tmp_path / "batched.tlog"
+    ticks = [_messages(10) for _ in range(3)]
+    with TlogWriter(per_call) as log:
+        mav = _mav()
+        for k, tick in enumerate(ticks):
+            log.write_messages(mav, tick, k)
+    log = TlogWriter(batched, flush_every_records=BATCHED_FLUSH_RECORDS, flush_interval_s=3600.0)
+    try:
+        mav = _mav()
+        for k, tick in enumerate(ticks):
+            log.write_messages(mav, tick, k)
+            assert batched.stat().st_size == 0
+    finally:
+        log.close()
+    assert batched.read_bytes() == per_call.read_bytes()
+    assert len(list(read_tlog(batched))) == 30
 
 
 def test_bad_input_is_refused(tmp_path: Path) -> None:
