@@ -642,7 +642,8 @@ class MavEndpoint:
                 self.unsendable += 1
                 log.warning("cannot pack %s: %s", msg.get_type(), exc)
                 continue
-            # What pymavlink's MAVLink.send does after packing.
+            # What pymavlink's MAVLink.send does after packing (but its send_callback,
+            # which nothing in the project sets, is not called).
             mav.seq = (mav.seq + 1) % 256
             mav.total_packets_sent += 1
             mav.total_bytes_sent += len(packet)
