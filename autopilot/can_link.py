@@ -26,6 +26,7 @@ from typing import Any, Final
 import can
 import numpy as np
 
+from autopilot.health import fresh
 from autopilot.modes import CRITICAL, INFO, Event, ServoReport
 from hil.can_db import (
     AUTOPILOT,
@@ -89,7 +90,7 @@ class _NodeStatus:
     intrusion: bool = False
 
     def fresh(self, now_s: float, timeout_s: float) -> bool:
-        return self.last_s is not None and now_s - self.last_s <= timeout_s
+        return fresh(self.last_s, now_s, timeout_s)
 
 
 class VehicleCan:

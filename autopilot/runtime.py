@@ -102,6 +102,7 @@ from autopilot.gcs_link import (
     VehicleStatus,
 )
 from autopilot.guidance import DepthEnvelopeError
+from autopilot.health import SensorTimeouts, age_s, fresh, plane_report, vehicle_health
 from autopilot.mission_protocol import MissionProtocol, MissionProtocolConfig
 from autopilot.mission_store import MissionCommand, MissionFile, MissionFileError
 from autopilot.modes import (
@@ -116,7 +117,6 @@ from autopilot.modes import (
     Health,
     MissionItem,
     ModeMachine,
-    ServoReport,
     Snapshot,
     arming_failures,
 )
@@ -190,28 +190,6 @@ DISTURBANCE_CLEARED: Final = "Disturbance cleared: nominal gains"
 
 
 # -- configuration ----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class SensorTimeouts:
-    """Silence after which a sensor or actuator counts as unhealthy, s (autopilot clock).
-
-    Defaults: depth and attitude 0.5 s (25 ticks at 50 Hz); plane servos 0.3 s
-    (15 of their 20 ms status cycles, the DBC's command timeout rule); pump 1.5 s
-    (15 of its 100 ms cycles). On a loaded host the loop has stalled up to 143 ms
-    (docs/performance.md): these leave twice that before a healthy part is declared lost.
-    """
-
-    depth_s: float = 0.5
-    attitude_s: float = 0.5
-    servo_s: float = 0.3
-    pump_s: float = 1.5
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"timeouts.{f.name} must be a positive number of s, got {value!r}")
-
-
 def _default_core() -> AutopilotConfig:
     return AutopilotConfig(rate_hz=PROCESS_RATE_HZ)
 
@@ -713,32 +691,26 @@ class AutopilotRuntime:
 
     def _health(self) -> Health:
         now, tmo = self._now_s, self._timeouts
-
-        def fresh(last: float | None, timeout: float) -> bool:
-            return last is not None and now - last <= timeout
-
-        return Health(
-            depth_ok=fresh(self._last_depth_s, tmo.depth_s),
-            attitude_ok=fresh(self._last_attitude_s, tmo.attitude_s),
-            bow=self.can.servo_report("bow", now, tmo.servo_s),
-            stern=self.can.servo_report("stern", now, tmo.servo_s),
+        return vehicle_health(
+            now,
+            self._last_depth_s,
+            self._last_attitude_s,
+            self.can.servo_report("bow", now, tmo.servo_s),
+            self.can.servo_report("stern", now, tmo.servo_s),
+            tmo,
         )
-
-    def _pilot_age_s(self) -> float | None:
-        """Time since the last MANUAL_CONTROL, s (None: none yet)."""
-        return None if self._pilot_s is None else self._now_s - self._pilot_s
 
     def _snapshot(self) -> Snapshot:
         depth = float(self._x_hat()[vehicle.H])
-        return Snapshot(self._now_s, depth, self._health(), self._pilot_age_s())
+        return Snapshot(self._now_s, depth, self._health(), age_s(self._pilot_s, self._now_s))
 
     def _sticks(self) -> Sticks:
         """The pilot's demands now: neutral with no input, stale input (older than
         FS_PILOT_TIMEOUT, as ArduPilot's RC overrides expire) or the failsafe active."""
-        age = self._pilot_age_s()
-        if self._pilot_axes is None or age is None or self.modes.pilot_lost:
+        timeout_s = self.settings.failsafes.pilot_timeout_s
+        if self._pilot_axes is None or self.modes.pilot_lost:
             return NEUTRAL
-        if age > self.settings.failsafes.pilot_timeout_s:
+        if not fresh(self._pilot_s, self._now_s, timeout_s):
             return NEUTRAL
         return sticks_from_manual_control(*self._pilot_axes, self.settings.pilot)
 
@@ -796,19 +768,9 @@ class AutopilotRuntime:
 
     def _plane_reports(self) -> tuple[PlaneReport, PlaneReport]:
         """What the servos' status frames say of each plane, for the core's
-        reconfiguration: jammed, lost (it reported, then stopped) or ok."""
-        health = self._health()
-
-        # A planned shutdown (the nodes announced it) silences the servos: no plane lost.
-        stopped = self.can.vehicle_stopped
-
-        def report(servo: ServoReport) -> PlaneReport:
-            if servo.jammed:
-                return "jammed"
-            lost = servo.ever_reported and not servo.reporting and not stopped
-            return "lost" if lost else "ok"
-
-        return report(health.bow), report(health.stern)
+        reconfiguration (``autopilot.health.plane_report``)."""
+        health, stopped = self._health(), self.can.vehicle_stopped
+        return plane_report(health.bow, stopped), plane_report(health.stern, stopped)
 
     def _on_gcs_failsafe(self, lost: bool, action: int) -> None:
         self.modes.gcs_failsafe(lost, action, self._snapshot())
