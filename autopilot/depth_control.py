@@ -130,8 +130,18 @@ class SubmarineSMCConfig:
     #: jam (in process); above 0.15 the pitch loop (poles 0.1 and 0.3 1/s) lags it.
     degraded_depth_gain: float = 0.09
     degraded_pitch_limit_deg: float = 5.0
+    #: One plane left: the pitch surface's slope Lambda_Q of (5.5), 1/s, in place of
+    #: ``lambda_diag[1]`` (the same value keeps the surface as it is). The pitch loop is
+    #: then the inner loop of the depth steered through it, and at 0.1 1/s it is barely
+    #: faster than the depth gain c = 0.09 1/s; 0.3 1/s (a quarter of the servo's 1/T =
+    #: 1.22 rad/s) separates the two. Measured on the sea state 6 bow jam (seeds 1-10)
+    #: and stern jam (seeds 1-5) in process (docs/faults.md).
+    degraded_pitch_lambda: float = 0.3
 
     def __post_init__(self) -> None:
+        lam = self.degraded_pitch_lambda
+        if not (math.isfinite(lam) and lam > 0):
+            raise ValueError(f"degraded_pitch_lambda must be positive, got {lam!r}")
         if not (math.isfinite(self.degraded_depth_gain) and self.degraded_depth_gain > 0):
             raise ValueError(
                 f"degraded_depth_gain must be positive, got {self.degraded_depth_gain!r}"
@@ -204,7 +214,11 @@ class ReducedModelController(Controller):
     """Runs a controller designed on (5.1) on the vehicle state [w, Q, theta, h].
 
     Maps x to x_n = [w, Q] and the known input theta; the reference's [w_d, Q_d]
-    and their derivatives. Telemetry gains the depth and pitch errors.
+    and their derivatives. Telemetry gains the depth and pitch errors. With a plane
+    held (``hold_inputs``) the depth is steered through the pitch
+    (``_depth_through_pitch``) with the gain ``degraded_depth_gain`` (1/s) within
+    +-``degraded_pitch_limit_rad``, and the pitch surface's slope is
+    ``degraded_pitch_lambda`` (1/s; None: the inner controller's own).
     """
 
     def __init__(
@@ -215,8 +229,10 @@ class ReducedModelController(Controller):
         wave_filter_s: float = 0.0,
         degraded_depth_gain: float = 0.09,
         degraded_pitch_limit_rad: float = math.radians(5.0),
+        degraded_pitch_lambda: float | None = None,
     ) -> None:
         self.inner = inner
+        self.degraded_pitch_lambda = degraded_pitch_lambda
         self.speed = speed_ft_s
         self.degraded_depth_gain = degraded_depth_gain
         self.degraded_pitch_limit = degraded_pitch_limit_rad
@@ -229,11 +245,24 @@ class ReducedModelController(Controller):
     def reset(self) -> None:
         self.inner.reset()
         self._x: list[float] | None = None
+        self._degraded = False
+        self.inner.set_surface_lambda(None)
 
     def hold_inputs(self, held: Mapping[int, float]) -> None:
         """Planes (input index -> angle, rad) the law treats as known inputs from the
-        next tick (SlidingModeController.hold_inputs)."""
+        next tick (SlidingModeController.hold_inputs). With one plane left the pitch
+        surface takes its degraded slope (``degraded_pitch_lambda``), and gives it back
+        when every plane is commanded again."""
         self.inner.hold_inputs(held)
+        degraded = bool(held)
+        if degraded == self._degraded or self.degraded_pitch_lambda is None:
+            return
+        self._degraded = degraded
+        lam = None
+        if degraded:
+            lam = list(self.inner.surface.lambda_diag)
+            lam[vehicle.Q] = self.degraded_pitch_lambda
+        self.inner.set_surface_lambda(lam)
 
     def set_effectiveness(self, factors: Sequence[float] | None) -> None:
         """The planes' known effectiveness [bow, stern] in (0, 1] from the next tick
@@ -350,6 +379,7 @@ def build_depth_controller(
             wave_s,
             config.smc.degraded_depth_gain,
             math.radians(config.smc.degraded_pitch_limit_deg),
+            config.smc.degraded_pitch_lambda,
         )
     if kind == "pid":
         return CascadedPid(dataclasses.replace(config.pid, dt=dt), design)

@@ -11,7 +11,9 @@ while it sits at 10 deg). Here such a plane leaves the controller's inputs:
   b_j delta_j joins F theta among the known terms of (5.6); the law is solved on the
   remaining column (``SlidingModeController.hold_inputs``);
 - with one plane left, the depth is steered through the pitch (5.9)
-  (``depth_control.ReducedModelController``), and the trim tank takes the mean heave
+  (``depth_control.ReducedModelController``, whose pitch surface (5.5) is then steeper,
+  ``degraded_pitch_lambda``, so that the pitch loop is the faster inner loop of that
+  steering), and the trim tank takes the mean heave
   load that pitch would otherwise carry: its content moves slowly with the pitch the
   remaining plane is asked to hold (``update_tank``), so the remaining plane is not
   spent on a constant. (Cancelling the held plane's own heave force b_j delta_j with

@@ -144,23 +144,27 @@ class SlidingSurface:
         S = np.atleast_2d(np.asarray(S, dtype=float))
         if S.ndim != 2 or S.size == 0 or not np.all(np.isfinite(S)):
             raise ValueError(f"surface matrix S must be a finite non-empty matrix, got {S}")
+        if not dt > 0:
+            raise ValueError(f"sample time must be positive, got {dt}")
+        self.S = S
+        self.dt = float(dt)
+        self._s_rows = rows(S)
+        self.set_lambda(lambda_diag)
+        self.reset()
+
+    def set_lambda(self, lambda_diag: Array | Sequence[float]) -> None:
+        """The slopes Lambda (its diagonal, 1/s) from the next sample; sigma is kept."""
         lam = np.asarray(lambda_diag, dtype=float)
-        if lam.shape != (S.shape[0],):
+        if lam.shape != (self.S.shape[0],):
             raise ValueError(
-                f"Lambda diagonal must have one entry per surface ({S.shape[0]}), "
+                f"Lambda diagonal must have one entry per surface ({self.S.shape[0]}), "
                 f"got shape {lam.shape}"
             )
         if not np.all(np.isfinite(lam)) or np.any(lam < 0):
             raise ValueError(f"Lambda diagonal must be non-negative, got {lam}")
-        if not dt > 0:
-            raise ValueError(f"sample time must be positive, got {dt}")
-        self.S = S
         self.Lambda = np.diag(lam)
         self.lambda_diag = lam
-        self.dt = float(dt)
-        self._s_rows = rows(S)
         self._lam = lam.tolist()
-        self.reset()
 
     @property
     def n_surfaces(self) -> int:
@@ -622,6 +626,14 @@ class SlidingModeController(Controller):
     def held_inputs(self) -> Mapping[int, float]:
         """The inputs held this tick (``hold_inputs``)."""
         return self._held
+
+    def set_surface_lambda(self, lambda_diag: Sequence[float] | None) -> None:
+        """The surface slopes Lambda of (4.26), (5.5) (diagonal, 1/s) from the next tick;
+        None: the configured ones. The law (4.41), (5.14) is rebuilt on them (its
+        Lambda S x_tilde term); sigma and the observer go on."""
+        lam = self.config.lambda_diag if lambda_diag is None else lambda_diag
+        self.surface.set_lambda(per_surface(lam, self.surface.n_surfaces, "lambda_diag"))
+        self.law = SlidingModeLaw(self.model, self.surface)
 
     def hold_inputs(self, held: Mapping[int, float]) -> None:
         """Inputs that are not commanded from the next tick on, at the value each holds

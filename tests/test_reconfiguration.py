@@ -14,6 +14,7 @@ import pytest
 from autopilot import vehicle
 from autopilot.controller import InputLimits, Reference
 from autopilot.core import DEPTH_DEGRADED
+from autopilot.depth_control import DepthControlConfig, SubmarineSMCConfig, build_depth_controller
 from autopilot.estimator import EstimatorConfig, KalmanEstimator, Measurement
 from autopilot.modes import CRITICAL, INFO, WARNING
 from autopilot.reconfiguration import (
@@ -313,3 +314,52 @@ def test_no_plane_left_surfaces_on_the_tank() -> None:
     # One plane left is not a servo loss.
     events, core = _core_ticks(ReconfigurationConfig(), ("lost", "ok"))
     assert not any(sev == CRITICAL for sev, _ in events)
+
+
+def test_one_plane_left_steepens_the_pitch_surface_and_gives_it_back() -> None:
+    """The pitch surface s_Q = Q_tilde + Lambda_Q theta_tilde of (5.5) takes the degraded
+    slope while a plane is held; the degraded pitch reference is (5.9)'s
+    theta_d = c h_tilde / U (h_d' = 0). Values by hand on the thesis's U = 8.43 ft/s."""
+    config = DepthControlConfig(smc=SubmarineSMCConfig(degraded_pitch_lambda=0.3))
+    ctl = build_depth_controller(config, DT, THESIS_SUBMARINE)
+    w, q, theta, h = 0.05, 0.001, 0.02, 31.0
+    x = np.array([w, q, theta, h])
+    ref = Reference(x_d=np.array([0.0, 0.0, 0.0, 30.0]), xdot_d=np.zeros(4))
+
+    ctl.hold_inputs({})
+    s_free = ctl.step(x, ref, np.array([0.0])).telemetry["s_1"]
+    assert s_free == pytest.approx(q + 0.1 * theta)  # lambda_diag[1] = 0.1, theta_d = 0
+
+    ctl.reset()
+    ctl.hold_inputs({0: math.radians(10.0)})
+    out = ctl.step(x, ref, np.array([0.0]))
+    theta_d = 0.09 * (31.0 - 30.0) / 8.43  # c = 0.09 1/s: 0.010676 rad
+    assert out.telemetry["pitch_ref_rad"] == pytest.approx(theta_d)
+    assert out.telemetry["s_1"] == pytest.approx(q + 0.3 * (theta - theta_d))
+
+    ctl.hold_inputs({})  # the bow back: the configured slope again
+    assert ctl.step(x, ref, np.array([0.0])).telemetry["s_1"] == pytest.approx(q + 0.1 * theta)
+
+
+def test_a_switched_surface_commands_as_one_built_with_that_slope() -> None:
+    """set_surface_lambda rebuilds the law (4.41)'s Lambda term: a law switched to
+    (0.05, 0.3) commands what one configured with (0.05, 0.3) does, on the same held bow."""
+    model = vehicle.reduced_model(THESIS_SUBMARINE)
+    limits = InputLimits.symmetric(THESIS_SUBMARINE.plane_limit_rad, 2)
+    base = SMCConfig(lambda_diag=(0.05, 0.1), phi=(0.04, 6e-4), k_nom=(0.012, 1.8e-4))
+    switched = StandardSMC(model, DT, base, limits)
+    switched.set_surface_lambda((0.05, 0.3))
+    built = StandardSMC(model, DT, dataclasses.replace(base, lambda_diag=(0.05, 0.3)), limits)
+    x, ref, theta = np.array([0.2, 0.001]), Reference.hold(np.zeros(2)), np.array([0.01])
+    for smc in (switched, built):
+        smc.hold_inputs({0: 0.1})
+    for _ in range(5):  # the internal integral too
+        a, b = switched.step(x, ref, theta), built.step(x, ref, theta)
+        assert a.u.tolist() == pytest.approx(b.u.tolist())
+        assert a.telemetry["s_1"] == pytest.approx(b.telemetry["s_1"])
+    switched.set_surface_lambda(None)
+    assert switched.surface.lambda_diag.tolist() == [0.05, 0.1]
+    with pytest.raises(ValueError, match="non-negative"):
+        switched.set_surface_lambda((0.05, -0.3))
+    with pytest.raises(ValueError, match="degraded_pitch_lambda"):
+        SubmarineSMCConfig(degraded_pitch_lambda=0.0)
