@@ -133,10 +133,10 @@ class SubmarineSMCConfig:
     #: One plane left: the pitch surface's slope Lambda_Q of (5.5), 1/s, in place of
     #: ``lambda_diag[1]`` (the same value keeps the surface as it is). The pitch loop is
     #: then the inner loop of the depth steered through it, and at 0.1 1/s it is barely
-    #: faster than the depth gain c = 0.09 1/s; 0.3 1/s (a quarter of the servo's 1/T =
-    #: 1.22 rad/s) separates the two. Measured on the sea state 6 bow jam (seeds 1-10)
-    #: and stern jam (seeds 1-5) in process (docs/faults.md).
-    degraded_pitch_lambda: float = 0.3
+    #: faster than the depth gain c = 0.09 1/s; 0.4 1/s (a third of the servo's 1/T =
+    #: 1.22 rad/s) separates the two. Measured against 0.15-0.4 on the sea state 6 bow
+    #: jam (seeds 1-10) and stern jam (seeds 1-5) in process (docs/faults.md).
+    degraded_pitch_lambda: float = 0.4
 
     def __post_init__(self) -> None:
         lam = self.degraded_pitch_lambda

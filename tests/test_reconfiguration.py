@@ -320,6 +320,7 @@ def test_one_plane_left_steepens_the_pitch_surface_and_gives_it_back() -> None:
     """The pitch surface s_Q = Q_tilde + Lambda_Q theta_tilde of (5.5) takes the degraded
     slope while a plane is held; the degraded pitch reference is (5.9)'s
     theta_d = c h_tilde / U (h_d' = 0). Values by hand on the thesis's U = 8.43 ft/s."""
+    # 0.3, not the default: the configured value is the one used.
     config = DepthControlConfig(smc=SubmarineSMCConfig(degraded_pitch_lambda=0.3))
     ctl = build_depth_controller(config, DT, THESIS_SUBMARINE)
     w, q, theta, h = 0.05, 0.001, 0.02, 31.0
