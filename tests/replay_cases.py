@@ -57,6 +57,19 @@ def _sea_change() -> SimulationSpec:
     return dataclasses.replace(spec, plant=dataclasses.replace(spec.plant, sea=sea))
 
 
+def _bow_jam() -> SimulationSpec:
+    """The sea state 6 bow jam (the reconfiguration path) on the one-plane law of the
+    reference code: its pitch surface keeps the two planes' slope, as before issue 16's
+    steeper one (``degraded_pitch_lambda``, a field the reference code does not have)."""
+    spec = inprocess_spec(load_scenario(REPO / "scenarios" / "ss6_bow_jam.toml"))
+    control = spec.autopilot.control
+    if not hasattr(control.smc, "degraded_pitch_lambda"):
+        return spec
+    smc = dataclasses.replace(control.smc, degraded_pitch_lambda=control.smc.lambda_diag[1])
+    autopilot = dataclasses.replace(spec.autopilot, control=dataclasses.replace(control, smc=smc))
+    return dataclasses.replace(spec, autopilot=autopilot)
+
+
 CASES: dict[str, Callable[[], SimulationSpec]] = {
     "ss6_dive": lambda: inprocess_spec(ss6_dive()),
     "ch5_approach2_realistic": lambda: spec_for(Case("approach2", 6, "realistic", 1)),
@@ -67,7 +80,7 @@ CASES: dict[str, Callable[[], SimulationSpec]] = {
     # At sea state 6 the self-tuning loop (RLS, forgetting factor 0.98) fails as the
     # thesis says and amplifies rounding: 1e-13 in the waves moves its planes by 2e-8.
     "ch5_self_tuning_thesis_ss1": lambda: spec_for(Case("self_tuning", 1, "thesis", 1, 200.0)),
-    "ss6_bow_jam": lambda: inprocess_spec(load_scenario(REPO / "scenarios" / "ss6_bow_jam.toml")),
+    "ss6_bow_jam": _bow_jam,
     "sea_change": _sea_change,
 }
 
