@@ -127,7 +127,9 @@ class SubmarineSMCConfig:
     #: One plane left (the other held, autopilot.reconfiguration): the depth is steered
     #: through the pitch, theta_d = (c h_tilde - h_d') / U; c in 1/s and the bound on
     #: theta_d in deg. c = 0.09 1/s: measured best of 0.02-0.2 on the sea state 6 bow
-    #: jam (in process); above 0.15 the pitch loop (poles 0.1 and 0.3 1/s) lags it.
+    #: jam (in process) on the two planes' pitch slope; above 0.15 the pitch loop (poles
+    #: 0.1 and 0.3 1/s) lagged it. With the degraded slope below at 0.2 1/s, c = 0.12
+    #: was measured worse than 0.09 (docs/faults.md).
     degraded_depth_gain: float = 0.09
     degraded_pitch_limit_deg: float = 5.0
     #: One plane left: the pitch surface's slope Lambda_Q of (5.5), 1/s, in place of
