@@ -631,7 +631,7 @@ class SlidingModeController(Controller):
         """The surface slopes Lambda of (4.26), (5.5) (diagonal, 1/s) from the next tick;
         None: the configured ones. The law (4.41), (5.14) is rebuilt on them (its
         Lambda S x_tilde term); sigma and the observer go on."""
-        lam = self.config.lambda_diag if lambda_diag is None else lambda_diag
+        lam = self.config.lambda_diag if lambda_diag is None else tuple(lambda_diag)
         self.surface.set_lambda(per_surface(lam, self.surface.n_surfaces, "lambda_diag"))
         self.law = SlidingModeLaw(self.model, self.surface)
 
