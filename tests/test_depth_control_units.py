@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -66,6 +67,8 @@ class RecordingInner:
         self.resets = 0
         self.held_asked: list[Mapping[int, float]] = []
         self.effectiveness: list[Sequence[float] | None] = []
+        self.surface = SimpleNamespace(lambda_diag=np.array([0.05, 0.1]))  # (w, Q), 1/s
+        self.slopes_asked: list[list[float] | None] = []
 
     def reset(self) -> None:
         self.resets += 1
@@ -75,6 +78,9 @@ class RecordingInner:
 
     def set_effectiveness(self, factors: Sequence[float] | None) -> None:
         self.effectiveness.append(factors)
+
+    def set_surface_lambda(self, lambda_diag: Sequence[float] | None) -> None:
+        self.slopes_asked.append(None if lambda_diag is None else list(lambda_diag))
 
     def step_floats(
         self,
@@ -201,6 +207,28 @@ def test_holding_and_effectiveness_go_to_the_law() -> None:
     assert inner.held_asked == [{0: 0.2}]
     assert inner.effectiveness == [[1.0, 0.5], None]
     assert ctrl.dt == inner.dt
+
+
+def test_one_plane_left_steepens_only_the_pitch_surface_and_gives_it_back() -> None:
+    inner = RecordingInner()
+    ctrl = wrapper(inner, degraded_pitch_lambda=0.4)
+    assert inner.slopes_asked == [None]  # built: the configured slopes
+    ctrl.hold_inputs({0: 0.2})
+    ctrl.hold_inputs({0: 0.25})  # still one plane held: no change
+    assert inner.slopes_asked == [None, [0.05, 0.4]]  # the heave surface's 0.05 kept
+    ctrl.hold_inputs({})
+    assert inner.slopes_asked == [None, [0.05, 0.4], None]
+    ctrl.reset()
+    assert inner.slopes_asked[-1] is None
+    kept = RecordingInner()
+    wrapper(kept).hold_inputs({1: 0.0})  # no degraded slope given: the surface stays
+    assert kept.slopes_asked == [None]
+
+
+@pytest.mark.parametrize("lam", [0.0, -0.1, math.inf, math.nan])
+def test_a_degraded_pitch_slope_must_be_positive_and_finite(lam: float) -> None:
+    with pytest.raises(ValueError, match="degraded_pitch_lambda must be positive, got"):
+        SubmarineSMCConfig(degraded_pitch_lambda=lam)
 
 
 # --- one plane left: the depth through the pitch -----------------------------------------
