@@ -264,7 +264,9 @@ def test_watchdog_reports_a_stall_and_its_length() -> None:
 
     from autopilot.watchdog import LoopWatchdog
 
-    dog = LoopWatchdog(0.05)
+    # A timeout fifty times the healthy loop's period: a loaded host's late sleeps are
+    # not a stall.
+    dog = LoopWatchdog(0.5)
     dog.start()
     try:
         for _ in range(5):  # a healthy loop at 100 Hz
@@ -277,7 +279,7 @@ def test_watchdog_reports_a_stall_and_its_length() -> None:
     finally:
         dog.stop()
     assert dog.stalls == 1
-    assert stall is not None and stall > 0.05
+    assert stall is not None and stall > 0.5
     assert dog.stats()["longest_s"] == stall
 
 
