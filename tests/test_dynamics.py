@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import cmath
 import math
-from collections.abc import Mapping
-from types import MappingProxyType
 
 import numpy as np
 import pytest
@@ -25,10 +23,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autopilot import vehicle
-from autopilot.controller import ControlOutput, Reference
+from autopilot.controller import Reference
 from autopilot.depth_control import ReducedModelController
 from autopilot.guidance import DepthFilterConfig, DepthTargetFilter
 from autopilot.smc import SlidingSurface
+from tests.stand_in_law import RecordingInner
 from vehicles import THESIS_SUBMARINE
 
 DT = 0.1
@@ -68,34 +67,6 @@ def test_surface_integral_of_a_sine_is_within_the_trapezoid_error() -> None:
 
 
 # -- the wave filter --------------------------------------------------------------------------
-class RecordingInner:
-    """Stands in for the reduced-model SMC: records what the wrapper feeds it."""
-
-    #: No plane held out of the allocation (autopilot.smc.SlidingModeController.hold_inputs).
-    held_inputs: Mapping[int, float] = MappingProxyType({})
-
-    def __init__(self, dt: float) -> None:
-        self.dt = dt
-        self.seen: list[tuple[float, float, float, float]] = []
-
-    def reset(self) -> None:
-        self.seen.clear()
-
-    def step_floats(
-        self,
-        x_n: list[float],
-        x_d: list[float],
-        xdot_d: list[float],
-        known: list[float],
-        *,
-        measured_integral: tuple[list[float], list[float]] | None = None,
-    ) -> ControlOutput:
-        assert measured_integral is not None
-        w, q = x_n
-        self.seen.append((float(w), float(q), float(known[0]), float(measured_integral[0][0])))
-        return ControlOutput(u=np.zeros(2))
-
-
 def _filtered(tau: float, states: list[np.ndarray]) -> np.ndarray:
     inner = RecordingInner(DT)
     ctrl = ReducedModelController(
@@ -107,7 +78,9 @@ def _filtered(tau: float, states: list[np.ndarray]) -> np.ndarray:
     rest = Reference(x_d=np.zeros(4), xdot_d=np.zeros(4))
     for x in states:
         ctrl.step(x, rest)
-    return np.array(inner.seen)  # columns: w, Q, theta, depth error (= filtered h)
+    # Columns: w, Q, theta, depth error (= filtered h).
+    rows = [[*c["x"], c["known"][0], c["integral"][0][0]] for c in inner.calls]  # type: ignore[index,misc]
+    return np.array(rows)
 
 
 def test_the_wave_filter_lags_a_ramp_by_its_time_constant() -> None:
