@@ -366,6 +366,17 @@ def check_runner_settings(scenario: Scenario) -> None:
             f"{where}: [plant] initial_tank_slug is set by [run] pretrim = true (the a priori "
             "trim tank); set pretrim = false to give it yourself"
         )
+    # The processes' own checks of their tables, before anything starts: a bad key is
+    # one line naming the file here, not a process that dies once the hub and the
+    # autopilot are up.
+    from autopilot.runtime import config_from_mapping
+    from plant_sim.runtime import load_plant_config
+
+    try:
+        config_from_mapping(scenario.autopilot_table())
+        load_plant_config(scenario.plant_table())
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
 
 
 @contextlib.contextmanager

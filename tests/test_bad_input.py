@@ -44,6 +44,23 @@ def test_a_pretrim_sea_state_out_of_range_is_one_line_naming_file_and_key(
 
 
 @pytest.mark.parametrize(
+    ("table", "key"),
+    [("[plant]", "bogus_key"), ("[plant.sensors]", "bogus_rate"), ("[autopilot.core]", "bogus")],
+)
+def test_a_process_key_that_does_not_exist_is_refused_before_anything_starts(
+    tmp_path: Path, table: str, key: str
+) -> None:
+    path = tmp_path / "bad_key.toml"
+    path.write_text(SHORT_RUN + f"{table}\n{key} = 1\n")
+    out = tmp_path / "out"
+    done = _hil(str(path), "--out", str(out))
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0] and repr(key) in lines[0], lines
+    assert not out.exists()  # refused before the run's directory, hub or processes
+
+
+@pytest.mark.parametrize(
     "url",
     [
         "rerun+http://localhost\\@127.0.0.1:9876/proxy",  # rerun's parser raised on this
