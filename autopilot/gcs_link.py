@@ -242,17 +242,26 @@ class GcsVehicle(Protocol):
         ...
 
 
-class Endpoint(Protocol):
-    """The transport (``hil.mavlink.MavEndpoint`` satisfies it)."""
+class Channel(Protocol):
+    """Where a ground station's messages came from, and its replies go: one link of
+    ArduPilot's GCS_MAVLINK (hashable: parameter downloads are kept per channel)."""
+
+    def send(self, msg: Message) -> bool: ...
+
+
+class Endpoint(Channel, Protocol):
+    """The transport (``hil.mavlink.MavEndpoint`` and ``hil.gcs_endpoints.EndpointGroup``
+    satisfy it): ``send`` goes to every ground station, ``origin()`` is the channel of
+    the message ``recv`` last returned."""
 
     bad_packets: int
 
     @property
     def mav(self) -> Any: ...
 
-    def send(self, msg: Message) -> bool: ...
-
     def recv(self, timeout_s: float) -> Message | None: ...
+
+    def origin(self) -> Channel: ...
 
 
 # -- configuration and statistics -----------------------------------------------------------
@@ -641,6 +650,14 @@ class GcsLink:
     MAV_STATE_CRITICAL in its status while the failsafe is active, as ArduSub).
 
     Registers FS_GCS_ENABLE, FS_GCS_TIMEOUT and SYSID_MYGCS in ``vehicle.params``.
+
+    Replies go on the channel the request came on, as ArduPilot answers on the
+    GCS_MAVLINK a message arrived on: COMMAND_ACK and what a command returns,
+    PARAM_VALUE to PARAM_REQUEST_READ and PARAM_REQUEST_LIST (one download per
+    channel), a refused PARAM_SET's PARAM_VALUE, TIMESYNC and the mission protocol's
+    replies (its upload's retries too). The rest goes to every channel: heartbeats and
+    streams, STATUSTEXT, and an accepted PARAM_SET's PARAM_VALUE, as ArduPilot's
+    parameter save sends it to all links so that every ground station sees the change.
     """
 
     def __init__(
@@ -718,7 +735,10 @@ class GcsLink:
             self._commands[mavlink.MAV_CMD_DO_SET_MISSION_CURRENT] = self._cmd_mission_current
 
         self._now_s = 0.0
-        self._param_queue: deque[int] = deque()
+        #: Parameter indices still to send, per channel that asked for the list.
+        self._param_queues: dict[Channel, deque[int]] = {}
+        #: The channel of the message being handled: where its replies go.
+        self._origin: Channel = endpoint
         self._named_cursor = 0
         self._text_id = 0
         self._last_gcs_heartbeat_s: float | None = None
@@ -757,7 +777,7 @@ class GcsLink:
             msg = self._ep.recv(0.0)
             if msg is None:
                 break
-            self._handle(msg)
+            self._handle(msg, self._ep.origin())
             handled += 1
         return handled
 
@@ -772,8 +792,11 @@ class GcsLink:
         for severity, text in self._vehicle.pop_events():
             self._send_text(severity, text)
         self._send_streams(now_s)
-        for _ in range(min(self._config.param_burst, len(self._param_queue))):
-            self._send_param(self._param_queue.popleft())
+        for channel, queue in list(self._param_queues.items()):
+            for _ in range(min(self._config.param_burst, len(queue))):
+                self._send_param(queue.popleft(), channel)
+            if not queue:
+                del self._param_queues[channel]
 
     def gcs_lost(self, now_s: float) -> bool:
         """The GCS failsafe condition: enabled, a GCS was seen, and it is silent too long."""
@@ -808,11 +831,16 @@ class GcsLink:
         )
 
     # -- sending ------------------------------------------------------------------------------
-    def _send(self, msg: Message) -> None:
-        if self._ep.send(msg):
+    def _send(self, msg: Message, channel: Channel | None = None) -> None:
+        """``msg`` on ``channel``, or on every channel (None)."""
+        if (self._ep if channel is None else channel).send(msg):
             self._sent += 1
         else:
             self._unsent += 1
+
+    def _reply(self, msg: Message) -> None:
+        """``msg`` on the channel of the message being handled."""
+        self._send(msg, self._origin)
 
     def _send_text(self, severity: int, text: str) -> None:
         self._text_id = self._text_id % _UINT16_MAX + 1  # 1..65535: 0 means "not chunked"
@@ -860,9 +888,9 @@ class GcsLink:
             spec.name.encode("ascii"), value, kind, self._params.count, index
         )
 
-    def _send_param(self, index: int) -> None:
+    def _send_param(self, index: int, channel: Channel) -> None:
         if index < self._params.count:
-            self._send(self._param_value_msg(index))
+            self._send(self._param_value_msg(index), channel)
 
     def _autopilot_version_msg(self) -> Message:
         major, minor, patch = self._config.flight_sw_version
@@ -874,8 +902,9 @@ class GcsLink:
         )
 
     # -- receiving ----------------------------------------------------------------------------
-    def _handle(self, msg: Message) -> None:
+    def _handle(self, msg: Message, origin: Channel) -> None:
         self._received += 1
+        self._origin = origin
         if not self._config.accept_mavlink1 and _is_mavlink1(msg):
             self._mavlink1_refused += 1
             return
@@ -948,7 +977,7 @@ class GcsLink:
                 result = CommandResult.refused("internal error", mavlink.MAV_RESULT_FAILED)
         self._ack(msg, msg.command, result)
         for reply in replies:
-            self._send(reply)
+            self._reply(reply)
         if not result.accepted and result.reason:
             name = mavlink.enums["MAV_CMD"][msg.command].name.removeprefix("MAV_CMD_")
             self._send_text(mavlink.MAV_SEVERITY_WARNING, f"{name}: {result.reason}")
@@ -956,7 +985,7 @@ class GcsLink:
     def _ack(self, msg: Message, command: int, result: CommandResult) -> None:
         assert result.result is not None
         self._acks[result.result] += 1
-        self._send(
+        self._reply(
             self._mav.command_ack_encode(
                 command, result.result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
             )
@@ -1118,7 +1147,7 @@ class GcsLink:
     # parameters
     def _on_param_request_list(self, msg: Message) -> None:
         if self._for_us(msg.target_system, msg.target_component):
-            self._param_queue = deque(range(self._params.count))
+            self._param_queues[self._origin] = deque(range(self._params.count))
 
     def _on_param_request_read(self, msg: Message) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
@@ -1130,7 +1159,7 @@ class GcsLink:
         else:
             index = -1
         if 0 <= index < self._params.count:
-            self._send(self._param_value_msg(index))
+            self._reply(self._param_value_msg(index))
         else:
             # ArduPilot does not answer a read of an unknown parameter either.
             self._unhandled["PARAM_REQUEST_READ of an unknown parameter"] += 1
@@ -1146,12 +1175,15 @@ class GcsLink:
         refusal = param_type_refusal(spec, msg.param_type, msg.param_value)
         if refusal is not None:
             # Answered as ArduPilot answers a denied write: the value in force, and a text.
-            self._send(self._param_value_msg(self._params.index_of(name)))
+            self._reply(self._param_value_msg(self._params.index_of(name)))
             self._send_text(mavlink.MAV_SEVERITY_WARNING, f"Param write denied ({name}): {refusal}")
             return
         result = self._params.set(name, _from_float32(spec, msg.param_value))
-        self._send(self._param_value_msg(self._params.index_of(name)))
-        if not result.accepted:
+        value = self._param_value_msg(self._params.index_of(name))
+        if result.accepted:
+            self._send(value)  # every ground station sees the change
+        else:
+            self._reply(value)
             self._send_text(mavlink.MAV_SEVERITY_WARNING, result.reason)
 
     # old ground stations and mission clients
@@ -1175,11 +1207,11 @@ class GcsLink:
         # request has been handled (the runner's ground station relies on it).
         # At boot (t = 0 in lockstep) the answer says 1 ns: tc1 = 0 would make it a request.
         if msg.tc1 == 0:
-            self._send(self._mav.timesync_encode(max(round(self._now_s * 1e9), 1), msg.ts1))
+            self._reply(self._mav.timesync_encode(max(round(self._now_s * 1e9), 1), msg.ts1))
 
     def _on_mission(self, msg: Message) -> None:
         if self._missions is not None and self._for_us(msg.target_system, msg.target_component):
-            self._send_output(self._missions.handle(msg, self._now_s))
+            self._send_output(self._missions.handle(msg, self._now_s, self._origin))
 
     def _cmd_mission_current(self, p: tuple[float, ...]) -> tuple[CommandResult, list]:
         seq = _as_int(p[0])
@@ -1193,14 +1225,16 @@ class GcsLink:
 
     def _send_output(self, out: Output) -> None:
         for reply in out.messages:
-            self._send(reply)
+            self._send(reply, out.link)
+        for msg in out.broadcast:
+            self._send(msg)
         for severity, text in out.texts:
             self._send_text(severity, text)
 
     def _on_mission_request_list(self, msg: Message) -> None:
         # No missions: an empty list lets a ground station finish its start-up download.
         if self._for_us(msg.target_system, msg.target_component):
-            self._send(
+            self._reply(
                 self._mav.mission_count_encode(
                     msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
                 )

@@ -43,8 +43,11 @@ MissionItemProtocol do for MAV_MISSION_TYPE_MISSION:
 
 The protocol never raises on what it receives (the caller's dispatcher catches
 what a bug might): it reads only the fields it needs and checks them. It owns
-no socket and no clock: ``handle(msg, now_s)`` and ``update(now_s)`` return the
-``Output`` to send (messages and (severity, text) pairs).
+no socket and no clock: ``handle(msg, now_s, link)`` and ``update(now_s)`` return the
+``Output`` to send: replies on the link the request came on (``link``, opaque here;
+an upload's retries and its timeout on the link that started it, as ArduPilot's
+MissionItemProtocol keeps its uploading link), MISSION_CURRENT and
+MISSION_ITEM_REACHED on every link, and (severity, text) pairs (every link).
 """
 
 from __future__ import annotations
@@ -139,10 +142,13 @@ class MissionProtocolConfig:
 
 @dataclass
 class Output:
-    """What to send: messages, then (MAV_SEVERITY, text) STATUSTEXTs."""
+    """What to send: ``messages`` on ``link`` (the requester's; None: every link), then
+    ``broadcast`` on every link, then (MAV_SEVERITY, text) STATUSTEXTs."""
 
     messages: list[Message] = field(default_factory=list)
+    broadcast: list[Message] = field(default_factory=list)
     texts: list[tuple[int, str]] = field(default_factory=list)
+    link: Any = None
 
 
 @dataclass
@@ -150,6 +156,8 @@ class _Upload:
     sysid: int
     compid: int
     count: int
+    #: The link the upload came on: its requests and its final ACK go there.
+    link: Any = None
     items: list[MissionCommand] = field(default_factory=list)
     last_receive_s: float = 0.0
     last_request_s: float = 0.0
@@ -183,9 +191,10 @@ class MissionProtocol:
     def uploading(self) -> bool:
         return self._upload is not None
 
-    def handle(self, msg: Message, now_s: float) -> Output:
-        """Answer one MISSION_* message (types in ``MESSAGE_TYPES``) received at ``now_s``."""
-        out = Output()
+    def handle(self, msg: Message, now_s: float, link: Any = None) -> Output:
+        """Answer one MISSION_* message (types in ``MESSAGE_TYPES``) received at ``now_s``
+        on ``link`` (the answer's ``link``)."""
+        out = Output(link=link)
         self._now_s = now_s
         handler = self._handlers.get(msg.get_type())
         if handler is not None:
@@ -194,8 +203,8 @@ class MissionProtocol:
 
     def update(self, now_s: float) -> Output:
         """Timeouts and retries of an upload; MISSION_ITEM_REACHED and MISSION_CURRENT."""
-        out = Output()
         up = self._upload
+        out = Output(link=None if up is None else up.link)
         if up is not None:
             if now_s - up.last_receive_s > self.config.upload_timeout_s:
                 self._upload = None
@@ -206,10 +215,10 @@ class MissionProtocol:
             elif now_s - up.last_request_s > self.config.request_retry_s:
                 out.messages.append(self._request(up, now_s))
         for seq in self._host.pop_reached():
-            out.messages.append(self._mav.mission_item_reached_encode(seq))
+            out.broadcast.append(self._mav.mission_item_reached_encode(seq))
         seq = self._host.mission_current()[0]
         if seq != self._last_current or now_s >= self._current_due_s:
-            out.messages.append(self.mission_current_msg(seq))
+            out.broadcast.append(self.mission_current_msg(seq))
             self._last_current = seq
             self._current_due_s = now_s + 1.0 / self.config.current_hz
         return out
@@ -253,7 +262,7 @@ class MissionProtocol:
         if msg.count == 0:
             self._complete(msg, out, [])
             return
-        up = _Upload(*sender, count=msg.count, last_receive_s=self._now_s)
+        up = _Upload(*sender, count=msg.count, link=out.link, last_receive_s=self._now_s)
         self._upload = up
         out.messages.append(self._request(up, self._now_s))
 

@@ -14,7 +14,11 @@ SO_REUSEADDR, under which a second bind would silently share the port's traffic)
 ``EndpointGroup`` satisfies ``autopilot.gcs_link.Endpoint``: ``send`` packs and sends
 each message on every member (each with its own sequence numbers, so each ground
 station sees a gapless stream), ``recv`` takes from the members in turn (round robin:
-a chatty ground station cannot starve another), ``bad_packets`` is the members' sum.
+a chatty ground station cannot starve another), ``origin`` is the member the last
+received message came from (the link replies to it go on, as ArduPilot answers on
+the channel a request came on), ``bad_packets`` is the members' sum. A member is one
+channel: the clients of one tcpin, and the peers of one udpin, share their member's
+replies.
 """
 
 from __future__ import annotations
@@ -158,6 +162,10 @@ class TcpServerEndpoint:
     def clients(self) -> int:
         return len(self._clients)
 
+    def origin(self) -> TcpServerEndpoint:
+        """Where replies to a received message go: this endpoint (all its clients)."""
+        return self
+
     def fileno(self) -> int:
         """Readable when a client connects or sends (an epoll descriptor on Linux)."""
         return self._selector.fileno()
@@ -255,14 +263,16 @@ class TcpServerEndpoint:
 
 class EndpointGroup:
     """Several ground-station endpoints as one (``autopilot.gcs_link.Endpoint``): each
-    message goes to all, messages come from each in turn. The first member's protocol
-    object (``mav``) encodes the messages; every member packs them with its own sequence."""
+    message goes to all, messages come from each in turn, and ``origin()`` is the member
+    the last one came from. The first member's protocol object (``mav``) encodes the
+    messages; every member packs them with its own sequence."""
 
     def __init__(self, members: Sequence[Any]) -> None:
         if not members:
             raise ValueError("an endpoint group needs at least one endpoint")
         self.members = tuple(members)
         self._next = 0
+        self._origin: Any = self
 
     @property
     def mav(self) -> Any:
@@ -292,11 +302,17 @@ class EndpointGroup:
                 msg = self.members[k].recv(0.0)
                 if msg is not None:
                     self._next = (k + 1) % n
+                    self._origin = self.members[k]
                     return msg
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
                 return None
             select.select([m.fileno() for m in self.members], [], [], remaining)
+
+    def origin(self) -> Any:
+        """The member the message ``recv`` last returned came from, to send replies to it
+        on (the whole group before any message)."""
+        return self._origin
 
     def filenos(self) -> list[int]:
         """The members' sockets, for callers that wait on the group with others."""

@@ -685,6 +685,11 @@ class MavEndpoint:
                 return None
         return self._pending.popleft()
 
+    def origin(self) -> MavEndpoint:
+        """Where replies to a received message go (``autopilot.gcs_link.Endpoint``): this
+        endpoint, one channel (a udpin answers every peer it has heard)."""
+        return self
+
     def recv_all(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
         """Wait at most ``timeout_s`` s for a first message, then take all that are queued."""
         first = self.recv(timeout_s)

@@ -55,6 +55,9 @@ class FakeEndpoint:
     def recv(self, timeout_s: float) -> Any:
         return self.inbox.popleft() if self.inbox else None
 
+    def origin(self) -> FakeEndpoint:
+        return self
+
 
 def _for_vehicle(msg: Any) -> bool:
     return msg.target_system in (0, 1) and msg.target_component in (0, 1)

@@ -93,12 +93,17 @@ def proto(host: Host) -> MissionProtocol:
     return MissionProtocol(mavlink.MAVLink(None, *VEHICLE), host)
 
 
+def sent(out: Output) -> list[Any]:
+    """Everything ``out`` sends: the replies, then what goes to every link."""
+    return [*out.messages, *out.broadcast]
+
+
 def types(out: Output) -> list[str]:
-    return [m.get_type() for m in out.messages]
+    return [m.get_type() for m in sent(out)]
 
 
 def only(out: Output, kind: str) -> Any:
-    found = [m for m in out.messages if m.get_type() == kind]
+    found = [m for m in sent(out) if m.get_type() == kind]
     assert len(found) == 1, types(out)
     return found[0]
 
