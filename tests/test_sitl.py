@@ -234,6 +234,12 @@ def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
             assert max(depths.values()) > TARGET_FT - 0.25
             # The vehicle's one telemetry: the sample A saw converge, the others have, the same.
             assert depths[reached.time_boot_ms] == _depth_ft(reached)
+            # A's parameter changes reached every station, as ArduPilot sends them to all
+            # links; the answers to A's commands went to A alone.
+            values = {m.param_id: m.param_value for m in seen if m.get_type() == "PARAM_VALUE"}
+            assert values["GUID_SPD_MAX"] == pytest.approx(1.0, rel=1e-6)
+            assert values["GUID_ACC_MAX"] == pytest.approx(0.1, rel=1e-6)
+            assert not [m for m in seen if m.get_type() == "COMMAND_ACK"]
 
         while second.poll() is None:
             others()
