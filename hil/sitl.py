@@ -7,7 +7,8 @@ The vehicle starts as the scenario says; the default scenario (``DEFAULT_SCENARI
 starts it disarmed in MANUAL, as ArduSub's SITL does. Without ``--gcs`` the vehicle
 sends to ``udpout:127.0.0.1:14550``, where QGroundControl and MAVProxy listen; each
 ``--gcs`` endpoint (any number; ``hil.gcs_endpoints``) sees the same vehicle at
-once, and the runner's own logging ground station (gcs.tlog) stays.
+once and gets the answers to its own requests (``autopilot.gcs_link.GcsLink``), and
+the runner's own logging ground station (gcs.tlog) stays.
 """
 
 from __future__ import annotations
