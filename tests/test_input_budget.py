@@ -175,10 +175,11 @@ def test_realtime_run_under_attack_keeps_deadlines_servos_and_commands(tmp_path:
     assert sent[0] >= 250 and sent[1] >= 250 and sent[2] >= 15_000
     # The attacks reached their sockets and were dropped unparsed.
     assert autopilot["sensor_link"]["oversized"] > 0 and autopilot["gcs_link"]["oversized"] > 0
-    # The target is 0 missed deadlines. On this 2-core VM a quiet run of the same
-    # length already misses 0-1 (docs/reliability.md): the attacks may cost no more than
-    # one deadline beyond that, a bound that a parse on the loop's path (9-13 ms per 60 kB
-    # datagram, thousands per tick before the budget) breaks by orders of magnitude.
+    # The target is 0 missed deadlines, what a quiet host gives (docs/reliability.md).
+    # In the suite the other xdist worker shares the 2 cores, and on a loaded host a run
+    # without attacks misses 0-1: the attacks may cost no more than one deadline beyond
+    # that, a bound that a parse on the loop's path (9-13 ms per 60 kB datagram, thousands
+    # per tick before the budget) breaks by orders of magnitude.
     assert autopilot["timing"]["overruns"] <= 2, autopilot["timing"]
     assert all(node["timeouts"] == 0 for node in plant["nodes"].values()), plant["nodes"]
     assert commands >= 30 and acks == commands, (commands, acks, autopilot["gcs_link"])
