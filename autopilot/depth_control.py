@@ -262,8 +262,8 @@ class ReducedModelController(Controller):
         self._degraded = degraded
         lam = None
         if degraded:
-            lam = list(self.inner.surface.lambda_diag)
-            lam[vehicle.Q] = self.degraded_pitch_lambda
+            lam = list(self.inner.surface.lambda_diag)  # the reduced model's [w, Q] surfaces
+            lam[1] = self.degraded_pitch_lambda
         self.inner.set_surface_lambda(lam)
 
     def set_effectiveness(self, factors: Sequence[float] | None) -> None:
