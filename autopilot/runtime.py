@@ -48,7 +48,8 @@ Clocks (``AutopilotProcessConfig.clock``):
   rate limit released it; the deadline for a timed-out tick): the loop's reaction,
   the plant's own jitter being in the plant's status. ``overruns`` counts the ticks
   that started a period late or took two samples that should each have had a tick,
-  ``skipped`` what they lost (``TriggeredScheduler`` defines them). From
+  ``skipped`` what they lost (``TriggeredScheduler`` defines them), ``overruns_host``
+  those during which the loop waited for a CPU (the host's load, not the loop's work). From
   ``realtime_spin_s`` before the next sample is expected (a period after the last
   tick) until as long after, the loop polls the socket instead of sleeping: a core
   that slept adds its wake-up and cold caches to the latency (measured here: p50
@@ -133,7 +134,13 @@ from autopilot.reconfiguration import PlaneReport
 from autopilot.tunables import TUNABLES, Tunable, replace_path
 from autopilot.watchdog import LoopWatchdog
 from hil.can_transport import CanConfig, close_bus, open_bus
-from hil.clock import REALTIME_NICE, RealTimeScheduler, TriggeredScheduler, raise_priority
+from hil.clock import (
+    REALTIME_NICE,
+    RealTimeScheduler,
+    RunQueueWait,
+    TriggeredScheduler,
+    raise_priority,
+)
 from hil.config import ConfigError, from_mapping, load_toml, merged
 from hil.gcs_endpoints import EndpointGroup, EndpointUrl, check_free, open_endpoint, parse_urls
 from hil.mavlink import MavEndpoint, UdpLinkConfig
@@ -979,23 +986,29 @@ class AutopilotRuntime:
         # Real time: a lockup watchdog (lockstep waits for the plant by design).
         self._watchdog = LoopWatchdog(_WATCHDOG_PERIODS / self.core.config.rate_hz)
         self._watchdog.start()
+        run_queue = RunQueueWait()  # this thread's: the host's overruns told from the loop's
         try:
             if self.config.realtime_trigger == "schedule":
-                self._run_on_schedule()
+                self._run_on_schedule(run_queue)
             else:
-                self._run_on_samples()
+                self._run_on_samples(run_queue)
         finally:
+            run_queue.close()
             self._watchdog.stop()
 
-    def _run_on_schedule(self) -> None:
-        scheduler = self._scheduler = RealTimeScheduler(self.core.config.rate_hz)
+    def _run_on_schedule(self, run_queue: RunQueueWait) -> None:
+        scheduler = self._scheduler = RealTimeScheduler(
+            self.core.config.rate_hz, run_queue=run_queue.read
+        )
         while not self._stop:
             tick = scheduler.wait_next()
             self._receive_samples(0.0)
             self._realtime_tick(tick.due - scheduler.t0)
 
-    def _run_on_samples(self) -> None:
-        scheduler = self._scheduler = TriggeredScheduler(self.core.config.rate_hz)
+    def _run_on_samples(self, run_queue: RunQueueWait) -> None:
+        scheduler = self._scheduler = TriggeredScheduler(
+            self.core.config.rate_hz, run_queue=run_queue.read
+        )
         while not self._stop:
             tick = scheduler.take()
             if tick is None:

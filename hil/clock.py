@@ -40,6 +40,12 @@ US_PER_S: Final = 1_000_000
 DEFAULT_SPIN_S: Final = 5e-4
 #: Number of recent ticks the lateness percentiles are computed over.
 DEFAULT_HISTORY: Final = 10_000
+#: An overrun is the host's (``SchedulerStats.overruns_host``) when the loop's thread
+#: waited for a CPU at least this many periods since the tick before.
+HOST_WAIT_PERIODS: Final = 0.5
+#: The kernel's per-thread scheduler statistics: time on a CPU, time runnable but
+#: waiting on a run queue (ns), time slices.
+SCHEDSTAT_PATH: Final = "/proc/thread-self/schedstat"
 
 
 class ClockError(ValueError):
@@ -103,6 +109,34 @@ class TickSchedule:
         return latest
 
 
+class RunQueueWait:
+    """The run-queue wait of the thread that made it: how long it was runnable but waited
+    for a CPU, s, cumulative (``SCHEDSTAT_PATH``'s second field). It tells a loop that
+    overran because the host gave its core to others from one that overran on its own
+    work. ``read()`` is None where the kernel keeps no such statistics (not Linux, no
+    CONFIG_SCHED_INFO). The file stays open (one pread a tick, ~4 us) until ``close()``.
+    """
+
+    def __init__(self, path: str = SCHEDSTAT_PATH) -> None:
+        try:
+            self._fd: int | None = os.open(path, os.O_RDONLY)
+        except OSError:
+            self._fd = None
+
+    def read(self) -> float | None:
+        if self._fd is None:
+            return None
+        try:
+            return int(os.pread(self._fd, 128, 0).split()[1]) / 1e9
+        except (OSError, IndexError, ValueError):
+            return None
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
 @dataclass(frozen=True)
 class TickInfo:
     """One real-time tick: its index, when it was due and when it started (s, monotonic)."""
@@ -125,29 +159,51 @@ class SchedulerStats:
     overruns: int
     #: Tick indices skipped to catch up after overruns.
     skipped: int
+    #: Overruns during whose interval (since the tick before) the loop's thread waited
+    #: for a CPU at least ``HOST_WAIT_PERIODS`` periods: the host's other load took its
+    #: core; the rest are the loop's own (0 without a run-queue reading).
+    overruns_host: int
     late_p50_ms: float
     late_p99_ms: float
     late_max_ms: float
 
 
 class _TickLog:
-    """Tick counts and the lateness of the recent ticks, as ``SchedulerStats`` reports them."""
+    """Tick counts and the lateness of the recent ticks, as ``SchedulerStats`` reports them.
 
-    def __init__(self, history: int) -> None:
+    ``run_queue``: the loop thread's cumulative run-queue wait, s (``RunQueueWait.read``),
+    read at each tick to tell the host's overruns from the loop's; None: not told."""
+
+    def __init__(
+        self,
+        history: int,
+        period_s: float,
+        run_queue: Callable[[], float | None] | None = None,
+    ) -> None:
         if history < 1:
             raise ClockError(f"history must be at least 1 tick, got {history!r}")
         self._late: deque[float] = deque(maxlen=history)
         self._ticks = 0
         self._overruns = 0
+        self._overruns_host = 0
         self._skipped = 0
+        self._host_wait_s = HOST_WAIT_PERIODS * period_s
+        self._run_queue = run_queue
+        self._waited = run_queue() if run_queue is not None else None
 
     def record(self, late_by: float, skipped: int) -> None:
         """A tick that started ``late_by`` s late; ``skipped`` ticks were lost before it."""
         self._ticks += 1
         self._late.append(late_by)
+        before, self._waited = (
+            self._waited,
+            self._run_queue() if self._run_queue is not None else None,
+        )
         if skipped > 0:
             self._overruns += 1
             self._skipped += skipped
+            if before is not None and self._waited is not None:
+                self._overruns_host += self._waited - before >= self._host_wait_s
 
     def stats(self) -> SchedulerStats:
         if self._late:
@@ -160,6 +216,7 @@ class _TickLog:
             ticks=self._ticks,
             overruns=self._overruns,
             skipped=self._skipped,
+            overruns_host=self._overruns_host,
             late_p50_ms=p50,
             late_p99_ms=p99,
             late_max_ms=late_max,
@@ -175,6 +232,8 @@ class RealTimeScheduler:
     before it could start), the overrun is counted and the latest due tick is
     returned at once, the missed ones skipped. ``clock`` and ``sleep`` default
     to ``time.monotonic`` and ``time.sleep`` (s); tests may substitute them.
+    ``run_queue`` (``RunQueueWait.read`` of the loop's thread) tells the host's
+    overruns from the loop's own (``SchedulerStats.overruns_host``).
     """
 
     def __init__(
@@ -185,12 +244,13 @@ class RealTimeScheduler:
         history: int = DEFAULT_HISTORY,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        run_queue: Callable[[], float | None] | None = None,
     ) -> None:
         self.rate_hz = _positive("rate_hz", rate_hz)
         if not (math.isfinite(spin_s) and spin_s >= 0.0):
             raise ClockError(f"spin_s must be a finite number >= 0 s, got {spin_s!r}")
         self.spin_s = float(spin_s)
-        self._log = _TickLog(history)
+        self._log = _TickLog(history, 1.0 / self.rate_hz, run_queue)
         self._clock = clock
         self._sleep = sleep
         self.t0 = clock()
@@ -274,7 +334,9 @@ class TriggeredScheduler:
     overrun when it started a whole period or more after it was due, or when it folded
     several triggers that no rule held back (they came while the loop was busy, and
     each should have had its own tick); ``skipped`` counts the periods or the triggers
-    so lost.
+    so lost. With ``run_queue`` (``RunQueueWait.read`` of the loop's thread), an overrun
+    during whose interval the thread waited for a CPU at least ``HOST_WAIT_PERIODS``
+    periods is also counted in ``overruns_host``: the host's, not the loop's.
     """
 
     def __init__(
@@ -285,6 +347,7 @@ class TriggeredScheduler:
         timeout_s: float | None = None,
         history: int = DEFAULT_HISTORY,
         clock: Callable[[], float] = time.monotonic,
+        run_queue: Callable[[], float | None] | None = None,
     ) -> None:
         self.rate_hz = _positive("rate_hz", rate_hz)
         period = self.period_s
@@ -296,7 +359,7 @@ class TriggeredScheduler:
             raise ClockError(f"timeout_s must be at least one period, {period} s, got {timeout!r}")
         self.min_spacing_s = float(spacing)
         self.timeout_s = float(timeout)
-        self._log = _TickLog(history)
+        self._log = _TickLog(history, period, run_queue)
         self._clock = clock
         self.t0 = clock()
         self._k = 0

@@ -57,6 +57,7 @@ byte-identical files; in real time with wall time.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -79,6 +80,7 @@ from hil.clock import (
     ClockError,
     LockstepClock,
     RealTimeScheduler,
+    RunQueueWait,
     raise_priority,
 )
 from hil.config import ConfigError, from_mapping, merged
@@ -547,21 +549,25 @@ class PlantProcess:
         self.priority_refused = raise_priority(self.config.realtime_nice)
         if self.priority_refused:
             _log.warning("%s", self.priority_refused)
-        self._scheduler = scheduler = RealTimeScheduler(self.config.rate_hz)
-        while not stop.is_set():
-            k = scheduler.wait_next().k
-            emitted = self.counters.ticks > 0
-            if emitted:  # steps 4-5 of the tick emitted last
-                self.serve_bus(self.sim_clock.now_s)
-            # Periods beyond the one since the last tick: an overrun (or a late start),
-            # the held command spans the skipped periods.
-            periods = k - self.sim_clock.steps
-            if periods > 0:
-                self.counters.skipped_periods += periods - emitted
-                self._advance(periods)
-            if not _within(limit, k):
-                return Outcome.DURATION, ""
-            self._emit(self.sim_clock.now_s)
+        # This thread's run-queue wait tells the host's overruns from the loop's.
+        with contextlib.closing(RunQueueWait()) as run_queue:
+            self._scheduler = scheduler = RealTimeScheduler(
+                self.config.rate_hz, run_queue=run_queue.read
+            )
+            while not stop.is_set():
+                k = scheduler.wait_next().k
+                emitted = self.counters.ticks > 0
+                if emitted:  # steps 4-5 of the tick emitted last
+                    self.serve_bus(self.sim_clock.now_s)
+                # Periods beyond the one since the last tick: an overrun (or a late
+                # start), the held command spans the skipped periods.
+                periods = k - self.sim_clock.steps
+                if periods > 0:
+                    self.counters.skipped_periods += periods - emitted
+                    self._advance(periods)
+                if not _within(limit, k):
+                    return Outcome.DURATION, ""
+                self._emit(self.sim_clock.now_s)
         return Outcome.STOPPED, ""
 
     def serve_bus(self, t: float) -> None:

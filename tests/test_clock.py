@@ -8,6 +8,7 @@ import math
 import random
 import statistics
 import time
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -18,6 +19,7 @@ from hil.clock import (
     ClockError,
     LockstepClock,
     RealTimeScheduler,
+    RunQueueWait,
     TickInfo,
     TickSchedule,
     TriggeredScheduler,
@@ -137,6 +139,72 @@ def test_overrun_counting_on_a_fake_clock() -> None:
     # Each reading costs 1 us, so ticks start microseconds late, the overrun 5 ms late.
     assert stats.late_max_ms == pytest.approx(5.0, abs=0.01)
     assert stats.late_p50_ms < 0.01
+
+
+def test_an_overrun_while_waiting_for_a_cpu_is_the_hosts() -> None:
+    """Of three overruns, the one whose interval holds a run-queue wait of at least half a
+    period (5 ms at 100 Hz) is the host's; one short of it (4.9 ms) is the loop's own."""
+    fake = FakeTime()
+    waited = [0.0]
+    sched = RealTimeScheduler(
+        100.0, spin_s=0.0, clock=fake.clock, sleep=fake.sleep, run_queue=lambda: waited[0]
+    )
+    bodies = {2: (0.035, 0.0049), 5: (0.035, 0.0051), 8: (0.035, 0.020), 11: (0.002, 0.03)}
+    for i in range(14):
+        sched.wait_next()
+        body, wait = bodies.get(i, (0.002, 0.0))
+        fake.now += body
+        waited[0] += wait
+    stats = sched.stats()
+    # tick 11 waited 30 ms but did not overrun: not counted at all
+    assert (stats.overruns, stats.overruns_host) == (3, 2)
+
+
+def test_without_a_run_queue_reading_no_overrun_is_the_hosts() -> None:
+    fake = FakeTime()
+    sched = RealTimeScheduler(
+        100.0, spin_s=0.0, clock=fake.clock, sleep=fake.sleep, run_queue=lambda: None
+    )
+    for i in range(5):
+        sched.wait_next()
+        fake.now += 0.035 if i == 2 else 0.002
+    assert (sched.stats().overruns, sched.stats().overruns_host) == (1, 0)
+
+
+def test_folded_triggers_after_a_wait_for_a_cpu_are_the_hosts_overrun() -> None:
+    clock = ManualTime()
+    waited = [0.0]
+    sched = TriggeredScheduler(50.0, clock=clock, run_queue=lambda: waited[0])
+    sched.trigger()
+    assert sched.take() is not None
+    clock.now += 0.045
+    waited[0] += 0.011  # over half of the 20 ms period
+    sched.trigger(2)
+    assert sched.take() is not None
+    clock.now += 0.045
+    waited[0] += 0.009  # under it: the loop's own
+    sched.trigger(2)
+    assert sched.take() is not None
+    stats = sched.stats()
+    assert (stats.overruns, stats.overruns_host) == (2, 1)
+
+
+def test_run_queue_wait_reads_the_kernels_second_field(tmp_path: Path) -> None:
+    stat = tmp_path / "schedstat"
+    stat.write_text("5000000 3400000000 17\n")
+    reading = RunQueueWait(str(stat))
+    assert reading.read() == pytest.approx(3.4)
+    stat.write_text("garbage\n")
+    assert reading.read() is None
+    reading.close()
+    assert reading.read() is None
+    assert RunQueueWait(str(tmp_path / "absent")).read() is None
+    here = RunQueueWait()  # this thread's, where the kernel keeps it
+    first = here.read()
+    if first is not None:
+        second = here.read()
+        assert second is not None and 0.0 <= first <= second
+    here.close()
 
 
 def test_scheduler_stats_before_any_tick_and_bad_arguments() -> None:

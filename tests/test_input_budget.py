@@ -175,11 +175,12 @@ def test_realtime_run_under_attack_keeps_deadlines_servos_and_commands(tmp_path:
     assert sent[0] >= 250 and sent[1] >= 250 and sent[2] >= 15_000
     # The attacks reached their sockets and were dropped unparsed.
     assert autopilot["sensor_link"]["oversized"] > 0 and autopilot["gcs_link"]["oversized"] > 0
-    # The target is 0 missed deadlines, what a quiet host gives (docs/reliability.md).
-    # In the suite the other xdist worker shares the 2 cores, and on a loaded host a run
-    # without attacks misses 0-1: the attacks may cost no more than one deadline beyond
-    # that, a bound that a parse on the loop's path (9-13 ms per 60 kB datagram, thousands
-    # per tick before the budget) breaks by orders of magnitude.
-    assert autopilot["timing"]["overruns"] <= 2, autopilot["timing"]
+    # The target: 0 missed deadlines. In the suite the other xdist worker shares
+    # the 2 cores, so a deadline may be missed while the loop waited for a CPU (the host's,
+    # timing.overruns_host, read from the kernel's run-queue statistics); none may be the
+    # loop's own, which a parse on the loop's path (9-13 ms per 60 kB datagram, thousands
+    # per tick before the budget) would make by the hundred.
+    timing = autopilot["timing"]
+    assert timing["overruns"] - timing["overruns_host"] == 0, timing
     assert all(node["timeouts"] == 0 for node in plant["nodes"].values()), plant["nodes"]
     assert commands >= 30 and acks == commands, (commands, acks, autopilot["gcs_link"])
