@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo sitl test coverage test-full test-scenarios mutate lint clean
+.PHONY: demo sitl test test-quick test-full test-scenarios mutate lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,25 +22,25 @@ SITL_ARGS ?=
 sitl: $(STAMP)
 	$(PY) -m hil sitl $(SITL_ARGS)
 
-# The CI entry (.ci/run): ruff, then the suite on TEST_WORKERS pytest-xdist workers, one
-# test file per worker at a time (a file's module fixtures, e.g. a HIL run, are made once).
+# The CI entry (.ci/run): ruff, then the suite under coverage.py on TEST_WORKERS
+# pytest-xdist workers, one test file per worker at a time (a file's module fixtures, e.g.
+# a HIL run, are made once), the processes it starts included (pyproject.toml
+# [tool.coverage.run]); the report, also when a test failed, and the floor on the modules
+# docs/testing.md names.
 TEST_WORKERS ?= 2
 XDIST := -n $(TEST_WORKERS) --dist loadfile
-test: $(STAMP)
-	$(PY) -m ruff check .
-	$(PY) -m pytest -q $(XDIST)
-
-# The same suite under coverage.py, the processes it starts included (pyproject.toml
-# [tool.coverage.run]); the report, also when a test failed, and the floor on the modules
-# docs/testing.md names. Not CI's entry: the tracer doubles the suite's time
-# (docs/testing.md, "Coverage").
 COVERAGE_FLOOR := hil/runner.py,tools/reproduce/chapter5.py
-coverage: $(STAMP)
+test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m coverage erase
 	$(PY) -m coverage run -m pytest -q $(XDIST); status=$$?; \
 	  $(PY) -m coverage combine -q && $(PY) -m coverage report; exit $$status
 	$(PY) -m coverage report --include=$(COVERAGE_FLOOR) --fail-under=85
+
+# The same suite without coverage, for the edit-test loop (docs/testing.md has both times).
+test-quick: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m pytest -q $(XDIST)
 
 # Everything, the slow tests too (the full chapter-5 table, every shipped scenario in full).
 test-full: $(STAMP)

@@ -29,6 +29,9 @@ from hil.inprocess import simulate
 from tests import replay_cases
 from vehicles.model_error import ErrorTerm, ModelError
 
+# Long dives whose code faster tests cover: untraced under coverage (tests/conftest.py).
+pytestmark = pytest.mark.untraced
+
 REPO = Path(__file__).resolve().parents[1]
 #: The code replayed as the reference (issue 18: before the per-tick path in floats).
 REFERENCE = "9816689"

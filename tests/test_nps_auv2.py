@@ -107,6 +107,7 @@ def test_both_sides_take_the_scenarios_vehicle_and_its_tuning(scenario: Scenario
     assert own.autopilot.control.smc.k_nom == spec.autopilot.control.smc.k_nom
 
 
+@pytest.mark.untraced
 def test_approach2_flies_the_auv_dive_within_its_scenarios_bounds(scenario: Scenario) -> None:
     rec = simulate(inprocess_spec(scenario))
     m = _metrics(scenario, rec)
@@ -119,6 +120,7 @@ def test_approach2_flies_the_auv_dive_within_its_scenarios_bounds(scenario: Scen
     assert abs(rec.state[-1, 3] - 20.0) < 0.11  # at the target depth
 
 
+@pytest.mark.untraced
 def test_pid_flies_the_auv_dive_with_its_own_tuning(scenario: Scenario) -> None:
     # Stated bounds: 1.25 x what this branch measured in process (0.147 ft, 0.977 deg).
     rec = simulate(inprocess_spec(_with(scenario, {"control": {"kind": "pid"}})))
@@ -128,6 +130,7 @@ def test_pid_flies_the_auv_dive_with_its_own_tuning(scenario: Scenario) -> None:
     assert m["plane_saturation_pct"] == 0.0
 
 
+@pytest.mark.untraced
 def test_the_thesis_tuning_does_not_fly_this_hull(scenario: Scenario) -> None:
     """Why the vehicle has its own tuning: the thesis submarine's wave filter (0.75 encounter
     periods) in the loop of this faster hull loses the dive (measured: the SMC diverges)."""
@@ -137,6 +140,7 @@ def test_the_thesis_tuning_does_not_fly_this_hull(scenario: Scenario) -> None:
     assert _metrics(scenario, rec)["max_depth_error_ft"] > 10 * 0.11
 
 
+@pytest.mark.untraced
 def test_lockstep_hil_flies_the_auv_as_in_process(
     scenario: Scenario, tmp_path_factory: pytest.TempPathFactory
 ) -> None:

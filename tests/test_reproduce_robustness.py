@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from tools.reproduce import chapter5, robustness
 from tools.reproduce.__main__ import CHAPTERS
 from tools.reproduce.report import print_case_tables
@@ -10,6 +12,7 @@ from tools.reproduce.report import print_case_tables
 SHORT_S = chapter5.SETTLE_S + 20.0
 
 
+@pytest.mark.untraced
 def test_a_model_error_is_flown_against_the_nominal_model_and_tabled() -> None:
     assert "robustness" in CHAPTERS
     todo = robustness.cases(

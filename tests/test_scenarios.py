@@ -50,7 +50,17 @@ def _run_and_check(path: Path, out: Path) -> None:
     assert set(BOUNDED) | set(UNSCRIPTED_COUNTS) <= checked
 
 
-@pytest.mark.parametrize("path", [p for p in SCENARIOS if _is_short(p)], ids=lambda p: p.stem)
+# calm_hold is a long hold whose code the other tests cover: untraced under coverage
+# (tests/conftest.py).
+@pytest.mark.parametrize(
+    "path",
+    [
+        pytest.param(p, marks=pytest.mark.untraced) if p.stem == "calm_hold" else p
+        for p in SCENARIOS
+        if _is_short(p)
+    ],
+    ids=lambda p: p.stem,
+)
 def test_short_scenario_meets_its_expectations(path: Path, tmp_path: Path) -> None:
     _run_and_check(path, tmp_path)
 

@@ -28,8 +28,12 @@ WALL_TIMEOUT_S = 60.0
 START_DEPTH_FT = 10.0
 #: The scenario's duration: hil sitl runs past it, until stopped (the test flies for longer).
 DURATION_S = 5.0
-#: A step the slow hull (GUID_SPD_MAX 0.25 ft/s by default) makes in some 20 s of real time.
+#: A 1 ft step for the slow hull, even with the quicker guidance set below.
 TARGET_FT = 11.0
+#: Within this of the target, the dive has been flown: past the step's middle, some 24 s
+#: of real time after arming here (to within 0.25 ft took 38 s: a test of the controller,
+#: not of the links).
+REACHED_FT = 0.5
 #: Calm water and ideal sensors: the quickest settling; no mode or arming keys, so the
 #: vehicle starts as hil sitl starts it by default; a duration that does not end it.
 SCENARIO = f"""
@@ -201,7 +205,7 @@ def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
 
         def converged(m: Any) -> bool:
             _heartbeat(station_a)  # keeps the GCS failsafe quiet
-            return abs(_depth_ft(m) - TARGET_FT) < 0.25
+            return abs(_depth_ft(m) - TARGET_FT) < REACHED_FT
 
         reached = _recv_until(station_a, "GLOBAL_POSITION_INT", converged, others)
 
@@ -231,7 +235,7 @@ def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
                 m.time_boot_ms: _depth_ft(m) for m in seen if m.get_type() == "GLOBAL_POSITION_INT"
             }
             assert any(abs(d - START_DEPTH_FT) < 0.1 for d in depths.values())  # the start
-            assert max(depths.values()) > TARGET_FT - 0.25
+            assert max(depths.values()) > TARGET_FT - REACHED_FT
             # The vehicle's one telemetry: the sample A saw converge, the others have, the same.
             assert depths[reached.time_boot_ms] == _depth_ft(reached)
             # A's parameter changes reached every station, as ArduPilot sends them to all
