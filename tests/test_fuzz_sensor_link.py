@@ -11,6 +11,7 @@ import time
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -54,6 +55,7 @@ def _check(samples: list[SensorSample], decoder: SensorDecoder) -> None:
         )
 
 
+@pytest.mark.untraced
 @settings(max_examples=300, deadline=None)
 @given(st.lists(wire_message(SENSOR_MESSAGES), max_size=30))
 def test_any_sensor_messages_give_only_plausible_samples(messages: list[Any]) -> None:

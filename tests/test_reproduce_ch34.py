@@ -82,6 +82,7 @@ def test_servo_model_reduction_and_realisation(ch3_rows: list[Row]) -> None:
     assert check(ch3_rows, "pneumatic_servo", "(3.25)")["computed"] == 2
 
 
+@pytest.mark.untraced
 def test_mimo_eigenvalues_and_printed_gains(ch3_rows: list[Row], ch4_rows: list[Row]) -> None:
     for name, printed in (("(3.30)", (-2.0397, 3.0397)), ("(3.31)", (-8.6510, 19.6510))):
         row = check(ch3_rows, "mimo", name)

@@ -170,6 +170,7 @@ def _run(
     return flags, errors, events
 
 
+@pytest.mark.untraced
 def test_ss6_stern_loss_is_detected_and_its_twin_raises_nothing() -> None:
     flags, _, events = _run(fault=True)
     first = np.argmax(flags) * DT
