@@ -46,6 +46,8 @@ def run_dir(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> Pat
     return out
 
 
+# The first test of the module's run: its setup untraced under coverage (tests/conftest.py).
+@pytest.mark.untraced
 def test_lockstep_dive_meets_its_depth_tolerance(run_dir: Path) -> None:
     import json
 

@@ -87,7 +87,6 @@ def offline(run: tuple[Path, Path, LiveTap]) -> tm.SeriesSet:
     return rrd.collect(tm.load_run(run[0]))[0]
 
 
-@pytest.mark.untraced
 def test_live_entities_on_the_sim_timeline(chunks: list) -> None:
     paths = {c.entity_path for c in chunks}
     expected = {

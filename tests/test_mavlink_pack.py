@@ -78,14 +78,12 @@ def _check_same(
     assert mav.seq == reference.seq  # packing leaves the sequence to the sender
 
 
-@pytest.mark.untraced
 @settings(max_examples=1500, deadline=None)
 @given(_case(ALL_CLASSES))
 def test_every_message_type_packs_as_pymavlink_packs_it(case: tuple[Any, ...]) -> None:
     _check_same(*case)
 
 
-@pytest.mark.untraced
 @settings(max_examples=1500, deadline=None)
 @given(_case(PER_TICK))
 def test_the_per_tick_messages_pack_as_pymavlink_packs_them(case: tuple[Any, ...]) -> None:

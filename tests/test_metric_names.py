@@ -67,6 +67,8 @@ def reproduced() -> tuple[dict, list[dict]]:
     return row, c5.summary_rows([row])
 
 
+# The first test of the module's HIL run: its setup untraced under coverage (tests/conftest.py).
+@pytest.mark.untraced
 def test_the_summary_states_its_window(summary: dict) -> None:
     assert summary["settle_s"] == c5.SETTLE_S
     assert summary["window_start_s"] == pytest.approx(c5.SETTLE_S)
@@ -74,6 +76,7 @@ def test_the_summary_states_its_window(summary: dict) -> None:
     assert summary["hf_cutoff_hz"] > 0
 
 
+@pytest.mark.untraced
 def test_analyze_gives_the_runs_own_numbers(summary: dict, analyzed: dict) -> None:
     """tools.analyze reads the run's window from the folder: the very numbers of its summary."""
     assert analyzed["window_source"] == SUMMARY
