@@ -110,6 +110,9 @@ def quiet_run(scenario_file: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     return out, _run(scenario_file, out)
 
 
+# Lockstep dives whose code the other HIL tests cover (the runner's ground-station
+# messages: tests/test_runner_gcs.py): untraced under coverage (tests/conftest.py).
+@pytest.mark.untraced
 def test_a_busy_host_changes_nothing(
     scenario_file: Path, quiet_run: tuple[Path, dict], tmp_path: Path, busy_cores: None
 ) -> None:
