@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Iterator
 
 import pytest
 
@@ -25,6 +26,22 @@ def _received(endpoint: MavEndpoint, count: int) -> list:
     return got
 
 
+@contextlib.contextmanager
+def _vehicle_link() -> Iterator[tuple[MavEndpoint, MavEndpoint]]:
+    """The runner's ground-station socket and a vehicle talking to it, whose first
+    heartbeat (a submarine's: whom the station addresses) is on its way."""
+    gcs = MavEndpoint("udpin", "127.0.0.1", 0, source_system=255, source_component=190)
+    try:
+        vehicle = MavEndpoint("udpout", "127.0.0.1", gcs.port, *VEHICLE)
+        try:
+            vehicle.send(vehicle.mav.heartbeat_encode(mavlink.MAV_TYPE_SUBMARINE, 12, 0, 0, 0))
+            yield gcs, vehicle
+        finally:
+            vehicle.close()
+    finally:
+        gcs.close()
+
+
 def test_actions_due_at_the_vehicles_time_go_out_as_ardusub_takes_them() -> None:
     actions = (
         GcsAction(3.0, "disarm"),
@@ -32,13 +49,8 @@ def test_actions_due_at_the_vehicles_time_go_out_as_ardusub_takes_them() -> None
         GcsAction(2.0, "depth", 30.0),
         GcsAction(1.0, "mode", 2.0),
     )
-    with contextlib.ExitStack() as stack:
-        gcs = MavEndpoint("udpin", "127.0.0.1", 0, source_system=255, source_component=190)
-        stack.callback(gcs.close)
-        vehicle = MavEndpoint("udpout", "127.0.0.1", gcs.port, *VEHICLE)
-        stack.callback(vehicle.close)
+    with _vehicle_link() as (gcs, vehicle):
         station = GroundStation(gcs, actions)
-        vehicle.send(vehicle.mav.heartbeat_encode(mavlink.MAV_TYPE_SUBMARINE, 12, 0, 0, 0))
         vehicle.send(vehicle.mav.system_time_encode(0, 2500))  # 2.5 s on the vehicle's clock
         deadline = time.monotonic() + WAIT_S
         while station.vehicle_time_s < 2.5 and time.monotonic() < deadline:
@@ -75,13 +87,8 @@ def test_a_lockstep_barrier_sends_what_is_due_and_names_the_next_stop() -> None:
     answers; the next stop is the next action's time (2 s), before the next heartbeat's
     (2.5 s)."""
     actions = (GcsAction(0.0, "arm"), GcsAction(1.0, "mode", 2.0), GcsAction(2.0, "depth", 30.0))
-    with contextlib.ExitStack() as stack:
-        gcs = MavEndpoint("udpin", "127.0.0.1", 0, source_system=255, source_component=190)
-        stack.callback(gcs.close)
-        vehicle = MavEndpoint("udpout", "127.0.0.1", gcs.port, *VEHICLE)
-        stack.callback(vehicle.close)
+    with _vehicle_link() as (gcs, vehicle):
         station = GroundStation(gcs, actions)
-        vehicle.send(vehicle.mav.heartbeat_encode(mavlink.MAV_TYPE_SUBMARINE, 12, 0, 0, 0))
         # The answer to the first barrier's TIMESYNC (token 1), ahead of it: the station
         # waits for it, and then has it.
         vehicle.send(vehicle.mav.timesync_encode(1, 1))
