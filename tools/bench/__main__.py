@@ -46,6 +46,21 @@ from tools.bench.transports import (
 #: The processes whose memory is held to the target.
 PROCESSES = ("autopilot", "plant_sim")
 
+#: The targets of the second performance round (issue 18), which replaced the first
+#: round's (control step 100 us, lockstep 100x and 0.5 of the limit, in-process 2000x,
+#: latency p99 2 ms): key -> (target, "<=" or ">=").
+TARGETS: dict[str, tuple[float, str]] = {
+    "control_step_us_median": (30.0, "<="),
+    "control_step_us_p99": (float("inf"), "<="),
+    "lockstep_speedup": (60.0, ">="),
+    "transport_limit_ratio": (0.4, ">="),
+    "inprocess_speedup": (1000.0, ">="),
+    "rt_missed_deadlines": (0.0, "<="),
+    "rt_jitter_p99_ms": (1.0, "<="),
+    "rt_latency_p99_ms": (1.0, "<="),
+    "peak_rss_mb": (150.0, "<="),
+}
+
 
 @dataclass(frozen=True)
 class Sizes:
@@ -176,26 +191,26 @@ def _checks(d: dict[str, Any], ping_hz: float) -> list[Check]:
     stats = [r.get("stats", r) for r in rt.values()]
     latencies = [r["latency_p99_ms"] for r in rt.values() if "latency_p99_ms" in r]
     rss = [v for k, v in d["peak_rss_mb"].items() if k in PROCESSES]
-    return [
-        Check("control_step_us_median", "control step median (tick + PLANE_CMD)",
-              d["control_step"]["best"]["median_us"], "us", 100.0, "<="),
-        Check("control_step_us_p99", "control step p99 (no target; reported)",
-              d["control_step"]["best"]["p99_us"], "us", float("inf"), "<="),
-        Check("lockstep_speedup", "lockstep HIL speed, ss6 dive", lock["speedup"], "x RT",
-              100.0, ">="),
-        Check("transport_limit_ratio", "lockstep step rate / CAN+UDP ping-pong rate",
-              lock["step_rate_hz"] / ping_hz, "", 0.5, ">="),
-        Check("inprocess_speedup", "in-process simulation speed, ss6 dive",
-              d["inprocess"]["simulated_s"] / d["inprocess"]["wall_s"], "x RT", 2000.0, ">="),
-        Check("rt_missed_deadlines", "real time: missed deadlines (all runs)",
-              float(sum(s["missed_deadlines"] for s in stats)), "ticks", 0.0, "<="),
-        Check("rt_jitter_p99_ms", "real time: loop jitter p99 (worst run)",
-              max(s["jitter_p99_ms"] for s in stats), "ms", 1.0, "<="),
-        Check("rt_latency_p99_ms", "real time: sensor-to-command latency p99 (worst)",
-              max(latencies), "ms", 2.0, "<="),
-        Check("peak_rss_mb", "peak RSS, worst of autopilot and plant_sim",
-              max(rss) if rss else float("nan"), "MB", 150.0, "<="),
+    measured = [
+        ("control_step_us_median", "control step median (tick + PLANE_CMD)",
+         d["control_step"]["best"]["median_us"], "us"),
+        ("control_step_us_p99", "control step p99 (no target; reported)",
+         d["control_step"]["best"]["p99_us"], "us"),
+        ("lockstep_speedup", "lockstep HIL speed, ss6 dive", lock["speedup"], "x RT"),
+        ("transport_limit_ratio", "lockstep step rate / CAN+UDP ping-pong rate",
+         lock["step_rate_hz"] / ping_hz, ""),
+        ("inprocess_speedup", "in-process simulation speed, ss6 dive",
+         d["inprocess"]["simulated_s"] / d["inprocess"]["wall_s"], "x RT"),
+        ("rt_missed_deadlines", "real time: missed deadlines (all runs)",
+         float(sum(s["missed_deadlines"] for s in stats)), "ticks"),
+        ("rt_jitter_p99_ms", "real time: loop jitter p99 (worst run)",
+         max(s["jitter_p99_ms"] for s in stats), "ms"),
+        ("rt_latency_p99_ms", "real time: sensor-to-command latency p99 (worst)",
+         max(latencies), "ms"),
+        ("peak_rss_mb", "peak RSS, worst of autopilot and plant_sim",
+         max(rss) if rss else float("nan"), "MB"),
     ]  # fmt: skip
+    return [Check(key, label, value, unit, *TARGETS[key]) for key, label, value, unit in measured]
 
 
 def _progress(what: str) -> None:
