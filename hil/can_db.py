@@ -42,7 +42,7 @@ from __future__ import annotations
 import functools
 import math
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from enum import IntEnum, StrEnum
 from pathlib import Path
@@ -52,6 +52,7 @@ from typing import Final
 import can
 import cantools
 from cantools.database.can import Database, Message
+from cantools.database.conversion import BaseConversion, IdentityConversion
 from crccheck.crc import Crc8SaeJ1850
 
 from hil.secoc import FV_EPOCH, MAC_BYTES, FreshnessVerifier, SecOcKey, Verdict
@@ -257,6 +258,16 @@ def _check_database(db: Database) -> None:
                 raise DatabaseError(f"{where}: {MAC_SIGNAL} must be bytes 4..6")
             if counter.length != COUNTER_BITS or COUNTER_MODULO != FV_EPOCH:
                 raise DatabaseError(f"{where}: {COUNTER_SIGNAL} must have {COUNTER_BITS} bits")
+        for s in msg.signals:
+            if s.is_float or s.minimum is None or s.maximum is None or not s.scale > 0:
+                raise DatabaseError(
+                    f"{where}.{s.name}: signals must be integers with a range and a positive scale"
+                )
+            bits = 1 << s.length
+            lowest, highest = (-bits // 2, bits // 2 - 1) if s.is_signed else (0, bits - 1)
+            raw = [s.conversion.numeric_scaled_to_raw(v) for v in (s.minimum, s.maximum)]
+            if not lowest <= raw[0] <= raw[1] <= highest:
+                raise DatabaseError(f"{where}.{s.name}: its range does not fit {s.length} bits")
         for signal_name, enum in ((MODE_SIGNAL, CommandMode), (STATE_SIGNAL, NodeState)):
             if signal_name in signals:
                 choices = {int(k): str(v) for k, v in (signals[signal_name].choices or {}).items()}
@@ -297,19 +308,73 @@ def signal_ranges(name: str) -> Mapping[str, tuple[float, float]]:
     )
 
 
-def _plainly_encodable(name: str, values: Mapping[str, float | str]) -> bool:
-    """Every signal of message ``name`` given, and nothing else, each a number within its
-    DBC [min, max]: values cantools' strict check passes. Deciding that from a cached
-    table costs ~1 us where the check costs ~12 us a frame; anything else still goes
-    through the check, which raises its own error."""
-    ranges = signal_ranges(name)
-    if len(values) != len(ranges):
-        return False
-    for key, value in values.items():
-        limits = ranges.get(key)
-        if limits is None or isinstance(value, str) or not limits[0] <= value <= limits[1]:
-            return False
-    return True
+class _Layout:
+    """Message ``name``'s signals as bit fields of the frame's little-endian integer,
+    read off the DBC once, with each signal's cantools conversion: the frames of
+    cantools' encode and decode without its per-call layers (dicts of raw values,
+    bitstruct formats, the strict check). tests/test_can_db.py holds both directions
+    to cantools for every message."""
+
+    __slots__ = ("fields", "length")
+
+    def __init__(self, msg: Message) -> None:
+        self.length = msg.length
+        #: (name, start bit, mask, sign bit or 0, DBC min, DBC max, physical -> raw,
+        #: scale, offset)
+        self.fields = tuple(
+            (
+                s.name,
+                s.start,
+                (1 << s.length) - 1,
+                1 << (s.length - 1) if s.is_signed else 0,
+                s.minimum,
+                s.maximum,
+                _to_raw(s.conversion),
+                s.conversion.scale,
+                s.conversion.offset,
+            )
+            for s in msg.signals
+        )
+
+    def pack(self, values: Mapping[str, float | str]) -> bytes | None:
+        """The frame's data bytes when every signal is given, nothing else, each a number
+        within its DBC [min, max] (values cantools' strict check passes, which then fit
+        their bits: _check_database); None otherwise, for cantools' own encode to judge.
+        Anything else in ``values`` (a string, NaN, an object) gives None too."""
+        if len(values) != len(self.fields):
+            return None
+        packed = 0
+        for name, start, mask, _, low, high, to_raw, _, _ in self.fields:
+            value = values.get(name)
+            if not isinstance(value, int | float) or not low <= value <= high:
+                return None
+            packed |= (to_raw(value) & mask) << start
+        return packed.to_bytes(self.length, "little")
+
+    def unpack(self, data: bytes) -> dict[str, float]:
+        """Physical values of ``data`` (exactly the message's length), enumerated signals
+        as numbers: cantools' ``decode(data, decode_choices=False, scaling=True)``, whose
+        every conversion of a number is raw * scale + offset."""
+        packed = int.from_bytes(data, "little")
+        values = {}
+        for name, start, mask, sign, _, _, _, scale, offset in self.fields:
+            raw = (packed >> start) & mask
+            if raw & sign:
+                raw -= mask + 1
+            values[name] = raw * scale + offset
+        return values
+
+
+def _to_raw(conversion: BaseConversion) -> Callable[[float], int]:
+    """cantools' physical -> raw conversion of a number; ``round`` itself where that is
+    all it does (scale 1, offset 0: most signals), a call less per signal."""
+    inner = getattr(conversion, "_conversion", conversion)  # a VAL_ table's numbers
+    return round if isinstance(inner, IdentityConversion) else conversion.numeric_scaled_to_raw
+
+
+@functools.cache
+def _layout(name: str) -> _Layout:
+    return _Layout(message(name))
 
 
 @functools.cache
@@ -368,18 +433,20 @@ class FrameEncoder:
         reserved = {COUNTER_SIGNAL, MAC_SIGNAL, CRC_SIGNAL} & set(values) if protected else set()
         if reserved:
             raise CanEncodeError(f"{name}: {sorted(reserved)} are set by the encoder, not given")
-        _check_values(msg, values)
         counter = self._counters.get(name, 0)
         full = (
             {**values, COUNTER_SIGNAL: counter % COUNTER_MODULO, MAC_SIGNAL: 0, CRC_SIGNAL: 0}
             if protected
             else dict(values)
         )
-        strict = not _plainly_encodable(name, full)
-        try:
-            data = bytearray(msg.encode(full, scaling=True, padding=False, strict=strict))
-        except (cantools.database.EncodeError, ValueError) as exc:
-            raise CanEncodeError(f"{name}: {exc}") from exc
+        packed = _layout(name).pack(full)
+        if packed is None:  # a value refused below, or cantools' strict encode judges
+            _check_values(msg, values)
+            try:
+                packed = msg.encode(full, scaling=True, padding=False, strict=True)
+            except (cantools.database.EncodeError, ValueError) as exc:
+                raise CanEncodeError(f"{name}: {exc}") from exc
+        data = bytearray(packed)
         if protected:
             if self._key is not None:
                 mac = self._key.mac(msg.frame_id, bytes(data[:AUTHENTIC_BYTES]), counter)
@@ -416,8 +483,7 @@ def decode(frame: can.Message) -> tuple[str, dict[str, float]]:
         expected = e2e_crc(msg.frame_id, data[:-1])
         if data[-1] != expected:
             raise CrcError(f"{msg.name}: CRC 0x{data[-1]:02X}, expected 0x{expected:02X}")
-    values = msg.decode(data, decode_choices=False, scaling=True)
-    return msg.name, dict(values)
+    return msg.name, _layout(msg.name).unpack(data)
 
 
 @dataclass(frozen=True)

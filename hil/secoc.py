@@ -6,7 +6,7 @@ freshness value (FV) and a truncated MAC. Following SecOC profile 1
 length, with two departures forced by classic CAN's 8 bytes and the standard
 library:
 
-- the MAC is HMAC-SHA256 (``hmac.digest``, no third-party AES), truncated to its
+- the MAC is HMAC-SHA256 (the standard library's ``hmac``, no third-party AES), truncated to its
   first ``MAC_BITS`` = 24 bits;
 - ``FV_TX_BITS`` = 4 bits of the FV travel (profile 1 sends 8): the frame's E2E
   rolling counter (hil.can_db) is the truncated FV, so the one field serves both.
@@ -58,12 +58,15 @@ class KeyFileError(ValueError):
 class SecOcKey:
     """A SecOC key; its bytes never appear in ``repr`` or ``str``."""
 
-    __slots__ = ("_key",)
+    __slots__ = ("_key", "_keyed")
 
     def __init__(self, key: bytes) -> None:
         if len(key) != KEY_BYTES:
             raise KeyFileError(f"a CAN key has {KEY_BYTES} bytes, got {len(key)}")
         self._key = bytes(key)
+        # HMAC's key schedule done once: a copy of it costs half of ``hmac.digest``'s
+        # call (1.0 against 2.0 us here), and a frame is MACed at every send and receipt.
+        self._keyed = hmac.new(self._key, digestmod="sha256")
 
     def __repr__(self) -> str:
         return "SecOcKey(<secret>)"
@@ -78,7 +81,9 @@ class SecOcKey:
             + authentic
             + (freshness & ((1 << FV_BITS) - 1)).to_bytes(8, "big")
         )
-        return hmac.digest(self._key, message, "sha256")[:MAC_BYTES]
+        keyed = self._keyed.copy()
+        keyed.update(message)
+        return keyed.digest()[:MAC_BYTES]
 
 
 def generate_key() -> SecOcKey:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hmac
+import math
 import re
 import subprocess
 import sys
@@ -491,17 +492,28 @@ def _signal_values(draw: st.DrawFn) -> tuple[str, dict[str, float | str]]:
 
 
 @given(_signal_values())
-def test_the_encoders_shortcut_is_taken_only_where_cantools_strict_check_passes(
+def test_the_layouts_packing_is_cantools_strict_encode_wherever_it_packs(
     case: tuple[str, dict[str, float | str]],
 ) -> None:
-    """``FrameEncoder`` skips cantools' strict check when its cached table says the values
-    pass it: they must, and the bytes must be those of the strict encode."""
+    """``FrameEncoder`` packs the values itself when they are plainly encodable: they must
+    pass cantools' strict check, and the bytes must be those of its encode."""
     name, values = case
     msg = can_db.message(name)
-    if not can_db._plainly_encodable(name, values):
+    packed = can_db._layout(name).pack(values)
+    if packed is None:
         return
-    strict = msg.encode(values, scaling=True, padding=False, strict=True)  # does not raise
-    assert msg.encode(values, scaling=True, padding=False, strict=False) == strict
+    assert packed == msg.encode(values, scaling=True, padding=False, strict=True)
+
+
+@given(st.sampled_from(can_db.DATABASE.messages), st.binary(min_size=8, max_size=8))
+def test_the_layouts_unpacking_is_cantools_decode(
+    msg: cantools.database.can.Message, data: bytes
+) -> None:
+    """Any 8 bytes of any message: the same values as cantools' decode, of the same types."""
+    ours = can_db._layout(msg.name).unpack(data)
+    theirs = msg.decode(data, decode_choices=False, scaling=True)
+    assert list(ours) == list(theirs)
+    assert [(type(v), v) for v in ours.values()] == [(type(v), v) for v in theirs.values()]
 
 
 # --- exact layouts, texts and edges (written against the mutants of hil/can_db.py) --------
@@ -650,6 +662,32 @@ def _edited(attribute: str, value: object) -> cantools.database.can.Database:
             id="big-endian",
         ),
         pytest.param(
+            lambda: _db(
+                _DBC.replace("SG_ Mode : 26|2@1+ (1,0) [0|2]", "SG_ Mode : 26|2@1+ (1,0) [0|4]")
+            ),
+            "vehicle.dbc: PLANE_CMD.Mode: its range does not fit 2 bits",
+            id="range-above-the-bits",
+        ),
+        pytest.param(
+            lambda: _db(_DBC.replace("0|13@1- (0.01,0) [-30|30]", "0|13@1- (0.01,0) [-41|30]")),
+            "vehicle.dbc: PLANE_CMD.BowAngleCmd: its range does not fit 13 bits",
+            id="range-below-the-bits",
+        ),
+        pytest.param(
+            lambda: _db(
+                _DBC.replace("SG_ Mode : 26|2@1+ (1,0) [0|2]", "SG_ Mode : 26|2@1+ (1,0) [0|0]")
+            ),
+            "vehicle.dbc: PLANE_CMD.Mode: "
+            "signals must be integers with a range and a positive scale",
+            id="no-range",
+        ),
+        pytest.param(
+            lambda: _db(_DBC.replace("0|13@1- (0.01,0) [-30|30]", "0|13@1- (-0.01,0) [-30|30]")),
+            "vehicle.dbc: PLANE_CMD.BowAngleCmd: "
+            "signals must be integers with a range and a positive scale",
+            id="negative-scale",
+        ),
+        pytest.param(
             lambda: _db(_DBC.replace(_TRIM_CRC + "\n", "", 1)),
             "vehicle.dbc: TRIM_CMD: needs both Counter and Crc, or none",
             id="no-crc",
@@ -712,7 +750,7 @@ def with_unprotected_message(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
     can_db._check_database(db)
     monkeypatch.setattr(can_db, "DATABASE", db)
     yield "LOGGER_STATUS"
-    for cached in (can_db.is_protected, can_db.signal_ranges, can_db._ranges):
+    for cached in (can_db.is_protected, can_db.signal_ranges, can_db._ranges, can_db._layout):
         cached.cache_clear()
 
 
@@ -742,16 +780,31 @@ def _own_signal(name: str, signal: str) -> cantools.database.can.Signal:
     return OWN_DB.get_message_by_name(name).get_signal_by_name(signal)
 
 
-def test_the_shortcut_takes_every_signal_at_its_range_edges_and_nothing_else() -> None:
+def test_the_layout_packs_every_signal_at_its_range_edges_and_nothing_else() -> None:
+    layout = can_db._layout(PLANE_CMD)
     for edge in ("minimum", "maximum"):
         values = {s.name: getattr(s, edge) for s in OWN_DB.get_message_by_name(PLANE_CMD).signals}
-        assert can_db._plainly_encodable(PLANE_CMD, values), edge
+        packed = layout.pack(values)
+        assert packed == OWN_DB.get_message_by_name(PLANE_CMD).encode(values, strict=True), edge
     full = {s.name: 0 for s in OWN_DB.get_message_by_name(PLANE_CMD).signals}
-    assert not can_db._plainly_encodable(PLANE_CMD, {**full, "Mode": "HOLD"})
-    assert not can_db._plainly_encodable(PLANE_CMD, {k: v for k, v in full.items() if k != "Mode"})
-    assert not can_db._plainly_encodable(PLANE_CMD, {**full, "Rudder": 0})
+    assert layout.pack(full) == bytes(8)
+    assert layout.pack({**full, "Mode": "HOLD"}) is None
+    assert layout.pack({k: v for k, v in full.items() if k != "Mode"}) is None
+    assert layout.pack({**full, "Rudder": 0}) is None
+    assert layout.pack({**{k: v for k, v in full.items() if k != "Mode"}, "Rudder": 0}) is None
     high = _own_signal(PLANE_CMD, "BowAngleCmd").maximum
-    assert not can_db._plainly_encodable(PLANE_CMD, {**full, "BowAngleCmd": high + 0.01})
+    assert layout.pack({**full, "BowAngleCmd": high + 0.01}) is None
+    assert layout.pack({**full, "BowAngleCmd": math.nan}) is None
+
+
+def test_the_layout_unpacks_signed_fields_at_their_edges() -> None:
+    """BowAngleCmd is 13 bits signed at 0.01 deg: raw 4095 and -4096 are 40.95 and -40.96."""
+    layout = can_db._layout(PLANE_CMD)
+    assert layout.unpack((4095).to_bytes(8, "little"))["BowAngleCmd"] == pytest.approx(40.95)
+    assert layout.unpack((4096).to_bytes(8, "little"))["BowAngleCmd"] == pytest.approx(-40.96)
+    assert layout.unpack((0x1FFF).to_bytes(8, "little"))["BowAngleCmd"] == pytest.approx(-0.01)
+    stern = layout.unpack((0x1FFF << 13).to_bytes(8, "little"))
+    assert stern["SternAngleCmd"] == pytest.approx(-0.01) and stern["BowAngleCmd"] == 0
 
 
 def test_received_values_may_round_half_a_step_past_the_range() -> None:
