@@ -48,7 +48,7 @@ from hil.can_db import (
     cycle_time_s,
     message,
 )
-from hil.can_transport import send_frames
+from hil.can_transport import flush_bus, send_frames
 from hil.clock import TickSchedule
 from hil.secoc import SecOcKey
 from hil.units import deg_to_rad, rad_to_deg
@@ -288,14 +288,25 @@ class VehicleCan:
         return frame
 
     def _send(self, frames: list[can.Message]) -> None:
-        """A tick's frames, in order (one datagram per receiver on the UDP bus)."""
+        """A tick's frames, in order (one datagram per receiver on the UDP bus); the
+        copies for the bus's listeners (a recorder, a live viewer) wait for
+        ``flush_listeners``, so that the servos have them first."""
         try:
-            send_frames(self.bus, frames)
+            send_frames(self.bus, frames, listeners_later=True)
         except (can.CanError, OSError, ValueError) as exc:
             self.send_errors += len(frames)
             log.debug("CAN send of %s failed: %s", frames, exc)
         else:
             self.frames_sent += len(frames)
+
+    def flush_listeners(self) -> None:
+        """Send the listeners' copies of the frames sent since the last call (the next
+        send would send them first): once the tick's command is out."""
+        try:
+            flush_bus(self.bus)
+        except (can.CanError, OSError, ValueError) as exc:
+            self.send_errors += 1
+            log.debug("CAN send of the listeners' copies failed: %s", exc)
 
     def _checked(self, value: float, limits: tuple[float, float]) -> float:
         """``value`` clipped to a signal's DBC range; a non-finite one is 0 (counted)."""

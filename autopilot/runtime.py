@@ -863,6 +863,7 @@ class AutopilotRuntime:
         self.can.send_commands(now_s, planes, self.core.tank_command, controlling)
         # PLANE_CMD is out: what follows is off the path from sample to command.
         self._tick_durations.add(time.perf_counter_ns() - started)
+        self.can.flush_listeners()
         if self._watchdog is not None and (stall_s := self._watchdog.kick()) is not None:
             self._event(CRITICAL, f"Control loop stalled {stall_s:.2f} s")
         self._planes_sent = np.asarray(planes, dtype=float)

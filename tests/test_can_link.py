@@ -1,24 +1,32 @@
 """The autopilot's side of the vehicle CAN (autopilot.can_link.VehicleCan) over a
-python-can virtual bus pair: authenticated statuses, intrusions, a planned stop."""
+python-can virtual bus pair: authenticated statuses, intrusions, a planned stop; and
+over the UDP bus, the order in which its commands reach the servos and a recorder."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 
 import can
+import numpy as np
 import pytest
 
 from autopilot.can_link import VehicleCan
 from autopilot.modes import CRITICAL, INFO
 from hil.can_db import (
+    AUTOPILOT,
     BOW_STATUS,
     HEARTBEATS,
+    PLANE_CMD,
     STERN_STATUS,
+    TRIM_CMD,
     FrameEncoder,
     NodeState,
     RejectReason,
+    frame_id,
 )
 from hil.secoc import SecOcKey, generate_key
+from hil.udp_can import UdpCanBus
+from tests.test_udp_can import QUIET_S, WAIT_S, _wait_for, running_hub
 
 SERVO_TIMEOUT_S = 0.1
 
@@ -142,3 +150,29 @@ def test_without_a_key_the_link_reads_the_e2e_frames() -> None:
         assert plain.can.stats()["authenticated"] is False
     finally:
         plain.close()
+
+
+def test_the_commands_reach_the_servos_at_once_and_the_listeners_after_the_flush() -> None:
+    """On the UDP bus the recorder's copy of a tick's commands waits for flush_listeners,
+    sent once PLANE_CMD is out: the servos, which have talked to the autopilot, get
+    them first."""
+    key = generate_key()
+    with (
+        running_hub() as hub,
+        UdpCanBus(hub.channel) as recorder,
+        UdpCanBus(hub.channel) as plant,
+        UdpCanBus(hub.channel) as autopilot_bus,
+    ):
+        vehicle = VehicleCan(autopilot_bus, key)
+        plant.send(FrameEncoder(key).encode(BOW_STATUS, _status()))  # the plant talks
+        assert _wait_for(lambda: (vehicle.drain(0.0), vehicle.status[BOW_STATUS].received)[1])
+        assert recorder.recv(WAIT_S) is not None  # the status's copy
+        vehicle.send_commands(0.0, np.zeros(2), 0.0, True)
+        sent = [frame_id(n) for n in (TRIM_CMD, PLANE_CMD, HEARTBEATS[AUTOPILOT])]
+        got = [plant.recv(WAIT_S) for _ in sent]
+        assert [f.arbitration_id for f in got if f is not None] == sent
+        assert recorder.recv(QUIET_S) is None  # held
+        vehicle.flush_listeners()
+        copies = [recorder.recv(WAIT_S) for _ in sent]
+        assert [f.arbitration_id for f in copies if f is not None] == sent
+        assert vehicle.stats()["send_errors"] == 0
