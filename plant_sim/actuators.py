@@ -336,15 +336,32 @@ class ActuatorSet:
 
         Returns the effective input the plant (2.4) feels, ndarray[3] in the same units.
         """
-        u = np.asarray(command, dtype=float)
-        if u.shape != (3,):
-            raise ActuatorError(f"command must be [dB, dS, M_e], got shape {u.shape}")
-        # Python floats: the devices' scalar arithmetic is slower on numpy scalars.
-        bow, stern, tank = u.tolist()
-        return np.array(
-            [self.bow.step(bow, dt), self.stern.step(stern, dt), self.pump.step(tank, dt)]
-        )
+        return np.array(self.step_floats(command_floats(command), dt))
+
+    def step_floats(self, command: Floats3, dt: float) -> Floats3:
+        """``step`` on a command already made three floats (``command_floats``), the
+        effective input as three floats: the plant's per-step path, no array made."""
+        bow, stern, tank = command
+        return self.bow.step(bow, dt), self.stern.step(stern, dt), self.pump.step(tank, dt)
 
     def measured(self) -> Array:
         """What the actuators report: [bow rad, stern rad, tank content slug]."""
         return np.array([self.bow.position, self.stern.position, self.pump.content])
+
+
+#: [dB rad, dS rad, M_e slug] as plain floats.
+Floats3 = tuple[float, float, float]
+
+
+def command_floats(command: ArrayLike) -> Floats3:
+    """``command`` = [dB rad, dS rad, M_e slug] as three floats (the devices' scalar
+    arithmetic is slower on numpy scalars); ActuatorError unless it has that shape."""
+    if type(command) in (list, tuple) and len(command) == 3:  # type: ignore[arg-type]
+        bow, stern, tank = command  # type: ignore[misc]
+        if type(bow) is float and type(stern) is float and type(tank) is float:
+            return bow, stern, tank
+    u = np.asarray(command, dtype=float)
+    if u.shape != (3,):
+        raise ActuatorError(f"command must be [dB, dS, M_e], got shape {u.shape}")
+    bow, stern, tank = u.tolist()
+    return bow, stern, tank

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hil.units import deg_to_rad
-from plant_sim.actuators import ActuatorConfig, ActuatorSet, ServoConfig
+from plant_sim.actuators import ActuatorConfig, ActuatorSet, Floats3, ServoConfig, command_floats
 from plant_sim.events import EventSchedule, EventTransition, ScheduledEvent
 from plant_sim.sensors import SensorConfig, SensorReading, SensorSuite
 from plant_sim.submarine import Submarine, SubmarineParams
@@ -138,13 +138,21 @@ class Plant:
         cfg = self.config
         self.t = 0.0
         self._steps = 0
-        self.x = self.hull.initial_state(cfg.initial_depth_ft, deg_to_rad(cfg.initial_pitch_deg))
+        x0 = self.hull.initial_state(cfg.initial_depth_ft, deg_to_rad(cfg.initial_pitch_deg))
+        # The state and the effective input as floats: the per-step path makes no array.
+        self._x: list[float] = x0.tolist()
         self.actuators.reset()
         self.actuators.pump.reset(cfg.initial_tank_slug)
         self.sensors.reset()
         self.events.reset()
-        self._u_eff = self.actuators.measured()
+        bow, stern, tank = self.actuators.measured().tolist()
+        self._u_eff: Floats3 = (bow, stern, tank)
         self.transitions: list[EventTransition] = []
+
+    @property
+    def x(self) -> Array:
+        """The state [w ft/s, Q rad/s, theta rad, h ft] now (a copy)."""
+        return np.array(self._x)
 
     def advance(self, command: ArrayLike, duration: float) -> list[EventTransition]:
         """Hold ``command`` = [dB rad, dS rad, M_e slug] for ``duration`` s.
@@ -152,14 +160,14 @@ class Plant:
         ``duration`` is rounded to whole integration steps. Returns the fault
         transitions that happened (also appended to ``self.transitions``).
         """
-        u_cmd = np.asarray(command, dtype=float)
+        u_cmd = command_floats(command)
         n = max(1, round(duration / self.config.dt_s))
         dt = self.config.dt_s
         happened: list[EventTransition] = []
         for _ in range(n):
             happened.extend(self.events.apply(self.t, self.actuators, self.sensors))
-            self._u_eff = self.actuators.step(u_cmd, dt)
-            self.x = self.hull.step(self.x, self._u_eff, self.sea.load, self.t, dt)
+            self._u_eff = self.actuators.step_floats(u_cmd, dt)
+            self._x = self.hull.step_floats(self._x, self._u_eff, self.sea.load, self.t, dt)
             self._steps += 1
             # Time from the step count, so long runs do not accumulate rounding.
             self.t = self._steps * dt
@@ -168,15 +176,15 @@ class Plant:
 
     def sense(self) -> SensorReading:
         """The sensors' reading at the current time."""
-        return self.sensors.sample(self.t, self.x)
+        return self.sensors.sample(self.t, self._x)
 
     def truth(self) -> TruthSample:
         return TruthSample(
             time_s=self.t,
-            state=self.x.copy(),
+            state=np.array(self._x),
             elevation_ft=self.sea.elevation_at(self.t),
-            wave_load=np.array(self.sea.load(self.t, self.x.tolist())),
+            wave_load=np.array(self.sea.load(self.t, self._x)),
             actuators=self.actuators.measured(),
-            effective_input=self._u_eff.copy(),
-            at_surface=self.hull.at_surface(self.x),
+            effective_input=np.array(self._u_eff),
+            at_surface=self.hull.at_surface(self._x),
         )

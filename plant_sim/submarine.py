@@ -96,14 +96,15 @@ class Submarine:
         return np.array(
             self._rates(
                 np.asarray(x, dtype=float).tolist(),
-                self._forced(u),
+                self._forced(np.asarray(u, dtype=float).tolist()),
                 np.asarray(d, dtype=float).tolist(),
             )
         )
 
-    def _forced(self, u: Array) -> list[float]:
-        """B u of (2.5) for u = [dB rad, dS rad, M_e slug]: constant over a step (ZOH)."""
-        u_bow, u_stern, u_tank = np.asarray(u, dtype=float).tolist()
+    def _forced(self, u: Sequence[float]) -> list[float]:
+        """B u of (2.5) for u = [dB rad, dS rad, M_e slug] (floats): constant over a step
+        (ZOH)."""
+        u_bow, u_stern, u_tank = u
         return [b0 * u_bow + b1 * u_stern + b2 * u_tank for b0, b1, b2 in self._b_rows]
 
     def _rates(self, x: Sequence[float], forced: list[float], d: Sequence[float]) -> list[float]:
@@ -134,12 +135,25 @@ class Submarine:
 
         The disturbance sees each stage state as a list of floats [w, Q, theta, h].
         """
+        x_floats = np.asarray(x, dtype=float).tolist()
+        u_floats = np.asarray(u, dtype=float).tolist()
+        return np.array(self.step_floats(x_floats, u_floats, disturbance, t, dt))
+
+    def step_floats(
+        self,
+        x: list[float],
+        u: Sequence[float],
+        disturbance: DisturbanceFn,
+        t: float,
+        dt: float,
+    ) -> list[float]:
+        """``step`` on floats: ``x`` [w, Q, theta, h] and ``u`` [dB, dS, M_e], the next
+        state as a new list (the plant's per-step path, no array made)."""
         forced = self._forced(u)
         rates = self._rates
         half = 0.5 * dt
-        x1 = np.asarray(x, dtype=float).tolist()
-        w, q, th, h = x1
-        k1 = rates(x1, forced, disturbance(t, x1))
+        w, q, th, h = x
+        k1 = rates(x, forced, disturbance(t, x))
         x2 = [w + half * k1[0], q + half * k1[1], th + half * k1[2], h + half * k1[3]]
         k2 = rates(x2, forced, disturbance(t + half, x2))
         x3 = [w + half * k2[0], q + half * k2[1], th + half * k2[2], h + half * k2[3]]
@@ -147,17 +161,15 @@ class Submarine:
         x4 = [w + dt * k3[0], q + dt * k3[1], th + dt * k3[2], h + dt * k3[3]]
         k4 = rates(x4, forced, disturbance(t + dt, x4))
         sixth = dt / 6.0
-        x_next = np.array(
-            [
-                xi + sixth * (a + 2.0 * b + 2.0 * c + d)
-                for xi, a, b, c, d in zip(x1, k1, k2, k3, k4, strict=True)
-            ]
-        )
+        x_next = [
+            xi + sixth * (a + 2.0 * b + 2.0 * c + d)
+            for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)
+        ]
         if self.params.free_surface:
-            x_next = apply_free_surface(x_next, self.speed_ft_s, self.params.surface_depth_ft)
+            x_next = surface_floats(x_next, self.speed_ft_s, self.params.surface_depth_ft)
         return x_next
 
-    def at_surface(self, x: Array) -> bool:
+    def at_surface(self, x: Sequence[float]) -> bool:
         return bool(self.params.free_surface and x[H] <= self.params.surface_depth_ft + 1e-9)
 
 
@@ -174,10 +186,20 @@ def apply_free_surface(x: Array, speed: float, surface_depth: float = 0.0) -> Ar
     """Hold the hull at the surface: no depth above it, no upward velocity there."""
     if x[H] >= surface_depth:
         return x
-    y = x.copy()
+    return np.array(surface_floats(np.asarray(x, dtype=float).tolist(), speed, surface_depth))
+
+
+def surface_floats(x: list[float], speed: float, surface_depth: float = 0.0) -> list[float]:
+    """``apply_free_surface`` on a state of floats; ``x`` itself when below the surface,
+    else a new list."""
+    if x[H] >= surface_depth:
+        return x
+    y = list(x)
     y[H] = surface_depth
     if depth_rate(y[W], y[THETA], speed) < 0.0:
-        y[W] = speed * np.tan(y[THETA])
+        # numpy's tan, not math's: they differ in the last bit for 0.5 % of angles here,
+        # and this is the surface condition every run so far was computed with.
+        y[W] = speed * float(np.tan(y[THETA]))
     return y
 
 
