@@ -176,7 +176,7 @@ class Plant:
 
     def sense(self) -> SensorReading:
         """The sensors' reading at the current time."""
-        return self.sensors.sample(self.t, self._x)
+        return self.sensors.sample_floats(self.t, self._x)
 
     def truth(self) -> TruthSample:
         return TruthSample(

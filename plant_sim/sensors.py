@@ -291,18 +291,20 @@ class SensorSuite:
         self._last_t = -math.inf
 
     def sample(self, t: float, x_true: ArrayLike) -> SensorReading:
+        state = np.asarray(x_true, dtype=float)
+        if state.shape != (4,):
+            raise SensorError(f"x_true must be 4 finite values [w, Q, theta, h], got {state!r}")
+        return self.sample_floats(t, state.tolist())
+
+    def sample_floats(self, t: float, x: list[float]) -> SensorReading:
+        """``sample`` on the state as a list of 4 floats (Plant.sense: the plant's own),
+        no array made: numpy's per-element overhead would dominate on 4 values."""
         if not math.isfinite(t):
             raise SensorError(f"sample time must be finite, got {t!r}")
         if t < self._last_t:
             raise SensorError(f"sample time went back from {self._last_t!r} s to {t!r} s")
-        # Floats from here on: numpy's per-element overhead would dominate on 4 values.
-        if type(x_true) is list:  # the plant's own state (Plant.sense): no array to make
-            x, shaped = x_true, len(x_true) == 4
-        else:
-            state = np.asarray(x_true, dtype=float)
-            x, shaped = state.tolist(), state.shape == (4,)
-        if not shaped or not all(map(math.isfinite, x)):
-            raise SensorError(f"x_true must be 4 finite values [w, Q, theta, h], got {x_true!r}")
+        if len(x) != 4 or not all(map(math.isfinite, x)):
+            raise SensorError(f"x_true must be 4 finite values [w, Q, theta, h], got {x!r}")
         self._last_t = t
         pressure, pressure_fresh = self.depth.sample(t, x)
         pitch, pitch_fresh = self.pitch.sample(t, x)
