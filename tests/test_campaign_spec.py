@@ -242,14 +242,26 @@ def test_thesis_ch5_campaign_is_the_chapter5_table() -> None:
 
 
 def test_model_error_campaign_is_the_robustness_table_over_seeds() -> None:
-    """The same truths as tools.reproduce.robustness, and its runs fly what the table
-    flies (a shortened run of one perturbed case: every metric of the table equal)."""
+    """The truths docs/results.md's robustness table documents, which
+    tools.reproduce.robustness reads from this campaign's axis, and its runs fly what the
+    table flies (a shortened run of one perturbed case: every metric of the table equal)."""
     c = load_campaign(ROOT / "campaigns" / "model_error.toml")
     runs = expand(c, "v")
     assert len(runs) == 3 * 7 * 6 * 5 == len({r.key for r in runs})
     assert c.cell_axes == ["sea_state", "model_error", "controller"]
     errors = {r.labels["model_error"]: r.scenario.model_error().as_table() for r in runs}
-    assert errors == {k: e.as_table() for k, e in robustness.ERRORS.items()}
+    documented = {  # docs/results.md, "what the truth differs in"
+        "nominal": {},
+        "heave mass +20 %": {"heave_mass": {"scale": 1.2, "offset": 0.0}},
+        "pitch restoring -30 %": {"pitch_restoring": {"scale": 0.7, "offset": 0.0}},
+        "plane effectiveness -25 %": {"plane_effectiveness": {"scale": 0.75, "offset": 0.0}},
+        "U +2 kn": {"U_kn": {"scale": 1.0, "offset": 2.0}},
+        "U -2 kn": {"U_kn": {"scale": 1.0, "offset": -2.0}},
+        "servo lag x2": {"servo_lag": {"scale": 2.0, "offset": 0.0}},
+    }
+    assert errors == documented
+    assert list(robustness.ERRORS) == list(documented)
+    assert {k: e.as_table() for k, e in robustness.ERRORS.items()} == documented
     label = "plane effectiveness -25 %"
     run = next(
         r

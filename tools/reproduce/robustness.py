@@ -3,7 +3,8 @@
 The chapter-5 dive in the thesis's setting (tools.reproduce.chapter5: ideal
 sensors, printed spectrum, affine loads, a-priori trim from the nominal model),
 seed 1 over 400 s, at sea states 1, 4 and 6, with the plant's truth perturbed by
-each of ``ERRORS`` (vehicles.model_error) while every controller keeps the
+each of ``ERRORS`` (vehicles.model_error; the ``model_error`` axis of
+campaigns/model_error.toml) while every controller keeps the
 nominal description as its design model. Run in process, in parallel over the
 cores: ``python -m tools.reproduce robustness``.
 
@@ -27,20 +28,29 @@ from pathlib import Path
 
 from autopilot.depth_control import CONTROLLER_KINDS
 from hil.inprocess import RunRecord, simulate
+from tools.campaign.spec import load_campaign
 from tools.reproduce import chapter5
 from tools.reproduce.report import Row
-from vehicles.model_error import ErrorTerm, ModelError
+from vehicles.model_error import ModelError, model_error_from_toml
 
-#: The model errors of the table (issue 17), by label; "nominal" is none.
-ERRORS: dict[str, ModelError] = {
-    "nominal": ModelError(),
-    "heave mass +20 %": ModelError.of({"heave_mass": ErrorTerm(scale=1.2)}),
-    "pitch restoring -30 %": ModelError.of({"pitch_restoring": ErrorTerm(scale=0.7)}),
-    "plane effectiveness -25 %": ModelError.of({"plane_effectiveness": ErrorTerm(scale=0.75)}),
-    "U +2 kn": ModelError.of({"U_kn": ErrorTerm(offset=2.0)}),
-    "U -2 kn": ModelError.of({"U_kn": ErrorTerm(offset=-2.0)}),
-    "servo lag x2": ModelError.of({"servo_lag": ErrorTerm(scale=2.0)}),
-}
+#: The same table over seeds 1-5 as a campaign; its ``model_error`` axis is where the
+#: table's model errors are written, so that the two cannot drift apart.
+CAMPAIGN_FILE = Path(__file__).resolve().parents[2] / "campaigns" / "model_error.toml"
+
+
+def _errors(path: Path = CAMPAIGN_FILE) -> dict[str, ModelError]:
+    """The model errors of the table (issue 17), by label ("nominal" is none): the
+    ``model_error`` axis of ``path``, in its order."""
+    axis = next(a for a in load_campaign(path).axes if a.name == "model_error")
+    return {
+        str(label): model_error_from_toml(
+            overrides["plant.model_error"], f"{path.name}: model_error {label!r}"
+        )
+        for label, overrides in axis.levels()
+    }
+
+
+ERRORS: dict[str, ModelError] = _errors()
 SEA_STATES = (1, 4, 6)
 SEED = 1
 
