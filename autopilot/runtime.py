@@ -551,10 +551,14 @@ class AutopilotRuntime:
         parts, self._pending = self._pending, None
         self._timeouts = self.settings.timeouts
         self.modes.failsafes_config = self.settings.failsafes
-        self._warn_if_deeper_than_envelope(parts)
+        warned = self._warn_if_deeper_than_envelope(parts)
         if parts.controller is not None:
             self._set_fault_flag(False)
+        target = self.core.guidance.target_ft
         self.core.install(parts)
+        moved = self.core.guidance.target_ft
+        if moved != target and not warned:  # a new envelope took the target with it
+            self._event(WARNING, f"Depth target {target:.1f} -> {moved:.1f} ft: envelope")
         log.info("installed a new configuration")
 
     # -- GcsVehicle -----------------------------------------------------------------------------
@@ -749,18 +753,20 @@ class AutopilotRuntime:
         target = float(ref.x_d[vehicle.H]) + math.copysign(lead, rate)
         guidance.set_target(min(max(target, c.min_depth_ft), c.max_depth_ft))
 
-    def _warn_if_deeper_than_envelope(self, parts: CoreParts) -> None:
+    def _warn_if_deeper_than_envelope(self, parts: CoreParts) -> bool:
         """A new envelope whose deepest point is above the boat: say so, and (the new
-        limits move the target into the envelope) say what the vehicle does about it."""
+        limits move the target into the envelope) say what the vehicle does about it;
+        True when it did."""
         if not parts.guidance:
-            return
+            return False
         max_ft = parts.config.guidance.max_depth_ft
         depth = float(self._x_hat()[vehicle.H])
         if depth <= max_ft:
-            return
+            return False
         # Short enough for one STATUSTEXT.
         action = "ascending" if self.modes.controlling else f"{MODES[self.modes.mode]}, not acting"
         self._event(WARNING, f"GUID_DEPTH_MAX {max_ft:g} ft above boat: {action}")
+        return True
 
     def _measured(self) -> tuple[float | None, float | None, float | None]:
         return self.can.measured(self._now_s, self._timeouts.servo_s, self._timeouts.pump_s)

@@ -287,6 +287,22 @@ def test_depth_max_set_above_the_boat_warns_and_ascends(rig: Rig) -> None:
     assert ref.x_d[0] < 0.0 and ref.x_d[3] < DEPTH_FT
 
 
+def test_a_new_envelope_that_moves_the_target_says_so(rig: Rig) -> None:
+    """The boat at 30 ft, GUID_DEPTH_MIN set to 40: the target moves onto the envelope
+    and a WARNING says from where to where (one: the boat is not below the maximum)."""
+    _armed_alt_hold(rig)
+    target = rig.runtime.core.guidance.target_ft
+    assert rig.param_set("GUID_DEPTH_MIN", 40.0).param_value == 40.0
+    text = _text(rig, "Depth target")
+    assert text.severity == mavlink.MAV_SEVERITY_WARNING
+    assert text.text == f"Depth target {target:.1f} -> 40.0 ft: envelope"
+    assert rig.runtime.core.guidance.target_ft == 40.0
+    assert rig.param_set("GUID_DEPTH_MAX", 500.0).param_value == 500.0  # the target stays
+    rig.tick(5)
+    texts = [m.text for m in rig.inbox if m.get_type() == "STATUSTEXT"]
+    assert not [t for t in texts if "Depth target" in t], texts
+
+
 def test_max_depth_failsafe_surfaces_by_default(rig: Rig) -> None:
     _armed_alt_hold(rig)
     assert rig.runtime.params.get("FS_DEPTH_ENABLE") == 3  # surface
