@@ -338,6 +338,23 @@ RUNNER_OWNED_AUTOPILOT: dict[str, str] = {
 }
 
 
+#: The plant process's settings the runner sets itself, and where a user sets them instead.
+RUNNER_OWNED_PLANT: dict[str, str] = {
+    "plant": "the plant's physics are the scenario's [plant] table",
+    "rate_hz": "set [run] rate_hz",
+    "duration_s": "set [run] duration_s",
+    "clock": "hil run --realtime or hil sitl choose the clock",
+    "can": "use --can or --can-interface/--can-channel",
+    "sensor_link": "the runner joins the plant to the autopilot on a free port",
+    "gcs_sync": "the runner's ground station sets the lockstep barrier",
+    "truth_tlog": "the run writes truth.tlog into --out",
+    "sensor_tlog": "the run writes sensors.tlog into --out",
+    "status_path": "the run writes plant_status.json into --out",
+    "can_key_file": "the run writes a new can.key into --out",
+    "log_start_usec": "use hil run --log-start-usec",
+}
+
+
 def check_runner_settings(scenario: Scenario) -> None:
     """Refuse (ConfigError, one line naming the key) a scenario value for a process
     setting the runner sets itself, rather than replace it without a word."""
@@ -345,6 +362,9 @@ def check_runner_settings(scenario: Scenario) -> None:
     for key, hint in RUNNER_OWNED_AUTOPILOT.items():
         if key in scenario.autopilot:
             raise ConfigError(f"{where}: [autopilot] {key} is set by the runner ({hint})")
+    for key, hint in RUNNER_OWNED_PLANT.items():
+        if key in scenario.plant_sim:
+            raise ConfigError(f"{where}: [plant_sim] {key} is set by the runner ({hint})")
     rate = scenario.autopilot.get("core", {}).get("rate_hz")
     if rate is not None and rate != scenario.run.rate_hz:
         raise ConfigError(
@@ -370,11 +390,11 @@ def check_runner_settings(scenario: Scenario) -> None:
     # one line naming the file here, not a process that dies once the hub and the
     # autopilot are up.
     from autopilot.runtime import config_from_mapping
-    from plant_sim.runtime import load_plant_config
+    from plant_sim.runtime import load_plant_process_config
 
     try:
         config_from_mapping(scenario.autopilot_table())
-        load_plant_config(scenario.plant_table())
+        load_plant_process_config({**scenario.plant_sim, "plant": scenario.plant_table()})
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from exc
 
@@ -465,6 +485,7 @@ def hil_session(
         if gcs_urls:
             autopilot_table["gcs_extra"] = [str(u) for u in gcs_urls]
         plant_table = {
+            **scenario.plant_sim,
             "plant": scenario.plant_table(),
             "rate_hz": scenario.run.rate_hz,
             "duration_s": None if until_stopped else scenario.run.duration_s,

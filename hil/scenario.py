@@ -15,6 +15,8 @@
                                    # unless [autopilot.core] names another, the design model
     [plant.model_error]   # the truth's error against that description (vehicles.model_error)
     Z_w = { scale = 1.2 }
+    [plant_sim]           # the plant process (plant_sim.runtime.PlantProcessConfig):
+    realtime_nice = -10   # realtime_nice, lockstep_timeout_s, nodes (the servo nodes)
     [autopilot]           # autopilot.runtime.config_from_mapping: core, mission, auto_arm ...
     [[gcs]]               # ground-station actions the runner performs over MAVLink
     time_s = 20.0         # (simulation time; lockstep: at the first tick at or after it)
@@ -91,6 +93,8 @@ class Scenario:
     #: Raw tables, completed by the runner and validated by each process's loader.
     plant: Mapping[str, Any] = field(default_factory=dict)
     autopilot: Mapping[str, Any] = field(default_factory=dict)
+    #: The plant process's own settings (``[plant_sim]``), beside what the runner sets.
+    plant_sim: Mapping[str, Any] = field(default_factory=dict)
     gcs: tuple[GcsAction, ...] = ()
     #: The ``[expect]`` table: bounds the run's summary must meet.
     expect: tuple[Expectation, ...] = ()
@@ -163,7 +167,7 @@ def load_scenario(path: str | Path) -> Scenario:
     own loaders when the runner builds their configurations)."""
     p = Path(path)
     data = load_toml(p)
-    known = {"name", "description", "run", "plant", "autopilot", "gcs", "expect"}
+    known = {"name", "description", "run", "plant", "plant_sim", "autopilot", "gcs", "expect"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"{p}: unknown key(s) {unknown}; expected some of {sorted(known)}")
@@ -177,6 +181,7 @@ def load_scenario(path: str | Path) -> Scenario:
             run=from_mapping(RunSettings, data.get("run", {}), "run"),
             plant=data.get("plant", {}),
             autopilot=data.get("autopilot", {}),
+            plant_sim=data.get("plant_sim", {}),
             gcs=gcs,
             expect=expectations_from_toml(data.get("expect", {})),
             source=p,

@@ -449,7 +449,8 @@ class PumpNode(ActuatorNode):
 
 @dataclass(frozen=True)
 class NodeBankConfig:
-    """Command timeouts of the plant's nodes, s (defaults: 5 cycles of the DBC)."""
+    """Command timeouts of the plant's nodes, s (defaults: hil.can_db.command_timeout_s,
+    COMMAND_TIMEOUT_CYCLES of each command's DBC cycle)."""
 
     plane_timeout_s: float = command_timeout_s(PLANE_CMD)
     trim_timeout_s: float = command_timeout_s(TRIM_CMD)

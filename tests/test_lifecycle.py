@@ -17,10 +17,12 @@ import pytest
 
 from hil import lifecycle, progress
 from hil.__main__ import main
+from hil.config import load_toml
 from hil.lifecycle import DirLock, Interrupted, LockError, PortLock, StopSignals
 from hil.mavlink import MavEndpoint, mavlink
 from hil.net import free_port
 from hil.progress import Progress
+from plant_sim.runtime import load_plant_process_config
 from tests.processes import REPO, alive, kill_all, start_runner, wait_children, wait_for
 
 #: hil.lifecycle's bound: a runner killed with SIGKILL leaves nothing after 2 s.
@@ -249,6 +251,11 @@ def test_a_bad_out_is_a_one_line_error(
         ('[autopilot]\ncan_key_file = "k.key"', "can_key_file"),
         ("[[plant.sea.events]]\nstart_s = 0.0\nsea = { sea_state = 1, seed = 7 }", "events[0]"),
         ("[plant]\ninitial_tank_slug = 1.0", "initial_tank_slug"),
+        ("[plant_sim]\nrate_hz = 10.0", "[plant_sim] rate_hz"),
+        ('[plant_sim]\ntruth_tlog = "t.tlog"', "[plant_sim] truth_tlog"),
+        ("[plant_sim.sensor_link]\nport = 14560", "[plant_sim] sensor_link"),
+        ("[plant_sim]\nrealtime_nice = 1.5", "realtime_nice"),
+        ("[plant_sim]\nnice = -10", "['nice']"),
     ],
 )
 def test_a_setting_the_runner_owns_is_refused_by_name(
@@ -261,6 +268,22 @@ def test_a_setting_the_runner_owns_is_refused_by_name(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and key in err and "hil: error:" in err
     assert not (tmp_path / "out").exists()  # refused before anything started
+
+
+def test_a_scenarios_plant_sim_table_reaches_the_plant_process(tmp_path: Path) -> None:
+    """[plant_sim] holds the plant process's own settings: the runner writes them into
+    plant.toml beside its own, and the plant runs on them."""
+    scenario = tmp_path / "plant_sim.toml"
+    scenario.write_text(
+        'name = "plant_sim"\n[run]\nduration_s = 1.0\n'
+        "[plant_sim]\nlockstep_timeout_s = 3.5\nrealtime_nice = 5\n"
+    )
+    out = tmp_path / "out"
+    assert main(["run", str(scenario), "--out", str(out), "--quiet"]) == 0
+    config = load_plant_process_config(load_toml(out / "plant.toml"))
+    assert (config.lockstep_timeout_s, config.realtime_nice) == (3.5, 5)
+    assert config.truth_tlog == str(out / "truth.tlog")  # the runner's own settings stay
+    assert json.loads((out / "summary.json").read_text())["ok"]
 
 
 def test_a_ground_station_endpoint_of_a_live_run_is_refused_by_name(
