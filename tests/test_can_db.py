@@ -630,11 +630,20 @@ _DBC = can_db.DBC_PATH.read_text()
 def test_database_check_passes_the_dbc_and_an_11_bit_id_at_its_top() -> None:
     can_db._check_database(_db(_DBC))
     can_db._check_database(_db(_reid(_DBC, 256, 0x7FF)))
+    # A range of one value fits its bits too.
+    can_db._check_database(_db(_DBC.replace("26|2@1+ (1,0) [0|2]", "26|2@1+ (1,0) [1|1]")))
 
 
 def _edited(attribute: str, value: object) -> cantools.database.can.Database:
     db = _db(_DBC)
     setattr(db.get_message_by_name(PLANE_CMD), attribute, value)
+    return db
+
+
+def _edited_signal(attribute: str, value: object) -> cantools.database.can.Database:
+    """PLANE_CMD's BowAngleCmd with ``attribute`` set, what a DBC's text cannot say."""
+    db = _db(_DBC)
+    setattr(db.get_message_by_name(PLANE_CMD).get_signal_by_name("BowAngleCmd"), attribute, value)
     return db
 
 
@@ -686,6 +695,29 @@ def _edited(attribute: str, value: object) -> cantools.database.can.Database:
             "vehicle.dbc: PLANE_CMD.BowAngleCmd: "
             "signals must be integers with a range and a positive scale",
             id="negative-scale",
+        ),
+        pytest.param(
+            lambda: _db(_DBC.replace("0|13@1- (0.01,0) [-30|30]", "0|13@1- (0,0) [-30|30]")),
+            "vehicle.dbc: PLANE_CMD.BowAngleCmd: "
+            "signals must be integers with a range and a positive scale",
+            id="zero-scale",
+        ),
+        pytest.param(
+            lambda: _edited_signal("is_float", True),
+            "vehicle.dbc: PLANE_CMD.BowAngleCmd: "
+            "signals must be integers with a range and a positive scale",
+            id="float-signal",
+        ),
+        pytest.param(
+            lambda: _edited_signal("minimum", None),
+            "vehicle.dbc: PLANE_CMD.BowAngleCmd: "
+            "signals must be integers with a range and a positive scale",
+            id="no-minimum",
+        ),
+        pytest.param(
+            lambda: _db(_DBC.replace("0|13@1- (0.01,0) [-30|30]", "0|13@1- (0.01,0) [-30|40.96]")),
+            "vehicle.dbc: PLANE_CMD.BowAngleCmd: its range does not fit 13 bits",
+            id="signed-range-above-the-bits",
         ),
         pytest.param(
             lambda: _db(_DBC.replace(_TRIM_CRC + "\n", "", 1)),
@@ -795,6 +827,49 @@ def test_the_layout_packs_every_signal_at_its_range_edges_and_nothing_else() -> 
     high = _own_signal(PLANE_CMD, "BowAngleCmd").maximum
     assert layout.pack({**full, "BowAngleCmd": high + 0.01}) is None
     assert layout.pack({**full, "BowAngleCmd": math.nan}) is None
+
+
+_OFFSETS = """VERSION ""
+BS_:
+BU_: AUTOPILOT BOW_SERVO
+BO_ 512 OFFSETS: 2 AUTOPILOT
+ SG_ Temp : 0|12@1- (0.5,-40) [-1000|900] "degC" BOW_SERVO
+ SG_ Level : 12|4@1+ (2,3) [3|33] "" BOW_SERVO
+"""
+
+
+@given(st.floats(-1000.0, 900.0), st.integers(3, 33), st.binary(min_size=2, max_size=2))
+def test_the_layout_is_cantools_for_scales_and_offsets_of_either_kind(
+    temp: float, level: int, data: bytes
+) -> None:
+    """A message the vehicle's DBC does not have: a float scale with an offset and an
+    integer scale with an integer offset (cantools' other conversion), both directions."""
+    msg = _db(_OFFSETS).get_message_by_name("OFFSETS")
+    layout = can_db._Layout(msg)
+    values = {"Temp": temp, "Level": level}
+    assert layout.pack(values) == msg.encode(values, strict=True)
+    ours, theirs = layout.unpack(data), msg.decode(data, decode_choices=False)
+    assert [(type(v), v) for v in ours.values()] == [(type(v), v) for v in theirs.values()]
+
+
+def test_a_plain_frame_is_packed_without_cantools_and_a_name_with_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The layout packs what it can: cantools' encode is there for the rest (a VAL_ name);
+    a number-only signal's conversion is ``round`` itself, a scaled one cantools'."""
+    fields = {f[0]: f[6] for f in can_db._Layout(can_db.message(PLANE_CMD)).fields}
+    assert fields["Mode"] is round and fields["Counter"] is round
+    bow = can_db.message(PLANE_CMD).get_signal_by_name("BowAngleCmd")
+    assert fields["BowAngleCmd"] == bow.conversion.numeric_scaled_to_raw
+
+    def refused(*_args: object, **_kwargs: object) -> bytes:
+        raise cantools.database.EncodeError("cantools was asked")
+
+    monkeypatch.setattr(can_db.message(PLANE_CMD), "encode", refused)
+    plain = {"BowAngleCmd": 1.5, "SternAngleCmd": -2.0, "Mode": 1}
+    assert FrameEncoder().encode(PLANE_CMD, plain).arbitration_id == 0x100
+    with pytest.raises(CanEncodeError, match="cantools was asked"):
+        FrameEncoder().encode(PLANE_CMD, {**plain, "Mode": "HOLD"})
 
 
 def test_the_layout_unpacks_signed_fields_at_their_edges() -> None:
