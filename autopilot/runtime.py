@@ -139,6 +139,7 @@ from hil.clock import (
     RealTimeScheduler,
     RunQueueWait,
     TriggeredScheduler,
+    niceness,
     raise_priority,
 )
 from hil.config import ConfigError, from_mapping, load_toml, merged
@@ -1073,7 +1074,7 @@ class AutopilotRuntime:
         )
         if self._scheduler is not None:
             timing["trigger"] = self.config.realtime_trigger
-            timing["priority"] = self.priority_refused or f"nice {self.config.realtime_nice}"
+            timing["priority"] = self.priority_refused or f"nice {niceness()}"
             timing.update(dataclasses.asdict(self._scheduler.stats()))
         link = dataclasses.asdict(self.gcs.stats())
         link["seq_gaps"] = {f"{s}/{c}": n for (s, c), n in self.gcs.stats().seq_gaps.items()}

@@ -484,6 +484,11 @@ class LockstepClock:
 REALTIME_NICE: Final = -10
 
 
+def niceness() -> int:
+    """This thread's niceness now (what ``raise_priority`` set, or the lower it kept)."""
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
 def raise_priority(nice: int) -> str | None:
     """Set this process's niceness to ``nice`` (-20..19) unless it is already there or
     below (the priority is never lowered); None when done, else why not (a user without

@@ -81,6 +81,7 @@ from hil.clock import (
     LockstepClock,
     RealTimeScheduler,
     RunQueueWait,
+    niceness,
     raise_priority,
 )
 from hil.config import ConfigError, from_mapping, merged
@@ -718,9 +719,7 @@ class PlantProcess:
         if self._scheduler is not None:
             stats = dataclasses.asdict(self._scheduler.stats())
             status["realtime"] = {k: _finite_or_none(v) for k, v in stats.items()}
-            status["realtime"]["priority"] = (
-                self.priority_refused or f"nice {self.config.realtime_nice}"
-            )
+            status["realtime"]["priority"] = self.priority_refused or f"nice {niceness()}"
         return status
 
     def write_status(self, path: str | Path) -> None:

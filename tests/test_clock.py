@@ -435,12 +435,13 @@ def test_raise_priority_never_lowers_it_and_says_why_it_cannot() -> None:
     # child's niceness is taken relative to the one it inherits (the suite may run under
     # `nice`).
     code = (
-        "import os; from hil.clock import raise_priority\n"
+        "import os; from hil.clock import niceness, raise_priority\n"
         "mine = os.nice(5)\n"
         "assert raise_priority(min(mine + 5, 19)) is None\n"
-        "assert os.getpriority(os.PRIO_PROCESS, 0) == mine\n"
+        "assert os.getpriority(os.PRIO_PROCESS, 0) == mine == niceness()\n"
         "why = raise_priority(-10)\n"
         "now = os.getpriority(os.PRIO_PROCESS, 0)\n"
+        "assert niceness() == now\n"
         "refused = why is not None and why.startswith('cannot set nice -10')\n"
         "assert (why is None and now == -10) or (refused and now == mine)\n"
         "print(why is None)\n"
