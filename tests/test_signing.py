@@ -191,6 +191,34 @@ def test_unsigned_packet_leaves_unsigned_and_damaged_packets_alone() -> None:
     assert unsigned_packet(b"\xfd\x01") == b"\xfd\x01"
 
 
+def _signed_frame(payload: bytes, msg_id: int = 0) -> bytes:
+    """A MAVLink 2 packet with the signed flag and a signature block of zeros (only the
+    framing matters here): header, payload, a CRC of zeros, 13 signature bytes."""
+    header = bytes([0xFD, len(payload), 0x01, 0, 7, 1, 1])
+    return header + msg_id.to_bytes(3, "little") + payload + bytes(2 + 13)
+
+
+def test_unsigned_packet_takes_the_shortest_signed_frame_and_nothing_shorter() -> None:
+    """25 bytes (no payload) is a whole signed frame: unsigned, its 12 bytes with the flag
+    clear and the CRC of the header and HEARTBEAT's CRC extra; one byte less is left alone,
+    as is a frame of another protocol or of an id outside the dialect."""
+    shortest = _signed_frame(b"")
+    assert len(shortest) == 25
+    body = bytearray(shortest[:10])
+    body[2] = 0
+    crc = mavlink.x25crc(body[1:])
+    crc.accumulate(bytes([mavlink.MAVLink_heartbeat_message.crc_extra]))
+    assert unsigned_packet(shortest) == bytes(body) + crc.crc.to_bytes(2, "little")
+    for cut in (shortest[:24], shortest[:22], shortest[:12]):
+        assert unsigned_packet(cut) == cut
+    v1 = bytes([0xFE]) + shortest[1:] + bytes(5)  # a MAVLink 1 marker, the signed bit set
+    assert unsigned_packet(v1) == v1
+    # ATTITUDE's id (30) with a third id byte: 0x01001E is no message of the dialect.
+    outside = _signed_frame(bytes(28), msg_id=0x01001E)
+    assert unsigned_packet(outside) == outside
+    assert unsigned_packet(_signed_frame(bytes(28), msg_id=30)) != _signed_frame(bytes(28), 30)
+
+
 # -- the autopilot runtime with signed links ------------------------------------------------
 class SignedRig:
     """A lockstep runtime whose sensor and ground-station links are signed, a fake plant
