@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import hil.mavlink
 from hil.mavlink import mavlink, pack_message, unsigned_packet
 from tests.mav_strategies import classes_named, field_values
 
@@ -32,6 +33,13 @@ PER_TICK = classes_named(
     "STATUSTEXT",
     "TIMESYNC",
 )
+
+
+@pytest.fixture(autouse=True)
+def _fresh_layouts(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each test builds the packing layouts it uses: layouts cached by an earlier test
+    would hide one built wrong (a mutation run's survivors said so)."""
+    monkeypatch.setattr(hil.mavlink, "_LAYOUTS", {})
 
 
 def _pair(draw: st.DrawFn, signed: bool) -> tuple[mavlink.MAVLink, mavlink.MAVLink]:
