@@ -631,7 +631,7 @@ def test_database_check_passes_the_dbc_and_an_11_bit_id_at_its_top() -> None:
     can_db._check_database(_db(_DBC))
     can_db._check_database(_db(_reid(_DBC, 256, 0x7FF)))
     # A range of one value fits its bits too.
-    can_db._check_database(_db(_DBC.replace("26|2@1+ (1,0) [0|2]", "26|2@1+ (1,0) [1|1]")))
+    can_db._check_database(_mode("(1,0) [1|1]"))
 
 
 def _edited(attribute: str, value: object) -> cantools.database.can.Database:
@@ -645,6 +645,20 @@ def _edited_signal(attribute: str, value: object) -> cantools.database.can.Datab
     db = _db(_DBC)
     setattr(db.get_message_by_name(PLANE_CMD).get_signal_by_name("BowAngleCmd"), attribute, value)
     return db
+
+
+def _bow(layout: str) -> cantools.database.can.Database:
+    """The DBC with BowAngleCmd's ``start|length@order (scale,offset) [min|max]`` replaced."""
+    return _db(_DBC.replace("0|13@1- (0.01,0) [-30|30]", layout))
+
+
+def _mode(layout: str) -> cantools.database.can.Database:
+    """The DBC with PLANE_CMD Mode's ``(scale,offset) [min|max]`` replaced."""
+    return _db(_DBC.replace("SG_ Mode : 26|2@1+ (1,0) [0|2]", f"SG_ Mode : 26|2@1+ {layout}"))
+
+
+#: What the DBC check says of a signal the layout cannot pack.
+_NOT_PLAIN = "signals must be integers with a range and a positive scale"
 
 
 @pytest.mark.parametrize(
@@ -671,53 +685,33 @@ def _edited_signal(attribute: str, value: object) -> cantools.database.can.Datab
             id="big-endian",
         ),
         pytest.param(
-            lambda: _db(
-                _DBC.replace("SG_ Mode : 26|2@1+ (1,0) [0|2]", "SG_ Mode : 26|2@1+ (1,0) [0|4]")
-            ),
+            lambda: _mode("(1,0) [0|4]"),
             "vehicle.dbc: PLANE_CMD.Mode: its range does not fit 2 bits",
             id="range-above-the-bits",
         ),
         pytest.param(
-            lambda: _db(_DBC.replace("0|13@1- (0.01,0) [-30|30]", "0|13@1- (0.01,0) [-41|30]")),
+            lambda: _bow("0|13@1- (0.01,0) [-41|30]"),
             "vehicle.dbc: PLANE_CMD.BowAngleCmd: its range does not fit 13 bits",
             id="range-below-the-bits",
         ),
         pytest.param(
-            lambda: _db(
-                _DBC.replace("SG_ Mode : 26|2@1+ (1,0) [0|2]", "SG_ Mode : 26|2@1+ (1,0) [0|0]")
-            ),
-            "vehicle.dbc: PLANE_CMD.Mode: "
-            "signals must be integers with a range and a positive scale",
-            id="no-range",
-        ),
-        pytest.param(
-            lambda: _db(_DBC.replace("0|13@1- (0.01,0) [-30|30]", "0|13@1- (-0.01,0) [-30|30]")),
-            "vehicle.dbc: PLANE_CMD.BowAngleCmd: "
-            "signals must be integers with a range and a positive scale",
-            id="negative-scale",
-        ),
-        pytest.param(
-            lambda: _db(_DBC.replace("0|13@1- (0.01,0) [-30|30]", "0|13@1- (0,0) [-30|30]")),
-            "vehicle.dbc: PLANE_CMD.BowAngleCmd: "
-            "signals must be integers with a range and a positive scale",
-            id="zero-scale",
-        ),
-        pytest.param(
-            lambda: _edited_signal("is_float", True),
-            "vehicle.dbc: PLANE_CMD.BowAngleCmd: "
-            "signals must be integers with a range and a positive scale",
-            id="float-signal",
-        ),
-        pytest.param(
-            lambda: _edited_signal("minimum", None),
-            "vehicle.dbc: PLANE_CMD.BowAngleCmd: "
-            "signals must be integers with a range and a positive scale",
-            id="no-minimum",
-        ),
-        pytest.param(
-            lambda: _db(_DBC.replace("0|13@1- (0.01,0) [-30|30]", "0|13@1- (0.01,0) [-30|40.96]")),
+            lambda: _bow("0|13@1- (0.01,0) [-30|40.96]"),
             "vehicle.dbc: PLANE_CMD.BowAngleCmd: its range does not fit 13 bits",
             id="signed-range-above-the-bits",
+        ),
+        pytest.param(
+            lambda: _mode("(1,0) [0|0]"),
+            f"vehicle.dbc: PLANE_CMD.Mode: {_NOT_PLAIN}",
+            id="no-range",
+        ),
+        *(
+            pytest.param(db, f"vehicle.dbc: PLANE_CMD.BowAngleCmd: {_NOT_PLAIN}", id=name)
+            for name, db in (
+                ("negative-scale", lambda: _bow("0|13@1- (-0.01,0) [-30|30]")),
+                ("zero-scale", lambda: _bow("0|13@1- (0,0) [-30|30]")),
+                ("float-signal", lambda: _edited_signal("is_float", True)),
+                ("no-minimum", lambda: _edited_signal("minimum", None)),
+            )
         ),
         pytest.param(
             lambda: _db(_DBC.replace(_TRIM_CRC + "\n", "", 1)),
