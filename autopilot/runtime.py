@@ -49,7 +49,9 @@ Clocks (``AutopilotProcessConfig.clock``):
   the plant's own jitter being in the plant's status. ``overruns`` counts the ticks
   that started a period late or took two samples that should each have had a tick,
   ``skipped`` what they lost (``TriggeredScheduler`` defines them), ``overruns_host``
-  those during which the loop waited for a CPU (the host's load, not the loop's work). From
+  those the loop's own work does not explain (it waited for a CPU, or hardly ran:
+  ``SchedulerStats``), ``own_overruns`` the latest of the others, with what the loop's
+  thread did in their interval. From
   ``realtime_spin_s`` before the next sample is expected (a period after the last
   tick) until as long after, the loop polls the socket instead of sleeping: a core
   that slept adds its wake-up and cold caches to the latency (measured here: p50
@@ -137,7 +139,7 @@ from hil.can_transport import CanConfig, close_bus, open_bus
 from hil.clock import (
     REALTIME_NICE,
     RealTimeScheduler,
-    RunQueueWait,
+    ThreadSchedStat,
     TriggeredScheduler,
     niceness,
     raise_priority,
@@ -994,28 +996,28 @@ class AutopilotRuntime:
         # Real time: a lockup watchdog (lockstep waits for the plant by design).
         self._watchdog = LoopWatchdog(_WATCHDOG_PERIODS / self.core.config.rate_hz)
         self._watchdog.start()
-        run_queue = RunQueueWait()  # this thread's: the host's overruns told from the loop's
+        sched_stat = ThreadSchedStat()  # this thread's: the host's overruns told from the loop's
         try:
             if self.config.realtime_trigger == "schedule":
-                self._run_on_schedule(run_queue)
+                self._run_on_schedule(sched_stat)
             else:
-                self._run_on_samples(run_queue)
+                self._run_on_samples(sched_stat)
         finally:
-            run_queue.close()
+            sched_stat.close()
             self._watchdog.stop()
 
-    def _run_on_schedule(self, run_queue: RunQueueWait) -> None:
+    def _run_on_schedule(self, sched_stat: ThreadSchedStat) -> None:
         scheduler = self._scheduler = RealTimeScheduler(
-            self.core.config.rate_hz, run_queue=run_queue.read
+            self.core.config.rate_hz, sched_stat=sched_stat.read
         )
         while not self._stop:
             tick = scheduler.wait_next()
             self._receive_samples(0.0)
             self._realtime_tick(tick.due - scheduler.t0)
 
-    def _run_on_samples(self, run_queue: RunQueueWait) -> None:
+    def _run_on_samples(self, sched_stat: ThreadSchedStat) -> None:
         scheduler = self._scheduler = TriggeredScheduler(
-            self.core.config.rate_hz, run_queue=run_queue.read
+            self.core.config.rate_hz, sched_stat=sched_stat.read
         )
         while not self._stop:
             tick = scheduler.take()

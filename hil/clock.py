@@ -40,12 +40,21 @@ US_PER_S: Final = 1_000_000
 DEFAULT_SPIN_S: Final = 5e-4
 #: Number of recent ticks the lateness percentiles are computed over.
 DEFAULT_HISTORY: Final = 10_000
-#: An overrun is the host's (``SchedulerStats.overruns_host``) when the loop's thread
-#: waited for a CPU at least this many periods since the tick before.
+#: An overrun is the loop's own (not in ``SchedulerStats.overruns_host``) when, since the
+#: tick before, its thread ran on a CPU at least OWN_RUN_PERIODS periods and waited for
+#: one less than HOST_WAIT_PERIODS periods. Both half a period: a loop that overran on
+#: its own work ran for most of the period it lost.
 HOST_WAIT_PERIODS: Final = 0.5
+OWN_RUN_PERIODS: Final = 0.5
+#: The loop's own overruns kept in ``SchedulerStats.own_overruns``, the latest.
+OWN_OVERRUNS_KEPT: Final = 8
 #: The kernel's per-thread scheduler statistics: time on a CPU, time runnable but
 #: waiting on a run queue (ns), time slices.
 SCHEDSTAT_PATH: Final = "/proc/thread-self/schedstat"
+
+
+#: A thread's cumulative (time on a CPU, time waiting for one), s (``ThreadSchedStat.read``).
+SchedStatReading = Callable[[], tuple[float, float] | None]
 
 
 class ClockError(ValueError):
@@ -109,12 +118,12 @@ class TickSchedule:
         return latest
 
 
-class RunQueueWait:
-    """The run-queue wait of the thread that made it: how long it was runnable but waited
-    for a CPU, s, cumulative (``SCHEDSTAT_PATH``'s second field). It tells a loop that
-    overran because the host gave its core to others from one that overran on its own
-    work. ``read()`` is None where the kernel keeps no such statistics (not Linux, no
-    CONFIG_SCHED_INFO). The file stays open (one pread a tick, ~4 us) until ``close()``.
+class ThreadSchedStat:
+    """The kernel's scheduler statistics of the thread that made it (``SCHEDSTAT_PATH``),
+    cumulative, s: ``read()`` gives (time on a CPU, time runnable but waiting for one), or
+    None where the kernel keeps no such statistics (not Linux, no CONFIG_SCHED_INFO).
+    They tell a loop that overran on its own work from one that overran because it was
+    kept from running. The file stays open (one pread a tick, ~4 us) until ``close()``.
     """
 
     def __init__(self, path: str = SCHEDSTAT_PATH) -> None:
@@ -123,12 +132,13 @@ class RunQueueWait:
         except OSError:
             self._fd = None
 
-    def read(self) -> float | None:
+    def read(self) -> tuple[float, float] | None:
         if self._fd is None:
             return None
         try:
-            return int(os.pread(self._fd, 128, 0).split()[1]) / 1e9
-        except (OSError, IndexError, ValueError):
+            ran, waited = os.pread(self._fd, 128, 0).split()[:2]
+            return int(ran) / 1e9, int(waited) / 1e9
+        except (OSError, ValueError):  # a short line unpacks into a ValueError too
             return None
 
     def close(self) -> None:
@@ -151,6 +161,17 @@ class TickInfo:
 
 
 @dataclass(frozen=True)
+class OwnOverrun:
+    """An overrun of the loop's own: the interval since the tick before, what the loop's
+    thread did in it (ms), and when the tick started (s since the scheduler's start)."""
+
+    at_s: float
+    interval_ms: float
+    ran_ms: float
+    waited_ms: float
+
+
+@dataclass(frozen=True)
 class SchedulerStats:
     """Lateness of the recent ticks (ms; NaN before the first tick) and overrun counts."""
 
@@ -159,26 +180,33 @@ class SchedulerStats:
     overruns: int
     #: Tick indices skipped to catch up after overruns.
     skipped: int
-    #: Overruns during whose interval (since the tick before) the loop's thread waited
-    #: for a CPU at least ``HOST_WAIT_PERIODS`` periods: the host's other load took its
-    #: core; the rest are the loop's own (0 without a run-queue reading).
+    #: Overruns that the loop's own work does not explain: during their interval (since
+    #: the tick before) the loop's thread waited for a CPU at least ``HOST_WAIT_PERIODS``
+    #: periods (the host's other load took its core), or ran less than
+    #: ``OWN_RUN_PERIODS`` periods (it was kept off a CPU otherwise: waiting for the
+    #: GIL a preempted thread of its process held, for a page or the disk, or for a
+    #: trigger whose sender the host held back). 0 without a scheduler reading.
     overruns_host: int
     late_p50_ms: float
     late_p99_ms: float
     late_max_ms: float
+    #: The latest of the other overruns, the loop's own (``OWN_OVERRUNS_KEPT`` at most).
+    own_overruns: tuple[OwnOverrun, ...] = ()
 
 
 class _TickLog:
     """Tick counts and the lateness of the recent ticks, as ``SchedulerStats`` reports them.
 
-    ``run_queue``: the loop thread's cumulative run-queue wait, s (``RunQueueWait.read``),
-    read at each tick to tell the host's overruns from the loop's; None: not told."""
+    ``sched_stat``: the loop thread's cumulative time on a CPU and on a run queue, s
+    (``ThreadSchedStat.read``), read at each tick to tell the host's overruns from the
+    loop's; None: not told."""
 
     def __init__(
         self,
         history: int,
         period_s: float,
-        run_queue: Callable[[], float | None] | None = None,
+        t0: float,
+        sched_stat: SchedStatReading | None = None,
     ) -> None:
         if history < 1:
             raise ClockError(f"history must be at least 1 tick, got {history!r}")
@@ -188,22 +216,35 @@ class _TickLog:
         self._overruns_host = 0
         self._skipped = 0
         self._host_wait_s = HOST_WAIT_PERIODS * period_s
-        self._run_queue = run_queue
-        self._waited = run_queue() if run_queue is not None else None
+        self._own_run_s = OWN_RUN_PERIODS * period_s
+        self._own: deque[OwnOverrun] = deque(maxlen=OWN_OVERRUNS_KEPT)
+        self._t0 = self._last = t0
+        self._sched_stat = sched_stat
+        self._reading = sched_stat() if sched_stat is not None else None
 
-    def record(self, late_by: float, skipped: int) -> None:
-        """A tick that started ``late_by`` s late; ``skipped`` ticks were lost before it."""
+    def record(self, started: float, late_by: float, skipped: int) -> None:
+        """A tick that started at ``started`` (the scheduler's clock, s), ``late_by`` s
+        late; ``skipped`` ticks were lost before it."""
         self._ticks += 1
         self._late.append(late_by)
-        before, self._waited = (
-            self._waited,
-            self._run_queue() if self._run_queue is not None else None,
+        before, self._reading = (
+            self._reading,
+            self._sched_stat() if self._sched_stat is not None else None,
         )
-        if skipped > 0:
-            self._overruns += 1
-            self._skipped += skipped
-            if before is not None and self._waited is not None:
-                self._overruns_host += self._waited - before >= self._host_wait_s
+        interval, self._last = started - self._last, started
+        if skipped <= 0:
+            return
+        self._overruns += 1
+        self._skipped += skipped
+        if before is None or self._reading is None:
+            return
+        ran, waited = (now - then for now, then in zip(self._reading, before, strict=True))
+        if waited >= self._host_wait_s or ran < self._own_run_s:
+            self._overruns_host += 1
+        else:
+            self._own.append(
+                OwnOverrun(started - self._t0, interval * 1e3, ran * 1e3, waited * 1e3)
+            )
 
     def stats(self) -> SchedulerStats:
         if self._late:
@@ -220,6 +261,7 @@ class _TickLog:
             late_p50_ms=p50,
             late_p99_ms=p99,
             late_max_ms=late_max,
+            own_overruns=tuple(self._own),
         )
 
 
@@ -232,7 +274,7 @@ class RealTimeScheduler:
     before it could start), the overrun is counted and the latest due tick is
     returned at once, the missed ones skipped. ``clock`` and ``sleep`` default
     to ``time.monotonic`` and ``time.sleep`` (s); tests may substitute them.
-    ``run_queue`` (``RunQueueWait.read`` of the loop's thread) tells the host's
+    ``sched_stat`` (``ThreadSchedStat.read`` of the loop's thread) tells the host's
     overruns from the loop's own (``SchedulerStats.overruns_host``).
     """
 
@@ -244,16 +286,16 @@ class RealTimeScheduler:
         history: int = DEFAULT_HISTORY,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
-        run_queue: Callable[[], float | None] | None = None,
+        sched_stat: SchedStatReading | None = None,
     ) -> None:
         self.rate_hz = _positive("rate_hz", rate_hz)
         if not (math.isfinite(spin_s) and spin_s >= 0.0):
             raise ClockError(f"spin_s must be a finite number >= 0 s, got {spin_s!r}")
         self.spin_s = float(spin_s)
-        self._log = _TickLog(history, 1.0 / self.rate_hz, run_queue)
         self._clock = clock
         self._sleep = sleep
         self.t0 = clock()
+        self._log = _TickLog(history, 1.0 / self.rate_hz, self.t0, sched_stat)
         self._schedule = TickSchedule(1.0 / self.rate_hz, self.t0)
 
     @property
@@ -289,7 +331,7 @@ class RealTimeScheduler:
             raise ClockError(f"tick {wanted} not due at {started} s after waiting for it")
         due = self._schedule.due(k)
         late_by = max(0.0, started - due)
-        self._log.record(late_by, k - wanted)
+        self._log.record(started, late_by, k - wanted)
         return TickInfo(k=k, due=due, started=started, late_by=late_by)
 
     def stats(self) -> SchedulerStats:
@@ -334,9 +376,9 @@ class TriggeredScheduler:
     overrun when it started a whole period or more after it was due, or when it folded
     several triggers that no rule held back (they came while the loop was busy, and
     each should have had its own tick); ``skipped`` counts the periods or the triggers
-    so lost. With ``run_queue`` (``RunQueueWait.read`` of the loop's thread), an overrun
-    during whose interval the thread waited for a CPU at least ``HOST_WAIT_PERIODS``
-    periods is also counted in ``overruns_host``: the host's, not the loop's.
+    so lost. With ``sched_stat`` (``ThreadSchedStat.read`` of the loop's thread), an
+    overrun that the loop's own work does not explain is also counted in
+    ``overruns_host`` (``SchedulerStats`` says when): the host's, not the loop's.
     """
 
     def __init__(
@@ -347,7 +389,7 @@ class TriggeredScheduler:
         timeout_s: float | None = None,
         history: int = DEFAULT_HISTORY,
         clock: Callable[[], float] = time.monotonic,
-        run_queue: Callable[[], float | None] | None = None,
+        sched_stat: SchedStatReading | None = None,
     ) -> None:
         self.rate_hz = _positive("rate_hz", rate_hz)
         period = self.period_s
@@ -359,9 +401,9 @@ class TriggeredScheduler:
             raise ClockError(f"timeout_s must be at least one period, {period} s, got {timeout!r}")
         self.min_spacing_s = float(spacing)
         self.timeout_s = float(timeout)
-        self._log = _TickLog(history, period, run_queue)
         self._clock = clock
         self.t0 = clock()
+        self._log = _TickLog(history, period, self.t0, sched_stat)
         self._k = 0
         #: Start of the last tick (None before the first).
         self._last: float | None = None
@@ -436,7 +478,7 @@ class TriggeredScheduler:
         self._last = now
         self._first = self._eligible = None
         self._triggers = 0
-        self._log.record(late_by, lost)
+        self._log.record(now, late_by, lost)
         tick = TickInfo(k=self._k, due=due, started=now, late_by=late_by, timed_out=not triggered)
         self._k += 1
         return tick

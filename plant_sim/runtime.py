@@ -80,7 +80,7 @@ from hil.clock import (
     ClockError,
     LockstepClock,
     RealTimeScheduler,
-    RunQueueWait,
+    ThreadSchedStat,
     niceness,
     raise_priority,
 )
@@ -550,10 +550,10 @@ class PlantProcess:
         self.priority_refused = raise_priority(self.config.realtime_nice)
         if self.priority_refused:
             _log.warning("%s", self.priority_refused)
-        # This thread's run-queue wait tells the host's overruns from the loop's.
-        with contextlib.closing(RunQueueWait()) as run_queue:
+        # This thread's scheduler statistics tell the host's overruns from the loop's.
+        with contextlib.closing(ThreadSchedStat()) as sched_stat:
             self._scheduler = scheduler = RealTimeScheduler(
-                self.config.rate_hz, run_queue=run_queue.read
+                self.config.rate_hz, sched_stat=sched_stat.read
             )
             while not stop.is_set():
                 k = scheduler.wait_next().k

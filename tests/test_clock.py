@@ -15,11 +15,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hil.clock import (
+    OWN_OVERRUNS_KEPT,
     Clock,
     ClockError,
     LockstepClock,
     RealTimeScheduler,
-    RunQueueWait,
+    ThreadSchedStat,
     TickInfo,
     TickSchedule,
     TriggeredScheduler,
@@ -141,69 +142,111 @@ def test_overrun_counting_on_a_fake_clock() -> None:
     assert stats.late_p50_ms < 0.01
 
 
-def test_an_overrun_while_waiting_for_a_cpu_is_the_hosts() -> None:
-    """Of three overruns, the one whose interval holds a run-queue wait of at least half a
-    period (5 ms at 100 Hz) is the host's; one short of it (4.9 ms) is the loop's own."""
+def test_an_overrun_is_the_loops_own_only_when_it_ran_and_did_not_wait() -> None:
+    """At 100 Hz (half a period: 5 ms) an overrun is the host's when the loop's thread
+    waited for a CPU 5 ms or more since the tick before, or ran less than 5 ms (kept off
+    a CPU otherwise: a lock, a page, the disk); the loop's own when it ran 5 ms or more
+    and waited less. The own ones are kept with what the thread did."""
     fake = FakeTime()
-    waited = [0.0]
+    ran, waited = [0.0], [0.0]
     sched = RealTimeScheduler(
-        100.0, spin_s=0.0, clock=fake.clock, sleep=fake.sleep, run_queue=lambda: waited[0]
+        100.0,
+        spin_s=0.0,
+        clock=fake.clock,
+        sleep=fake.sleep,
+        sched_stat=lambda: (ran[0], waited[0]),
     )
-    bodies = {2: (0.035, 0.0049), 5: (0.035, 0.0051), 8: (0.035, 0.020), 11: (0.002, 0.03)}
-    for i in range(14):
+    # tick: (wall time of its body, time on a CPU, time waiting for one), s
+    bodies = {
+        2: (0.035, 0.030, 0.0049),  # own: ran 30 ms, waited just under 5 ms
+        5: (0.035, 0.030, 0.0051),  # host: waited just over
+        8: (0.035, 0.0049, 0.0),  # host: hardly ran (blocked, not runnable)
+        11: (0.035, 0.0051, 0.0),  # own: ran just over
+        14: (0.002, 0.002, 0.030),  # waited 30 ms but did not overrun: not counted
+    }
+    for i in range(17):
         sched.wait_next()
-        body, wait = bodies.get(i, (0.002, 0.0))
+        body, on_cpu, wait = bodies.get(i, (0.002, 0.002, 0.0))
         fake.now += body
+        ran[0] += on_cpu
         waited[0] += wait
     stats = sched.stats()
-    # tick 11 waited 30 ms but did not overrun: not counted at all
-    assert (stats.overruns, stats.overruns_host) == (3, 2)
+    assert (stats.overruns, stats.overruns_host) == (4, 2)
+    first, second = stats.own_overruns
+    assert first.ran_ms == pytest.approx(30.0) and first.waited_ms == pytest.approx(4.9)
+    assert first.interval_ms == pytest.approx(35.0, abs=0.01)  # tick 2 to the next (1 us a read)
+    assert second.ran_ms == pytest.approx(5.1) and second.waited_ms == 0.0
+    assert second.at_s > first.at_s > 0.0
 
 
-def test_without_a_run_queue_reading_no_overrun_is_the_hosts() -> None:
+def test_only_the_latest_own_overruns_are_kept() -> None:
+    fake = FakeTime()
+    ran = [0.0]
+    sched = RealTimeScheduler(
+        100.0, spin_s=0.0, clock=fake.clock, sleep=fake.sleep, sched_stat=lambda: (ran[0], 0.0)
+    )
+    for _ in range(2 * OWN_OVERRUNS_KEPT):
+        sched.wait_next()
+        fake.now += 0.025
+        ran[0] += 0.025
+    stats = sched.stats()
+    assert stats.overruns == 2 * OWN_OVERRUNS_KEPT - 1 and stats.overruns_host == 0
+    kept = [o.at_s for o in stats.own_overruns]
+    assert len(kept) == OWN_OVERRUNS_KEPT and kept == sorted(kept)
+    assert kept[-1] == pytest.approx(fake.now - 0.025 - sched.t0)
+
+
+def test_without_a_scheduler_reading_no_overrun_is_the_hosts() -> None:
     fake = FakeTime()
     sched = RealTimeScheduler(
-        100.0, spin_s=0.0, clock=fake.clock, sleep=fake.sleep, run_queue=lambda: None
+        100.0, spin_s=0.0, clock=fake.clock, sleep=fake.sleep, sched_stat=lambda: None
     )
     for i in range(5):
         sched.wait_next()
         fake.now += 0.035 if i == 2 else 0.002
-    assert (sched.stats().overruns, sched.stats().overruns_host) == (1, 0)
+    stats = sched.stats()
+    assert (stats.overruns, stats.overruns_host, stats.own_overruns) == (1, 0, ())
 
 
-def test_folded_triggers_after_a_wait_for_a_cpu_are_the_hosts_overrun() -> None:
+def test_folded_triggers_are_the_loops_own_only_when_it_was_busy() -> None:
+    """Two samples read together after 45 ms at 50 Hz (half a period: 10 ms): the host's
+    when the loop waited for a CPU, or when it hardly ran (the sender bunched them); the
+    loop's own when it ran and did not wait."""
     clock = ManualTime()
-    waited = [0.0]
-    sched = TriggeredScheduler(50.0, clock=clock, run_queue=lambda: waited[0])
+    ran, waited = [0.0], [0.0]
+    sched = TriggeredScheduler(50.0, clock=clock, sched_stat=lambda: (ran[0], waited[0]))
     sched.trigger()
     assert sched.take() is not None
-    clock.now += 0.045
-    waited[0] += 0.011  # over half of the 20 ms period
-    sched.trigger(2)
-    assert sched.take() is not None
-    clock.now += 0.045
-    waited[0] += 0.009  # under it: the loop's own
-    sched.trigger(2)
-    assert sched.take() is not None
+    for on_cpu, wait in ((0.030, 0.011), (0.002, 0.0), (0.030, 0.009)):
+        clock.now += 0.045
+        ran[0] += on_cpu
+        waited[0] += wait
+        sched.trigger(2)
+        assert sched.take() is not None
     stats = sched.stats()
-    assert (stats.overruns, stats.overruns_host) == (2, 1)
+    assert (stats.overruns, stats.overruns_host) == (3, 2)
+    (own,) = stats.own_overruns
+    assert (own.ran_ms, own.waited_ms) == (pytest.approx(30.0), pytest.approx(9.0))
 
 
-def test_run_queue_wait_reads_the_kernels_second_field(tmp_path: Path) -> None:
+def test_thread_sched_stat_reads_the_kernels_first_two_fields(tmp_path: Path) -> None:
     stat = tmp_path / "schedstat"
     stat.write_text("5000000 3400000000 17\n")
-    reading = RunQueueWait(str(stat))
-    assert reading.read() == pytest.approx(3.4)
-    stat.write_text("garbage\n")
-    assert reading.read() is None
+    reading = ThreadSchedStat(str(stat))
+    assert reading.read() == pytest.approx((0.005, 3.4))
+    for bad in ("garbage\n", "5000000\n", "5000000 x 17\n"):
+        stat.write_text(bad)
+        assert reading.read() is None, bad
     reading.close()
     assert reading.read() is None
-    assert RunQueueWait(str(tmp_path / "absent")).read() is None
-    here = RunQueueWait()  # this thread's, where the kernel keeps it
+    assert ThreadSchedStat(str(tmp_path / "absent")).read() is None
+    here = ThreadSchedStat()  # this thread's, where the kernel keeps it
     first = here.read()
     if first is not None:
+        sum(range(200_000))  # a few ms on a CPU
         second = here.read()
-        assert second is not None and 0.0 <= first <= second
+        assert second is not None
+        assert 0.0 < first[0] < second[0] and 0.0 <= first[1] <= second[1]
     here.close()
 
 

@@ -176,11 +176,14 @@ def test_realtime_run_under_attack_keeps_deadlines_servos_and_commands(tmp_path:
     # The attacks reached their sockets and were dropped unparsed.
     assert autopilot["sensor_link"]["oversized"] > 0 and autopilot["gcs_link"]["oversized"] > 0
     # The target: 0 missed deadlines. In the suite the other xdist worker shares
-    # the 2 cores, so a deadline may be missed while the loop waited for a CPU (the host's,
-    # timing.overruns_host, read from the kernel's run-queue statistics); none may be the
-    # loop's own, which a parse on the loop's path (9-13 ms per 60 kB datagram, thousands
-    # per tick before the budget) would make by the hundred.
+    # the 2 cores, so a deadline may be missed while the loop waited for a CPU or hardly
+    # ran (the host's, timing.overruns_host, read from the kernel's scheduler statistics);
+    # none may be the loop's own, which a parse on the loop's path (9-13 ms per 60 kB
+    # datagram, thousands per tick before the budget) makes by the dozen, the loop's thread
+    # on a CPU for most of each interval (checked with the budget removed, two runs: 15 of
+    # 19 and 22 of 27 overruns its own; the second's 8 kept ran 85-100 % of their 36-297 ms).
     timing = autopilot["timing"]
     assert timing["overruns"] - timing["overruns_host"] == 0, timing
+    assert timing["own_overruns"] == [], timing
     assert all(node["timeouts"] == 0 for node in plant["nodes"].values()), plant["nodes"]
     assert commands >= 30 and acks == commands, (commands, acks, autopilot["gcs_link"])
