@@ -1,9 +1,11 @@
 """Campaigns on Dask, end to end (python -m tools.campaign's main): the smoke campaign
 gives the same rows on a LocalCluster of one worker process, of two, and on a
 ``dask scheduler`` with two ``dask worker`` processes started as separate commands
-(its two HIL twins included: lockstep repeats on any worker); the twins agree with
-their in-process runs; a stopped campaign keeps its rows and --resume runs only what is
-missing; a failed run is a row."""
+(the one-worker and external runs without its two HIL twins, whose lockstep processes
+take most of a run's time); the twins agree with their in-process runs, and the ones
+a stopped campaign's --resume flies on an in-process cluster give the rows the
+two-worker cluster gave (lockstep repeats on any worker); a stopped campaign keeps its
+rows and --resume runs only what is missing; a failed run is a row."""
 
 from __future__ import annotations
 
@@ -29,8 +31,27 @@ SMOKE = str(ROOT / "campaigns" / "smoke.toml")
 NONDETERMINISTIC = ["wall_s"]
 
 
-def _rows(out: Path) -> pd.DataFrame:
-    return RowStore(out).read().drop(columns=NONDETERMINISTIC)
+def _rows(out: Path, engine: str | None = None) -> pd.DataFrame:
+    """The rows in ``out``; with ``engine`` ("inprocess", "hil") those it flew, without
+    the columns they leave empty (a campaign without twins has no HIL columns at all)."""
+    rows = RowStore(out).read().drop(columns=NONDETERMINISTIC)
+    if engine is None:
+        return rows
+    return rows[rows["engine"] == engine].dropna(axis=1, how="all").reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def smoke_in_process(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """The smoke campaign without its HIL twins, for the tests of how its runs spread
+    over workers."""
+    text = Path(SMOKE).read_text()
+    changed = text.replace("hil_sample = 2", "hil_sample = 0").replace(
+        'base = "../scenarios/', f'base = "{ROOT}/scenarios/'
+    )
+    assert changed.count("hil_sample = 0") == 1 and changed.count(str(ROOT)) == 1
+    path = tmp_path_factory.mktemp("campaign") / "smoke_in_process.toml"
+    path.write_text(changed)
+    return str(path)
 
 
 def _scheduler_address(file: Path) -> str | None:
@@ -62,16 +83,22 @@ def two_workers(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_smoke_rows_equal_on_one_and_two_workers(
-    two_workers: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    two_workers: Path,
+    smoke_in_process: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
+    assert len(_rows(two_workers)) == 10  # 8 runs and 2 twins
     capsys.readouterr()
-    assert main([SMOKE, "--out", str(tmp_path), "--workers", "1"]) == 0
+    assert main([smoke_in_process, "--out", str(tmp_path), "--workers", "1"]) == 0
     printed = capsys.readouterr().out
     assert "LocalCluster tcp://127.0.0.1:" in printed and "1 worker(s)" in printed
     rows = _rows(tmp_path)
-    assert len(rows) == 10 and rows["ok"].all() and rows["error"].isna().all()
-    pd.testing.assert_frame_equal(rows, _rows(two_workers), check_like=True)
-    rows = rows[rows["engine"] == "inprocess"]
+    assert len(rows) == 8 and rows["ok"].all() and rows["error"].isna().all()
+    assert set(rows["engine"]) == {"inprocess"} and not (tmp_path / "twins.csv").exists()
+    pd.testing.assert_frame_equal(
+        _rows(tmp_path, "inprocess"), _rows(two_workers, "inprocess"), check_like=True
+    )
     assert list(rows["index"]) == list(range(8))
     # Each row is the run its labels name, and the seed reaches the sea.
     for _, r in rows.iterrows():
@@ -218,7 +245,7 @@ def test_a_failed_run_is_a_row(tmp_path: Path) -> None:
 
 
 def test_external_scheduler_and_two_workers_give_the_local_rows(
-    two_workers: Path, tmp_path: Path
+    two_workers: Path, smoke_in_process: str, tmp_path: Path
 ) -> None:
     """``dask scheduler`` and two ``dask worker`` commands on 127.0.0.1 (free ports, the
     scheduler's written to its --scheduler-file), stopped at the end."""
@@ -260,15 +287,21 @@ def test_external_scheduler_and_two_workers_give_the_local_rows(
             client.wait_for_workers(2, timeout=90)
         _assert_listens_on_loopback_only([p.pid for p in procs])
         out = tmp_path / "out"
-        assert main([SMOKE, "--out", str(out), "--scheduler", address]) == 0
+        assert main([smoke_in_process, "--out", str(out), "--scheduler", address]) == 0
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                kill_all([p.pid])
-                p.wait()
+        # The workers, then the scheduler: a worker told to stop once its scheduler has
+        # gone retries the connection until its --death-timeout before it exits.
+        for group in (procs[1:], procs[:1]):
+            for p in group:
+                p.terminate()
+            for p in group:
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    kill_all([p.pid])
+                    p.wait()
         log.close()
-    pd.testing.assert_frame_equal(_rows(out), _rows(two_workers), check_like=True)
+    assert len(_rows(out)) == 8
+    pd.testing.assert_frame_equal(
+        _rows(out, "inprocess"), _rows(two_workers, "inprocess"), check_like=True
+    )
