@@ -1,6 +1,6 @@
 """``python -m hil sitl`` flown by three scripted pymavlink ground stations on real sockets:
 one on a udpin endpoint arms, selects depth hold, tunes the guidance and sends a depth
-target, and sees the depth converge; the others, on a udpout and a tcpin endpoint, see the
+target, and sees the dive begin; the others, on a udpout and a tcpin endpoint, see the
 same vehicle at the same time. A second run into the same --out is refused while it flies,
 and SIGTERM stops it in order (summary marked interrupted, no process left), long after
 the scenario's duration."""
@@ -27,13 +27,14 @@ from tests.processes import REPO, alive, kill_all, start_runner, wait_children, 
 WALL_TIMEOUT_S = 60.0
 START_DEPTH_FT = 10.0
 #: The scenario's duration: hil sitl runs past it, until stopped (the test flies for longer).
-DURATION_S = 5.0
-#: A 1 ft step for the slow hull, even with the quicker guidance set below.
-TARGET_FT = 11.0
-#: Within this of the target, the dive has been flown: past the step's middle, some 24 s
-#: of real time after arming here (to within 0.25 ft took 38 s: a test of the controller,
-#: not of the links).
-REACHED_FT = 0.5
+DURATION_S = 2.0
+#: A 5 ft step, with the quicker guidance set below.
+TARGET_FT = 15.0
+#: This much deeper than the start, the commanded dive is under way: some 7 s after the
+#: command for the slow hull (in process, scenario below; a 1 ft step took 24 s to half
+#: its depth, a test of the controller, not of the links). Without a command the
+#: vehicle holds its start depth exactly (calm water, trimmed, ideal sensors).
+DIVING_FT = 0.25
 #: Calm water and ideal sensors: the quickest settling; no mode or arming keys, so the
 #: vehicle starts as hil sitl starts it by default; a duration that does not end it.
 SCENARIO = f"""
@@ -203,11 +204,11 @@ def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
             text=True,
         )
 
-        def converged(m: Any) -> bool:
+        def diving(m: Any) -> bool:
             _heartbeat(station_a)  # keeps the GCS failsafe quiet
-            return abs(_depth_ft(m) - TARGET_FT) < REACHED_FT
+            return _depth_ft(m) > START_DEPTH_FT + DIVING_FT
 
-        reached = _recv_until(station_a, "GLOBAL_POSITION_INT", converged, others)
+        reached = _recv_until(station_a, "GLOBAL_POSITION_INT", diving, others)
 
         def both_have_it() -> bool:
             others()
@@ -235,8 +236,8 @@ def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
                 m.time_boot_ms: _depth_ft(m) for m in seen if m.get_type() == "GLOBAL_POSITION_INT"
             }
             assert any(abs(d - START_DEPTH_FT) < 0.1 for d in depths.values())  # the start
-            assert max(depths.values()) > TARGET_FT - REACHED_FT
-            # The vehicle's one telemetry: the sample A saw converge, the others have, the same.
+            assert max(depths.values()) > START_DEPTH_FT + DIVING_FT
+            # The vehicle's one telemetry: the sample A saw diving, the others have, the same.
             assert depths[reached.time_boot_ms] == _depth_ft(reached)
             # A's parameter changes reached every station, as ArduPilot sends them to all
             # links; the answers to A's commands went to A alone.
@@ -254,6 +255,13 @@ def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
         assert refusal.strip().count("\n") == 0
         assert f"{out} is in use by a live run (pid {runner.pid})" in refusal
 
+        # Not a terminal: a progress line every 10 s of wall time, the mode as it was flown.
+        def armed_line() -> bool:
+            others()
+            lines = (tmp_path / "runner.stderr").read_text().splitlines()
+            return any(ln.startswith("hil: t = ") and ln.endswith("ALT_HOLD armed") for ln in lines)
+
+        wait_for(armed_line, WALL_TIMEOUT_S, "a progress line of the armed vehicle")
         runner.send_signal(signal.SIGTERM)
         assert runner.wait(60) == 128 + signal.SIGTERM
         for name, pid in pids.items():
@@ -266,11 +274,9 @@ def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
         assert summary["simulated_s"] > 2 * DURATION_S  # the scenario's duration did not end it
         assert summary["autopilot_status"]["ticks"] > 0
         assert (out / "gcs.tlog").stat().st_size > 0
-        # Not a terminal: a progress line every 10 s of wall time, the mode as it was flown.
         lines = (tmp_path / "runner.stderr").read_text().splitlines()
         progress = [line for line in lines if line.startswith("hil: t = ")]
         assert progress and all(" depth " in line and " err " in line for line in progress)
-        assert any(line.endswith("ALT_HOLD armed") for line in progress)
     finally:
         if runner.poll() is None:
             runner.kill()
