@@ -60,6 +60,10 @@ def test_lockstep_dive_meets_its_depth_tolerance(run_dir: Path) -> None:
     assert summary["plane_saturation_pct"] == 0.0
 
 
+# Reading the dive's logs (40,000 messages) twice under the tracer doubled these two
+# tests; tests/test_tlog.py, test_analyze.py and the other log readers reach every line
+# of hil/tlog.py and tools/telemetry.py they reach (checked, both coverage sets).
+@pytest.mark.untraced
 def test_every_log_is_on_the_runs_time_base(run_dir: Path) -> None:
     """Lockstep: every log stamped at the run's start plus simulation time, so that they line
     up (tools.telemetry maps the CAN frames through the truth's stamps)."""
@@ -79,6 +83,7 @@ def test_every_log_is_on_the_runs_time_base(run_dir: Path) -> None:
     np.testing.assert_allclose(status, np.arange(len(status)) / 50.0, atol=1e-9)
 
 
+@pytest.mark.untraced
 def test_logs_open_with_standard_tools(run_dir: Path) -> None:
     out = run_dir
     for name in (TRUTH_TLOG, SENSOR_TLOG, GCS_TLOG):
