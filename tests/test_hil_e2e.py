@@ -60,9 +60,10 @@ def test_lockstep_dive_meets_its_depth_tolerance(run_dir: Path) -> None:
     assert summary["plane_saturation_pct"] == 0.0
 
 
-# Reading the dive's logs (40,000 messages) twice under the tracer doubled these two
-# tests; tests/test_tlog.py, test_analyze.py and the other log readers reach every line
-# of hil/tlog.py and tools/telemetry.py they reach (checked, both coverage sets).
+# The tracer doubled these two tests, which read the dive's logs (180,000 messages) in
+# full, some of them twice; tests/test_tlog.py, test_analyze.py and the other log readers
+# reach every line of hil/tlog.py and tools/telemetry.py they reach (checked, both
+# coverage sets).
 @pytest.mark.untraced
 def test_every_log_is_on_the_runs_time_base(run_dir: Path) -> None:
     """Lockstep: every log stamped at the run's start plus simulation time, so that they line
