@@ -26,14 +26,15 @@ sitl: $(STAMP)
 # pytest-xdist workers, one test file per worker at a time (a file's module fixtures, e.g.
 # a HIL run, are made once), the processes it starts included (pyproject.toml
 # [tool.coverage.run]); the report, also when a test failed, and the floor on the modules
-# docs/testing.md names.
+# docs/testing.md names. Short tracebacks: a failure's assertion stays in view of CI's
+# excerpt of the output.
 TEST_WORKERS ?= 2
 XDIST := -n $(TEST_WORKERS) --dist loadfile
 COVERAGE_FLOOR := hil/runner.py,tools/reproduce/chapter5.py
 test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m coverage erase
-	$(PY) -m coverage run -m pytest -q $(XDIST); status=$$?; \
+	$(PY) -m coverage run -m pytest -q --tb=short $(XDIST); status=$$?; \
 	  $(PY) -m coverage combine -q && $(PY) -m coverage report; exit $$status
 	$(PY) -m coverage report --include=$(COVERAGE_FLOOR) --fail-under=85
 

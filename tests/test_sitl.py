@@ -8,6 +8,7 @@ the scenario's duration."""
 from __future__ import annotations
 
 import json
+import math
 import signal
 import socket
 import subprocess
@@ -131,7 +132,15 @@ def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
             f"tcp:127.0.0.1:{tcp_port}", source_system=253, source_component=190, dialect=DIALECT
         )
 
+        last_beat = -math.inf
+
         def others() -> None:
+            """Reads B and C; A heartbeats once a second meanwhile, as a ground station does
+            (FS_GCS_TIMEOUT, 5 s, of silence from A would disarm the vehicle)."""
+            nonlocal last_beat
+            if time.monotonic() - last_beat >= 1.0:
+                _heartbeat(station_a)
+                last_beat = time.monotonic()
             seen_b.extend(station_b.recv_all(0.0))
             seen_c.extend(_tcp_messages(station_c))
 
@@ -205,7 +214,6 @@ def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
         )
 
         def diving(m: Any) -> bool:
-            _heartbeat(station_a)  # keeps the GCS failsafe quiet
             return _depth_ft(m) > START_DEPTH_FT + DIVING_FT
 
         reached = _recv_until(station_a, "GLOBAL_POSITION_INT", diving, others)
@@ -269,6 +277,7 @@ def test_sitl_three_ground_stations_fly_and_stop(tmp_path: Path) -> None:
         summary = json.loads((out / "summary.json").read_text())
         assert summary["interrupted"]["signal"] == "SIGTERM"
         assert summary["exit_codes"] == {"plant_sim": 0, "autopilot": 0}
+        assert summary["failsafes"] == 0  # A kept its heartbeat: armed to the end
         # The metrics so far (the plant stops first: the autopilot then reports its loss).
         assert summary["ticks"] > 0 and "rms_depth_error_ft" in summary
         assert summary["simulated_s"] > 2 * DURATION_S  # the scenario's duration did not end it
