@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import cont2discrete
 
 Array = NDArray[np.float64]
 
@@ -136,6 +135,10 @@ def discretise(model: LinearModel, dt: float) -> DiscreteModel:
     """Exact ZOH discretisation of ``model`` at sample time ``dt`` (s)."""
     if not dt > 0:
         raise ValueError(f"sample time must be positive, got {dt}")
+    # Imported here: scipy.signal is about 0.8 s of imports, which only a process that
+    # designs a controller needs (not the runner's checks, the plant, the tools).
+    from scipy.signal import cont2discrete
+
     n = model.n_states
     # One call with every input column stacked: [B | F | R | I].
     stacked = np.hstack([model.B, model.F, model.R, np.eye(n)])

@@ -40,7 +40,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm, null_space, orth
 from scipy.optimize import linear_sum_assignment
-from scipy.signal import place_poles
 
 from autopilot.controller import DisturbanceEstimate, DisturbanceObserver
 from autopilot.linear_model import (
@@ -116,6 +115,8 @@ def _place_dual(A: Array, C: Array, poles: NDArray[np.complex128]) -> Array:
 
             Lr = np.asarray(control.acker(A.T, Cr.T, poles), dtype=float).reshape(n, 1)
         else:
+            from scipy.signal import place_poles  # here: see linear_model.discretise
+
             Lr = place_poles(A.T, Cr.T, poles).gain_matrix.T
     except ValueError as exc:
         raise ObserverDesignError(f"pole placement failed for poles {poles}: {exc}") from exc

@@ -65,7 +65,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import cont2discrete
 
 from autopilot import vehicle
 from autopilot.controller import Controller, ControlOutput, InputLimits, Reference
@@ -201,6 +200,8 @@ class StateVariableFilter:
                 f"filter time constant and dt must be positive, got {time_constant}, {dt}"
             )
         self.time_constant = time_constant
+        from scipy.signal import cont2discrete  # here: see linear_model.discretise
+
         ad, bd, cd, dd, _ = cont2discrete(
             (
                 np.array([[-1.0 / time_constant]]),

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import welch
 
 Array = NDArray[np.float64]
 
@@ -89,6 +88,8 @@ def hf_power_ratio(u: ArrayLike, dt: float, cutoff_hz: float) -> float:
     a = a - np.mean(a)
     if not np.any(a):
         return 0.0
+    from scipy.signal import welch  # here: see autopilot.linear_model.discretise
+
     f, p = welch(a, fs=1.0 / dt, nperseg=min(round(HF_SEGMENT_S / dt), a.size))
     total = float(np.sum(p))
     return float(np.sum(p[f > cutoff_hz]) / total) if total > 0 else 0.0
