@@ -82,6 +82,7 @@ def two_workers(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.untraced
 def test_smoke_rows_equal_on_one_and_two_workers(
     two_workers: Path,
     smoke_in_process: str,

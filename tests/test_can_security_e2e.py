@@ -58,6 +58,10 @@ SPOOFER = textwrap.dedent(
     """
 )
 
+# Every line these tests reach, their processes' included, other tests reach too
+# (tests/coverage_contexts.py; docs/testing.md, "Coverage").
+pytestmark = pytest.mark.untraced
+
 
 @pytest.fixture(scope="module")
 def short_hold() -> Scenario:

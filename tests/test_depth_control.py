@@ -71,6 +71,7 @@ def test_calm_water_depth_change_converges_within_the_plane_limits(kind: str) ->
     assert np.all(np.abs(rec.planes_cmd_rad) <= THESIS_SUBMARINE.plane_limit_rad + 1e-12)
 
 
+@pytest.mark.untraced
 @pytest.mark.parametrize("kind", ["approach1", "approach2"])
 def test_reconfiguration_switches_on_with_the_sea_and_off_when_it_goes(kind: str) -> None:
     # Calm, then sea state 4 from 60 s to 150 s, then calm again.

@@ -58,6 +58,10 @@ from hil.tlog import read_tlog
 from hil.units import depth_to_pressure_pa
 from plant_sim.sensors import SensorReading
 
+# Every line these tests reach, their processes' included, other tests reach too
+# (tests/coverage_contexts.py; docs/testing.md, "Coverage").
+pytestmark = pytest.mark.untraced
+
 ROOT = Path(__file__).resolve().parents[1]
 RATE_HZ = 50.0
 DT = 1.0 / RATE_HZ

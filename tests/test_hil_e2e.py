@@ -104,6 +104,7 @@ def test_logs_open_with_standard_tools(run_dir: Path) -> None:
     assert "BowAngleCmd" in decoded
 
 
+@pytest.mark.untraced
 def test_hil_metrics_agree_with_the_in_process_run(scenario: Scenario, run_dir: Path) -> None:
     import json
 
@@ -131,6 +132,7 @@ def test_same_run_over_socketcan(scenario: Scenario, tmp_path: Path) -> None:
     assert outcome.summary["max_depth_error_ft"] < 0.025
 
 
+@pytest.mark.untraced
 def test_real_time_run_keeps_the_wall_clock(scenario: Scenario, tmp_path: Path) -> None:
     import dataclasses
 

@@ -39,6 +39,7 @@ sea_state = 2
 """
 
 
+@pytest.mark.untraced
 def test_ground_station_session(tmp_path: Path) -> None:
     path = tmp_path / "gcs.toml"
     path.write_text(SCENARIO)

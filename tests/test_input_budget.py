@@ -19,6 +19,8 @@ import time
 import tomllib
 from pathlib import Path
 
+import pytest
+
 from hil.mavlink import _MAX_SOURCES, _SOURCE_QUEUE, MavEndpoint, _Inbox, mavlink
 from hil.runner import hil_session
 from hil.scenario import load_scenario
@@ -114,6 +116,7 @@ def test_a_flood_does_not_lose_the_configured_peers_message() -> None:
         assert sorted(got) == [2] + [77] * 200 and vehicle.dropped == 0
 
 
+@pytest.mark.untraced
 def test_realtime_run_under_attack_keeps_deadlines_servos_and_commands(tmp_path: Path) -> None:
     full = load_scenario(REPO / "scenarios" / "calm_hold.toml")
     duration = ATTACK_S + OVERSIZED_S + FLOOD_S + 1.5

@@ -112,6 +112,7 @@ def _truth_growing(out: Path) -> bool:
     return truth.exists() and truth.stat().st_size > 20_000
 
 
+@pytest.mark.untraced
 @pytest.mark.parametrize(
     ("signum", "realtime"),
     [
@@ -151,6 +152,7 @@ def test_a_stop_signal_stops_every_child_and_writes_an_interrupted_summary(
         kill_all(list(pids.values()))
 
 
+@pytest.mark.untraced
 def test_a_realtime_run_serves_a_gcs_endpoint_and_ends_at_its_duration(tmp_path: Path) -> None:
     duration_s = 4.0
     scenario = tmp_path / "short.toml"
@@ -270,6 +272,7 @@ def test_a_setting_the_runner_owns_is_refused_by_name(
     assert not (tmp_path / "out").exists()  # refused before anything started
 
 
+@pytest.mark.untraced
 def test_a_scenarios_plant_sim_table_reaches_the_plant_process(tmp_path: Path) -> None:
     """[plant_sim] holds the plant process's own settings: the runner writes them into
     plant.toml beside its own, and the plant runs on them."""

@@ -209,6 +209,7 @@ def test_save_needs_an_rrd(tmp_path: Path) -> None:
         open_stream("save", tmp_path / "x.txt")
 
 
+@pytest.mark.untraced
 def test_cli_refuses_a_remote_viewer(tmp_path: Path) -> None:
     (tmp_path / "s.toml").write_text(SCENARIO)
     proc = subprocess.run(

@@ -56,6 +56,7 @@ def test_udpout_endpoint_binds_loopback_before_sending() -> None:
     assert [(s.local_host, s.wildcard) for s in mine] == [("127.0.0.1", False)]
 
 
+@pytest.mark.untraced
 def test_every_socket_of_a_running_hil_run_is_on_loopback(tmp_path: Path) -> None:
     full = load_scenario(REPO / "scenarios" / "calm_hold.toml")
     scenario = dataclasses.replace(

@@ -86,6 +86,7 @@ def _check_same(
     assert mav.seq == reference.seq  # packing leaves the sequence to the sender
 
 
+@pytest.mark.untraced
 @settings(max_examples=1500, deadline=None)
 @given(_case(ALL_CLASSES))
 def test_every_message_type_packs_as_pymavlink_packs_it(case: tuple[Any, ...]) -> None:

@@ -87,6 +87,7 @@ def test_analyze_gives_the_runs_own_numbers(summary: dict, analyzed: dict) -> No
         assert analyzed[key] == pytest.approx(summary[key], rel=1e-12, abs=1e-12), key
 
 
+@pytest.mark.untraced
 def test_analyze_window_can_be_overridden(run_dir: Path, summary: dict) -> None:
     whole = analyze.analyze_run(tm.load_run(run_dir), settle_s=0.0)
     assert whole["window_source"] == "--settle-s"

@@ -209,6 +209,7 @@ def test_no_fault_no_reconfiguration() -> None:
     assert not np.any(rec.telemetry["depth_degraded"] > 0)
 
 
+@pytest.mark.untraced
 def test_bow_jam_leaves_the_allocation_and_the_depth_is_held() -> None:
     rec = _closed_loop(JAM)
     held = rec.telemetry["planes_held"] > 0

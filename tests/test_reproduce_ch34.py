@@ -202,6 +202,7 @@ def test_rows_carry_the_required_keys_with_finite_values(
         assert numbers and all(math.isfinite(v) for v in numbers), r
 
 
+@pytest.mark.untraced
 def test_quick_leaves_out_only_the_lag_study(ch4_rows: list[Row]) -> None:
     quick = chapter4.run(figures=None, quick=True)
     assert [r for r in ch4_rows if r["case"] != "mimo_estimate_lag"] == quick

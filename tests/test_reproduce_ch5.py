@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tools.reproduce import chapter5
 from tools.reproduce.chapter5 import Case, cases, run_case, summary_rows
 
@@ -73,6 +75,7 @@ def test_summary_takes_the_worst_seed() -> None:
     assert s["seeds"] == 2
 
 
+@pytest.mark.untraced
 def test_cli_writes_json_rows(tmp_path: Path) -> None:
     # chapter3 is the cheapest chapter: the CLI and the JSON shape are shared.
     out = tmp_path / "rows.json"

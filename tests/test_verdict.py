@@ -206,6 +206,7 @@ sea_state = 0
 """
 
 
+@pytest.mark.untraced
 def test_an_unscripted_failsafe_fails_the_run_unless_expected(tmp_path: Path) -> None:
     path = tmp_path / "dropout.toml"
     path.write_text(DROPOUT)
