@@ -10,12 +10,14 @@ also when the campaign is stopped. The HIL twins' logs go to ``DIR/hil/run-NNNNN
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
+from distributed import Client
 
 from hil.config import ConfigError
 from hil.lifecycle import DirLock, prepare_out_dir
@@ -53,10 +55,12 @@ def run_campaign(
     resume: bool = False,
     batch_rows: int = 16,
     say: Callable[[str], None] = print,
+    client: Client | None = None,
 ) -> Outcome:
     """Run what of ``campaign`` is not in ``out`` yet (all of it unless ``resume``: a
     directory that holds rows is refused without it) on a LocalCluster of ``workers``
-    or the scheduler at ``scheduler``. Raises ConfigError, LockError, ClusterError."""
+    or the scheduler at ``scheduler``, or on ``client``'s cluster when given (the
+    caller's, for more work after). Raises ConfigError, LockError, ClusterError."""
     version = code_version()
     runs = expand(campaign, version)
     prepare_out_dir(out)
@@ -72,10 +76,15 @@ def run_campaign(
         )
         start = time.monotonic()
         if todo:
-            with dask_client(workers, scheduler, say) as client:
+            cluster = (
+                contextlib.nullcontext(client)
+                if client is not None
+                else dask_client(workers, scheduler, say)
+            )
+            with cluster as running:
                 try:
                     execute(
-                        client,
+                        running,
                         todo,
                         campaign.name,
                         version,

@@ -56,7 +56,7 @@ from plant_sim.plant import PlantConfig
 from plant_sim.sensors import sensor_preset
 from plant_sim.waves import SeaConfig, SeaEvent, SeaScheduleConfig
 from tools.campaign.aggregate import STATISTICS
-from tools.campaign.driver import run_campaign
+from tools.campaign.driver import Outcome, run_campaign
 from tools.campaign.execution import dask_client
 from tools.campaign.spec import RESERVED_COLUMNS, Campaign, expand, load_campaign
 from tools.metrics import wave_band_cutoff_hz
@@ -241,8 +241,32 @@ def run(
     one)."""
     chosen = campaign(quick, seeds)
     held = tempfile.TemporaryDirectory() if out is None else contextlib.nullcontext(str(out))
-    with held as directory:
-        outcome = run_campaign(chosen, Path(directory), workers=workers, resume=True)
+    if figures is None:
+        with held as directory:
+            outcome = run_campaign(chosen, Path(directory), workers=workers, resume=True)
+        return _rows_of(chosen, outcome)
+    # One cluster for the runs and the figures' traces: its workers' start (a process and
+    # its nanny each, every module imported) is most of a short campaign's time.
+    with dask_client(workers) as client:
+        with held as directory:
+            outcome = run_campaign(
+                chosen, Path(directory), workers=workers, resume=True, client=client
+            )
+        rows = _rows_of(chosen, outcome)
+        todo = [c for c in cases(quick, seeds) if _figure_case(c)]
+        traced = client.gather(client.map(run_case, todo, keep_trace=True, pure=False))
+    traces = {
+        (c.setting, c.sea_state, c.controller): tr for c, (_, tr) in zip(todo, traced, strict=True)
+    }
+    for setting in SETTINGS:
+        for ss in (1, 6):
+            _figure(figures, setting, ss, traces)
+    return rows
+
+
+def _rows_of(chosen: Campaign, outcome: Outcome) -> list[Row]:
+    """The campaign's rows as the chapter's rows, in the campaign's order; raises
+    FailedRunsError if a run failed."""
     if outcome.failed:
         bad = outcome.rows[~outcome.rows["ok"].astype(bool)]
         raise FailedRunsError(f"{len(bad)} run(s) failed: " + "; ".join(bad["error"].astype(str)))
@@ -253,17 +277,6 @@ def run(
         done = by_key[record["run_key"]]
         case = _case(done.labels, done.scenario.run.duration_s)
         rows.append(case_row(case, {k: v for k, v in record.items() if k not in skip}))
-    if figures is not None:
-        todo = [c for c in cases(quick, seeds) if _figure_case(c)]
-        with dask_client(workers) as client:
-            traced = client.gather(client.map(run_case, todo, keep_trace=True, pure=False))
-        traces = {
-            (c.setting, c.sea_state, c.controller): tr
-            for c, (_, tr) in zip(todo, traced, strict=True)
-        }
-        for setting in SETTINGS:
-            for ss in (1, 6):
-                _figure(figures, setting, ss, traces)
     return rows
 
 
