@@ -806,6 +806,7 @@ def _module_env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(root)}
 
 
+@pytest.mark.untraced
 def test_the_autopilot_process_does_not_load_the_plant_simulator() -> None:
     code = (
         "import sys, autopilot.runtime, autopilot.__main__; "
@@ -822,6 +823,7 @@ def test_the_autopilot_process_does_not_load_the_plant_simulator() -> None:
     assert out.stdout.strip() == "[]"
 
 
+@pytest.mark.untraced
 def test_help() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "autopilot", "--help"],

@@ -241,6 +241,7 @@ def test_thesis_ch5_campaign_is_the_chapter5_table() -> None:
         assert {k: row[k] for k in ref} == ref
 
 
+@pytest.mark.untraced
 def test_model_error_campaign_is_the_robustness_table_over_seeds() -> None:
     """The truths docs/results.md's robustness table documents, which
     tools.reproduce.robustness reads from this campaign's axis, and its runs fly what the

@@ -427,6 +427,7 @@ def _channels(m: Measurement) -> list[float | None]:
     return [m.heave_velocity_ft_s, m.pitch_rate_rad_s, m.pitch_rad, m.depth_ft]
 
 
+@pytest.mark.untraced
 @settings(max_examples=40, deadline=None)
 @given(
     readings=st.lists(st.one_of(st.none(), st.floats(-5.0, 5.0)), min_size=4, max_size=4),

@@ -193,6 +193,7 @@ def test_a_realtime_run_serves_a_gcs_endpoint_and_ends_at_its_duration(tmp_path:
     assert summary["simulated_s"] == pytest.approx(duration_s, abs=0.1)
 
 
+@pytest.mark.untraced
 def test_sigkill_of_the_runner_leaves_no_process_behind(tmp_path: Path) -> None:
     out = tmp_path / "run"
     runner = _runner_into(out, tmp_path)

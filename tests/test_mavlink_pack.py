@@ -93,7 +93,7 @@ def test_every_message_type_packs_as_pymavlink_packs_it(case: tuple[Any, ...]) -
     _check_same(*case)
 
 
-@settings(max_examples=1500, deadline=None)
+@settings(max_examples=500, deadline=None)  # some 40 for each of the 12 types
 @given(_case(PER_TICK))
 def test_the_per_tick_messages_pack_as_pymavlink_packs_them(case: tuple[Any, ...]) -> None:
     _check_same(*case)

@@ -96,6 +96,7 @@ def test_analyze_window_can_be_overridden(run_dir: Path, summary: dict) -> None:
     assert whole["max_depth_error_ft"] > summary["max_depth_error_ft"]
 
 
+@pytest.mark.untraced
 def test_reproduce_gives_the_same_numbers_under_the_same_names(
     summary: dict, reproduced: tuple[dict, list[dict]]
 ) -> None:

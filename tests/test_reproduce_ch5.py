@@ -43,6 +43,7 @@ def test_quick_set_covers_every_controller_both_settings_sea_states_1_and_6() ->
     assert {c.duration_s for c in full} == {chapter5.DURATION_S}
 
 
+@pytest.mark.untraced
 def test_approach2_meets_the_thesis_at_sea_state_1() -> None:
     row, _ = run_case(Case("approach2", 1, "thesis", 1, duration_s=300.0))
     for key in REQUIRED:
@@ -54,6 +55,7 @@ def test_approach2_meets_the_thesis_at_sea_state_1() -> None:
     assert row["thesis_max_depth_error_ft"] == 0.025
 
 
+@pytest.mark.untraced
 def test_standard_smc_cannot_leave_the_surface_at_sea_state_6() -> None:
     row, _ = run_case(Case("standard_smc", 6, "thesis", 1, duration_s=300.0))
     assert row["submerged_after_settle"] is False

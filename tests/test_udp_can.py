@@ -784,6 +784,7 @@ def test_hub_process_refuses_a_non_loopback_host() -> None:
     assert "loopback" in out.stderr and "0.0.0.0" in out.stderr
 
 
+@pytest.mark.untraced
 @pytest.mark.parametrize("batched", [False, True])
 def test_recorder_on_the_hub_process_writes_a_log_python_can_and_cantools_read(
     tmp_path: Path, batched: bool
