@@ -19,17 +19,30 @@ The runs are deterministic, so the margin is not for noise: it is how far a chan
 may move a result before it counts as a regression. docs/testing.md measures it
 against the spread between seeds.
 
+Some suite cases are chaotic in the rounding: a change of summation order, with no
+change of behaviour, moves their results by tens of percent. The generator finds them
+by flying each suite case ``ENSEMBLE`` more times with its depth target moved by
+k x ``NUDGE_FT`` and its sea's encounter speed by k x ``NUDGE_SPEED`` (k = 1 ..
+ENSEMBLE); a case that any of these moves by more than ``CHAOS_REL`` (or its metric's
+floor) is marked ``chaotic``, and its source values are the worst over the nominal run
+and the nudged ones, so that the bound is on what the code does to that trajectory's
+family rather than on one member of it. The nudges sample that family; they do not
+bound it (docs/testing.md names a case they miss).
+
 Regenerate (after a change that is meant to move the results, with the docs table):
 
     .venv/bin/python -m tools.reproduce chapter5 --json out/chapter5.json
     .venv/bin/python -m tests.result_bounds --full out/chapter5.json
 
-(without ``--full`` the full table's source is the docs' table as printed).
+(without ``--full`` the full table's source is the docs' table as printed; with
+``--keep-full`` it stays as the data file has it, e.g. to regenerate the suite table
+alone).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import tomllib
@@ -41,6 +54,7 @@ from typing import Any, Final
 import tomli_w
 
 from autopilot.depth_control import CONTROLLER_KINDS
+from hil.inprocess import DepthCommand, simulate
 from tools.reproduce import chapter5
 from tools.reproduce.chapter5 import Case
 from tools.reproduce.report import Row
@@ -65,6 +79,14 @@ FLOOR: Final[Mapping[str, float]] = {
 CONTROLLERS: Final = CONTROLLER_KINDS
 SUITE_SEED: Final = chapter5.FIRST_SEED
 SEA_STATES: Final = (1, 2, 3, 4, 5, 6)
+
+#: The nudged runs per suite case when generating, the nudges of the depth target (ft)
+#: and of the sea's encounter speed (relative), and the relative move that makes a case
+#: chaotic: a fifth of the margin (docs/testing.md measured them).
+ENSEMBLE: Final = 8
+NUDGE_FT: Final = 1e-9
+NUDGE_SPEED: Final = 1e-12
+CHAOS_REL: Final = 0.05
 
 Key = tuple[str, int, str]
 
@@ -97,11 +119,59 @@ def _untraced() -> None:
         current.stop()
 
 
-def run_cases(todo: Sequence[Case]) -> list[Row]:
-    """The metrics rows of ``todo``, in parallel over the machine's cores, in order."""
-    workers = min(len(todo), os.cpu_count() or 1)
+def run_cases(todo: Sequence[Case], nudges: Sequence[int] = (0,)) -> list[Row]:
+    """The metrics rows of ``todo``, each case with its depth target moved by k x
+    NUDGE_FT for each k of ``nudges`` (0: the case itself), in parallel over the
+    machine's cores, in order (case by case, then by k)."""
+    runs = [(case, k) for case in todo for k in nudges]
+    workers = min(len(runs), os.cpu_count() or 1)
     with ProcessPoolExecutor(max_workers=workers, initializer=_untraced) as pool:
-        return [row for row, _ in pool.map(chapter5.run_case, todo)]
+        return list(pool.map(_nudged_row, runs))
+
+
+def _nudged_row(run: tuple[Case, int]) -> Row:
+    """The case with its depth target moved by k x NUDGE_FT and the speed its sea meets
+    the hull at scaled by 1 + k x NUDGE_SPEED (each alone leaves some chaotic cases
+    where they are)."""
+    case, k = run
+    if k == 0:
+        return chapter5.run_case(case)[0]
+    spec = chapter5.spec_for(case)
+    commands = tuple(DepthCommand(c.time_s, c.depth_ft + k * NUDGE_FT) for c in spec.commands)
+    speed = spec.plant.truth_vehicle().speed_ft_s * (1.0 + k * NUDGE_SPEED)
+    events = tuple(
+        dataclasses.replace(e, sea=dataclasses.replace(e.sea, speed_ft_s=speed))
+        for e in spec.plant.sea.events
+    )
+    plant = dataclasses.replace(spec.plant, sea=dataclasses.replace(spec.plant.sea, events=events))
+    nudged = dataclasses.replace(spec, commands=commands, plant=plant)
+    return chapter5.metrics_row(case, simulate(nudged))
+
+
+def ensemble_row(nominal: Row, nudged: Sequence[Row]) -> Row:
+    """The suite entry's row of a case: ``nominal``, or, if a nudged run moved a metric
+    by more than CHAOS_REL of it (or its floor), the worst of all the runs per metric,
+    ``submerged_after_settle`` only if every run left the surface, and ``chaotic``."""
+    moved = any(
+        abs(r[m] - nominal[m]) > max(CHAOS_REL * abs(nominal[m]), FLOOR[m])
+        or r["submerged_after_settle"] != nominal["submerged_after_settle"]
+        for r in nudged
+        for m in METRICS
+    )
+    if not moved:
+        return dict(nominal)
+    every = [nominal, *nudged]
+    worst = {m: max(r[m] for r in every) for m in METRICS}
+    submerged = all(r["submerged_after_settle"] for r in every)
+    return {**nominal, **worst, "submerged_after_settle": submerged, "chaotic": True}
+
+
+def ensemble_rows(cases: Sequence[Case]) -> list[Row]:
+    """``ensemble_row`` of every case, from one nominal and ENSEMBLE nudged runs each."""
+    per = ENSEMBLE + 1
+    rows = run_cases(cases, range(per))
+    runs = [rows[i : i + per] for i in range(0, len(rows), per)]
+    return [ensemble_row(first, rest) for first, *rest in runs]
 
 
 def key(row: Mapping[str, Any]) -> Key:
@@ -124,6 +194,7 @@ def bounds_entry(row: Mapping[str, Any]) -> dict[str, Any]:
         "sea_state": int(row["sea_state"]),
         "controller": row["controller"],
         "submerged_after_settle": bool(row["submerged_after_settle"]),
+        **({"chaotic": True} if row.get("chaotic") else {}),
         "source": source,
         "bound": {m: bound(m, v) for m, v in source.items()},
     }
@@ -196,14 +267,21 @@ def main(argv: list[str] | None = None) -> int:
         help="the full run's JSON (chapter5 --json; default: docs/results.md's table)",
     )
     parser.add_argument(
-        "--suite", type=Path, help="the suite cases' rows as JSON (default: run them now)"
+        "--suite",
+        type=Path,
+        help="the suite cases' rows as JSON (default: run them now, each with its nudged runs)",
+    )
+    parser.add_argument(
+        "--keep-full", action="store_true", help="keep the data file's full table as it is"
     )
     args = parser.parse_args(argv)
-    if args.full is not None:
+    if args.keep_full:
+        full = [{**e, **e["source"]} for e in load()["full"].values()]
+    elif args.full is not None:
         full = chapter5.summary_rows(json.loads(args.full.read_text()))
     else:
         full = documented_rows()
-    suite = json.loads(args.suite.read_text()) if args.suite else run_cases(suite_cases())
+    suite = json.loads(args.suite.read_text()) if args.suite else ensemble_rows(suite_cases())
     write(suite, full)
     print(f"wrote {len(suite)} suite and {len(full)} full-table bounds to {PATH}")
     return 0

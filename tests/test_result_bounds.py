@@ -46,6 +46,39 @@ def test_the_suite_cases_are_the_quick_run_at_sea_states_1_and_6() -> None:
     assert quick < set(rb.suite_cases())
 
 
+def _row(**metrics: float) -> dict:
+    base = {m: 1.0 for m in rb.METRICS}
+    return {"controller": "pid", "submerged_after_settle": True, **base, **metrics}
+
+
+def test_a_case_the_nudges_move_is_chaotic_and_bounded_by_its_worst_run() -> None:
+    nominal = _row()
+    # Within 1 % (and the floors): the nominal run is the source.
+    steady = rb.ensemble_row(nominal, [_row(max_depth_error_ft=1.009), _row()])
+    assert steady == nominal and "chaotic" not in steady
+    # 0 % saturation moved by the floor (0.1 %) is not chaos; by more it is.
+    assert "chaotic" not in rb.ensemble_row(
+        _row(plane_saturation_pct=0.0), [_row(plane_saturation_pct=0.1)]
+    )
+    moved = rb.ensemble_row(
+        nominal,
+        [_row(rms_depth_error_ft=1.5), _row(max_pitch_error_deg=0.5, plane_saturation_pct=2.0)],
+    )
+    assert moved["chaotic"] is True
+    assert [moved[m] for m in rb.METRICS] == [1.0, 1.5, 1.0, 2.0]  # the worst of each
+    surfaced = {**_row(), "submerged_after_settle": False}
+    assert rb.ensemble_row(nominal, [surfaced])["submerged_after_settle"] is False
+
+
+def test_chaos_is_the_baselines_exception() -> None:
+    """Few suite cases are chaotic, and only the baselines' (self-tuning, LQI): were the
+    thesis's controllers among them, their bounds would hold a family of runs, not the
+    run, and a regeneration that marks them must be looked at."""
+    chaotic = [e for e in BOUNDS["suite"].values() if e.get("chaotic")]
+    assert chaotic and len(chaotic) < len(BOUNDS["suite"]) / 4
+    assert {e["controller"] for e in chaotic} <= {"self_tuning", "lqi"}
+
+
 @pytest.mark.parametrize("sea_state", rb.SEA_STATES)
 def test_seed_1_stays_within_its_bounds(sea_state: int) -> None:
     _check("suite", rb.run_cases(rb.suite_cases((sea_state,))), sea_state)
