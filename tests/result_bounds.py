@@ -120,9 +120,9 @@ def _untraced() -> None:
 
 
 def run_cases(todo: Sequence[Case], nudges: Sequence[int] = (0,)) -> list[Row]:
-    """The metrics rows of ``todo``, each case with its depth target moved by k x
-    NUDGE_FT for each k of ``nudges`` (0: the case itself), in parallel over the
-    machine's cores, in order (case by case, then by k)."""
+    """The metrics rows of ``todo``, each case nudged by each k of ``nudges``
+    (``_nudged_row``; 0: the case itself), in parallel over the machine's cores, in
+    order (case by case, then by k)."""
     runs = [(case, k) for case in todo for k in nudges]
     workers = min(len(runs), os.cpu_count() or 1)
     with ProcessPoolExecutor(max_workers=workers, initializer=_untraced) as pool:
