@@ -19,15 +19,18 @@ The runs are deterministic, so the margin is not for noise: it is how far a chan
 may move a result before it counts as a regression. docs/testing.md measures it
 against the spread between seeds.
 
-Some suite cases are chaotic in the rounding: a change of summation order, with no
-change of behaviour, moves their results by tens of percent. The generator finds them
-by flying each suite case ``ENSEMBLE`` more times with its depth target moved by
-k x ``NUDGE_FT`` and its sea's encounter speed by k x ``NUDGE_SPEED`` (k = 1 ..
-ENSEMBLE); a case that any of these moves by more than ``CHAOS_REL`` (or its metric's
-floor) is marked ``chaotic``, and its source values are the worst over the nominal run
-and the nudged ones, so that the bound is on what the code does to that trajectory's
-family rather than on one member of it. The nudges sample that family; they do not
-bound it (docs/testing.md names a case they miss).
+Some cases are chaotic in the rounding: a change of summation order, with no change
+of behaviour, moves their results by tens of percent. The generator finds them by
+flying each suite case ``ENSEMBLE`` more times, run k (k = 1 .. ENSEMBLE) with its
+depth target moved by k x ``NUDGE_FT``, its sea's encounter speed scaled by
+1 + k x ``NUDGE_SPEED`` and its significant wave height by 1 - k x ``NUDGE_HS``; a case
+that any of these moves by more than ``CHAOS_REL`` (or its metric's floor) is marked
+``chaotic``, and its source values are the worst over the nominal run and the nudged
+ones, so that the bound is on what the code does to that trajectory's family rather
+than on one member of it. The full table's rows of the suite's chaotic cases are
+flown ``FULL_ENSEMBLE`` more times, every seed nudged by the same k, and bounded by
+the worst of their summaries the same way. The nudges sample that family; they do
+not bound it.
 
 Regenerate (after a change that is meant to move the results, with the docs table):
 
@@ -80,12 +83,15 @@ CONTROLLERS: Final = CONTROLLER_KINDS
 SUITE_SEED: Final = chapter5.FIRST_SEED
 SEA_STATES: Final = (1, 2, 3, 4, 5, 6)
 
-#: The nudged runs per suite case when generating, the nudges of the depth target (ft)
-#: and of the sea's encounter speed (relative), and the relative move that makes a case
+#: The nudged runs per suite case when generating, per chaotic full-table row (each of
+#: its 20 seeds), the nudges of the depth target (ft), of the sea's encounter speed and
+#: of its significant wave height (relative), and the relative move that makes a case
 #: chaotic: a fifth of the margin (docs/testing.md measured them).
 ENSEMBLE: Final = 8
+FULL_ENSEMBLE: Final = 4
 NUDGE_FT: Final = 1e-9
 NUDGE_SPEED: Final = 1e-12
+NUDGE_HS: Final = 1e-12
 CHAOS_REL: Final = 0.05
 
 Key = tuple[str, int, str]
@@ -130,9 +136,10 @@ def run_cases(todo: Sequence[Case], nudges: Sequence[int] = (0,)) -> list[Row]:
 
 
 def _nudged_row(run: tuple[Case, int]) -> Row:
-    """The case with its depth target moved by k x NUDGE_FT and the speed its sea meets
-    the hull at scaled by 1 + k x NUDGE_SPEED (each alone leaves some chaotic cases
-    where they are)."""
+    """The case with its depth target moved by k x NUDGE_FT, the speed its sea meets the
+    hull at scaled by 1 + k x NUDGE_SPEED and its significant wave height by
+    1 - k x NUDGE_HS (down: the band's upper edge is the default height). Each alone
+    leaves some chaotic cases where they are (docs/testing.md)."""
     case, k = run
     if k == 0:
         return chapter5.run_case(case)[0]
@@ -140,7 +147,14 @@ def _nudged_row(run: tuple[Case, int]) -> Row:
     commands = tuple(DepthCommand(c.time_s, c.depth_ft + k * NUDGE_FT) for c in spec.commands)
     speed = spec.plant.truth_vehicle().speed_ft_s * (1.0 + k * NUDGE_SPEED)
     events = tuple(
-        dataclasses.replace(e, sea=dataclasses.replace(e.sea, speed_ft_s=speed))
+        dataclasses.replace(
+            e,
+            sea=dataclasses.replace(
+                e.sea,
+                speed_ft_s=speed,
+                hs_m=e.sea.significant_height_m * (1.0 - k * NUDGE_HS),
+            ),
+        )
         for e in spec.plant.sea.events
     )
     plant = dataclasses.replace(spec.plant, sea=dataclasses.replace(spec.plant.sea, events=events))
@@ -172,6 +186,26 @@ def ensemble_rows(cases: Sequence[Case]) -> list[Row]:
     rows = run_cases(cases, range(per))
     runs = [rows[i : i + per] for i in range(0, len(rows), per)]
     return [ensemble_row(first, rest) for first, *rest in runs]
+
+
+def full_ensemble_rows(full: Sequence[Row], chaotic: Iterable[Key]) -> list[Row]:
+    """The full table's rows, each of a ``chaotic`` key as ``ensemble_row`` makes it from
+    the row and FULL_ENSEMBLE nudged summaries: run k flies every seed of the row's cell
+    nudged by k (``_nudged_row``) and summarises them as the table does."""
+    chosen = set(chaotic)
+    todo = [
+        c for c in chapter5.cases(quick=False) if (c.setting, c.sea_state, c.controller) in chosen
+    ]
+    nudges = range(1, FULL_ENSEMBLE + 1)
+    rows = run_cases(todo, nudges)
+    summaries = [
+        {key(r): r for r in chapter5.summary_rows(rows[i :: len(nudges)])}
+        for i in range(len(nudges))
+    ]
+    return [
+        ensemble_row(r, [s[key(r)] for s in summaries]) if key(r) in chosen else dict(r)
+        for r in full
+    ]
 
 
 def key(row: Mapping[str, Any]) -> Key:
@@ -282,6 +316,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         full = documented_rows()
     suite = json.loads(args.suite.read_text()) if args.suite else ensemble_rows(suite_cases())
+    if not args.keep_full:
+        full = full_ensemble_rows(full, [key(r) for r in suite if r.get("chaotic")])
     write(suite, full)
     print(f"wrote {len(suite)} suite and {len(full)} full-table bounds to {PATH}")
     return 0
