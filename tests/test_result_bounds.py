@@ -70,13 +70,54 @@ def test_a_case_the_nudges_move_is_chaotic_and_bounded_by_its_worst_run() -> Non
     assert rb.ensemble_row(nominal, [surfaced])["submerged_after_settle"] is False
 
 
-def test_chaos_is_the_baselines_exception() -> None:
-    """Few suite cases are chaotic, and only the baselines' (self-tuning, LQI): were the
+def test_a_chaotic_full_row_is_bounded_by_its_seeds_nudged_summaries(monkeypatch) -> None:
+    """Only the chosen cells are flown, each of their seeds nudged by every k, and each
+    k's runs are summarised as the table is before the worst is taken."""
+    chosen = ("realistic", 4, "lqi")
+    flown: list[tuple[chapter5.Case, int]] = []
+
+    def fake_runs(todo, nudges):
+        rows = []
+        for case in todo:
+            for k in nudges:
+                flown.append((case, k))
+                metrics = {m: 1.0 for m in rb.METRICS} | {
+                    "mean_depth_offset_ft": 0.0,
+                    "plane_rate_rms_deg_s": 0.0,
+                    "plane_tv_deg_per_min": 0.0,
+                    "hf_power_ratio": 0.0,
+                    "submerged_after_settle": True,
+                    # Run k = 3 of seed 7 saturates: the mean over the 20 seeds moves.
+                    "plane_saturation_pct": 201.0 if (k, case.seed) == (3, 7) else 1.0,
+                }
+                rows.append(chapter5.case_row(case, metrics))
+        return rows
+
+    monkeypatch.setattr(rb, "run_cases", fake_runs)
+    nominal = [{**e, **e["source"]} for e in BOUNDS["full"].values()]
+    out = rb.full_ensemble_rows(nominal, [chosen])
+    assert {(c.setting, c.sea_state, c.controller) for c, _ in flown} == {chosen}
+    assert sorted(k for c, k in flown if c.seed == 1) == list(range(1, rb.FULL_ENSEMBLE + 1))
+    assert len(flown) == 20 * rb.FULL_ENSEMBLE
+    by_key = {rb.key(r): r for r in out}
+    assert by_key[chosen]["chaotic"] is True
+    assert by_key[chosen]["plane_saturation_pct"] == pytest.approx(11.0)  # (19 + 201) / 20
+    # The nominal row's larger errors stay the worst.
+    nominal_row = BOUNDS["full"][chosen]["source"]
+    assert by_key[chosen]["max_depth_error_ft"] == nominal_row["max_depth_error_ft"] > 1.0
+    assert [r for r in out if rb.key(r) != chosen] == [r for r in nominal if rb.key(r) != chosen]
+
+
+@pytest.mark.parametrize("table", ["suite", "full"])
+def test_chaos_is_the_baselines_exception(table: str) -> None:
+    """Few cases are chaotic, and only the baselines' (self-tuning, LQI): were the
     thesis's controllers among them, their bounds would hold a family of runs, not the
-    run, and a regeneration that marks them must be looked at."""
-    chaotic = [e for e in BOUNDS["suite"].values() if e.get("chaotic")]
-    assert chaotic and len(chaotic) < len(BOUNDS["suite"]) / 4
-    assert {e["controller"] for e in chaotic} <= {"self_tuning", "lqi"}
+    run, and a regeneration that marks them must be looked at. The full table's chaotic
+    rows are among the suite's (only those are flown nudged)."""
+    chaotic = {k for k, e in BOUNDS[table].items() if e.get("chaotic")}
+    assert chaotic and len(chaotic) < len(BOUNDS[table]) / 4
+    assert {c for _, _, c in chaotic} <= {"self_tuning", "lqi"}
+    assert chaotic <= {k for k, e in BOUNDS["suite"].items() if e.get("chaotic")}
 
 
 @pytest.mark.parametrize("sea_state", rb.SEA_STATES)
@@ -90,13 +131,20 @@ def test_the_full_table_stays_within_its_bounds() -> None:
 
 
 def test_the_documented_table_is_the_bounds_source_and_within_the_bounds() -> None:
+    """The docs' table is the full table's source, or for a chaotic row one of the runs
+    whose worst is the source (the docs print 4 significant digits: half a unit of the
+    4th)."""
     documented = {rb.key(r): r for r in rb.documented_rows()}
     full = BOUNDS["full"]
     assert set(documented) == set(full)
     for k, entry in full.items():
         row = documented[k]
-        assert row["submerged_after_settle"] == entry["submerged_after_settle"], k
+        chaotic = entry.get("chaotic", False)
+        assert row["submerged_after_settle"] == entry["submerged_after_settle"] or chaotic, k
         for m in rb.METRICS:
-            # The reproduction prints 4 significant digits: half a unit of the 4th.
-            assert row[m] == pytest.approx(entry["source"][m], rel=5e-4, abs=0.0), (k, m)
+            source = entry["source"][m]
+            if chaotic:
+                assert row[m] <= source * (1 + 5e-4), (k, m)
+            else:
+                assert row[m] == pytest.approx(source, rel=5e-4, abs=0.0), (k, m)
             assert row[m] <= entry["bound"][m], (k, m)
