@@ -641,33 +641,42 @@ class FullWaveLoads(_FieldLoads):
         self._f_surface = field.amplitude_ft * field.omega**2
         self._minus_k = -field.wavenumber_per_ft
         self._weighted_t: float | None = None
-        self._weighted = np.zeros(field.omega.size, dtype=complex)
+        self._weighted = np.zeros((field.omega.size, 2))
+        self._attenuation = np.empty(field.omega.size)
 
-    def _surface_phasors(self, t: float) -> NDArray[np.complex128]:
-        """F_1i(0) exp(i (w_e,i t + phase_i)) at a scalar time t (s), kept for the last t."""
+    def _surface_phasors(self, t: float) -> Array:
+        """F_1i(0) exp(i (w_e,i t + phase_i)) at a scalar time t (s) as an (N, 2) array of
+        (real, imaginary) pairs, kept for the last t."""
         if t != self._weighted_t:
-            self._weighted = self._f_surface * self.phasors(t)
+            self._weighted = (self._f_surface * self.phasors(t)).view(np.float64).reshape(-1, 2)
             self._weighted_t = t
         return self._weighted
 
+    def _sums(self, t: float, h: float) -> tuple[float, float]:
+        """(sum F_1i(h) sin(...), sum F_1i(h) cos(...)) at time t (s), depth h (ft): the
+        attenuation exp(-k_i h) in place, then one real product with the (N, 2) pairs
+        (numpy's per-call cost, not the N multiplications, is what a call costs)."""
+        e = self._attenuation
+        np.multiply(self._minus_k, max(h, 0.0), out=e)
+        np.exp(e, out=e)
+        real, imag = (e @ self._surface_phasors(t)).tolist()
+        return imag, real
+
+    def _terms(self, t: float, x: Sequence[float]) -> tuple[float, float, float, float]:
+        """(Z1 (2.12), Z2 (2.13), M1 (2.16), M2 (2.17)) at time t and state x."""
+        s, c = self._sums(float(t), float(x[H]))
+        gains = self.gains
+        z2 = -gains.z2 * s**2
+        return gains.z1 * s, z2, gains.m1 * c, self._m2_per_rad * float(x[THETA]) * z2
+
     def parts(self, t: float, x: Sequence[float]) -> LoadParts:
         """Z1 (2.12), Z2 (2.13), M1 (2.16), M2 (2.17) at time t and state x = [w, Q, theta, h]."""
-        first = complex(
-            self._surface_phasors(float(t)) @ np.exp(self._minus_k * max(float(x[H]), 0.0))
-        )
-        gains = self.gains
-        z2 = -gains.z2 * first.imag**2
-        return LoadParts(
-            z1=gains.z1 * first.imag,
-            z2=z2,
-            m1=gains.m1 * first.real,
-            m2=self._m2_per_rad * float(x[THETA]) * z2,
-        )
+        return LoadParts(*self._terms(t, x))
 
     def load(self, t: float, x: Sequence[float]) -> tuple[float, float]:
         """(Z_wave = Z1 + Z2 lbf, M_wave = M1 + M2 lbf ft)."""
-        p = self.parts(t, x)
-        return p.z1 + p.z2, p.m1 + p.m2
+        z1, z2, m1, m2 = self._terms(t, x)
+        return z1 + z2, m1 + m2
 
 
 def make_wave_loads(
