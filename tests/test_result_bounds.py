@@ -4,7 +4,7 @@ Every controller, sea states 1-6, thesis and realistic settings: a change that m
 any of them materially worse (max or RMS depth error, max pitch error, plane
 saturation beyond the margin of tests/result_bounds.py, or no longer leaving the
 surface) fails. The default suite runs seed 1 over 400 s, one test per sea state (12
-cases each, in parallel over the cores); the full table (three seeds over 600 s, the
+cases each, in parallel over the cores); the full table (20 seeds over 600 s, the
 docs' numbers) is the slow test (``make test-full``). The docs' table is checked
 against the data file.
 """
