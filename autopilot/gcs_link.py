@@ -252,7 +252,8 @@ class Channel(Protocol):
 class Endpoint(Channel, Protocol):
     """The transport (``hil.mavlink.MavEndpoint`` and ``hil.gcs_endpoints.EndpointGroup``
     satisfy it): ``send`` goes to every ground station, ``origin()`` is the channel of
-    the message ``recv`` last returned."""
+    the message ``recv`` last returned, ``channels()`` every channel it has (each with
+    its own stream rates, as each of ArduPilot's links)."""
 
     bad_packets: int
 
@@ -262,6 +263,8 @@ class Endpoint(Channel, Protocol):
     def recv(self, timeout_s: float) -> Message | None: ...
 
     def origin(self) -> Channel: ...
+
+    def channels(self) -> tuple[Channel, ...]: ...
 
 
 # -- configuration and statistics -----------------------------------------------------------
@@ -530,17 +533,25 @@ def _as_int(x: float) -> int | None:
 
 
 _DATA_STREAM_GROUPS: Mapping[int, tuple[int, ...]] = {
-    # ArduPilot's grouping of its streams (SRn_* parameters).
-    mavlink.MAV_DATA_STREAM_RAW_SENSORS: (mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE2,),
+    # ArduSub's grouping of the streams this link has (its SRn_* parameters, the
+    # STREAM_*_msgs lists of its GCS_Mavlink.cpp); HEARTBEAT and HOME_POSITION are in none.
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: (
+        mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE,
+        mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE2,
+    ),
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (
         mavlink.MAVLINK_MSG_ID_SYS_STATUS,
         mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
+        mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
     ),
     mavlink.MAV_DATA_STREAM_RC_CHANNELS: (mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,),
     mavlink.MAV_DATA_STREAM_POSITION: (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
     mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,),
     mavlink.MAV_DATA_STREAM_EXTRA2: (mavlink.MAVLINK_MSG_ID_VFR_HUD,),
-    mavlink.MAV_DATA_STREAM_EXTRA3: (mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,),
+    mavlink.MAV_DATA_STREAM_EXTRA3: (
+        mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+        mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+    ),
 }
 _GLOBAL_FRAMES = frozenset(
     {
@@ -681,28 +692,35 @@ class GcsLink:
         self._compid: int = mav.srcComponent
         self._register_params()
 
-        self._streams = {
-            msg_id: _Stream(_interval(hz), _interval(hz))
-            for msg_id, hz in self._config.default_rates_hz().items()
+        #: Each channel's streams, as each of ArduPilot's links has its own rates: what
+        #: one ground station asks for (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM) changes
+        #: what its channel gets, not what another station gets.
+        rates = self._config.default_rates_hz()
+        self._channels = endpoint.channels()
+        self._streams: dict[Channel, dict[int, _Stream]] = {
+            channel: {msg_id: _Stream(_interval(hz), _interval(hz)) for msg_id, hz in rates.items()}
+            for channel in self._channels
         }
-        self._builders: dict[int, Callable[[VehicleStatus], Message | None]] = {
-            mavlink.MAVLINK_MSG_ID_HEARTBEAT: lambda s: heartbeat_msg(mav, s),
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: lambda s: attitude_msg(mav, s),
-            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: lambda s: global_position_msg(mav, s),
-            mavlink.MAVLINK_MSG_ID_VFR_HUD: lambda s: vfr_hud_msg(mav, s),
-            mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: lambda s: scaled_pressure_msg(mav, s),
-            mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE2: lambda s: scaled_pressure2_msg(mav, s),
-            mavlink.MAVLINK_MSG_ID_SYS_STATUS: lambda s: sys_status_msg(
+        #: Each message of a stream or MAV_CMD_REQUEST_MESSAGE, from the status, for a
+        #: channel (NAMED_VALUE_FLOAT: each channel's turn through the values).
+        self._builders: dict[int, Callable[[VehicleStatus, Channel], Message | None]] = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: lambda s, _: heartbeat_msg(mav, s),
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: lambda s, _: attitude_msg(mav, s),
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: lambda s, _: global_position_msg(mav, s),
+            mavlink.MAVLINK_MSG_ID_VFR_HUD: lambda s, _: vfr_hud_msg(mav, s),
+            mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: lambda s, _: scaled_pressure_msg(mav, s),
+            mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE2: lambda s, _: scaled_pressure2_msg(mav, s),
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: lambda s, _: sys_status_msg(
                 mav, s, self._drop_rate_cpct(), self._ep.bad_packets
             ),
-            mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: lambda s: system_time_msg(
+            mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: lambda s, _: system_time_msg(
                 mav, s, self.unix_time_usec()
             ),
-            mavlink.MAVLINK_MSG_ID_HOME_POSITION: lambda s: home_position_msg(mav, s),
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: lambda s, _: home_position_msg(mav, s),
             # No battery: ArduSub with no battery monitor sends no BATTERY_STATUS.
-            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: lambda s: None,
-            mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: lambda s: servo_output_msg(mav, s),
-            mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: lambda s: nav_controller_msg(mav, s),
+            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: lambda s, _: None,
+            mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: lambda s, _: servo_output_msg(mav, s),
+            mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: lambda s, _: nav_controller_msg(mav, s),
             mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: self._next_named_value,
         }
         self._handlers: dict[str, Callable[[Message], None]] = {
@@ -739,7 +757,7 @@ class GcsLink:
         self._param_queues: dict[Channel, deque[int]] = {}
         #: The channel of the message being handled: where its replies go.
         self._origin: Channel = endpoint
-        self._named_cursor = 0
+        self._named_cursor: dict[Channel, int] = {}
         self._text_id = 0
         self._last_gcs_heartbeat_s: float | None = None
         self._failsafe_active = False
@@ -812,9 +830,10 @@ class GcsLink:
             return 0
         return max(0, round(self._now_s * 1e6) + self._unix_offset_us)
 
-    def stream_interval_s(self, msg_id: int) -> float | None:
-        """The current interval of a stream (None: off)."""
-        return self._streams[msg_id].interval_s
+    def stream_interval_s(self, msg_id: int, channel: Channel | None = None) -> float | None:
+        """The current interval of a stream on ``channel`` (default: the endpoint's first),
+        s; None: off."""
+        return self._streams[self._channels[0] if channel is None else channel][msg_id].interval_s
 
     def stats(self) -> LinkStats:
         return LinkStats(
@@ -848,31 +867,43 @@ class GcsLink:
             self._send(msg)
 
     def _send_streams(self, now_s: float) -> None:
-        due = [msg_id for msg_id, stream in self._streams.items() if stream.due(now_s)]
-        if not due:
-            return
-        status = self._vehicle.status()
-        for msg_id in due:
-            self._streams[msg_id].sent(now_s)
-            try:
-                msg = self._builders[msg_id](status)
-            except (ValueError, OverflowError, TypeError, struct.error):
-                # A non-finite or out-of-range status value: skip this message, not the loop.
-                log.warning("cannot encode message %d from %s", msg_id, status, exc_info=True)
-                continue
-            if msg is not None:
-                self._send(msg)
+        """Each channel's streams due at ``now_s``, each message built for its channel."""
+        status: VehicleStatus | None = None
+        for channel, streams in self._streams.items():
+            for msg_id, stream in streams.items():
+                if not stream.due(now_s):
+                    continue
+                stream.sent(now_s)
+                if status is None:
+                    status = self._vehicle.status()
+                try:
+                    msg = self._builders[msg_id](status, channel)
+                except (ValueError, OverflowError, TypeError, struct.error):
+                    # A non-finite or out-of-range status value: skip this message, not the loop.
+                    log.warning("cannot encode message %d from %s", msg_id, status, exc_info=True)
+                    continue
+                if msg is not None:
+                    self._send(msg, channel)
 
-    def _next_named_value(self, status: VehicleStatus) -> Message | None:
+    def _next_named_value(self, status: VehicleStatus, channel: Channel) -> Message | None:
+        """The next of the named values in ``channel``'s turn through them (each ground
+        station gets every one, whatever its rate and the others')."""
         values = named_values_of(status)
         if not values:
             return None
         names = sorted(values)
-        name = names[self._named_cursor % len(names)]
-        self._named_cursor += 1
+        turn = self._named_cursor.get(channel, 0)
+        self._named_cursor[channel] = turn + 1
+        name = names[turn % len(names)]
         return self._mav.named_value_float_encode(
             status.time_boot_ms, name.encode("ascii"), values[name]
         )
+
+    def _asker_streams(self) -> list[dict[int, _Stream]]:
+        """The streams a request sets: its channel's (every channel's when it came from
+        none of them, e.g. on a whole group)."""
+        own = self._streams.get(self._origin)
+        return list(self._streams.values()) if own is None else [own]
 
     def _drop_rate_cpct(self) -> int:
         lost = sum(self._seq_gaps.values())
@@ -1030,26 +1061,27 @@ class GcsLink:
         msg_id, interval_us = _as_int(p[0]), p[1]
         if msg_id is None:
             return CommandResult.refused(f"param1 {p[0]} is not a message id"), []
-        if msg_id not in self._streams:
+        if msg_id not in self._streams[self._channels[0]]:
             cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
             return self._deny_message(cmd, msg_id, "is not sent"), []
-        stream = self._streams[msg_id]
-        if interval_us == -1.0:
-            stream.interval_s = None
-        elif interval_us == 0.0:
-            stream.interval_s = stream.default_s
-        elif math.isfinite(interval_us) and interval_us > 0.0:
-            stream.interval_s = max(interval_us * 1e-6, 1.0 / self._config.max_stream_hz)
-        else:
+        if not (interval_us in (-1.0, 0.0) or (math.isfinite(interval_us) and interval_us > 0.0)):
             return CommandResult.refused(f"interval {interval_us} us is not -1, 0 or > 0"), []
-        stream.due_s = -math.inf
+        for streams in self._asker_streams():
+            stream = streams[msg_id]
+            if interval_us == -1.0:
+                stream.interval_s = None
+            elif interval_us == 0.0:
+                stream.interval_s = stream.default_s
+            else:
+                stream.interval_s = max(interval_us * 1e-6, 1.0 / self._config.max_stream_hz)
+            stream.due_s = -math.inf
         return CommandResult.ok(), []
 
     def _cmd_get_interval(self, p: tuple[float, ...]) -> tuple[CommandResult, list]:
         msg_id = _as_int(p[0])
         if msg_id is None or not 0 <= msg_id <= 0xFFFF:
             return CommandResult.refused(f"param1 {p[0]} is not a message id"), []
-        stream = self._streams.get(msg_id)
+        stream = self._asker_streams()[0].get(msg_id)
         # MESSAGE_INTERVAL: -1 disabled, 0 not available, else the interval in us.
         if stream is None:
             interval_us = 0
@@ -1068,7 +1100,7 @@ class GcsLink:
         if msg_id not in self._builders:
             cmd = mavlink.MAV_CMD_REQUEST_MESSAGE
             return self._deny_message(cmd, msg_id, "cannot be requested"), []
-        msg = self._builders[msg_id](self._vehicle.status())
+        msg = self._builders[msg_id](self._vehicle.status(), self._origin)
         if msg is None and msg_id != mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
             cmd, failed = mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_FAILED
             return self._deny_message(cmd, msg_id, "has no data yet", failed), []
@@ -1196,9 +1228,10 @@ class GcsLink:
             ids = list(_DATA_STREAM_GROUPS.get(msg.req_stream_id, ()))
         on = msg.start_stop != 0 and msg.req_message_rate > 0
         rate = min(float(msg.req_message_rate), self._config.max_stream_hz)
-        for msg_id in ids:
-            self._streams[msg_id].interval_s = 1.0 / rate if on else None
-            self._streams[msg_id].due_s = -math.inf
+        for streams in self._asker_streams():
+            for msg_id in ids:
+                streams[msg_id].interval_s = 1.0 / rate if on else None
+                streams[msg_id].due_s = -math.inf
 
     def _on_timesync(self, msg: Message) -> None:
         # A request has tc1 = 0; the answer echoes ts1 with the vehicle's clock in ns (as

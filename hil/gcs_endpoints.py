@@ -166,6 +166,10 @@ class TcpServerEndpoint:
         """Where replies to a received message go: this endpoint (all its clients)."""
         return self
 
+    def channels(self) -> tuple[TcpServerEndpoint]:
+        """The endpoint's channels: itself (its clients share one, as one ArduPilot link)."""
+        return (self,)
+
     def fileno(self) -> int:
         """Readable when a client connects or sends (an epoll descriptor on Linux)."""
         return self._selector.fileno()
@@ -313,6 +317,10 @@ class EndpointGroup:
         """The member the message ``recv`` last returned came from, to send replies to it
         on (the whole group before any message)."""
         return self._origin
+
+    def channels(self) -> tuple[Any, ...]:
+        """The members, each a channel with its own streams."""
+        return self.members
 
     def filenos(self) -> list[int]:
         """The members' sockets, for callers that wait on the group with others."""

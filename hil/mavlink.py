@@ -690,6 +690,10 @@ class MavEndpoint:
         endpoint, one channel (a udpin answers every peer it has heard)."""
         return self
 
+    def channels(self) -> tuple[MavEndpoint]:
+        """The endpoint's channels (``autopilot.gcs_link.Endpoint``): itself."""
+        return (self,)
+
     def recv_all(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
         """Wait at most ``timeout_s`` s for a first message, then take all that are queued."""
         first = self.recv(timeout_s)

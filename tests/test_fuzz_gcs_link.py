@@ -58,6 +58,9 @@ class FakeEndpoint:
     def origin(self) -> FakeEndpoint:
         return self
 
+    def channels(self) -> tuple[FakeEndpoint]:
+        return (self,)
+
 
 def _for_vehicle(msg: Any) -> bool:
     return msg.target_system in (0, 1) and msg.target_component in (0, 1)

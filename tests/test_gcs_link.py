@@ -432,6 +432,33 @@ def test_request_data_stream_sets_groups(h: Harness) -> None:
     assert h.link.stream_interval_s(mavlink.MAVLINK_MSG_ID_ATTITUDE) is None
 
 
+@pytest.mark.parametrize(
+    ("stream", "members"),
+    [
+        ("RAW_SENSORS", ("SCALED_PRESSURE", "SCALED_PRESSURE2")),
+        ("EXTENDED_STATUS", ("SYS_STATUS", "NAV_CONTROLLER_OUTPUT", "NAMED_VALUE_FLOAT")),
+        ("RC_CHANNELS", ("SERVO_OUTPUT_RAW",)),
+        ("POSITION", ("GLOBAL_POSITION_INT",)),
+        ("EXTRA1", ("ATTITUDE",)),
+        ("EXTRA2", ("VFR_HUD",)),
+        ("EXTRA3", ("SYSTEM_TIME", "BATTERY_STATUS")),
+    ],
+)
+def test_a_data_stream_is_ardusubs_group_of_messages(
+    h: Harness, stream: str, members: tuple[str, ...]
+) -> None:
+    """REQUEST_DATA_STREAM sets the messages ArduSub groups under the stream (its SRn_*
+    parameters) and nothing else."""
+    ids = {getattr(mavlink, f"MAVLINK_MSG_ID_{m}") for m in members}
+    before = {i: h.link.stream_interval_s(i) for i in GcsConfig().default_rates_hz()}
+    stream_id = getattr(mavlink, f"MAV_DATA_STREAM_{stream}")
+    h.gcs.mav.request_data_stream_send(VEHICLE_SYS, VEHICLE_COMP, stream_id, 7, 1)
+    h.pump(0.1)
+    for msg_id, interval in before.items():
+        expected = pytest.approx(1 / 7) if msg_id in ids else interval
+        assert h.link.stream_interval_s(msg_id) == expected, msg_id
+
+
 def test_global_int_target_reaches_the_vehicle_in_feet(h: Harness) -> None:
     frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
     ignore_xy = 0b0000_1111_1111_1011  # everything but z ignored

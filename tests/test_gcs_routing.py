@@ -2,7 +2,8 @@
 fake ground-station endpoints (stations A and B) under a ``GcsLink`` with the mission
 protocol. What ArduPilot answers on the requesting GCS_MAVLINK reaches only the
 station that asked; what it sends to every link (heartbeats and streams, STATUSTEXT,
-an accepted PARAM_SET's PARAM_VALUE, MISSION_CURRENT) reaches both."""
+an accepted PARAM_SET's PARAM_VALUE, MISSION_CURRENT) reaches both, each station's
+streams at the rates it asked for."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from autopilot.gcs_link import GcsLink
+from autopilot.gcs_link import GcsLink, named_values_of
 from autopilot.mission_protocol import MissionProtocol
 from hil.gcs_endpoints import EndpointGroup
 from hil.mavlink import mavlink
@@ -197,3 +198,75 @@ def test_mission_download_goes_only_to_the_downloader(rig: Rig) -> None:
     assert rig.b.types() == ["MISSION_COUNT"] and rig.a.sent == []
     rig.receive(rig.b, wire("mission_request_int", *VEHICLE, 0, 0, src=STATION_B))
     assert rig.b.types() == ["MISSION_ITEM_INT"] and rig.a.sent == []
+
+
+def _interval_command(msg_id: int, interval_us: float, src: tuple[int, int]) -> Any:
+    cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    return wire("command_long", *VEHICLE, cmd, 0, msg_id, interval_us, 0, 0, 0, 0, 0, src=src)
+
+
+def _fly(rig: Rig, seconds: float, step_s: float = 0.01) -> None:
+    """send_due every ``step_s`` for ``seconds``, both stations' logs cleared first."""
+    rig.a.take(), rig.b.take()
+    for k in range(round(seconds / step_s)):
+        rig.link.send_due(rig.now_s + k * step_s)
+    rig.now_s += seconds
+
+
+def _count(station: FakeStation, type_: str) -> int:
+    return station.types().count(type_)
+
+
+def test_a_stations_message_interval_sets_only_its_own_stream(rig: Rig) -> None:
+    """As each of ArduPilot's links keeps its own rates: A asks for ATTITUDE at 20 Hz and
+    gets it; B keeps the default, and GET_MESSAGE_INTERVAL tells each its own."""
+    attitude = mavlink.MAVLINK_MSG_ID_ATTITUDE
+    default_s = rig.link.stream_interval_s(attitude, rig.b)
+    assert default_s is not None and default_s > 0.05
+    rig.receive(rig.a, _interval_command(attitude, 50_000, STATION_A))
+    assert rig.a.sent[0].result == mavlink.MAV_RESULT_ACCEPTED and rig.b.sent == []
+    assert rig.link.stream_interval_s(attitude, rig.a) == pytest.approx(0.05)
+    assert rig.link.stream_interval_s(attitude, rig.b) == default_s
+    _fly(rig, 2.0)
+    assert _count(rig.a, "ATTITUDE") in range(39, 42)
+    assert _count(rig.b, "ATTITUDE") in range(
+        round(2.0 / default_s) - 1, round(2.0 / default_s) + 2
+    )
+    get = mavlink.MAV_CMD_GET_MESSAGE_INTERVAL
+    for station, src, interval_us in (
+        (rig.a, STATION_A, 50_000),
+        (rig.b, STATION_B, round(default_s * 1e6)),
+    ):
+        ask = wire("command_long", *VEHICLE, get, 0, attitude, 0, 0, 0, 0, 0, 0, src=src)
+        rig.receive(station, ask)
+        (answer,) = [m for m in station.sent if m.get_type() == "MESSAGE_INTERVAL"]
+        assert answer.interval_us == interval_us
+
+
+def test_a_station_that_stops_its_streams_stops_no_one_elses(rig: Rig) -> None:
+    """B turns every data stream off and its heartbeat too (as MAVProxy or a script
+    can); A, a ground station watching the same vehicle, still gets all of them."""
+    stop_all = wire(
+        "request_data_stream", *VEHICLE, mavlink.MAV_DATA_STREAM_ALL, 0, 0, src=STATION_B
+    )
+    rig.receive(rig.b, stop_all)
+    rig.receive(rig.b, _interval_command(mavlink.MAVLINK_MSG_ID_HEARTBEAT, -1, STATION_B))
+    _fly(rig, 2.0)
+    assert {"HEARTBEAT", "ATTITUDE", "SYS_STATUS", "VFR_HUD"} <= set(rig.a.types())
+    assert not {"HEARTBEAT", "ATTITUDE", "SYS_STATUS", "VFR_HUD"} & set(rig.b.types())
+
+
+def test_each_station_gets_every_named_value_whatever_the_others_rate(rig: Rig) -> None:
+    """NAMED_VALUE_FLOAT carries one value a message, in turn: each channel has its own
+    turn, so a station at half another's rate does not see every other value only."""
+    named = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+    rig.receive(rig.a, _interval_command(named, 100_000, STATION_A))
+    rig.receive(rig.b, _interval_command(named, 50_000, STATION_B))
+    _fly(rig, 1.0)
+    every = set(named_values_of(rig.vehicle.status()))
+    assert len(every) == 3
+    for station in (rig.a, rig.b):
+        got = [m.name for m in station.sent if m.get_type() == "NAMED_VALUE_FLOAT"]
+        assert set(got) == every
+        # In turn: no name twice before every name once.
+        assert got[: len(every)] == sorted(every)
