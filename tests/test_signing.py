@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -297,12 +298,15 @@ def test_unsigned_commands_are_refused_counted_and_announced_once(
                 )
             )
         # An untrusted source is parsed on a budget of wall time (hil.mavlink's input
-        # budget): on a loaded host the burst takes more ticks, never more than these
-        # 5 s, half the notice's interval.
+        # budget, 2 % of it): ticks 20 ms of wall time apart give the burst at least 100
+        # ms of parsing within these 250 ticks (5 s simulated, half the notice's
+        # interval), however slowly a loaded host parses it; back to back they gave it
+        # too little in a clean clone's `make test` here (17 of 40 refused).
         for _ in range(250):
-            rig.tick()
             if rig.runtime.gcs_endpoint.unsigned_refused >= 40:
                 break
+            time.sleep(0.02)
+            rig.tick()
     assert not rig.runtime.modes.armed
     assert rig.runtime.params.get("FS_GCS_ENABLE") != 0
     assert rig.runtime.gcs_endpoint.unsigned_refused == 40
