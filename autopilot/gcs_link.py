@@ -534,7 +534,8 @@ def _as_int(x: float) -> int | None:
 
 _DATA_STREAM_GROUPS: Mapping[int, tuple[int, ...]] = {
     # ArduSub's grouping of the streams this link has (its SRn_* parameters, the
-    # STREAM_*_msgs lists of its GCS_Mavlink.cpp); HEARTBEAT and HOME_POSITION are in none.
+    # STREAM_*_msgs lists of its GCS_Mavlink.cpp); HEARTBEAT and HOME_POSITION are in none,
+    # MISSION_CURRENT is a stream only on a link with the mission protocol.
     mavlink.MAV_DATA_STREAM_RAW_SENSORS: (
         mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE,
         mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE2,
@@ -543,6 +544,7 @@ _DATA_STREAM_GROUPS: Mapping[int, tuple[int, ...]] = {
         mavlink.MAVLINK_MSG_ID_SYS_STATUS,
         mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
         mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
+        mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
     ),
     mavlink.MAV_DATA_STREAM_RC_CHANNELS: (mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,),
     mavlink.MAV_DATA_STREAM_POSITION: (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
@@ -696,6 +698,8 @@ class GcsLink:
         #: one ground station asks for (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM) changes
         #: what its channel gets, not what another station gets.
         rates = self._config.default_rates_hz()
+        if missions is not None:
+            rates[mavlink.MAVLINK_MSG_ID_MISSION_CURRENT] = missions.config.current_hz
         self._channels = endpoint.channels()
         self._streams: dict[Channel, dict[int, _Stream]] = {
             channel: {msg_id: _Stream(_interval(hz), _interval(hz)) for msg_id, hz in rates.items()}
@@ -749,6 +753,9 @@ class GcsLink:
             mavlink.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
         }
         if missions is not None:  # the mission protocol (autopilot.mission_protocol)
+            self._builders[mavlink.MAVLINK_MSG_ID_MISSION_CURRENT] = lambda s, _: (
+                missions.current_msg()
+            )
             self._handlers.update(dict.fromkeys(MISSION_MESSAGE_TYPES, self._on_mission))
             self._commands[mavlink.MAV_CMD_DO_SET_MISSION_CURRENT] = self._cmd_mission_current
 
@@ -1230,8 +1237,9 @@ class GcsLink:
         rate = min(float(msg.req_message_rate), self._config.max_stream_hz)
         for streams in self._asker_streams():
             for msg_id in ids:
-                streams[msg_id].interval_s = 1.0 / rate if on else None
-                streams[msg_id].due_s = -math.inf
+                if msg_id in streams:
+                    streams[msg_id].interval_s = 1.0 / rate if on else None
+                    streams[msg_id].due_s = -math.inf
 
     def _on_timesync(self, msg: Message) -> None:
         # A request has tc1 = 0; the answer echoes ts1 with the vehicle's clock in ns (as

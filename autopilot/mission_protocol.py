@@ -34,9 +34,10 @@ MissionItemProtocol do for MAV_MISSION_TYPE_MISSION:
   ground stations take it as the acknowledgement); no answer on failure.
   MAV_CMD_DO_SET_MISSION_CURRENT, the command form (``set_current``), is
   acknowledged ACCEPTED (then MISSION_CURRENT) or FAILED.
-- MISSION_CURRENT (seq, total excluding home, mission_state, mission_mode) at
-  ``current_hz`` and whenever the current item changes; MISSION_ITEM_REACHED
-  when an item completes.
+- MISSION_CURRENT (seq, total excluding home, mission_state, mission_mode)
+  whenever the current item changes, to every link; its stream, at ``current_hz``
+  by default, is each link's (``current_msg``, streamed by autopilot.gcs_link in
+  EXTENDED_STATUS, as ArduSub); MISSION_ITEM_REACHED when an item completes.
 - other mission types (fence, rally, all): ArduSub's answer where it has no
   protocol for the type, MAV_MISSION_UNSUPPORTED to MISSION_COUNT,
   MISSION_REQUEST_LIST, MISSION_CLEAR_ALL and items; requests are ignored.
@@ -128,7 +129,8 @@ class MissionProtocolConfig:
     upload_timeout_s: float = 8.0
     #: The next request is sent again after this long without its item (ArduPilot: 1 s).
     request_retry_s: float = 1.0
-    #: MISSION_CURRENT rate (ArduSub sends it with its extended status, 1-2 Hz).
+    #: MISSION_CURRENT's default stream rate on each link (ArduSub sends it with its
+    #: extended status, 1-2 Hz).
     current_hz: float = 1.0
 
     def __post_init__(self) -> None:
@@ -174,7 +176,6 @@ class MissionProtocol:
         self.config = config if config is not None else MissionProtocolConfig()
         self._upload: _Upload | None = None
         self._last_current: int | None = None
-        self._current_due_s = -math.inf
         self._handlers = {
             "MISSION_COUNT": self._on_count,
             "MISSION_ITEM": self._on_item,
@@ -202,7 +203,8 @@ class MissionProtocol:
         return out
 
     def update(self, now_s: float) -> Output:
-        """Timeouts and retries of an upload; MISSION_ITEM_REACHED and MISSION_CURRENT."""
+        """Timeouts and retries of an upload; MISSION_ITEM_REACHED, and MISSION_CURRENT
+        when the current item changed (its stream is the link's: ``current_msg``)."""
         up = self._upload
         out = Output(link=None if up is None else up.link)
         if up is not None:
@@ -217,11 +219,14 @@ class MissionProtocol:
         for seq in self._host.pop_reached():
             out.broadcast.append(self._mav.mission_item_reached_encode(seq))
         seq = self._host.mission_current()[0]
-        if seq != self._last_current or now_s >= self._current_due_s:
+        if seq != self._last_current:
             out.broadcast.append(self.mission_current_msg(seq))
             self._last_current = seq
-            self._current_due_s = now_s + 1.0 / self.config.current_hz
         return out
+
+    def current_msg(self) -> Message:
+        """MISSION_CURRENT now: the message of its stream."""
+        return self.mission_current_msg(self._host.mission_current()[0])
 
     def mission_current_msg(self, seq: int) -> Message:
         _, state, mode = self._host.mission_current()

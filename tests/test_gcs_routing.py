@@ -246,14 +246,38 @@ def test_a_stations_message_interval_sets_only_its_own_stream(rig: Rig) -> None:
 def test_a_station_that_stops_its_streams_stops_no_one_elses(rig: Rig) -> None:
     """B turns every data stream off and its heartbeat too (as MAVProxy or a script
     can); A, a ground station watching the same vehicle, still gets all of them."""
+    rig.link.send_due(0.0)  # the first MISSION_CURRENT, news to every station, is out of the way
     stop_all = wire(
         "request_data_stream", *VEHICLE, mavlink.MAV_DATA_STREAM_ALL, 0, 0, src=STATION_B
     )
     rig.receive(rig.b, stop_all)
     rig.receive(rig.b, _interval_command(mavlink.MAVLINK_MSG_ID_HEARTBEAT, -1, STATION_B))
     _fly(rig, 2.0)
-    assert {"HEARTBEAT", "ATTITUDE", "SYS_STATUS", "VFR_HUD"} <= set(rig.a.types())
-    assert not {"HEARTBEAT", "ATTITUDE", "SYS_STATUS", "VFR_HUD"} & set(rig.b.types())
+    streams = {"HEARTBEAT", "ATTITUDE", "SYS_STATUS", "VFR_HUD", "MISSION_CURRENT"}
+    assert streams <= set(rig.a.types())
+    assert not streams & set(rig.b.types())
+
+
+def test_mission_current_is_each_stations_stream_and_everyones_news(rig: Rig) -> None:
+    """MISSION_CURRENT streams at the mission protocol's 1 Hz on each link (ArduSub's
+    EXTENDED_STATUS) at the rate that link asked for; a change of the current item goes
+    to every station at once."""
+    current = mavlink.MAVLINK_MSG_ID_MISSION_CURRENT
+    rig.link.send_due(0.0)  # the first MISSION_CURRENT, news to every station
+    rig.receive(rig.b, _interval_command(current, 250_000, STATION_B))
+    _fly(rig, 3.0)
+    assert _count(rig.a, "MISSION_CURRENT") in (3, 4)
+    assert _count(rig.b, "MISSION_CURRENT") in (12, 13)
+    rig.receive(rig.a, wire("mission_count", *VEHICLE, 2, 0, src=STATION_A))
+    rig.receive(rig.a, item_int(0, 0.0, src=STATION_A))
+    rig.receive(rig.a, item_int(1, -3.0, src=STATION_A))
+    assert rig.host.set_current_item(1)  # the mission's current item moves
+    rig.a.take(), rig.b.take()
+    rig.link.send_due(rig.now_s)  # no stream is due: the news alone
+    for station in (rig.a, rig.b):
+        assert [(m.seq, m.total) for m in station.sent if m.get_type() == "MISSION_CURRENT"] == [
+            (1, 1)
+        ]
 
 
 def test_each_station_gets_every_named_value_whatever_the_others_rate(rig: Rig) -> None:

@@ -258,7 +258,6 @@ def test_silence_retries_the_request_then_cancels(proto: MissionProtocol) -> Non
     assert "MISSION_REQUEST_INT" not in types(proto.update(0.5))
     retries = [t for t in (1.1, 2.2, 3.3) if "MISSION_REQUEST_INT" in types(proto.update(t))]
     assert retries == [1.1, 2.2, 3.3]
-    assert "MISSION_CURRENT" in types(proto.update(4.4))  # the stream goes on meanwhile
     out = proto.update(8.1)
     assert ack(out) == mavlink.MAV_MISSION_OPERATION_CANCELLED
     assert (mavlink.MAV_SEVERITY_WARNING, "Mission upload timeout") in out.texts
@@ -322,7 +321,9 @@ def test_set_current_answers_with_the_requested_seq(proto: MissionProtocol, host
     assert proto.handle(wire("mission_set_current", *VEHICLE, 4), 0.0).messages == []
 
 
-def test_mission_current_stream_and_item_reached(proto: MissionProtocol, host: Host) -> None:
+def test_mission_current_on_a_change_and_item_reached(proto: MissionProtocol, host: Host) -> None:
+    """MISSION_CURRENT goes to every link when the current item changes; its stream is
+    each link's (``current_msg``, autopilot.gcs_link: tests/test_gcs_routing.py)."""
     upload(proto)
     first = only(proto.update(0.0), "MISSION_CURRENT")
     assert (first.seq, first.total, first.mission_state, first.mission_mode) == (
@@ -331,8 +332,13 @@ def test_mission_current_stream_and_item_reached(proto: MissionProtocol, host: H
         mavlink.MISSION_STATE_NOT_STARTED,
         0,
     )
-    assert "MISSION_CURRENT" not in types(proto.update(0.5))  # 1 Hz
-    assert "MISSION_CURRENT" in types(proto.update(1.0))
+    assert "MISSION_CURRENT" not in types(proto.update(1.0))  # unchanged
+    streamed = proto.current_msg()
+    assert (streamed.seq, streamed.total, streamed.mission_state) == (
+        first.seq,
+        3,
+        first.mission_state,
+    )
     host.auto = True
     host.runner.start_or_resume()
     host.runner.step(1.1, 9.8)  # item 1 (3 m = 9.84 ft) reached at once: it completes
