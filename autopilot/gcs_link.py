@@ -906,11 +906,9 @@ class GcsLink:
             status.time_boot_ms, name.encode("ascii"), values[name]
         )
 
-    def _asker_streams(self) -> list[dict[int, _Stream]]:
-        """The streams a request sets: its channel's (every channel's when it came from
-        none of them, e.g. on a whole group)."""
-        own = self._streams.get(self._origin)
-        return list(self._streams.values()) if own is None else [own]
+    def _asker_streams(self) -> dict[int, _Stream]:
+        """The streams a request sets: those of the channel it came on."""
+        return self._streams[self._origin]
 
     def _drop_rate_cpct(self) -> int:
         lost = sum(self._seq_gaps.values())
@@ -1073,22 +1071,21 @@ class GcsLink:
             return self._deny_message(cmd, msg_id, "is not sent"), []
         if not (interval_us in (-1.0, 0.0) or (math.isfinite(interval_us) and interval_us > 0.0)):
             return CommandResult.refused(f"interval {interval_us} us is not -1, 0 or > 0"), []
-        for streams in self._asker_streams():
-            stream = streams[msg_id]
-            if interval_us == -1.0:
-                stream.interval_s = None
-            elif interval_us == 0.0:
-                stream.interval_s = stream.default_s
-            else:
-                stream.interval_s = max(interval_us * 1e-6, 1.0 / self._config.max_stream_hz)
-            stream.due_s = -math.inf
+        stream = self._asker_streams()[msg_id]
+        if interval_us == -1.0:
+            stream.interval_s = None
+        elif interval_us == 0.0:
+            stream.interval_s = stream.default_s
+        else:
+            stream.interval_s = max(interval_us * 1e-6, 1.0 / self._config.max_stream_hz)
+        stream.due_s = -math.inf
         return CommandResult.ok(), []
 
     def _cmd_get_interval(self, p: tuple[float, ...]) -> tuple[CommandResult, list]:
         msg_id = _as_int(p[0])
         if msg_id is None or not 0 <= msg_id <= 0xFFFF:
             return CommandResult.refused(f"param1 {p[0]} is not a message id"), []
-        stream = self._asker_streams()[0].get(msg_id)
+        stream = self._asker_streams().get(msg_id)
         # MESSAGE_INTERVAL: -1 disabled, 0 not available, else the interval in us.
         if stream is None:
             interval_us = 0
@@ -1235,11 +1232,11 @@ class GcsLink:
             ids = list(_DATA_STREAM_GROUPS.get(msg.req_stream_id, ()))
         on = msg.start_stop != 0 and msg.req_message_rate > 0
         rate = min(float(msg.req_message_rate), self._config.max_stream_hz)
-        for streams in self._asker_streams():
-            for msg_id in ids:
-                if msg_id in streams:
-                    streams[msg_id].interval_s = 1.0 / rate if on else None
-                    streams[msg_id].due_s = -math.inf
+        streams = self._asker_streams()
+        for msg_id in ids:
+            if msg_id in streams:  # MISSION_CURRENT only with the mission protocol
+                streams[msg_id].interval_s = 1.0 / rate if on else None
+                streams[msg_id].due_s = -math.inf
 
     def _on_timesync(self, msg: Message) -> None:
         # A request has tc1 = 0; the answer echoes ts1 with the vehicle's clock in ns (as
